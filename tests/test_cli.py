@@ -1,34 +1,65 @@
-"""The command line and the demo job (reduced)."""
+"""The command line: run a config, help texts, interruption."""
 
-import json
+from __future__ import annotations
 
-import numpy as np
 import pytest
 
-from dspgd.cli import main
-from dspgd.demo import run_demo
+import dspgd.experiments.runner as runner
+from dspgd.cli import build_parser, main
+from dspgd.experiments import open_results
+
+CONFIG = """
+[experiment]
+name = "mini"
+methods = ["dspgd2-pdi"]
+realizations = 2
+iterations = 3
+[pupil]
+n_pix = 64
+"""
 
 
-def test_demo_writes_results_and_resumes(tmp_path, capsys):
-    summary = run_demo(tmp_path, screens=2, iterations=3, methods=("spgd", "dspgd2-pdi"))
-    for name in ("demo.json", "demo.png", "spgd.npz", "dspgd2-pdi.npz"):
-        assert (tmp_path / name).stat().st_size > 0
-    with np.load(tmp_path / "spgd.npz") as f:
-        assert f["strehl"].shape == (2, 4) and f["frames"][-1] == 6
-    assert json.loads((tmp_path / "demo.json").read_text()) == summary
-    mtime = (tmp_path / "spgd.npz").stat().st_mtime_ns
-    run_demo(tmp_path, screens=2, iterations=3, methods=("spgd", "dspgd2-pdi"))
-    assert "done earlier" in capsys.readouterr().out
-    assert (tmp_path / "spgd.npz").stat().st_mtime_ns == mtime
-    # different settings are recomputed, not mixed
-    run_demo(tmp_path, screens=2, iterations=4, methods=("spgd",))
-    with np.load(tmp_path / "spgd.npz") as f:
-        assert f["strehl"].shape == (2, 5)
+def test_run_config_writes_results(tmp_path, capsys):
+    cfg = tmp_path / "mini.toml"
+    cfg.write_text(CONFIG)
+    out = tmp_path / "out"
+    assert main(["run", str(cfg), "-o", str(out), "--seed", "5", "--no-progress"]) == 0
+    log = capsys.readouterr().out
+    assert "mini: dspgd2-pdi [base] Strehl" in log and "REPORT.md" in log
+    ds = open_results(out / "mini.nc")
+    assert ds.attrs["seed"] == 5 and ds.sizes["realization"] == 2 and ds.sizes["x"] == 64
+    assert (out / "mini.png").exists() and (out / "REPORT.md").exists()
+    assert main(["run", str(cfg), "-o", str(out), "--seed", "5", "-q"]) == 0
+    assert capsys.readouterr().out == ""
 
 
-def test_cli_rejects_bad_arguments(capsys):
-    with pytest.raises(SystemExit):
-        main(["demo", "--screens", "0"])
-    assert "--screens" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        main(["demo", "--iterations", "x"])
+def test_interrupt_keeps_parts_and_says_so(tmp_path, capsys, monkeypatch):
+    cfg = tmp_path / "mini.toml"
+    cfg.write_text(CONFIG)
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner, "run_point", interrupted)
+    assert main(["run", str(cfg), "-o", str(tmp_path / "o"), "-q"]) == 130
+    err = capsys.readouterr().err
+    assert "interrupted" in err and "mini.parts" in err and "resume" in err
+
+
+@pytest.mark.parametrize("command", ["run", "paper", "list", "config"])
+def test_help_for_every_command(command, capsys):
+    with pytest.raises(SystemExit) as e:
+        main([command, "--help"])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    assert "usage: dspgd" in text
+    if command in ("run", "paper"):
+        for option in ("--outdir", "--screens", "--iterations", "--seed"):
+            assert option in text
+
+
+def test_parser_lists_commands():
+    text = build_parser().format_help()
+    for command in ("run", "paper", "list", "config"):
+        assert command in text
+    assert "radians" in text

@@ -24,6 +24,7 @@ from dspgd._validation import check_choice, check_real
 from dspgd.aberrations import AberrationSource
 from dspgd.optics.deformable_mirror import DeformableMirror
 from dspgd.optics.far_field import FarField, get_metric
+from dspgd.optics.fourier import single_thread_blas
 from dspgd.optics.zernike import ZernikeBasis
 from dspgd.plant import Reading
 from dspgd.random import BatchRNG
@@ -349,7 +350,14 @@ class SimulatedPlant:
 
     def measure(self, commands: np.ndarray) -> Reading:
         """Apply ``K`` command vectors ``(B, K, n_commands)``, one frame each; see
-        :mod:`dspgd.plant`."""
+        :mod:`dspgd.plant`.
+
+        The small matrix products of a frame (mirror, sensors) run with BLAS on one thread
+        (:class:`~dspgd.optics.fourier.single_thread_blas`); FFTs keep their workers."""
+        with single_thread_blas():
+            return self._measure(commands)
+
+    def _measure(self, commands: np.ndarray) -> Reading:
         c = np.asarray(commands, dtype=np.float32)
         if c.ndim != 3 or c.shape[0] != self.batch or c.shape[2] != self.n_commands:
             raise ValueError(

@@ -174,6 +174,17 @@ class FarField:
         """J4: PSF maximum (already normalised to the diffraction-limited peak), ``(...)``."""
         return psf.max(axis=(-2, -1)).astype(np.float64)
 
+    def strehl_from_phase(self, phase: np.ndarray) -> np.ndarray:
+        """J4 straight from phases ``(..., P, P)``: ``(...)`` float64, the metric's fast path.
+
+        Equals ``strehl(psf(phase))`` within 1e-6 relative (tests/test_fast_paths.py): the
+        maximum of ``|F|`` (one ``hypot`` pass over the focal field, complex64) squared, instead
+        of forming the whole PSF and then its maximum."""
+        f = self.field(phase, centred=False)
+        lead = f.shape[:-2]
+        peak = np.abs(f).reshape(lead + (-1,)).max(axis=-1).astype(np.float64)
+        return np.square(peak)
+
     def axis_value(self, psf: np.ndarray, centred: bool = True) -> np.ndarray:
         """PSF value on the optical axis, ``(...)`` (equals :meth:`on_axis_strehl`)."""
         c = self.size // 2 if centred else 0
@@ -231,8 +242,13 @@ class Metric:
     maximize: bool
     needs_psf: bool
     _fn: Callable[..., np.ndarray]
+    #: Optional ``(farfield, phase, **options) -> values`` that skips forming the PSF
+    #: (same values as ``_fn`` on the PSF within a stated float tolerance).
+    _from_phase: Callable[..., np.ndarray] | None = None
 
     def evaluate(self, farfield: FarField, phase: np.ndarray, **options) -> np.ndarray:
+        if self._from_phase is not None:
+            return self._from_phase(farfield, phase, **options)
         if not self.needs_psf:
             return self._fn(farfield, phase, **options)
         return self._fn(farfield, farfield.psf(phase, centred=False), **options)
@@ -249,7 +265,10 @@ def _metric_table() -> dict[str, Metric]:
             "power_in_bucket", True, True,
             lambda ff, psf, **kw: ff.power_in_bucket(psf, centred=False, **kw),
         ),
-        "strehl": Metric("strehl", True, True, lambda ff, psf: ff.strehl(psf)),
+        "strehl": Metric(
+            "strehl", True, True, lambda ff, psf: ff.strehl(psf),
+            lambda ff, phase: ff.strehl_from_phase(phase),
+        ),
         "on_axis_strehl": Metric(
             "on_axis_strehl", True, False, lambda ff, phase: ff.on_axis_strehl(phase)
         ),

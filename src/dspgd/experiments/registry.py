@@ -1,0 +1,58 @@
+"""The built-in experiments: one TOML config per paper figure, shipped in ``dspgd/configs``
+(the repository's ``configs/`` folder is the same files)."""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+from pathlib import Path
+
+from dspgd.experiments.schema import ConfigError
+
+
+def config_dir() -> Path:
+    """Folder of the built-in configs."""
+    return Path(str(resources.files("dspgd") / "configs"))
+
+
+def _key(name: str) -> tuple:
+    digits = "".join(ch for ch in name if ch.isdigit())
+    return (int(digits) if digits else 0, name)
+
+
+def builtin_names() -> list[str]:
+    """Names of the built-in experiments in figure order (``fig4``, ``fig6``, ...)."""
+    return sorted((p.stem for p in config_dir().glob("*.toml")), key=_key)
+
+
+def builtin_path(name: str) -> Path:
+    """Path of the built-in config ``name``."""
+    if name not in builtin_names():
+        raise ConfigError(f"experiment = {name!r}: unknown (allowed: {', '.join(builtin_names())})")
+    return config_dir() / f"{name}.toml"
+
+
+def select(figure: str) -> list[str]:
+    """Experiments for a ``dspgd paper`` argument: ``all``, a name (``fig11a``) or a figure
+    number (``11`` gives ``fig11a`` and ``fig11b``, ``4`` or ``fig4`` gives ``fig4``)."""
+    names = builtin_names()
+    if figure == "all":
+        return names
+    key = figure.lower().removeprefix("fig").removeprefix(".")
+    exact = [n for n in names if n == f"fig{key}"]
+    if exact:
+        return exact
+    found = [n for n in names if n[3:].rstrip("abcdefgh") == key]
+    if not found:
+        figs = sorted({n[3:] for n in names}, key=_key)
+        raise ConfigError(
+            f"figure = {figure!r}: not a built-in experiment (allowed: all, {', '.join(figs)})"
+        )
+    return found
+
+
+def describe(name: str) -> str:
+    """One line: name, paper figure and title."""
+    exp = tomllib.loads(builtin_path(name).read_text())["experiment"]
+    fig = f"Fig. {exp['figure']}" if exp.get("figure") else ""
+    return f"{name:8s} {fig:9s} {exp.get('title', '')}"

@@ -1,0 +1,162 @@
+"""The ``dspgd sweep`` and ``dspgd show`` commands (wired into :mod:`dspgd.cli`).
+
+Imports nothing heavy at module level, so ``dspgd --help`` stays quick. ``ConfigError`` (bad
+input) propagates to :func:`dspgd.cli.main` (exit status 2, one line).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+
+def sweep_command(args: argparse.Namespace) -> int:
+    """Run ``dspgd sweep`` or ``dspgd show``; returns the exit status."""
+    return _sweep(args) if args.command == "sweep" else _show(args)
+
+
+def add_sweep_parsers(
+    sub, positive_int: Callable[[str], int], nonnegative_int: Callable[[str], int]
+) -> None:
+    """Add ``dspgd sweep`` and ``dspgd show`` to the subparsers ``sub`` (argparse types for
+    whole numbers >= 1 and >= 0 given by the caller)."""
+    sweep = sub.add_parser(
+        "sweep", help="run a parameter study (grid of configs x realizations) on Dask",
+        description="Run the parameter study of CONFIG (an experiment config with a [sweep] "
+        "table: axes to vary, realizations, realizations per task; docs/sweeps.md) into the "
+        "Zarr store STORE, one task (grid point x chunk of realizations) at a time, on an "
+        "embedded Dask cluster (default), an existing one (--scheduler ADDRESS) or in this "
+        "process (--scheduler none). Everything is validated before anything is scheduled. "
+        "Results are written as tasks finish; the same command again computes only the "
+        "missing tasks. Exit status: 0 complete, 1 some tasks failed (listed; rerun to retry "
+        "them), 2 bad input, 130 interrupted.",
+    )  # fmt: skip
+    sweep.add_argument("config", type=Path, help="sweep config (TOML)")
+    sweep.add_argument(
+        "-o",
+        "--store",
+        required=True,
+        type=Path,
+        help="Zarr store (a folder): created on the first run, resumed after",
+    )
+    sweep.add_argument(
+        "--scheduler",
+        default="local",
+        metavar="ADDRESS",
+        help="'local': an embedded Dask cluster sized to this machine "
+        "(default); a scheduler address such as tcp://host:8786; or "
+        "'none': every task in this process (debugging)",
+    )
+    sweep.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        help="worker processes of the embedded cluster, one thread each (default: one per core)",
+    )
+    sweep.add_argument(
+        "--realizations",
+        type=positive_int,
+        default=None,
+        help="realizations per grid point (default: from the config)",
+    )
+    sweep.add_argument(
+        "--chunk",
+        type=positive_int,
+        default=None,
+        help="realizations per task (default: from the config, else 25)",
+    )
+    sweep.add_argument(
+        "--retries",
+        type=nonnegative_int,
+        default=None,
+        help="extra tries of a task that raised (default: from the config, else 2)",
+    )
+    sweep.add_argument(
+        "--iterations",
+        type=positive_int,
+        default=None,
+        help="controller iterations (default: from the config)",
+    )
+    sweep.add_argument(
+        "--seed",
+        type=nonnegative_int,
+        default=None,
+        help="master random seed (default: from the config)",
+    )
+    sweep.add_argument(
+        "--no-progress",
+        action="store_true",
+        help="no progress bar (it is off anyway when stderr is not a terminal)",
+    )
+    sweep.add_argument("-q", "--quiet", action="store_true", help="no log lines")
+
+    show = sub.add_parser(
+        "show", help="summarise a sweep store: axes, completion, final Strehl per grid point",
+        description="Print what the sweep store STORE holds: its axes and their values, how "
+        "many tasks and realizations are written, and per grid point the mean true Strehl "
+        "at the start and at the end (± std over realizations) and the iterations the mean "
+        "curve takes to reach --level.",
+    )  # fmt: skip
+    show.add_argument("store", type=Path, help="Zarr store written by `dspgd sweep`")
+    show.add_argument(
+        "--level",
+        type=float,
+        default=0.8,
+        help="Strehl level for the 'iterations to' column (default 0.8)",
+    )
+    show.add_argument(
+        "--plot",
+        type=Path,
+        default=None,
+        metavar="OUT.png",
+        help="also draw the mean Strehl against iteration per grid point (PNG)",
+    )
+
+
+def _sweep(args: argparse.Namespace) -> int:
+    from dspgd.sweep.config import load_sweep
+    from dspgd.sweep.execute import ClusterError
+    from dspgd.sweep.run import run_sweep
+
+    names = ("realizations", "chunk", "retries", "iterations", "seed")
+    overrides = {k: getattr(args, k) for k in names if getattr(args, k) is not None}
+    sweep = load_sweep(args.config, overrides)  # everything checked before scheduling
+    log = (lambda msg: None) if args.quiet else (lambda msg: print(msg, flush=True))
+    progress = False if args.no_progress else None
+    try:
+        done = run_sweep(sweep, args.store, scheduler=args.scheduler, workers=args.workers,
+                         progress=progress, log=log)  # fmt: skip
+    except ClusterError as err:
+        print(f"dspgd: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"dspgd: interrupted; finished tasks are kept in {args.store}; run the same "
+              "command again to resume", file=sys.stderr)  # fmt: skip
+        return 130
+    where = "in this process" if not done.workers else f"on {done.workers} Dask workers"
+    if done.written or done.failed:  # else run_sweep said that everything was done earlier
+        log(
+            f"{sweep.name}: {len(done.written)} tasks written, {done.skipped} done earlier, "
+            f"{len(done.failed)} failed, {done.seconds:.1f} s {where}; store {args.store}"
+        )
+    if done.failed:
+        for f in done.failed:
+            print(f"dspgd: {f}", file=sys.stderr)
+        print(
+            f"dspgd: {len(done.failed)} of {done.total} tasks failed; the others are "
+            "written; run the same command again to retry the failed ones",
+            file=sys.stderr,
+        )
+        return 1
+    return 0
+
+
+def _show(args: argparse.Namespace) -> int:
+    from dspgd.sweep.show import plot, summary
+
+    print(summary(args.store, level=args.level))
+    if args.plot is not None:
+        print(f"wrote {plot(args.store, args.plot)}")
+    return 0

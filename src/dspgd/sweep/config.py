@@ -1,0 +1,353 @@
+"""The sweep config: a base experiment, the axes to vary and how to split the work.
+
+A sweep config is an experiment config (docs/experiments.md) without ``[[configuration]]``
+tables, plus a ``[sweep]`` table::
+
+    [sweep]
+    realizations = 200   # realizations per grid point (default: experiment.realizations)
+    chunk = 25           # realizations per task (default 25)
+    retries = 2          # extra tries of a failing task (default 2)
+
+    [sweep.axes]         # grid: the Cartesian product, in the order written
+    method = ["dspgd2-pdi", "dspgd2-sh"]      # default: experiment.methods
+    "mirror.actuators" = [8, 16, 32]
+    "noise.r_noise" = [0.0, 0.05, 0.15]
+
+An axis is ``method`` or any key of :func:`dspgd.experiments.schema.settable_keys` that may
+change between points (``experiment.*`` fields other than ``frame_rate`` may not). ``method``
+is always an axis (the first, when it is not listed). :func:`parse_sweep` checks everything,
+every grid point with the cross-field rules of its method included, before anything runs; a
+problem raises :class:`~dspgd.experiments.schema.ConfigError` with one line naming the axis,
+the value and the rule.
+
+Each point's config is the base, then the point's axis values, then
+``[overrides.<method>]`` (which may not set an axis key).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+
+from dspgd.experiments.io import _drop_none
+from dspgd.experiments.schema import (
+    ConfigError,
+    Field,
+    _check_overrides,
+    _check_sections,
+    _check_value,
+    apply,
+    check_point,
+    settable_keys,
+)
+from dspgd.methods import METHODS
+
+#: Version of the sweep layout; part of :meth:`Sweep.digest`, so a change starts a new study.
+SWEEP_FORMAT = 1
+
+#: Fields of the ``[sweep]`` table (``axes`` is checked on its own).
+SWEEP_FIELDS: dict[str, Field] = {
+    "realizations": Field("int", None, minimum=1, optional=True,
+                          help="realizations per grid point (default: experiment.realizations)"),
+    "chunk": Field("int", 25, minimum=1, help="realizations per task"),
+    "retries": Field("int", 2, minimum=0, help="extra tries of a task that raised"),
+}  # fmt: skip
+
+#: Experiment fields that do not change a result (left out of :meth:`Sweep.identity`).
+_PRESENTATION = ("name", "title", "figure", "quantities", "panels", "plot")
+
+#: Overrides that :func:`parse_sweep` accepts beside the file (command-line options).
+OVERRIDABLE = ("realizations", "chunk", "retries", "iterations", "seed")
+
+
+@dataclass(frozen=True)
+class Axis:
+    """One swept config key and its values (checked and cleaned: floats for float fields)."""
+
+    key: str
+    values: tuple[Any, ...]
+
+    @property
+    def size(self) -> int:
+        return len(self.values)
+
+
+@dataclass(frozen=True)
+class GridPoint:
+    """One point of the grid: its position ``index`` along every axis, the method and the
+    other axis values (dotted key -> value), and its checked point config."""
+
+    index: tuple[int, ...]
+    method: str
+    changes: dict[str, Any]
+    config: dict = field(repr=False)
+
+    def label(self, axes: tuple[Axis, ...]) -> str:
+        """``method='spgd', mirror.actuators=16``: the point's axis values."""
+        return ", ".join(f"{a.key}={a.values[i]!r}" for a, i in zip(axes, self.index, strict=True))
+
+
+@dataclass(frozen=True)
+class Task:
+    """The unit of scheduling: one grid point and one chunk of its realizations.
+
+    ``id`` is ``point * n_chunks + chunk`` (points in C order of the axes)."""
+
+    id: int
+    point: int
+    chunk: int
+    realizations: range
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A checked sweep: the resolved base config, the axes, the grid and the task split."""
+
+    base: dict = field(repr=False)
+    axes: tuple[Axis, ...]
+    realizations: int
+    chunk: int
+    retries: int
+    points: tuple[GridPoint, ...] = field(repr=False)
+
+    @property
+    def name(self) -> str:
+        return self.base["experiment"]["name"]
+
+    @property
+    def seed(self) -> int:
+        return self.base["experiment"]["seed"]
+
+    @property
+    def iterations(self) -> int:
+        return self.base["experiment"]["iterations"]
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        """Sizes of the axes, in order."""
+        return tuple(a.size for a in self.axes)
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.realizations // self.chunk)
+
+    def tasks(self) -> list[Task]:
+        """Every task, point-major; chunk ``k`` holds realizations ``k*chunk ..``."""
+        out = []
+        for p in range(len(self.points)):
+            for k in range(self.n_chunks):
+                r = range(k * self.chunk, min((k + 1) * self.chunk, self.realizations))
+                out.append(Task(p * self.n_chunks + k, p, k, r))
+        return out
+
+    def describe(self, task: Task) -> str:
+        """A task's parameters in one line (for logs and failure reports)."""
+        r = task.realizations
+        return f"task {task.id} ({self.points[task.point].label(self.axes)}; realizations " \
+               f"{r.start}-{r.stop - 1})"  # fmt: skip
+
+    def to_dict(self) -> dict:
+        """The resolved sweep as a nested dict (every default filled in; unset fields left out)."""
+        doc = {k: v for k, v in self.base.items() if k != "overrides" or v}
+        doc = _drop_none(doc)
+        doc["sweep"] = {
+            "realizations": self.realizations,
+            "chunk": self.chunk,
+            "retries": self.retries,
+            "axes": {a.key: list(a.values) for a in self.axes},
+        }
+        return doc
+
+    def to_toml(self) -> str:
+        """The resolved sweep as TOML; it loads back with :func:`parse_sweep`."""
+        return tomli_w.dumps(self.to_dict())
+
+    def identity(self) -> dict:
+        """What the results depend on: not ``retries`` (an execution setting), nor the
+        experiment's name, title and plot fields."""
+        doc = self.to_dict()
+        doc["sweep"] = {k: v for k, v in doc["sweep"].items() if k != "retries"}
+        doc["experiment"] = {k: v for k, v in doc["experiment"].items() if k not in _PRESENTATION}
+        doc["format"] = SWEEP_FORMAT
+        return doc
+
+    def digest(self) -> str:
+        """A digest of :meth:`identity`: a store holds one study, a rerun must match it."""
+        text = json.dumps(self.identity(), sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+def _fail(key: str, value: Any, rule: str) -> ConfigError:
+    return ConfigError(f"{key} = {value!r}: {rule}")
+
+
+def _read_dotted(sections: dict, key: str) -> Any:
+    table = sections
+    for part in key.split("."):
+        table = table[part]
+    return table
+
+
+def _check_sweep_table(raw: Any) -> tuple[dict, dict]:
+    """``[sweep]`` checked: its plain fields (defaults in) and the raw ``axes`` table."""
+    if raw is None:
+        raise ConfigError("sweep = None: a sweep config needs a [sweep] table (with [sweep.axes])")
+    if not isinstance(raw, dict):
+        raise _fail("sweep", raw, "must be a table")
+    allowed = [*SWEEP_FIELDS, "axes"]
+    for key in raw:
+        if key not in allowed:
+            raise _fail(f"sweep.{key}", raw[key], f"unknown key (allowed: {', '.join(allowed)})")
+    out = {}
+    for key, f in SWEEP_FIELDS.items():
+        out[key] = _check_value(f"sweep.{key}", f, raw[key]) if key in raw else f.default
+    axes = raw.get("axes", {})
+    if not isinstance(axes, dict):
+        raise _fail("sweep.axes", axes, "must be a table of key = [values]")
+    return out, axes
+
+
+def _check_axis_values(key: str, values: Any) -> list:
+    where = f"sweep.axes.{key}"
+    if not isinstance(values, list) or not values:
+        raise _fail(where, values, "must be a non-empty list of values")
+    for v in values:
+        if isinstance(v, dict | list):
+            raise _fail(where, v, "each value must be a number or a string")
+    if len({json.dumps(v) for v in values}) != len(values):
+        raise _fail(where, values, "lists a value twice")
+    return values
+
+
+def _check_axis_key(key: str, keys: list[str]) -> None:
+    if key == "method":
+        return
+    where = f"sweep.axes.{key}"
+    if key not in keys:
+        raise _fail(where, "...", "unknown axis (allowed: method or a config key such as "
+                    "mirror.actuators, noise.r_noise, gains.<method>.<gain>)")  # fmt: skip
+    if key.startswith("experiment.") and key != "experiment.frame_rate":
+        raise _fail(where, "...", "experiment fields (except frame_rate) are the same for every "
+                    "point (the number of realizations is sweep.realizations)")  # fmt: skip
+
+
+def parse_sweep(text: str, source: str = "<sweep>", overrides: dict | None = None) -> Sweep:
+    """Check the sweep TOML ``text`` and return the :class:`Sweep`.
+
+    ``source`` names the file in errors (its stem is the default ``experiment.name``);
+    ``overrides`` replaces settings first, keys of :data:`OVERRIDABLE` (``realizations``,
+    ``chunk``, ``retries`` of ``[sweep]``; ``iterations``, ``seed`` of ``[experiment]``).
+    Raises :class:`ConfigError` (one line) on any problem, before anything runs."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{source}: not valid TOML ({err})") from None
+    overrides = dict(overrides or {})
+    for key in overrides:
+        if key not in OVERRIDABLE:
+            raise _fail(key, overrides[key], f"not overridable (allowed: {', '.join(OVERRIDABLE)})")
+    if "configuration" in raw:
+        raise ConfigError("configuration = [...]: [[configuration]] tables are not used in a "
+                          "sweep (list the values to vary in [sweep.axes])")  # fmt: skip
+    sweep_raw = raw.pop("sweep", None)
+    if isinstance(sweep_raw, dict):
+        sweep_raw = dict(sweep_raw)
+        for key in ("realizations", "chunk", "retries"):
+            if key in overrides:
+                sweep_raw[key] = overrides.pop(key)
+    settings, axes_raw = _check_sweep_table(sweep_raw)
+    exp = raw.setdefault("experiment", {})
+    if not isinstance(exp, dict):
+        raise _fail("experiment", exp, "must be a table")
+    exp.update(overrides)  # iterations, seed
+    exp.setdefault("name", Path(source).stem if source != "<sweep>" else "sweep")
+
+    keys = settable_keys()
+    for key in axes_raw:
+        _check_axis_key(key, keys)
+        _check_axis_values(key, axes_raw[key])
+    if "method" in axes_raw:
+        methods = axes_raw["method"]
+        for m in methods:
+            if not isinstance(m, str) or m not in METHODS:
+                raise _fail("sweep.axes.method", m, f"not allowed (allowed: {', '.join(METHODS)})")
+        if "methods" in exp and exp["methods"] != methods:
+            raise _fail("experiment.methods", exp["methods"], "differs from sweep.axes.method "
+                        f"= {methods} (give the methods in one place)")  # fmt: skip
+        exp["methods"] = methods
+    n_real = settings["realizations"]
+    if n_real is not None and "realizations" in exp and exp["realizations"] != n_real:
+        raise _fail(
+            "experiment.realizations",
+            exp["realizations"],
+            f"differs from sweep.realizations = {n_real} (give it in one place)",
+        )
+    if n_real is not None:
+        exp["realizations"] = n_real
+    maps = exp.get("residual_maps", 0)
+    if maps != 0:
+        raise _fail(
+            "experiment.residual_maps", maps, "a sweep stores no residual maps (omit it or set 0)"
+        )
+    exp["residual_maps"] = 0
+
+    base = _check_sections(raw)
+    base["overrides"] = _check_overrides(raw.get("overrides", {}), base["experiment"]["methods"])
+    for method, changes in base["overrides"].items():
+        for key in changes:
+            if key in axes_raw:
+                raise _fail(
+                    f"overrides.{method}.{key}",
+                    changes[key],
+                    "is also a sweep axis (the override would replace the axis value)",
+                )
+    axes = [Axis("method", tuple(base["experiment"]["methods"]))]
+    if "method" in axes_raw:
+        axes = []
+    for key, values in axes_raw.items():
+        if key == "method":
+            axes.append(Axis("method", tuple(values)))
+            continue
+        clean = []
+        for v in values:
+            sections = apply(base, {key: v}, f"sweep.axes.{key}: ")
+            clean.append(_read_dotted(sections, key))
+        if len(set(clean)) != len(clean):
+            raise _fail(f"sweep.axes.{key}", values, "lists a value twice")
+        axes.append(Axis(key, tuple(clean)))
+    axes_t = tuple(axes)
+    points = _grid(base, axes_t)
+    realizations = base["experiment"]["realizations"]
+    return Sweep(base, axes_t, realizations, settings["chunk"], settings["retries"], points)
+
+
+def _grid(base: dict, axes: tuple[Axis, ...]) -> tuple[GridPoint, ...]:
+    """Every grid point, C order of the axes, each checked with its method's rules."""
+    out = []
+    for index in itertools.product(*(range(a.size) for a in axes)):
+        values = {a.key: a.values[i] for a, i in zip(axes, index, strict=True)}
+        method = values.pop("method")
+        label = ", ".join(f"{k}={v!r}" for k, v in [("method", method), *values.items()])
+        where = f"sweep point ({label}): "
+        sections = apply(base, values, where)
+        over = base["overrides"].get(method, {})
+        if over:
+            sections = apply(sections, over, f"{where}overrides.{method}: ")
+        check_point(method, sections, where)
+        out.append(GridPoint(tuple(index), method, values, sections))
+    return tuple(out)
+
+
+def load_sweep(path: str | Path, overrides: dict | None = None) -> Sweep:
+    """Read and check the sweep config at ``path`` (see :func:`parse_sweep`)."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config {str(path)!r}: no such file")
+    return parse_sweep(path.read_text(), str(path), overrides)

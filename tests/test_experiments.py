@@ -1,0 +1,156 @@
+"""Built-in experiments: reduced runs of all, output files and dims, resume, reproducibility."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import dspgd.experiments.runner as runner
+from dspgd.cli import main
+from dspgd.experiments import load_config, open_results, parse_config, run_experiment, run_point
+from dspgd.experiments.figures import plot_experiment
+from dspgd.experiments.registry import builtin_names, builtin_path
+from dspgd.experiments.report import View, write_report
+
+SMALL = {"realizations": 2, "iterations": 3}
+
+SMALL_TOML = """
+[experiment]
+name = "small"
+methods = ["spgd", "dspgd2-pdi"]
+realizations = 3
+iterations = 4
+residual_maps = 2
+[[configuration]]
+label = "8x8"
+set = { "mirror.actuators" = 8 }
+[[configuration]]
+label = "R=0.1"
+set = { "noise.r_noise" = 0.1 }
+"""
+
+
+@pytest.fixture(scope="module")
+def paper_out(tmp_path_factory):
+    """Every built-in experiment, reduced (2 screens, 3 iterations), through the CLI."""
+    out = tmp_path_factory.mktemp("paper")
+    code = main(["paper", "all", "-o", str(out), "--screens", "2", "--iterations", "3", "-q"])
+    assert code == 0
+    return out
+
+
+@pytest.mark.parametrize("name", builtin_names())
+def test_reduced_experiment_outputs(paper_out, name):
+    cfg = load_config(builtin_path(name), SMALL)
+    ds = open_results(paper_out / f"{name}.nc")
+    assert (paper_out / f"{name}.png").stat().st_size > 10_000
+    n_conf = len(cfg["configuration"])
+    assert ds["strehl"].dims == ("method", "configuration", "realization", "iteration")
+    assert ds["strehl"].shape == (len(cfg["experiment"]["methods"]), n_conf, 2, 4)
+    assert list(ds.method.values) == cfg["experiment"]["methods"]
+    assert list(ds.configuration.values) == [c["label"] for c in cfg["configuration"]]
+    assert ds.attrs["seed"] == 1 and ds.attrs["dspgd_version"]
+    assert parse_config(ds.attrs["config"]) == cfg  # the resolved config, re-loadable
+    s = ds["strehl"].values
+    assert np.all((s > 0) & (s <= 1.0 + 1e-9))
+    assert ds["residual"].dims == ("method", "configuration", "map_realization", "y", "x")
+    assert len(list((paper_out / f"{name}.parts").glob("*.nc"))) == ds.sizes["method"] * n_conf
+
+
+def test_report_has_every_figure(paper_out):
+    text = (paper_out / "REPORT.md").read_text()
+    for name in builtin_names():
+        assert f"(`{name}`)" in text
+    assert text.count("**holds**") + text.count("**does not hold**") + text.count("**partly**") > 20
+    assert "Bandwidth estimate" in text and "| wfc |" in text
+
+
+def test_same_seed_same_results_and_chunking():
+    cfg = load_config(builtin_path("fig9"), SMALL)
+    pt = [p for p in runner.points(cfg) if p.method == "dspgd2-sh" and p.configuration == 2][0]
+    whole = run_point(pt.method, pt.config, [0, 1, 2])
+    again = run_point(pt.method, pt.config, [0, 1, 2])
+    xr.testing.assert_identical(whole, again)
+    q = list(runner.QUANTITIES)
+    chunks = [run_point(pt.method, pt.config, r)[q] for r in ([2], [0, 1])]
+    part = xr.concat(chunks, dim="realization", join="exact").sortby("realization")
+    # what feeds back into the controller is bit-identical; float64 diagnostics are reduced
+    # over differently shaped batches, so they agree to rounding (docs/design.md)
+    np.testing.assert_array_equal(part["metric"].values, whole["metric"].values)
+    for q in runner.QUANTITIES:
+        np.testing.assert_allclose(part[q].values, whole[q].values, rtol=1e-12, atol=1e-14)
+    other = load_config(builtin_path("fig9"), SMALL | {"seed": 2})
+    pt2 = [p for p in runner.points(other) if p.method == "dspgd2-sh"][2]
+    assert not np.array_equal(run_point(pt2.method, pt2.config, [0])["strehl"], whole["strehl"][:1])
+
+
+def test_interrupted_run_resumes_without_recomputing(tmp_path, monkeypatch):
+    cfg = parse_config(SMALL_TOML)
+    calls = []
+    fail_at = [3]
+    real = runner.run_point
+
+    def flaky(method, c, realizations, callback=None):
+        calls.append(method)
+        if len(calls) == fail_at[0]:
+            raise RuntimeError("simulated crash")
+        return real(method, c, realizations, callback)
+
+    monkeypatch.setattr(runner, "run_point", flaky)
+    with pytest.raises(RuntimeError, match="simulated crash"):
+        run_experiment(cfg, tmp_path)
+    assert len(list((tmp_path / "small.parts").glob("*.nc"))) == 2
+    assert not (tmp_path / "small.nc").exists()
+    calls.clear()
+    fail_at[0] = None
+    ds = run_experiment(cfg, tmp_path)
+    assert calls == ["dspgd2-pdi", "dspgd2-pdi"]  # the two spgd points were on disk
+    calls.clear()
+    again = run_experiment(cfg, tmp_path)
+    assert calls == []
+    xr.testing.assert_identical(ds, again)
+    monkeypatch.setattr(runner, "run_point", real)
+    fresh = run_experiment(cfg, tmp_path / "fresh")
+    for q in runner.QUANTITIES:
+        np.testing.assert_array_equal(fresh[q].values, ds[q].values)
+    changed = parse_config(SMALL_TOML.replace("iterations = 4", "iterations = 5"))
+    monkeypatch.setattr(runner, "run_point", flaky)
+    calls.clear()
+    run_experiment(changed, tmp_path)
+    assert len(calls) == 4  # other settings: nothing reused
+
+
+def test_small_experiment_dataset_and_figure(tmp_path):
+    cfg = parse_config(SMALL_TOML)
+    ds = run_experiment(cfg, tmp_path)
+    assert ds.sizes == {"method": 2, "configuration": 2, "realization": 3, "iteration": 5,
+                        "map_realization": 2, "y": 128, "x": 128}  # fmt: skip
+    assert ds["frames"].sel({"method": "spgd"}).values.tolist() == [[0, 2, 4, 6, 8]] * 2
+    # metric noise changes what the controller sees, not the noiseless start
+    assert np.allclose(ds["strehl"][:, 0, :, 0], ds["strehl"][:, 1, :, 0])
+    assert not np.allclose(ds["metric"][0, 0, :, 1:], ds["metric"][0, 1, :, 1:])
+    res = ds["residual"].values
+    assert np.isnan(res[..., 0, 0]).all() and np.isfinite(res[..., 64, 64]).all()
+    mean = np.nanmean(res, axis=(-2, -1))
+    assert np.abs(mean).max() < 1e-5  # piston removed
+    lim = ds["fitting_limit"].values
+    assert np.all((lim > ds["strehl"].values[..., 0]) & (lim <= 1))
+    assert plot_experiment(ds, tmp_path / "small.png").stat().st_size > 10_000
+    text = write_report(tmp_path).read_text()
+    assert "| spgd | R=0.1 |" in text
+
+
+def test_view_convergence_rule():
+    it = np.arange(101)
+    curve = 0.2 + 0.7 * (1 - np.exp(-it / 10))  # 95 % of the gain at ln(20) * 10 = 30
+    ds = xr.Dataset(
+        {"strehl": (("method", "configuration", "realization", "iteration"),
+                    curve[None, None, None, :].repeat(2, axis=2))},
+        coords={"method": ["a"], "configuration": ["base"], "iteration": it},
+    )  # fmt: skip
+    v = View(ds)
+    assert v.converged("a") == 30
+    assert v.converged("a", level=0.5) == int(np.ceil(-10 * np.log(1 - 0.3 / 0.7)))
+    assert v.converged("a", level=0.95) is None
+    assert v.final("a") == pytest.approx(curve[-1])
