@@ -40,6 +40,7 @@ def paper_out(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", builtin_names())
 def test_reduced_experiment_outputs(paper_out, name):
     cfg = load_config(builtin_path(name), SMALL)
@@ -58,6 +59,7 @@ def test_reduced_experiment_outputs(paper_out, name):
     assert len(list((paper_out / f"{name}.parts").glob("*.nc"))) == ds.sizes["method"] * n_conf
 
 
+@pytest.mark.slow
 def test_report_has_every_figure(paper_out):
     text = (paper_out / "REPORT.md").read_text()
     for name in builtin_names():

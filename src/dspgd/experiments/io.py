@@ -42,11 +42,12 @@ def load_config(path: str | Path, experiment: dict | None = None) -> dict:
     return parse_config(path.read_text(), str(path), experiment)
 
 
-def _drop_none(x):
+def drop_none(x):
+    """``x`` (nested dicts and lists) without the ``None`` values (TOML has no null)."""
     if isinstance(x, dict):
-        return {k: _drop_none(v) for k, v in x.items() if v is not None}
+        return {k: drop_none(v) for k, v in x.items() if v is not None}
     if isinstance(x, list):
-        return [_drop_none(v) for v in x]
+        return [drop_none(v) for v in x]
     return x
 
 
@@ -54,7 +55,7 @@ def config_to_toml(resolved: dict) -> str:
     """The resolved config as TOML; unset optional fields (None) are left out, which is how a
     config says "default"."""
     doc = copy.deepcopy(resolved)
-    doc = _drop_none(doc)
+    doc = drop_none(doc)
     if not doc.get("overrides"):
         doc.pop("overrides", None)
     return tomli_w.dumps(doc)

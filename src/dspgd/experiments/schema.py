@@ -161,8 +161,9 @@ def _fail(key: str, value: Any, rule: str) -> ConfigError:
     return ConfigError(f"{key} = {value!r}: {rule}")
 
 
-def _check_value(key: str, f: Field, value: Any) -> Any:
-    """``value`` checked against ``f`` (ints accepted for floats); returns the clean value."""
+def check_value(key: str, f: Field, value: Any) -> Any:
+    """``value`` of the dotted ``key`` checked against ``f`` (ints accepted for floats);
+    returns the clean value or raises :class:`ConfigError`."""
     if value is None:
         if f.optional:
             return None
@@ -207,8 +208,9 @@ def _check_value(key: str, f: Field, value: Any) -> Any:
     return value
 
 
-def _check_sections(raw: dict, where: str = "") -> dict:
-    """Sections of ``raw`` checked and filled with defaults (no cross-field rules)."""
+def check_sections(raw: dict, where: str = "") -> dict:
+    """Sections of ``raw`` checked and filled with defaults, ``gains`` included (no
+    cross-field rules: :func:`check_point` applies those per point)."""
     out: dict[str, Any] = {}
     for name in raw:
         if name not in SCHEMA and name not in EXTRA_TABLES:
@@ -232,7 +234,7 @@ def _check_sections(raw: dict, where: str = "") -> dict:
                     raise _fail(full, None, "is required")
                 resolved[key] = copy.deepcopy(f.default)
             else:
-                resolved[key] = _check_value(full, f, given[key])
+                resolved[key] = check_value(full, f, given[key])
         out[section] = resolved
     out["gains"] = _check_gains(raw.get("gains", {}), f"{where}gains")
     return out
@@ -256,7 +258,7 @@ def _check_gains(gains: Any, where: str) -> dict:
             if name not in allowed:
                 raise _fail(key, value, f"not a gain of {method} (allowed: {', '.join(allowed)})")
             minimum, inclusive = (0.0, True) if name == "rcond" else (0.0, False)
-            clean[name] = _check_value(key, Field("float", minimum=minimum, inclusive=inclusive),
+            clean[name] = check_value(key, Field("float", minimum=minimum, inclusive=inclusive),
                                        value)  # fmt: skip
         out[method] = clean
     return out
@@ -331,7 +333,8 @@ def _check_configurations(raw: Any) -> list[dict]:
     return out
 
 
-def _check_overrides(raw: Any, methods: list[str]) -> dict[str, dict]:
+def check_overrides(raw: Any, methods: list[str]) -> dict[str, dict]:
+    """``[overrides.<method>]`` tables as dotted keys, for methods of the experiment only."""
     if not isinstance(raw, dict):
         raise _fail("overrides", raw, "must be a table of [overrides.<method>] tables")
     out = {}
@@ -357,9 +360,9 @@ def resolve(raw: dict) -> dict:
     """
     if not isinstance(raw, dict):
         raise ConfigError(f"config = {raw!r}: must be a table")
-    base = _check_sections(raw)
+    base = check_sections(raw)
     configurations = _check_configurations(raw.get("configuration"))
-    overrides = _check_overrides(raw.get("overrides", {}), base["experiment"]["methods"])
+    overrides = check_overrides(raw.get("overrides", {}), base["experiment"]["methods"])
     resolved = base | {"configuration": configurations, "overrides": overrides}
     for method in base["experiment"]["methods"]:
         for i in range(len(configurations)):
@@ -374,7 +377,7 @@ def apply(config: dict, changes: dict[str, Any], where: str = "") -> dict:
     for key, value in changes.items():
         set_dotted(sections, key, value, where)
     try:
-        return _check_sections(sections)
+        return check_sections(sections)
     except ConfigError as err:
         raise ConfigError(f"{where}{err}") from None
 

@@ -36,15 +36,15 @@ from typing import Any
 
 import tomli_w
 
-from dspgd.experiments.io import _drop_none
+from dspgd.experiments.io import drop_none
 from dspgd.experiments.schema import (
     ConfigError,
     Field,
-    _check_overrides,
-    _check_sections,
-    _check_value,
     apply,
+    check_overrides,
     check_point,
+    check_sections,
+    check_value,
     settable_keys,
 )
 from dspgd.methods import METHODS
@@ -156,7 +156,7 @@ class Sweep:
     def to_dict(self) -> dict:
         """The resolved sweep as a nested dict (every default filled in; unset fields left out)."""
         doc = {k: v for k, v in self.base.items() if k != "overrides" or v}
-        doc = _drop_none(doc)
+        doc = drop_none(doc)
         doc["sweep"] = {
             "realizations": self.realizations,
             "chunk": self.chunk,
@@ -207,7 +207,7 @@ def _check_sweep_table(raw: Any) -> tuple[dict, dict]:
             raise _fail(f"sweep.{key}", raw[key], f"unknown key (allowed: {', '.join(allowed)})")
     out = {}
     for key, f in SWEEP_FIELDS.items():
-        out[key] = _check_value(f"sweep.{key}", f, raw[key]) if key in raw else f.default
+        out[key] = check_value(f"sweep.{key}", f, raw[key]) if key in raw else f.default
     axes = raw.get("axes", {})
     if not isinstance(axes, dict):
         raise _fail("sweep.axes", axes, "must be a table of key = [values]")
@@ -298,8 +298,8 @@ def parse_sweep(text: str, source: str = "<sweep>", overrides: dict | None = Non
         )
     exp["residual_maps"] = 0
 
-    base = _check_sections(raw)
-    base["overrides"] = _check_overrides(raw.get("overrides", {}), base["experiment"]["methods"])
+    base = check_sections(raw)
+    base["overrides"] = check_overrides(raw.get("overrides", {}), base["experiment"]["methods"])
     for method, changes in base["overrides"].items():
         for key in changes:
             if key in axes_raw:
