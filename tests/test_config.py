@@ -70,6 +70,9 @@ def test_experiment_fields_checked():
     check('[experiment]\nname = "t"\nmethods = ["spgd"]\nrealizations = 0\n',
           "experiment.realizations = 0", "must be >= 1")  # fmt: skip
     check('[experiment]\nname = "t"\nmethods = ["spgd"]\nseed = -3\n', "experiment.seed = -3")
+    text = '[experiment]\nname = "t"\nmethods = ["spgd"]\nplot = "residual-maps"\n'
+    text += "residual_maps = 0\n"
+    check(text, "experiment.residual_maps = 0", "residual-maps")
 
 
 def test_mismatch_rule_names_the_sensor_key():

@@ -361,6 +361,12 @@ def resolve(raw: dict) -> dict:
     if not isinstance(raw, dict):
         raise ConfigError(f"config = {raw!r}: must be a table")
     base = check_sections(raw)
+    exp = base["experiment"]
+    if exp["plot"] == "residual-maps" and exp["residual_maps"] < 1:
+        raise _fail(
+            "experiment.residual_maps", exp["residual_maps"],
+            'must be >= 1 with experiment.plot = "residual-maps"',
+        )  # fmt: skip
     configurations = _check_configurations(raw.get("configuration"))
     overrides = check_overrides(raw.get("overrides", {}), base["experiment"]["methods"])
     resolved = base | {"configuration": configurations, "overrides": overrides}
