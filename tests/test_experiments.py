@@ -156,3 +156,13 @@ def test_view_convergence_rule():
     assert v.converged("a", level=0.5) == int(np.ceil(-10 * np.log(1 - 0.3 / 0.7)))
     assert v.converged("a", level=0.95) is None
     assert v.final("a") == pytest.approx(curve[-1])
+
+
+def test_parallel_points_give_the_same_results(tmp_path):
+    cfg = parse_config(SMALL_TOML)
+    serial = run_experiment(cfg, tmp_path / "serial")
+    parallel = run_experiment(cfg, tmp_path / "parallel", jobs=2)
+    for q in (*runner.QUANTITIES, "fitting_limit", "residual", "frames"):
+        np.testing.assert_array_equal(parallel[q].values, serial[q].values, err_msg=q)
+    again = run_experiment(cfg, tmp_path / "parallel", jobs=2)  # resumes from the parts
+    xr.testing.assert_identical(again, parallel)

@@ -64,6 +64,14 @@ def _run_options(p: argparse.ArgumentParser, what: str) -> None:
         help=f"master random seed: screens, perturbations, noise (default: {what})",
     )
     p.add_argument(
+        "-j",
+        "--jobs",
+        type=_positive_int,
+        default=1,
+        help="curves computed at once, in separate processes with one FFT thread each "
+        "(default: %(default)s; the results do not depend on it)",
+    )
+    p.add_argument(
         "--no-progress",
         action="store_true",
         help="no progress bar (it is off anyway when stderr is not a terminal)",
@@ -128,7 +136,7 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
         name = cfg["experiment"]["name"]
         t = time.perf_counter()
         try:
-            ds = run_experiment(cfg, out, progress=progress, log=log)
+            ds = run_experiment(cfg, out, progress=progress, log=log, jobs=args.jobs)
         except KeyboardInterrupt:
             print(
                 f"dspgd: interrupted; finished curves are kept in {out / (name + '.parts')}; "

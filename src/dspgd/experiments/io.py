@@ -86,9 +86,11 @@ def read_part(path: Path, key: str) -> xr.Dataset | None:
         with xr.open_dataset(path, engine="netcdf4") as ds:
             if ds.attrs.get("point_key") != key:
                 return None
-            return ds.load()
+            ds = ds.load()
     except (OSError, ValueError):
         return None
+    del ds.attrs["point_key"]
+    return ds
 
 
 def write_results(path: Path, ds: xr.Dataset) -> None:

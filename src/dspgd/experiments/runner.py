@@ -9,6 +9,7 @@ combines the parts into ``OUTDIR/<name>.nc``.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -180,54 +181,104 @@ def point_key(point: Point, realizations: Sequence[int]) -> str:
     return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
+def _init_worker() -> None:
+    """Worker process of ``run_experiment(jobs > 1)``: one FFT thread per process (the
+    processes share the cores), quiet on Ctrl-C (the parent stops the pool)."""
+    import signal
+
+    os.environ["DSPGD_FFT_WORKERS"] = "1"
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _log_point(log, name: str, pt: Point, ds: xr.Dataset, iterations: int) -> None:
+    s = ds["strehl"].mean("realization")
+    log(
+        f"{name}: {pt.method} [{pt.label}] Strehl {float(s[0]):.3f} -> "
+        f"{float(s[-1]):.3f} in {iterations} iterations"
+    )
+
+
 def run_experiment(
     resolved: dict,
     outdir: str | Path,
     progress: bool | None = None,
     log: Callable[[str], None] | None = None,
+    jobs: int = 1,
 ) -> xr.Dataset:
     """Run every point of ``resolved`` into ``outdir`` and return the combined Dataset.
 
     Writes ``outdir/<name>.parts/<method>__cNN.nc`` as each point finishes, then
     ``outdir/<name>.nc`` (dims ``method, configuration, realization, iteration``; the resolved
     config, package version and seed as attributes) and ``outdir/<name>.resolved.toml``. A
-    point whose part exists with the same settings is not recomputed. ``progress``: a progress bar
-    (None: only when stderr is a terminal)."""
+    point whose part exists with the same settings is not recomputed. ``progress``: a
+    progress bar (None: only when stderr is a terminal). ``jobs``: points run at once in
+    separate processes (one FFT thread each); the results are the same as with ``jobs=1``.
+    """
     from tqdm.auto import tqdm
 
     log = log or (lambda msg: None)
     exp = resolved["experiment"]
     name = exp["name"]
+    its = exp["iterations"]
     out = Path(outdir)
     parts_dir = out / f"{name}.parts"
     parts_dir.mkdir(parents=True, exist_ok=True)
     pts = points(resolved)
     realizations = range(exp["realizations"])
-    total = len(pts) * exp["iterations"]
     disable = (not sys.stderr.isatty()) if progress is None else not progress
-    parts: list[xr.Dataset] = []
-    with tqdm(total=total, desc=name, unit="it", disable=disable, leave=True) as bar:
-        for pt in pts:
+    parts: dict[int, xr.Dataset] = {}
+    todo = []
+    with tqdm(total=len(pts) * its, desc=name, unit="it", disable=disable, leave=True) as bar:
+        for k, pt in enumerate(pts):
             path = parts_dir / f"{pt.part_name}.nc"
             key = point_key(pt, realizations)
             ds = io.read_part(path, key)
             if ds is not None:
                 log(f"{name}: {pt.method} [{pt.label}] done earlier")
-                bar.update(exp["iterations"])
+                bar.update(its)
+                parts[k] = ds
             else:
+                todo.append((k, pt, path, key))
+        if jobs > 1 and len(todo) > 1:
+            report = functools.partial(_log_point, log, name, iterations=its)
+            _run_parallel(todo, parts, realizations, jobs, bar, report)
+        else:
+            for k, pt, path, key in todo:
                 bar.set_postfix_str(f"{pt.method} [{pt.label}]")
                 ds = run_point(pt.method, pt.config, realizations, callback=lambda i: bar.update())
                 io.write_part(path, ds, key)
-                s = ds["strehl"].mean("realization")
-                log(
-                    f"{name}: {pt.method} [{pt.label}] Strehl {float(s[0]):.3f} -> "
-                    f"{float(s[-1]):.3f} in {exp['iterations']} iterations"
-                )
-            parts.append(ds)
-    combined = combine(resolved, pts, parts)
+                _log_point(log, name, pt, ds, its)
+                parts[k] = ds
+    combined = combine(resolved, pts, [parts[k] for k in range(len(pts))])
     io.write_results(out / f"{name}.nc", combined)
     (out / f"{name}.resolved.toml").write_text(combined.attrs["config"])
     return combined
+
+
+def _run_parallel(todo, parts, realizations, jobs, bar, done) -> None:
+    """Run the ``todo`` points in a pool of ``jobs`` processes; each part is written by this
+    process as soon as its point returns."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    ctx = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_init_worker)
+    try:
+        futures = {
+            pool.submit(run_point, pt.method, pt.config, list(realizations)): (k, pt, path, key)
+            for k, pt, path, key in todo
+        }
+        for fut in as_completed(futures):
+            k, pt, path, key = futures[fut]
+            ds = fut.result()
+            io.write_part(path, ds, key)
+            parts[k] = ds
+            bar.update(pt.config["experiment"]["iterations"])
+            done(pt, ds)
+    except BaseException:
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
 
 
 def combine(resolved: dict, pts: list[Point], parts: list[xr.Dataset]) -> xr.Dataset:

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dspgd._validation import check_choice, check_int, check_real
-from dspgd.optics.fourier import fft2_padded, pupil_field
+from dspgd.optics.fourier import CHUNK_IMAGES, fft2_padded, pupil_field
 from dspgd.optics.pupil import Pupil
 
 
@@ -179,11 +179,18 @@ class FarField:
 
         Equals ``strehl(psf(phase))`` within 1e-6 relative (tests/test_fast_paths.py): the
         maximum of ``|F|`` (one ``hypot`` pass over the focal field, complex64) squared, instead
-        of forming the whole PSF and then its maximum."""
-        f = self.field(phase, centred=False)
-        lead = f.shape[:-2]
-        peak = np.abs(f).reshape(lead + (-1,)).max(axis=-1).astype(np.float64)
-        return np.square(peak)
+        of forming the whole PSF and then its maximum. Stacks larger than
+        :data:`~dspgd.optics.fourier.CHUNK_IMAGES` images go through in chunks (a WFC
+        calibration measures 162 frames of 50 realizations at once), so memory stays bounded."""
+        phase = np.asarray(phase)
+        lead = phase.shape[:-2]
+        stack = phase.reshape((-1,) + phase.shape[-2:])
+        peak = np.empty(stack.shape[0])
+        # chunks: the focal fields of a large stack are never all in memory at once
+        for start in range(0, stack.shape[0], CHUNK_IMAGES):
+            f = self.field(stack[start : start + CHUNK_IMAGES], centred=False)
+            peak[start : start + CHUNK_IMAGES] = np.abs(f).reshape(len(f), -1).max(axis=-1)
+        return np.square(peak).reshape(lead)
 
     def axis_value(self, psf: np.ndarray, centred: bool = True) -> np.ndarray:
         """PSF value on the optical axis, ``(...)`` (equals :meth:`on_axis_strehl`)."""

@@ -109,8 +109,26 @@ def fft2_padded(
     p = field.shape[-1]
     if backend == "pyfftw" and field.dtype == np.complex64 and field.shape[-2] == p <= size:
         return _fftw_padded(field, size, fftw_threads())
-    f = scipy.fft.fft(field, n=size, axis=-1, workers=w)  # (..., P, Q): the non-zero rows
-    return scipy.fft.fft(f, n=size, axis=-2, workers=w, overwrite_x=True)
+    src = field.reshape((-1,) + field.shape[-2:])
+    if src.shape[0] <= CHUNK_IMAGES:
+        return _scipy_padded(field, size, w)
+    out = np.empty((src.shape[0], size, size), dtype=np.result_type(field.dtype, np.complex64))
+    for start in range(0, src.shape[0], CHUNK_IMAGES):
+        stop = start + CHUNK_IMAGES
+        out[start:stop] = _scipy_padded(src[start:stop], size, w)
+    return out.reshape(field.shape[:-2] + (size, size))
+
+
+#: Images per scipy.fft call in :func:`fft2_padded`: larger stacks (e.g. the 2 x 81 pokes of
+#: 50 realizations of a WFC calibration, 8100 images) are transformed in chunks, so the
+#: temporaries stay at ~34 MB instead of gigabytes. Each image is transformed on its own, so
+#: the result does not depend on the chunking.
+CHUNK_IMAGES = 64
+
+
+def _scipy_padded(field: np.ndarray, size: int, workers: int) -> np.ndarray:
+    f = scipy.fft.fft(field, n=size, axis=-1, workers=workers)  # (..., P, Q): non-zero rows
+    return scipy.fft.fft(f, n=size, axis=-2, workers=workers, overwrite_x=True)
 
 
 # --- pyfftw backend -------------------------------------------------------------------------
