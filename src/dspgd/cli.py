@@ -9,6 +9,7 @@ allowed; nothing has run), 130 interrupted (finished points are on disk; rerun t
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -174,6 +175,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as err:
         print(f"dspgd: error: {err}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # output piped into e.g. `head`, which closed it: not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover
