@@ -56,7 +56,14 @@ realizations = 8
 chunk = 2
 """
 
-VARIABLES = [*QUANTITIES, "fitting_limit", "final_wrapped_rms", "frames", "done"]
+VARIABLES = [
+    *QUANTITIES,
+    "fitting_limit",
+    "final_wrapped_rms",
+    "final_step_fraction",
+    "frames",
+    "done",
+]
 
 
 @pytest.fixture(autouse=True)
@@ -345,3 +352,16 @@ def test_example_config_is_valid():
 
     s = load_sweep(config_dir() / "sweeps" / "example.toml")
     assert len(s.axes) >= 3 and len(s.tasks()) > 1
+
+
+def test_store_of_another_format_is_refused(tmp_path):
+    import zarr
+
+    from dspgd.sweep.store import prepare
+
+    s = parse_sweep(TINY)
+    path = tmp_path / "old.zarr"
+    assert prepare(path, s) is True and prepare(path, s) is False
+    zarr.open_group(str(path), mode="a").attrs["store_format"] = STORE_FORMAT - 1
+    with pytest.raises(ConfigError, match=f"store_format = {STORE_FORMAT - 1}"):
+        prepare(path, s)

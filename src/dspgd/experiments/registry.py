@@ -15,14 +15,15 @@ def config_dir() -> Path:
     return Path(str(resources.files("dspgd") / "configs"))
 
 
-def _key(name: str) -> tuple:
+def figure_order(name: str) -> tuple:
+    """Sort key: paper figures by number (``fig4`` < ``fig11a``), then other names."""
     digits = "".join(ch for ch in name if ch.isdigit())
-    return (int(digits) if digits else 0, name)
+    return (0, int(digits), name) if name.startswith("fig") and digits else (1, 0, name)
 
 
 def builtin_names() -> list[str]:
     """Names of the built-in experiments in figure order (``fig4``, ``fig6``, ...)."""
-    return sorted((p.stem for p in config_dir().glob("*.toml")), key=_key)
+    return sorted((p.stem for p in config_dir().glob("*.toml")), key=figure_order)
 
 
 def builtin_path(name: str) -> Path:
@@ -44,7 +45,7 @@ def select(figure: str) -> list[str]:
         return exact
     found = [n for n in names if n[3:].rstrip("abcdefgh") == key]
     if not found:
-        figs = sorted({n[3:] for n in names}, key=_key)
+        figs = sorted({n[3:] for n in names}, key=figure_order)
         raise ConfigError(
             f"figure = {figure!r}: not a built-in experiment (allowed: all, {', '.join(figs)})"
         )

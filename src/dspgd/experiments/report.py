@@ -18,6 +18,7 @@ import numpy as np
 import xarray as xr
 
 from dspgd.experiments.io import open_results
+from dspgd.experiments.registry import figure_order
 from dspgd.experiments.runner import STEP_AREA, STEP_WRAPPED_RMS, has_steps
 
 
@@ -468,12 +469,6 @@ def summary_lines(v: View) -> list[str]:
     return lines
 
 
-def _order(path: Path) -> tuple:
-    name = path.stem
-    digits = "".join(ch for ch in name if ch.isdigit())
-    return (0, int(digits), name) if name.startswith("fig") and digits else (1, 0, name)
-
-
 def write_report(outdir: str | Path) -> Path:
     """Write ``outdir/REPORT.md`` from every results file ``outdir/*.nc``; returns its path."""
     out = Path(outdir)
@@ -487,7 +482,7 @@ def write_report(outdir: str | Path) -> Path:
         "",
     ]
     counts = {"holds": 0, "partly": 0, "does not hold": 0}
-    for path in sorted(out.glob("*.nc"), key=_order):
+    for path in sorted(out.glob("*.nc"), key=lambda p: figure_order(p.stem)):
         ds = open_results(path)
         if "config" not in ds.attrs:
             continue

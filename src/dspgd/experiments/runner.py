@@ -20,14 +20,15 @@ from pathlib import Path
 
 import numpy as np
 import xarray as xr
-from threadpoolctl import threadpool_limits
 
 from dspgd import __version__
+from dspgd.aberrations import StaticAberration
 from dspgd.experiments import io
-from dspgd.experiments.build import aberration_from, is_static, static_screens, system_from
+from dspgd.experiments.build import aberration_from, system_from
 from dspgd.experiments.schema import point_config
 from dspgd.loop import run_loop
 from dspgd.methods import build, fitting_limit
+from dspgd.optics.fourier import single_thread_blas
 
 #: Per-iteration quantities recorded for every realization (see :mod:`dspgd.loop`).
 QUANTITIES = ("strehl", "strehl_on_axis", "metric", "residual_rms", "eta", "eta_step")
@@ -62,23 +63,6 @@ def points(resolved: dict) -> list[Point]:
         for i, c in enumerate(resolved["configuration"]):
             out.append(Point(method, i, c["label"], point_config(resolved, method, i)))
     return out
-
-
-def blas_threads() -> int:
-    """BLAS threads inside :func:`run_point`: ``DSPGD_BLAS_THREADS`` (default 1).
-
-    The loop's matrix products are small and batched; multi-threaded OpenBLAS spends more
-    time spinning than computing on them, and under CPU contention (a second job, Dask
-    workers) the spin-waits made a point up to 30x slower (0.3 s -> 10 s measured). FFTs keep
-    their own workers (``DSPGD_FFT_WORKERS``)."""
-    value = os.environ.get("DSPGD_BLAS_THREADS", "1")
-    try:
-        n = int(value)
-    except ValueError:
-        raise ValueError(f"DSPGD_BLAS_THREADS={value!r}: expected a whole number >= 1") from None
-    if n < 1:
-        raise ValueError(f"DSPGD_BLAS_THREADS={value!r}: expected a whole number >= 1")
-    return n
 
 
 def wrap_statistics(phase: np.ndarray, mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -121,7 +105,9 @@ def run_point(
 
     ``callback(i)`` is called after every iteration ``i``.
     """
-    with threadpool_limits(limits=blas_threads(), user_api="blas"):
+    # BLAS on one thread for the whole point (the plant's own per-frame setting then nests
+    # without touching the thread pools again); FFTs keep their workers
+    with single_thread_blas():
         return _run_point(method, cfg, [int(r) for r in realizations], callback)
 
 
@@ -138,8 +124,8 @@ def _run_point(method, cfg, realizations, callback) -> xr.Dataset:
     mask = system.pupil.mask
     final = plant.residual_phase(history.final_commands[:, None], np.array([plant.frame]))[:, 0]
     wrapped, steps = wrap_statistics(final, mask)
-    if is_static(cfg):
-        limit = fitting_limit(static_screens(cfg, system, realizations), plant.mirror)
+    if isinstance(aberration, StaticAberration):  # the screens already built, not regenerated
+        limit = fitting_limit(aberration.phase(np.array([0]))[:, 0], plant.mirror)
     else:
         limit = np.full(len(realizations), np.nan)
     keep = [b for b, r in enumerate(realizations) if r < exp["residual_maps"]]

@@ -5,7 +5,8 @@ Layout (dims in this order):
 * one dim per axis (coordinate: the axis values; ``method`` as strings), then
   ``realization`` and ``iteration`` (0 = before the first iteration);
 * :data:`~dspgd.experiments.runner.QUANTITIES` ``(*axes, realization, iteration)`` float64;
-* ``fitting_limit``, ``final_wrapped_rms`` ``(*axes, realization)`` float64;
+* ``fitting_limit``, ``final_wrapped_rms``, ``final_step_fraction`` ``(*axes, realization)``
+  float64;
 * ``frames`` ``(*axes, iteration)`` int64 (0 until a task of the point is written);
 * ``done`` ``(*axes, chunk)`` bool: task (point, chunk) written. A task's data is written first
   and its ``done`` flag after, so a flag is never set for data that is not on disk.
@@ -36,7 +37,7 @@ from dspgd.sweep.config import Sweep, Task, parse_sweep
 from dspgd.sweep.task import PER_REALIZATION
 
 #: Layout version of the store.
-STORE_FORMAT = 1
+STORE_FORMAT = 2
 
 _ATTRS = {
     "strehl": {"long_name": "Strehl ratio (true, image peak)", "units": "1"},
@@ -47,6 +48,7 @@ _ATTRS = {
     "eta_step": {"long_name": "correlation of the step and the residual"},
     "fitting_limit": {"long_name": "Strehl of the mirror's least-squares fit (NaN: dynamic)"},
     "final_wrapped_rms": {"long_name": "final residual RMS wrapped to (-pi, pi]", "units": "rad"},
+    "final_step_fraction": {"long_name": "aperture fraction over pi from the residual median"},
     "frames": {"long_name": "sensor frames consumed (calibration included)"},
     "done": {"long_name": "task (grid point, realization chunk) written"},
 }
@@ -149,6 +151,11 @@ def prepare(path: str | Path, sweep: Sweep) -> bool:
     if path.exists() and not (path.is_dir() and not any(path.iterdir())):
         with open_store(path) as ds:
             attrs = dict(ds.attrs)
+        if attrs.get("store_format") != STORE_FORMAT:
+            raise ConfigError(
+                f"store {str(path)!r}: store_format = {attrs.get('store_format')!r}, this dspgd "
+                f"writes format {STORE_FORMAT}; choose another -o (or delete the old store)"
+            )
         if attrs["sweep_digest"] != sweep.digest():
             old = parse_sweep(attrs["config"], "<store>")
             diff = _first_difference(old.identity(), sweep.identity()) or "stored format"

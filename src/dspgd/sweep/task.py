@@ -13,7 +13,7 @@ import xarray as xr
 from dspgd.experiments.runner import QUANTITIES, run_point
 
 #: Per-realization variables of a task's result, besides the :data:`QUANTITIES`.
-PER_REALIZATION = ("fitting_limit", "final_wrapped_rms")
+PER_REALIZATION = ("fitting_limit", "final_wrapped_rms", "final_step_fraction")
 
 #: Every stored variable of a task's result (``frames`` is per point and iteration).
 VARIABLES = (*QUANTITIES, *PER_REALIZATION, "frames")
@@ -27,8 +27,9 @@ def run_task(method: str, config: dict, realizations: Sequence[int]) -> xr.Datas
     not depend on which task, chunk or worker computed it.
 
     Returns the Dataset of :func:`dspgd.experiments.runner.run_point` without the residual
-    maps: :data:`QUANTITIES` ``(realization, iteration)``, ``fitting_limit`` and
-    ``final_wrapped_rms`` ``(realization,)``, ``frames`` ``(iteration,)``.
+    maps: :data:`QUANTITIES` ``(realization, iteration)``, ``fitting_limit``,
+    ``final_wrapped_rms`` and ``final_step_fraction`` ``(realization,)``, ``frames``
+    ``(iteration,)``.
     """
     ds = run_point(method, config, list(realizations))
     return ds[list(VARIABLES)].drop_vars(["map_realization", "y", "x"], errors="ignore")
