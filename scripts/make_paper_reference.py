@@ -1,0 +1,65 @@
+"""Store the reduced run of every paper experiment as the regression reference of
+``tests/test_paper_reference.py``.
+
+Usage (the reference of 2026-12-16 was made from commit 9cadac8, before the middle-layer
+redesign of issue #10)::
+
+    dspgd paper all --screens 3 --iterations 30 -o /tmp/ref -j 2 -q
+    python scripts/make_paper_reference.py /tmp/ref tests/data/paper_reference
+
+Every per-iteration and per-realization quantity is kept; the residual maps are not (their
+RMS is ``residual_rms``). Points are stored flat, one variable per
+``<quantity>`` with a ``point`` dimension named ``<method>|<configuration label>``, so that
+the reference does not depend on the result file's own dimension names.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+KEEP = (
+    "strehl",
+    "strehl_on_axis",
+    "metric",
+    "residual_rms",
+    "eta",
+    "eta_step",
+    "frames",
+    "fitting_limit",
+    "final_wrapped_rms",
+    "final_step_fraction",
+)
+
+
+def flatten(ds: xr.Dataset) -> xr.Dataset:
+    """A results Dataset as ``(point, ...)`` arrays of :data:`KEEP`."""
+    method_dim = "method" if "method" in ds.dims else "method_name"
+    names, rows = [], {q: [] for q in KEEP}
+    for m in ds[method_dim].values:
+        for c in ds["configuration"].values:
+            names.append(f"{m}|{c}")
+            sel = ds.sel({method_dim: m, "configuration": c})
+            for q in KEEP:
+                rows[q].append(np.asarray(sel[q].values))
+    out = {}
+    for q in KEEP:
+        dims = ("point", *[d for d in ds[q].dims if d not in (method_dim, "configuration")])
+        out[q] = (dims, np.stack(rows[q]))
+    return xr.Dataset(out, coords={"point": names})
+
+
+def main(src: str, dst: str) -> None:
+    Path(dst).mkdir(parents=True, exist_ok=True)
+    for path in sorted(Path(src).glob("*.nc")):
+        with xr.open_dataset(path) as ds:
+            flat = flatten(ds.load())
+        flat.to_netcdf(Path(dst) / path.name)
+        print(path.name, flat.sizes["point"], "points")
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:3])
