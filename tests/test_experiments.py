@@ -47,16 +47,16 @@ def test_reduced_experiment_outputs(paper_out, name):
     ds = open_results(paper_out / f"{name}.nc")
     assert (paper_out / f"{name}.png").stat().st_size > 10_000
     n_conf = len(cfg["configuration"])
-    assert ds["strehl"].dims == ("method", "configuration", "realization", "iteration")
+    assert ds["strehl"].dims == ("method_name", "configuration", "realization", "iteration")
     assert ds["strehl"].shape == (len(cfg["experiment"]["methods"]), n_conf, 2, 4)
-    assert list(ds.method.values) == cfg["experiment"]["methods"]
+    assert list(ds["method_name"].values) == cfg["experiment"]["methods"]
     assert list(ds.configuration.values) == [c["label"] for c in cfg["configuration"]]
     assert ds.attrs["seed"] == 1 and ds.attrs["dspgd_version"]
     assert parse_config(ds.attrs["config"]) == cfg  # the resolved config, re-loadable
     s = ds["strehl"].values
     assert np.all((s > 0) & (s <= 1.0 + 1e-9))
-    assert ds["residual"].dims == ("method", "configuration", "map_realization", "y", "x")
-    assert len(list((paper_out / f"{name}.parts").glob("*.nc"))) == ds.sizes["method"] * n_conf
+    assert ds["residual"].dims == ("method_name", "configuration", "map_realization", "y", "x")
+    assert len(list((paper_out / f"{name}.parts").glob("*.nc"))) == ds.sizes["method_name"] * n_conf
 
 
 @pytest.mark.slow
@@ -126,9 +126,9 @@ def test_interrupted_run_resumes_without_recomputing(tmp_path, monkeypatch):
 def test_small_experiment_dataset_and_figure(tmp_path):
     cfg = parse_config(SMALL_TOML)
     ds = run_experiment(cfg, tmp_path)
-    assert ds.sizes == {"method": 2, "configuration": 2, "realization": 3, "iteration": 5,
+    assert ds.sizes == {"method_name": 2, "configuration": 2, "realization": 3, "iteration": 5,
                         "map_realization": 2, "y": 128, "x": 128}  # fmt: skip
-    assert ds["frames"].sel({"method": "spgd"}).values.tolist() == [[0, 2, 4, 6, 8]] * 2
+    assert ds["frames"].sel({"method_name": "spgd"}).values.tolist() == [[0, 2, 4, 6, 8]] * 2
     # metric noise changes what the controller sees, not the noiseless start
     assert np.allclose(ds["strehl"][:, 0, :, 0], ds["strehl"][:, 1, :, 0])
     assert not np.allclose(ds["metric"][0, 0, :, 1:], ds["metric"][0, 1, :, 1:])
@@ -147,9 +147,9 @@ def test_view_convergence_rule():
     it = np.arange(101)
     curve = 0.2 + 0.7 * (1 - np.exp(-it / 10))  # 95 % of the gain at ln(20) * 10 = 30
     ds = xr.Dataset(
-        {"strehl": (("method", "configuration", "realization", "iteration"),
+        {"strehl": (("method_name", "configuration", "realization", "iteration"),
                     curve[None, None, None, :].repeat(2, axis=2))},
-        coords={"method": ["a"], "configuration": ["base"], "iteration": it},
+        coords={"method_name": ["a"], "configuration": ["base"], "iteration": it},
     )  # fmt: skip
     v = View(ds)
     assert v.converged("a") == 30

@@ -2,14 +2,16 @@
 parameter studies ``dspgd sweep`` and ``dspgd show``.
 
 Exit status: 0 done, 2 bad input (one line on stderr naming the key, value and what is
-allowed; nothing has run), 130 interrupted (finished points are on disk; rerun to resume);
-``dspgd sweep`` exits 1 when some tasks failed after their retries (listed on stderr).
+allowed; nothing has run) or a failed write (the path, and what was kept), 130 interrupted
+(finished points are on disk, the lost ones are named; rerun to resume); ``dspgd sweep``
+exits 1 when some tasks failed after their retries (listed on stderr), ``dspgd show
+--verify`` when some task is bad. Output piped into a reader that closes early (``| head``)
+stops the log lines, not the computation: the results are still written.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -34,7 +36,17 @@ def _int_at_least(minimum: int):
 
 
 _positive_int = _int_at_least(1)
-_seed = _int_at_least(0)
+
+#: Largest seed (a NetCDF attribute is a signed 64-bit integer).
+MAX_SEED = 2**63 - 1
+
+
+def _seed(text: str) -> int:
+    """argparse type: a seed, 0 <= seed <= :data:`MAX_SEED`."""
+    value = _int_at_least(0)(text)
+    if value > MAX_SEED:
+        raise argparse.ArgumentTypeError(f"{value}: must be <= 2**63 - 1")
+    return value
 
 
 def _run_options(p: argparse.ArgumentParser, what: str) -> None:
@@ -71,6 +83,13 @@ def _run_options(p: argparse.ArgumentParser, what: str) -> None:
         default=1,
         help="curves computed at once, in separate processes with one FFT thread each "
         "(default: %(default)s; the results do not depend on it)",
+    )
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="run the curves on Dask instead: 'local' (an embedded cluster) or a scheduler "
+        "address such as tcp://host:8786 (default: in this process, or -j processes)",
     )
     p.add_argument(
         "--no-progress",
@@ -116,11 +135,56 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _preflight(resolved: list[dict], out: Path) -> None:
+    """Checks before any work: names, the output folder, stray files that REPORT.md would
+    read, and configs named like a built-in experiment but holding another study."""
+    from dspgd.experiments import registry
+    from dspgd.experiments.io import load_config
+    from dspgd.experiments.schema import ConfigError
+    from dspgd.study.integrity import check_writable_folder
+    from dspgd.study.names import check_name
+
+    names = [check_name("experiment.name", cfg["experiment"]["name"]) for cfg in resolved]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"experiment.name: {names}: two experiments of one run share a name")
+    builtin = set(registry.builtin_names())
+    for cfg in resolved:
+        exp = cfg["experiment"]
+        if exp["name"] not in builtin:
+            continue
+        ref = load_config(registry.builtin_path(exp["name"]))
+        same = [c["label"] for c in ref["configuration"]] == [
+            c["label"] for c in cfg["configuration"]
+        ] and set(exp["methods"]) <= set(ref["experiment"]["methods"])
+        if not same:
+            raise ConfigError(
+                f"experiment.name = {exp['name']!r}: the name of a built-in experiment, whose "
+                "paper claims REPORT.md checks, but this config has other methods or "
+                "configurations; give it another name"
+            )
+    check_writable_folder(out, "-o")
+    import xarray as xr
+
+    for path in sorted(out.glob("*.nc")):
+        try:
+            with xr.open_dataset(path, engine="netcdf4") as ds:
+                ok = "config" in ds.attrs
+        except (OSError, ValueError, RuntimeError):
+            ok = False
+        if not ok:
+            raise ConfigError(
+                f"-o {str(out)!r}: {path.name} is not a dspgd results file (REPORT.md reads "
+                "every *.nc there); move it away or choose another -o"
+            )
+
+
 def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
     from dspgd.experiments.figures import plot_experiment
     from dspgd.experiments.io import load_config
     from dspgd.experiments.report import write_report
     from dspgd.experiments.runner import run_experiment
+    from dspgd.study.console import Console
+    from dspgd.study.engine import Interrupted
 
     overrides = {}
     if args.screens is not None:
@@ -130,14 +194,25 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
     if args.seed is not None:
         overrides["seed"] = args.seed
     resolved = [load_config(path, overrides) for _, path in configs]  # all checked first
-    log = (lambda msg: None) if args.quiet else (lambda msg: print(msg, flush=True))
-    progress = False if args.no_progress else None
     out = args.outdir
+    _preflight(resolved, out)
+    log = Console(quiet=args.quiet)
+    progress = False if args.no_progress else None
     for cfg in resolved:
         name = cfg["experiment"]["name"]
         t = time.perf_counter()
         try:
-            ds = run_experiment(cfg, out, progress=progress, log=log, jobs=args.jobs)
+            ds = run_experiment(cfg, out, progress=progress, log=log, jobs=args.jobs,
+                                scheduler=args.scheduler)  # fmt: skip
+        except Interrupted as err:
+            lost = f"; lost (in flight): {', '.join(err.lost)}" if err.lost else ""
+            print(
+                f"dspgd: interrupted; {len(err.kept)} curves finished this run, kept with the "
+                f"earlier ones in {out / (name + '.parts')}{lost}; run the same command again "
+                "to resume",
+                file=sys.stderr,
+            )
+            return 130
         except KeyboardInterrupt:
             print(
                 f"dspgd: interrupted; finished curves are kept in {out / (name + '.parts')}; "
@@ -145,10 +220,25 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
                 file=sys.stderr,
             )
             return 130
-        plot_experiment(ds, out / f"{name}.png")
+        try:
+            plot_experiment(ds, out / f"{name}.png")
+        except OSError as err:
+            from dspgd.study.integrity import write_error
+
+            raise write_error(
+                out / f"{name}.png", err, f"the results {out / (name + '.nc')} are kept"
+            ) from None
         log(f"{name}: wrote {out / (name + '.nc')} and .png ({time.perf_counter() - t:.1f} s)")
-    report = write_report(out)
+    try:
+        report = write_report(out)
+    except OSError as err:
+        from dspgd.study.integrity import write_error
+
+        raise write_error(out / "REPORT.md", err, "the results and figures are kept") from None
     log(f"wrote {report} ({time.perf_counter() - t0:.1f} s in all)")
+    if log.broken:
+        print("dspgd: output pipe closed; the run went on and its results are written",
+              file=sys.stderr)  # fmt: skip
     return 0
 
 
@@ -157,6 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     from dspgd.experiments import registry
     from dspgd.experiments.schema import ConfigError
+    from dspgd.study.executors import ClusterError
 
     try:
         if args.command == "list":
@@ -170,14 +261,17 @@ def main(argv: list[str] | None = None) -> int:
             return _run([(str(args.config), args.config)], args, t0)
         if args.command in ("sweep", "show"):
             return sweep_command(args)
+
         names = registry.select(args.figure)
         return _run([(n, registry.builtin_path(n)) for n in names], args, t0)
-    except ConfigError as err:
+    except (ConfigError, ClusterError) as err:
         print(f"dspgd: error: {err}", file=sys.stderr)
         return 2
-    except BrokenPipeError:  # output piped into e.g. `head`, which closed it: not an error
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
+    except BrokenPipeError:  # `list`/`config`/`show` piped into e.g. `head`: not an error
+        from dspgd.study.console import silence_stdout
+
+        silence_stdout()
+        return 0 if args.command in ("list", "config", "show") else 1
 
 
 if __name__ == "__main__":  # pragma: no cover

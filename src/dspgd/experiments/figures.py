@@ -30,7 +30,7 @@ _LABELS = {
 
 def _panels(ds: xr.Dataset, mode: str) -> list[tuple[str, list[tuple[str, int, int]]]]:
     """``[(panel title, [(curve label, method index, configuration index), ...]), ...]``."""
-    methods = [str(m) for m in ds.method.values]
+    methods = [str(m) for m in ds["method_name"].values]
     confs = [str(c) for c in ds.configuration.values]
     nm, nc = len(methods), len(confs)
     if mode == "auto":
@@ -79,7 +79,7 @@ def _curves(ds: xr.Dataset, quantities: list[str], mode: str, plt):
         for c, (title, curves) in enumerate(panels):
             ax = axes[r, c]
             for label, i, j in curves:
-                y = ds[q].isel(method=i, configuration=j).values
+                y = ds[q].isel(method_name=i, configuration=j).values
                 with warnings.catch_warnings():  # eta is undefined (NaN) at iteration 0
                     warnings.simplefilter("ignore", RuntimeWarning)
                     mean = np.nanmean(y, axis=0)
@@ -100,7 +100,7 @@ def _curves(ds: xr.Dataset, quantities: list[str], mode: str, plt):
 
 
 def _residual_maps(ds: xr.Dataset, plt):
-    methods = [str(m) for m in ds.method.values]
+    methods = [str(m) for m in ds["method_name"].values]
     maps = ds.sizes["map_realization"]
     if maps == 0:
         raise ValueError("no residual maps saved (experiment.residual_maps = 0)")
@@ -109,13 +109,13 @@ def _residual_maps(ds: xr.Dataset, plt):
         squeeze=False, constrained_layout=True,
     )  # fmt: skip
     for i, m in enumerate(methods):
-        res = ds["residual"].isel(method=i, configuration=0).values
+        res = ds["residual"].isel(method_name=i, configuration=0).values
         vmax = float(np.nanmax(np.abs(res)))
         for k in range(maps):
             r = int(ds["map_realization"].values[k])
             ax = axes[i, k]
             im = ax.imshow(res[k], cmap="RdBu_r", vmin=-vmax, vmax=vmax, origin="lower")
-            sel = {"method": i, "configuration": 0}
+            sel = {"method_name": i, "configuration": 0}
             strehl = float(ds["strehl"].isel(sel).sel(realization=r).values[-1])
             rms = float(ds["residual_rms"].isel(sel).sel(realization=r).values[-1])
             wrapped = ds["final_wrapped_rms"].isel(sel).sel(realization=r).values

@@ -3,13 +3,14 @@
 * :func:`load_config`: a TOML experiment file, parsed and resolved (validated, defaults in);
 * :func:`config_to_toml`: the resolved config as TOML (saved with the results, re-loadable);
 * results are NetCDF-4 files written through xarray, atomically (a temporary file renamed into
-  place), so an interrupted write never leaves a half file that a rerun would trust.
+  place), so an interrupted write never leaves a half file that a rerun would trust
+  (:mod:`dspgd.study.netcdf_store`); :func:`open_results` reads old files too (their
+  ``method`` dim renamed to ``method_name``).
 """
 
 from __future__ import annotations
 
 import copy
-import os
 import tomllib
 from pathlib import Path
 
@@ -17,29 +18,66 @@ import tomli_w
 import xarray as xr
 
 from dspgd.experiments.schema import ConfigError, resolve
+from dspgd.study.names import check_name
+
+#: Largest config file read (bytes): a config is a few kB.
+MAX_CONFIG_BYTES = 1 << 20
+
+
+def parse_toml(text: str, source: str) -> dict:
+    """The TOML ``text`` parsed; any problem (syntax, NUL characters, absurd nesting) is one
+    :class:`ConfigError` naming ``source``."""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ConfigError(f"{source}: not valid TOML ({str(err).splitlines()[0]})") from None
+    except RecursionError:
+        raise ConfigError(f"{source}: not valid TOML (nested too deeply)") from None
+
+
+def read_config_text(path: str | Path) -> str:
+    """The text of the config file at ``path``: one :class:`ConfigError` if it is missing,
+    not a file, too big, binary or not UTF-8."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config {str(path)!r}: no such file")
+    try:
+        data = path.read_bytes()[: MAX_CONFIG_BYTES + 1]
+    except OSError as err:
+        raise ConfigError(f"config {str(path)!r}: cannot read ({err.strerror})") from None
+    if len(data) > MAX_CONFIG_BYTES:
+        raise ConfigError(f"config {str(path)!r}: over {MAX_CONFIG_BYTES} bytes, not a config")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(
+            f"config {str(path)!r}: not UTF-8 text (byte 0x{data[err.start]:02x} at offset "
+            f"{err.start})"
+        ) from None
+    if "\x00" in text:
+        raise ConfigError(f"config {str(path)!r}: binary file (NUL at offset {text.index(chr(0))})")
+    return text
 
 
 def parse_config(text: str, source: str = "<config>", experiment: dict | None = None) -> dict:
     """Resolve the TOML ``text`` (errors name ``source``); ``experiment`` replaces fields of
-    its ``[experiment]`` table first (e.g. ``{"realizations": 4}`` from the command line)."""
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{source}: not valid TOML ({err})") from None
+    its ``[experiment]`` table first (e.g. ``{"realizations": 4}`` from the command line).
+    ``experiment.name`` must be a safe file-name stem (:func:`dspgd.study.names.check_name`)."""
+    raw = parse_toml(text, source)
     if experiment:
         section = raw.setdefault("experiment", {})
         if not isinstance(section, dict):
             raise ConfigError(f"experiment = {section!r}: must be a table")
         section.update(experiment)
+    section = raw.get("experiment")
+    if isinstance(section, dict) and "name" in section:
+        check_name("experiment.name", section["name"])
     return resolve(raw)
 
 
 def load_config(path: str | Path, experiment: dict | None = None) -> dict:
     """Read and resolve the experiment config at ``path`` (see :func:`parse_config`)."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"config {str(path)!r}: no such file")
-    return parse_config(path.read_text(), str(path), experiment)
+    return parse_config(read_config_text(path), str(path), experiment)
 
 
 def drop_none(x):
@@ -61,45 +99,21 @@ def config_to_toml(resolved: dict) -> str:
     return tomli_w.dumps(doc)
 
 
-def _atomic_to_netcdf(ds: xr.Dataset, path: Path, encoding: dict | None = None) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        ds.to_netcdf(tmp, engine="netcdf4", encoding=encoding)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def write_part(path: Path, ds: xr.Dataset, key: str) -> None:
-    """Write one finished point; ``key`` (its settings digest) is stored for :func:`read_part`."""
-    ds = ds.copy()
-    ds.attrs["point_key"] = key
-    _atomic_to_netcdf(ds, path)
-
-
-def read_part(path: Path, key: str) -> xr.Dataset | None:
-    """The point stored at ``path`` if it exists and was computed with settings ``key``."""
-    if not path.is_file():
-        return None
-    try:
-        with xr.open_dataset(path, engine="netcdf4") as ds:
-            if ds.attrs.get("point_key") != key:
-                return None
-            ds = ds.load()
-    except (OSError, ValueError):
-        return None
-    del ds.attrs["point_key"]
-    return ds
-
-
 def write_results(path: Path, ds: xr.Dataset) -> None:
-    """Write the combined results of an experiment (NetCDF-4, compressed)."""
-    encoding = {v: {"zlib": True, "complevel": 4} for v in ds.data_vars if ds[v].dtype.kind == "f"}
-    _atomic_to_netcdf(ds, path, encoding)
+    """Write the combined results of an experiment (NetCDF-4, zlib, fletcher32 checksums)."""
+    from dspgd.study.netcdf_store import atomic_to_netcdf, netcdf_encoding
+
+    atomic_to_netcdf(ds, Path(path), netcdf_encoding(ds))
 
 
 def open_results(path: str | Path) -> xr.Dataset:
-    """Load a results file written by :func:`write_results` into memory."""
-    with xr.open_dataset(path, engine="netcdf4") as ds:
-        return ds.load()
+    """Load a results file into memory (an old file's ``method`` dim renamed to
+    ``method_name``); one :class:`ConfigError` if it is not a readable NetCDF file."""
+    from dspgd.study.netcdf_store import open_netcdf
+
+    try:
+        return open_netcdf(path)
+    except (OSError, ValueError, RuntimeError) as err:
+        raise ConfigError(
+            f"results {str(path)!r}: not a readable NetCDF file ({type(err).__name__})"
+        ) from None

@@ -41,7 +41,7 @@ class View:
 
     def __init__(self, ds: xr.Dataset) -> None:
         self.ds = ds
-        self.methods = [str(m) for m in ds.method.values]
+        self.methods = [str(m) for m in ds["method_name"].values]
         self.labels = [str(c) for c in ds.configuration.values]
         self.iterations = ds.sizes["iteration"] - 1
         self.realizations = ds.sizes["realization"]
@@ -51,7 +51,7 @@ class View:
 
     def _sel(self, method: str, conf: int | str = 0) -> dict:
         j = conf if isinstance(conf, int) else self.labels.index(conf)
-        return {"method": self.methods.index(method), "configuration": j}
+        return {"method_name": self.methods.index(method), "configuration": j}
 
     def curve(self, method: str, conf: int | str = 0, q: str = "strehl") -> np.ndarray:
         with warnings.catch_warnings():  # eta is NaN at iteration 0 and without perturbation

@@ -90,6 +90,13 @@ def add_sweep_parsers(
         action="store_true",
         help="no progress bar (it is off anyway when stderr is not a terminal)",
     )
+    sweep.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=20.0,
+        metavar="SECONDS",
+        help="seconds to reach a --scheduler ADDRESS, handshake included (default 20)",
+    )
     sweep.add_argument("-q", "--quiet", action="store_true", help="no log lines")
 
     show = sub.add_parser(
@@ -111,7 +118,13 @@ def add_sweep_parsers(
         type=Path,
         default=None,
         metavar="OUT.png",
-        help="also draw the mean Strehl against iteration per grid point (PNG)",
+        help="also draw the mean Strehl against iteration per grid point (.png, .pdf, .svg)",
+    )
+    show.add_argument(
+        "--verify",
+        action="store_true",
+        help="check every written task against its checksum; exit 1 if any is bad "
+        "(rerun `dspgd sweep` to recompute those)",
     )
 
 
@@ -122,15 +135,28 @@ def _sweep(args: argparse.Namespace) -> int:
 
     names = ("realizations", "chunk", "retries", "iterations", "seed")
     overrides = {k: getattr(args, k) for k in names if getattr(args, k) is not None}
+    from dspgd.experiments.schema import ConfigError
+    from dspgd.study.console import Console
+    from dspgd.study.engine import Interrupted
+
+    if not args.connect_timeout > 0:
+        raise ConfigError(f"--connect-timeout = {args.connect_timeout}: must be > 0 seconds")
     sweep = load_sweep(args.config, overrides)  # everything checked before scheduling
-    log = (lambda msg: None) if args.quiet else (lambda msg: print(msg, flush=True))
+    log = Console(quiet=args.quiet)
     progress = False if args.no_progress else None
     try:
         done = run_sweep(sweep, args.store, scheduler=args.scheduler, workers=args.workers,
-                         progress=progress, log=log)  # fmt: skip
+                         progress=progress, log=log,
+                         connect_timeout=args.connect_timeout)  # fmt: skip
     except ClusterError as err:
         print(f"dspgd: error: {err}", file=sys.stderr)
         return 2
+    except Interrupted as err:
+        lost = f"; lost (in flight): {'; '.join(err.lost)}" if err.lost else ""
+        print(f"dspgd: interrupted; {len(err.kept)} tasks written this run and every earlier "
+              f"one are kept in {args.store}{lost}; run the same command again to resume",
+              file=sys.stderr)  # fmt: skip
+        return 130
     except KeyboardInterrupt:
         print(f"dspgd: interrupted; finished tasks are kept in {args.store}; run the same "
               "command again to resume", file=sys.stderr)  # fmt: skip
@@ -154,8 +180,26 @@ def _sweep(args: argparse.Namespace) -> int:
 
 
 def _show(args: argparse.Namespace) -> int:
-    from dspgd.sweep.show import plot, summary
+    from dspgd.experiments.schema import ConfigError
+    from dspgd.study.integrity import check_writable_folder
+    from dspgd.study.zarr_store import open_store, verify
+    from dspgd.sweep.show import PLOT_FORMATS, plot, summary
 
+    if args.plot is not None:  # checked before any work
+        if args.plot.suffix.lower() not in PLOT_FORMATS:
+            suffix = args.plot.suffix or "(none)"
+            raise ConfigError(f"--plot {str(args.plot)!r}: unknown figure format {suffix!r} "
+                              f"(allowed: {', '.join(PLOT_FORMATS)})")  # fmt: skip
+        check_writable_folder(args.plot.parent, "--plot folder")
+    if not (0 <= args.level <= 1):
+        raise ConfigError(f"--level = {args.level}: must be a Strehl ratio in [0, 1]")
+    open_store(args.store).close()  # one line if it is not a sweep store
+    if args.verify:
+        good, bad = verify(args.store)
+        for line in bad:
+            print(f"dspgd: bad: {line}", file=sys.stderr)
+        print(f"verified {good} written tasks of {args.store}; {len(bad)} bad")
+        return 1 if bad else 0
     print(summary(args.store, level=args.level))
     if args.plot is not None:
         print(f"wrote {plot(args.store, args.plot)}")

@@ -29,14 +29,13 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import tomli_w
 
-from dspgd.experiments.io import drop_none
+from dspgd.experiments.io import drop_none, parse_toml, read_config_text
 from dspgd.experiments.schema import (
     ConfigError,
     Field,
@@ -48,6 +47,8 @@ from dspgd.experiments.schema import (
     settable_keys,
 )
 from dspgd.methods import METHODS
+from dspgd.study.names import check_name
+from dspgd.study.points import PRESENTATION, Task, chunked
 
 #: Version of the sweep layout; part of :meth:`Sweep.digest`, so a change starts a new study.
 SWEEP_FORMAT = 1
@@ -60,8 +61,9 @@ SWEEP_FIELDS: dict[str, Field] = {
     "retries": Field("int", 2, minimum=0, help="extra tries of a task that raised"),
 }  # fmt: skip
 
-#: Experiment fields that do not change a result (left out of :meth:`Sweep.identity`).
-_PRESENTATION = ("name", "title", "figure", "quantities", "panels", "plot")
+#: Experiment fields that do not change a result (left out of :meth:`Sweep.identity`; the
+#: list of methods stays in it: it is the method axis).
+_PRESENTATION = tuple(k for k in PRESENTATION if k != "methods")
 
 #: Overrides that :func:`parse_sweep` accepts beside the file (command-line options).
 OVERRIDABLE = ("realizations", "chunk", "retries", "iterations", "seed")
@@ -92,18 +94,6 @@ class GridPoint:
     def label(self, axes: tuple[Axis, ...]) -> str:
         """``method='spgd', mirror.actuators=16``: the point's axis values."""
         return ", ".join(f"{a.key}={a.values[i]!r}" for a, i in zip(axes, self.index, strict=True))
-
-
-@dataclass(frozen=True)
-class Task:
-    """The unit of scheduling: one grid point and one chunk of its realizations.
-
-    ``id`` is ``point * n_chunks + chunk`` (points in C order of the axes)."""
-
-    id: int
-    point: int
-    chunk: int
-    realizations: range
 
 
 @dataclass(frozen=True)
@@ -140,12 +130,7 @@ class Sweep:
 
     def tasks(self) -> list[Task]:
         """Every task, point-major; chunk ``k`` holds realizations ``k*chunk ..``."""
-        out = []
-        for p in range(len(self.points)):
-            for k in range(self.n_chunks):
-                r = range(k * self.chunk, min((k + 1) * self.chunk, self.realizations))
-                out.append(Task(p * self.n_chunks + k, p, k, r))
-        return out
+        return chunked(len(self.points), self.realizations, self.chunk)
 
     def describe(self, task: Task) -> str:
         """A task's parameters in one line (for logs and failure reports)."""
@@ -245,10 +230,7 @@ def parse_sweep(text: str, source: str = "<sweep>", overrides: dict | None = Non
     ``overrides`` replaces settings first, keys of :data:`OVERRIDABLE` (``realizations``,
     ``chunk``, ``retries`` of ``[sweep]``; ``iterations``, ``seed`` of ``[experiment]``).
     Raises :class:`ConfigError` (one line) on any problem, before anything runs."""
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{source}: not valid TOML ({err})") from None
+    raw = parse_toml(text, source)
     overrides = dict(overrides or {})
     for key in overrides:
         if key not in OVERRIDABLE:
@@ -268,6 +250,7 @@ def parse_sweep(text: str, source: str = "<sweep>", overrides: dict | None = Non
         raise _fail("experiment", exp, "must be a table")
     exp.update(overrides)  # iterations, seed
     exp.setdefault("name", Path(source).stem if source != "<sweep>" else "sweep")
+    check_name("experiment.name", exp["name"])
 
     keys = settable_keys()
     for key in axes_raw:
@@ -347,7 +330,4 @@ def _grid(base: dict, axes: tuple[Axis, ...]) -> tuple[GridPoint, ...]:
 
 def load_sweep(path: str | Path, overrides: dict | None = None) -> Sweep:
     """Read and check the sweep config at ``path`` (see :func:`parse_sweep`)."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"config {str(path)!r}: no such file")
-    return parse_sweep(path.read_text(), str(path), overrides)
+    return parse_sweep(read_config_text(path), str(path), overrides)

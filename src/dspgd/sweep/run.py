@@ -1,61 +1,36 @@
 """Run a sweep into its store: skip what is done, schedule the rest, write results as they come.
 
-:func:`run_sweep` creates the store (or checks that it holds this study), lists the tasks
-without a ``done`` flag, runs them (in this process or on Dask, :mod:`dspgd.sweep.execute`)
-and writes each result into its region from this process as it arrives. Ctrl-C, a crash or a
-lost worker loses at most the tasks in flight: a rerun computes only the missing ones.
+:func:`run_sweep` takes the store's lock, creates the store (or checks that it holds this
+study), verifies the tasks with a ``done`` flag (:meth:`~dspgd.study.zarr_store.Writer.
+verified_done`: a bad chunk is reported and recomputed), and runs the rest through the study
+engine (:func:`dspgd.study.engine.run_tasks`), writing each result into its region from this
+process as it arrives. Ctrl-C, a crash or a lost worker loses at most the tasks in flight.
 """
 
 from __future__ import annotations
 
-import sys
 import time
-from collections.abc import Callable, Iterator
-from contextlib import ExitStack, contextmanager
-from dataclasses import dataclass, field
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from dspgd.sweep import store as st
+from dspgd.study import zarr_store as st
+from dspgd.study.engine import Failure, StudyRun, executor, run_tasks
+from dspgd.study.lock import StoreLock
 from dspgd.sweep import task as task_module
 from dspgd.sweep.config import Sweep, Task
-from dspgd.sweep.execute import (
-    IN_PROCESS,
-    Outcome,
-    TaskFn,
-    check_workers,
-    dask_client,
-    run_in_process,
-    run_on_dask,
-)
+
+#: What one :func:`run_sweep` call did (the engine's :class:`~dspgd.study.engine.StudyRun`).
+SweepRun = StudyRun
+
+__all__ = ["Failure", "SweepRun", "lock_path", "run_sweep"]
 
 
-@dataclass(frozen=True)
-class Failure:
-    """A task that failed on every try: its parameters (one line) and the last error."""
-
-    task: Task
-    where: str
-    error: str
-
-    def __str__(self) -> str:
-        return f"{self.where} failed: {self.error}"
-
-
-@dataclass
-class SweepRun:
-    """What one :func:`run_sweep` call did."""
-
-    total: int
-    skipped: int  # done before this run
-    written: list[int] = field(default_factory=list)  # task ids, in the order written
-    failed: list[Failure] = field(default_factory=list)
-    seconds: float = 0.0
-    workers: int = 0  # Dask workers (0: in this process)
-
-    @property
-    def complete(self) -> bool:
-        return self.skipped + len(self.written) == self.total
+def lock_path(path: str | Path) -> Path:
+    """The lock file of the store at ``path`` (beside it: the store itself is renamed into
+    place)."""
+    path = Path(path)
+    return path.with_name(f"{path.name}.lock")
 
 
 def run_sweep(
@@ -66,8 +41,9 @@ def run_sweep(
     progress: bool | None = None,
     log: Callable[[str], None] | None = None,
     on_written: Callable[[Task], None] | None = None,
-    task_fn: TaskFn | None = None,
-) -> SweepRun:
+    task_fn: Callable | None = None,
+    connect_timeout: float = 20.0,
+) -> StudyRun:
     """Run the tasks of ``sweep`` missing from the store at ``path``.
 
     Parameters
@@ -75,7 +51,8 @@ def run_sweep(
     sweep:
         The checked study (:func:`dspgd.sweep.config.load_sweep`).
     path:
-        Zarr store (a folder); created on the first run, resumed after.
+        Zarr store (a folder); created on the first run, resumed after. A second writer is
+        refused (one line) while this one holds ``<path>.lock``.
     scheduler:
         ``"local"``: an embedded ``LocalCluster`` of ``workers`` processes (default: one per
         core); ``"none"``: every task in this process; an address (``tcp://host:8786``): that
@@ -83,66 +60,42 @@ def run_sweep(
     progress:
         A progress bar over tasks (None: only when stderr is a terminal).
     log:
-        Receives one-line messages (failures, summary).
+        Receives one-line messages (bad chunks, failures, summary).
     on_written:
         Called after each task is written (its ``done`` flag set).
     task_fn:
         The function run per task, ``(method, config, realizations) -> Dataset`` (default
         :func:`dspgd.sweep.task.run_task`).
+    connect_timeout:
+        Seconds to reach a scheduler address (handshake included).
 
-    Returns a :class:`SweepRun`; failed tasks are in ``failed`` and stay missing in the store.
+    Returns a :class:`~dspgd.study.engine.StudyRun`; failed tasks are in ``failed`` and stay
+    missing in the store.
     """
-    from tqdm.auto import tqdm
-
     log = log or (lambda msg: None)
     task_fn = task_fn or task_module.run_task
     t0 = time.perf_counter()
-    st.prepare(path, sweep)
-    writer = st.Writer(path, sweep)
-    tasks = sweep.tasks()
-    done = writer.done_tasks()
-    pending = [t for t in tasks if t.id not in done]
-    result = SweepRun(total=len(tasks), skipped=len(done))
-    if done:
-        log(f"{sweep.name}: {len(done)} of {len(tasks)} tasks done earlier, {len(pending)} to run")
-    if not pending:
-        result.seconds = time.perf_counter() - t0
-        return result
-    disable = (not sys.stderr.isatty()) if progress is None else not progress
-    with (
-        _outcomes(scheduler, workers, sweep, pending, task_fn, result, log) as outcomes,
-        tqdm(total=len(tasks), initial=len(done), desc=sweep.name, unit="task",
-             disable=disable, leave=True) as bar,
-    ):  # fmt: skip
-        for outcome in outcomes:
-            if outcome.error is not None:
-                failure = Failure(outcome.task, sweep.describe(outcome.task), outcome.error)
-                result.failed.append(failure)
-                log(f"{sweep.name}: {failure}")
-            else:
-                writer.write(outcome.task, outcome.result)
-                result.written.append(outcome.task.id)
-                if on_written is not None:
-                    on_written(outcome.task)
-            bar.update()
+    path = Path(path)
+    with StoreLock(lock_path(path), f"store {str(path)!r}"):
+        st.prepare(path, sweep)
+        writer = st.Writer(path, sweep)
+        tasks = sweep.tasks()
+        done = writer.verified_done(log)
+        if done:
+            log(f"{sweep.name}: {len(done)} of {len(tasks)} tasks done earlier, "
+                f"{len(tasks) - len(done)} to run")  # fmt: skip
+        if len(done) == len(tasks):
+            return StudyRun(total=len(tasks), skipped=len(done), seconds=time.perf_counter() - t0)
+
+        def args(task: Task) -> tuple:
+            p = sweep.points[task.point]
+            return p.method, p.config, list(task.realizations)
+
+        with executor(scheduler, workers=workers, retries=sweep.retries, name=sweep.name,
+                      log=log, connect_timeout=connect_timeout) as ex:  # fmt: skip
+            result = run_tasks(
+                tasks, done, writer.write, args, task_fn, ex, sweep.describe, sweep.name,
+                progress=progress, unit="task", log=log, on_written=on_written,
+            )  # fmt: skip
     result.seconds = time.perf_counter() - t0
     return result
-
-
-@contextmanager
-def _outcomes(
-    scheduler, workers, sweep, pending, task_fn, result, log
-) -> Iterator[Iterator[Outcome]]:
-    """The outcome iterator of the chosen executor; the iterator is closed (queued Dask
-    tasks cancelled) and an embedded cluster shut down on exit."""
-    with ExitStack() as stack:
-        if isinstance(scheduler, str) and scheduler in IN_PROCESS:
-            gen = run_in_process(sweep, pending, task_fn, sweep.retries)
-        else:
-            client = scheduler
-            if isinstance(scheduler, str):
-                client = stack.enter_context(dask_client(scheduler, workers))
-            result.workers = check_workers(client, log=log)
-            gen = run_on_dask(client, sweep, pending, task_fn, sweep.retries)
-        stack.callback(gen.close)
-        yield gen

@@ -13,7 +13,14 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from dspgd.sweep.store import done_mask, open_store, realization_mask
+from dspgd.study.zarr_store import METHOD_DIM, done_mask, load_verified, realization_mask
+
+#: Figure formats that ``dspgd show --plot`` writes.
+PLOT_FORMATS = (".png", ".pdf", ".svg")
+
+
+def _shown(axis: str) -> str:
+    return "method" if axis == METHOD_DIM else axis
 
 
 def _fmt(v) -> str:
@@ -68,8 +75,7 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 def summary(path: str | Path, level: float = 0.8) -> str:
     """The text of ``dspgd show``: study, axes, completion and the per-point table."""
-    with open_store(path) as ds:
-        ds = ds.load()
+    ds, bad = load_verified(path)
     axes = _axes(ds)
     n_real, chunk = int(ds.attrs["realizations"]), int(ds.attrs["chunk"])
     iterations = ds.sizes["iteration"] - 1
@@ -81,10 +87,12 @@ def summary(path: str | Path, level: float = 0.8) -> str:
         f"dspgd {ds.attrs['dspgd_version']}",
         "axes:",
     ]
-    width = max(len(a) for a in axes)
+    width = max(len(_shown(a)) for a in axes)
     for a in axes:
         vals = _values(ds, a)
-        out.append(f"  {a.ljust(width)}  {len(vals):3d}  {', '.join(_fmt(v) for v in vals)}")
+        out.append(
+            f"  {_shown(a).ljust(width)}  {len(vals):3d}  {', '.join(_fmt(v) for v in vals)}"
+        )
     n_done, n_tasks = int(done.sum()), done.size
     per_point = np.asarray(realization_mask(ds).sum("realization").values).ravel()
     out.append(
@@ -93,8 +101,10 @@ def summary(path: str | Path, level: float = 0.8) -> str:
         f"{n_real} ({int((per_point == n_real).sum())} points complete, "
         f"{int((per_point == 0).sum())} empty)"
     )
+    for line in bad:
+        out.append(f"not trusted (rerun `dspgd sweep` to recompute): {line}")
     rows = point_rows(ds, level)
-    header = [*axes, "realizations", "Strehl 0", "final Strehl (mean ± std)",
+    header = [*map(_shown, axes), "realizations", "Strehl 0", "final Strehl (mean ± std)",
               f"iterations to {level:g}", f"reached {level:g}"]  # fmt: skip
     cells = []
     for r in rows:
@@ -119,26 +129,25 @@ def plot(path: str | Path, out: str | Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    with open_store(path) as ds:
-        ds = ds.load()
+    ds, _ = load_verified(path)
     axes = _axes(ds)
     mask = realization_mask(ds)
     mean = ds["strehl"].where(mask).mean("realization")  # (*axes, iteration)
-    methods = _values(ds, "method")
-    others = [a for a in axes if a != "method"]
+    methods = _values(ds, METHOD_DIM)
+    others = [a for a in axes if a != METHOD_DIM]
     fig, panels = plt.subplots(
         1, len(methods), figsize=(4.8 * len(methods) + 0.6, 4.0), squeeze=False,
         sharey=True, constrained_layout=True,
     )  # fmt: skip
     it = ds["iteration"].values
     for ax, m in zip(panels[0], methods, strict=True):
-        sub = mean.isel(method=methods.index(m))
-        count = mask.isel(method=methods.index(m)).sum("realization")
+        sub = mean.isel({METHOD_DIM: methods.index(m)})
+        count = mask.isel({METHOD_DIM: methods.index(m)}).sum("realization")
         for index in np.ndindex(*(ds.sizes[a] for a in others)):
             sel = dict(zip(others, index, strict=True))
             if int(count.isel(sel)) == 0:
                 continue
-            label = ", ".join(f"{a}={_fmt(_values(ds, a)[i])}" for a, i in sel.items())
+            label = ", ".join(f"{_shown(a)}={_fmt(_values(ds, a)[i])}" for a, i in sel.items())
             ax.plot(it, sub.isel(sel).values, lw=1.2, label=label or m)
         ax.set_title(m, fontsize=10)
         ax.set_xlabel("iteration")

@@ -10,13 +10,13 @@ from collections.abc import Sequence
 
 import xarray as xr
 
-from dspgd.experiments.runner import QUANTITIES, run_point
-
-#: Per-realization variables of a task's result, besides the :data:`QUANTITIES`.
-PER_REALIZATION = ("fitting_limit", "final_wrapped_rms", "final_step_fraction")
+from dspgd.study.compute import run_point
+from dspgd.study.quantities import PER_REALIZATION, QUANTITIES, SWEPT
 
 #: Every stored variable of a task's result (``frames`` is per point and iteration).
-VARIABLES = (*QUANTITIES, *PER_REALIZATION, "frames")
+VARIABLES = SWEPT
+
+__all__ = ["PER_REALIZATION", "QUANTITIES", "VARIABLES", "run_task"]
 
 
 def run_task(method: str, config: dict, realizations: Sequence[int]) -> xr.Dataset:
@@ -26,10 +26,8 @@ def run_task(method: str, config: dict, realizations: Sequence[int]) -> xr.Datas
     from its own streams keyed by ``(seed, r, stream)`` (:mod:`dspgd.random`), so a result does
     not depend on which task, chunk or worker computed it.
 
-    Returns the Dataset of :func:`dspgd.experiments.runner.run_point` without the residual
-    maps: :data:`QUANTITIES` ``(realization, iteration)``, ``fitting_limit``,
-    ``final_wrapped_rms`` and ``final_step_fraction`` ``(realization,)``, ``frames``
-    ``(iteration,)``.
+    Returns the Dataset of :func:`dspgd.study.compute.run_point` without the residual maps:
+    the variables of :data:`dspgd.study.quantities.SWEPT`.
     """
     ds = run_point(method, config, list(realizations))
     return ds[list(VARIABLES)].drop_vars(["map_realization", "y", "x"], errors="ignore")

@@ -1,0 +1,168 @@
+"""The study engine: run the tasks a store is missing, with one executor, one progress bar.
+
+Experiments (:func:`dspgd.experiments.runner.run_experiment`) and sweeps
+(:func:`dspgd.sweep.run.run_sweep`) both call :func:`run_tasks`: they differ only in their
+points (a labelled configuration axis x methods, or a grid), their chunking (all
+realizations of a point at once, or chunks) and their store (NetCDF parts, or one Zarr
+store). The store says which tasks are done (verified: see the stores) and writes each
+result as it arrives, from this process; Ctrl-C loses only the tasks in flight
+(:class:`Interrupted` names them).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any
+
+from dspgd.study.executors import (
+    IN_PROCESS,
+    OnDask,
+    ProcessPool,
+    Serial,
+    check_workers,
+    dask_client,
+)
+from dspgd.study.points import Task
+
+
+@dataclass(frozen=True)
+class Failure:
+    """A task that failed on every try: its parameters (one line) and the last error."""
+
+    task: Task
+    where: str
+    error: str
+
+    def __str__(self) -> str:
+        return f"{self.where} failed: {self.error}"
+
+
+@dataclass
+class StudyRun:
+    """What one :func:`run_tasks` call did."""
+
+    total: int
+    skipped: int  # done before this run
+    written: list[int] = field(default_factory=list)  # task ids, in the order written
+    failed: list[Failure] = field(default_factory=list)
+    seconds: float = 0.0
+    workers: int = 0  # Dask workers or pool processes (0: in this process)
+
+    @property
+    def complete(self) -> bool:
+        return self.skipped + len(self.written) == self.total
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during a study: ``kept`` (written this run) and ``lost`` (in flight) tasks, as
+    one-line descriptions."""
+
+    def __init__(self, kept: list[str], lost: list[str]) -> None:
+        super().__init__(f"{len(kept)} kept, {len(lost)} lost")
+        self.kept, self.lost = kept, lost
+
+
+@contextmanager
+def executor(
+    scheduler: Any = None,
+    jobs: int = 1,
+    workers: int | None = None,
+    retries: int = 0,
+    fail_fast: bool = False,
+    name: str = "study",
+    log: Callable[[str], None] | None = None,
+    connect_timeout: float = 20.0,
+) -> Iterator[Any]:
+    """The one executor choice of every study.
+
+    ``scheduler`` None or ``"none"``: in this process (``jobs`` 1) or a pool of ``jobs``
+    processes; ``"local"``: an embedded Dask cluster of ``workers`` processes; an address
+    (``tcp://host:8786``): that Dask scheduler; a ``distributed.Client``: used as it is."""
+    if scheduler is None or (isinstance(scheduler, str) and scheduler in IN_PROCESS):
+        ex = Serial(retries, fail_fast) if jobs <= 1 else ProcessPool(jobs, retries, fail_fast)
+        try:
+            yield ex
+        finally:
+            ex.close()
+        return
+    if isinstance(scheduler, str):
+        with dask_client(scheduler, workers, connect_timeout) as client:
+            ex = OnDask(client, name, retries, fail_fast)
+            ex.workers = check_workers(client, log=log)
+            yield ex
+    else:
+        ex = OnDask(scheduler, name, retries, fail_fast)
+        ex.workers = check_workers(scheduler, log=log)
+        yield ex
+
+
+def run_tasks(
+    tasks: Sequence[Task],
+    done: set[int],
+    write: Callable[[Task, Any], None],
+    args: Callable[[Task], tuple],
+    fn: Callable,
+    ex: Any,
+    describe: Callable[[Task], str],
+    name: str,
+    progress: bool | None = None,
+    unit: str = "task",
+    iterations: int = 1,
+    log: Callable[[str], None] | None = None,
+    on_written: Callable[[Task], None] | None = None,
+) -> StudyRun:
+    """Run the ``tasks`` not in ``done`` on the executor ``ex`` and ``write`` each result.
+
+    ``args(task)``: the task function's arguments; ``fn``: the task function; ``unit``:
+    ``"task"`` (the bar counts tasks) or ``"it"`` (iterations: ``iterations`` per task; in
+    this process the bar moves every iteration). ``progress``: a bar (None: only when stderr
+    is a terminal). Failed tasks (after the executor's retries) are in the result; Ctrl-C
+    raises :class:`Interrupted`."""
+    from tqdm.auto import tqdm
+
+    log = log or (lambda msg: None)
+    t0 = time.perf_counter()
+    result = StudyRun(total=len(tasks), skipped=len(done), workers=ex.workers)
+    pending = [t for t in tasks if t.id not in done]
+    if not pending:
+        result.seconds = time.perf_counter() - t0
+        return result
+    per = iterations if unit == "it" else 1
+    disable = (not sys.stderr.isatty()) if progress is None else not progress
+    with tqdm(total=len(tasks) * per, initial=len(done) * per, desc=name, unit=unit,
+              disable=disable, leave=True) as bar:  # fmt: skip
+        cb = None
+        if unit == "it" and isinstance(ex, Serial):
+
+            def cb(task):  # noqa: ANN001, ANN202
+                bar.set_postfix_str(describe(task))
+                return lambda i: bar.update()
+
+        gen = ex.run([(t, args(t)) for t in pending], fn, cb)
+        try:
+            for outcome in gen:
+                if outcome.error is not None:
+                    failure = Failure(outcome.task, describe(outcome.task), outcome.error)
+                    result.failed.append(failure)
+                    log(f"{name}: {failure}")
+                else:
+                    write(outcome.task, outcome.result)
+                    result.written.append(outcome.task.id)
+                    if on_written is not None:
+                        on_written(outcome.task)
+                if cb is None:
+                    bar.update(per)
+        except KeyboardInterrupt as err:
+            lost = [describe(t) for t in ex.in_flight]
+            gen.close()
+            by_id = {t.id: t for t in tasks}
+            kept = [describe(by_id[i]) for i in result.written]
+            raise Interrupted(kept, lost) from err
+        finally:
+            gen.close()
+    result.seconds = time.perf_counter() - t0
+    return result

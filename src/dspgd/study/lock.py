@@ -1,0 +1,84 @@
+"""One writer per store: a lock file holding the writer's PID and host.
+
+A second writer on the same store is refused in one line while the first holds the lock
+(:class:`~dspgd.experiments.schema.ConfigError`). A lock left by a process that no longer
+runs on this host is taken over; one from another host is not (remove it by hand).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import time
+from pathlib import Path
+
+from dspgd.experiments.schema import ConfigError
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, another user's
+        return True
+    return True
+
+
+class StoreLock:
+    """Exclusive lock ``path`` (a file created with ``O_EXCL``); a context manager.
+
+    ``what`` names the store in the refusal message."""
+
+    def __init__(self, path: str | Path, what: str) -> None:
+        self.path = Path(path)
+        self.what = what
+        self.held = False
+
+    def acquire(self) -> None:
+        info = {"pid": os.getpid(), "host": socket.gethostname(), "since": time.time()}
+        for _ in range(3):
+            try:
+                fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                owner = self._owner()
+                if owner is None:
+                    continue  # vanished or half written: try again
+                if owner.get("host") == info["host"] and not _alive(int(owner.get("pid", -1))):
+                    self.path.unlink(missing_ok=True)  # stale: its process is gone
+                    continue
+                raise ConfigError(
+                    f"{self.what}: in use by PID {owner.get('pid')} on host "
+                    f"{owner.get('host')} (lock {str(self.path)!r}); wait for it to finish, "
+                    "or delete the lock if that process is gone"
+                ) from None
+            except OSError as err:
+                raise ConfigError(
+                    f"{self.what}: cannot create the lock {str(self.path)!r} ({err.strerror})"
+                ) from None
+            with os.fdopen(fd, "w") as f:
+                json.dump(info, f)
+            self.held = True
+            return
+        raise ConfigError(f"{self.what}: cannot take the lock {str(self.path)!r}")
+
+    def _owner(self) -> dict | None:
+        try:
+            text = self.path.read_text()
+            return json.loads(text) if text else None
+        except (OSError, ValueError):
+            time.sleep(0.05)
+            return None
+
+    def release(self) -> None:
+        if self.held:
+            self.path.unlink(missing_ok=True)
+            self.held = False
+
+    def __enter__(self) -> StoreLock:
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
