@@ -63,6 +63,7 @@ VARIABLES = [
     "final_step_fraction",
     "frames",
     "done",
+    "checksum",
 ]
 
 
@@ -201,13 +202,13 @@ def test_dask_sweep_matches_in_process(client, tmp_path, tiny_reference):
     assert ds["done"].values.all()
     assert ds.attrs["store_format"] == STORE_FORMAT and ds.attrs["seed"] == 1
     assert parse_sweep(ds.attrs["config"]).digest() == s.digest() == ds.attrs["sweep_digest"]
-    assert ds["strehl"].dims == ("method", "mirror.actuators", "noise.r_noise", "realization",
+    assert ds["strehl"].dims == ("method_name", "mirror.actuators", "noise.r_noise", "realization",
                                  "iteration")  # fmt: skip
-    assert list(ds["method"].values) == ["spgd", "dspgd2-pdi"]
+    assert list(ds["method_name"].values) == ["spgd", "dspgd2-pdi"]
     # against one batch of all realizations of a point (another split of the work)
     p = s.points[6]  # dspgd2-pdi, 8 actuators, R_noise 0
     whole = run_point(p.method, p.config, range(5))
-    got = ds.isel({"method": 1, "mirror.actuators": 1, "noise.r_noise": 0})
+    got = ds.isel({"method_name": 1, "mirror.actuators": 1, "noise.r_noise": 0})
     np.testing.assert_array_equal(got["metric"].values, whole["metric"].values)
     for q in QUANTITIES:
         np.testing.assert_allclose(got[q].values, whole[q].values, rtol=1e-12, atol=1e-14)

@@ -1,21 +1,31 @@
 """The paper's experiments as config files, and the machinery to run, store, plot and judge
-them (``dspgd run`` / ``dspgd paper``)."""
+them (``dspgd run`` / ``dspgd paper``). The names below are imported on first use (the
+study engine, :mod:`dspgd.study`, imports :mod:`dspgd.experiments.build` without them)."""
 
-from dspgd.experiments.io import config_to_toml, load_config, open_results, parse_config
-from dspgd.experiments.runner import QUANTITIES, Point, points, run_experiment, run_point
-from dspgd.experiments.schema import SCHEMA, ConfigError, resolve
+from __future__ import annotations
 
-__all__ = [
-    "QUANTITIES",
-    "SCHEMA",
-    "ConfigError",
-    "Point",
-    "config_to_toml",
-    "load_config",
-    "open_results",
-    "parse_config",
-    "points",
-    "resolve",
-    "run_experiment",
-    "run_point",
-]
+import importlib
+from typing import Any
+
+_EXPORTS = {
+    "config_to_toml": "io",
+    "load_config": "io",
+    "open_results": "io",
+    "parse_config": "io",
+    "QUANTITIES": "runner",
+    "Point": "runner",
+    "points": "runner",
+    "run_experiment": "runner",
+    "run_point": "runner",
+    "SCHEMA": "schema",
+    "ConfigError": "schema",
+    "resolve": "schema",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str) -> Any:
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f"dspgd.experiments.{_EXPORTS[name]}"), name)
+    raise AttributeError(f"module 'dspgd.experiments' has no attribute {name!r}")
