@@ -109,8 +109,9 @@ class Serial:
         pass
 
 
-def _die_with_parent() -> None:
-    """In a pool worker: exit when the parent dies (SIGKILL included)."""
+def _die_with_parent(parent: int) -> None:
+    """In a pool worker of the process ``parent``: exit when it dies (SIGKILL included),
+    also when it died before this worker got here."""
     import signal
 
     try:  # Linux: the kernel sends SIGKILL when the parent exits
@@ -119,7 +120,8 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):  # pragma: no cover - not Linux
         pass
-    parent = os.getppid()
+    if os.getppid() != parent:
+        os._exit(1)
 
     def watch() -> None:
         import time
@@ -131,14 +133,14 @@ def _die_with_parent() -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
-def _init_pool_worker() -> None:
+def _init_pool_worker(parent: int) -> None:
     """Worker of :class:`ProcessPool`: one FFT thread (the processes share the cores), quiet on
-    Ctrl-C (the parent stops the pool), dies with its parent."""
+    Ctrl-C (the parent stops the pool), dies with its parent (PID ``parent``)."""
     import signal
 
     os.environ["DSPGD_FFT_WORKERS"] = "1"
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _die_with_parent()
+    _die_with_parent(parent)
 
 
 class ProcessPool:
@@ -158,7 +160,10 @@ class ProcessPool:
 
         ctx = multiprocessing.get_context("spawn")
         self._pool = pool = ProcessPoolExecutor(
-            max_workers=self.jobs, mp_context=ctx, initializer=_init_pool_worker
+            max_workers=self.jobs,
+            mp_context=ctx,
+            initializer=_init_pool_worker,
+            initargs=(os.getpid(),),
         )
         tries = {}
         futures = {}
