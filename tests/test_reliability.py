@@ -444,3 +444,14 @@ def test_input_errors_are_one_line(tmp_path, capsys):
     _one_line_error(capsys, "unknown figure format '.xyz'")
     assert main(["show", str(tmp_path)]) == 2
     _one_line_error(capsys, "not a Zarr store")
+
+
+def test_show_verify_checks_experiment_outputs(tmp_path, capsys):
+    run_experiment(parse_config(TINY_RUN), tmp_path)
+    assert main(["show", str(tmp_path), "--verify"]) == 0
+    assert "verified 5 of 5 NetCDF files" in capsys.readouterr().out
+    part = sorted((tmp_path / "tiny.parts").glob("*.nc"))[1]
+    _flip(part, random.Random(1))
+    assert main(["show", str(tmp_path), "--verify"]) == 1
+    cap = capsys.readouterr()
+    assert "1 bad" in cap.out and f"{part.name}: checksum mismatch" in cap.err

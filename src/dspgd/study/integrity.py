@@ -40,7 +40,7 @@ def write_error(path: str | Path, err: OSError, kept: str) -> StoreWriteError:
     """The one-line error of a failed write of ``path``."""
     why = {errno.ENOSPC: "disk full", errno.EDQUOT: "disk quota exceeded",
            errno.EACCES: "permission denied", errno.EROFS: "read-only file system"}.get(
-        err.errno, err.strerror or type(err).__name__)  # fmt: skip
+        err.errno, err.strerror or str(err) or type(err).__name__)  # fmt: skip
     return StoreWriteError(f"cannot write {str(path)!r} ({why}); {kept}")
 
 

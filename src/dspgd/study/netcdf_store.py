@@ -53,8 +53,9 @@ def atomic_to_netcdf(
         os.replace(tmp, path)
     except OSError as err:
         raise write_error(path, err, kept or "nothing else was changed") from None
-    except RuntimeError as err:  # netCDF4 reports a full disk as "NetCDF: HDF error"
-        raise write_error(path, OSError(28, str(err)), kept or "nothing else was changed") from None
+    except RuntimeError as err:  # netCDF4 reports e.g. a full disk as "NetCDF: HDF error"
+        why = OSError(0, f"{err}; is the disk full?")
+        raise write_error(path, why, kept or "nothing else was changed") from None
     finally:
         try:
             tmp.unlink(missing_ok=True)

@@ -247,6 +247,7 @@ class Writer:
         import zarr
 
         self.sweep = sweep
+        self.path = Path(path)
         group = zarr.open_group(str(path), mode=mode)
         self.arrays = {name: group[name] for name in SWEPT}
         self.done = group["done"]
@@ -298,11 +299,18 @@ class Writer:
                 f"{result.sizes['iteration']} iterations, expected {n_i}"
             )
         arrays = task_arrays(sweep, task, result)
-        for name, a in arrays.items():
-            self.arrays[name][_region(sweep, task, name)] = a
         at = (*sweep.points[task.point].index, task.chunk)
-        self.checksum[at] = array_digest([arrays[n] for n in SWEPT])
-        self.done[at] = True
+        try:
+            for name, a in arrays.items():
+                self.arrays[name][_region(sweep, task, name)] = a
+            self.checksum[at] = array_digest([arrays[n] for n in SWEPT])
+            self.done[at] = True
+        except OSError as err:
+            from dspgd.study.integrity import write_error
+
+            raise write_error(
+                self.path, err, "the tasks written before are kept (this one is not marked done)"
+            ) from None
 
 
 def _checked(path: str | Path):

@@ -106,7 +106,10 @@ def add_sweep_parsers(
         "at the start and at the end (± std over realizations) and the iterations the mean "
         "curve takes to reach --level.",
     )  # fmt: skip
-    show.add_argument("store", type=Path, help="Zarr store written by `dspgd sweep`")
+    show.add_argument(
+        "store", type=Path, help="Zarr store written by `dspgd sweep` (with --verify also a "
+        "`dspgd run`/`paper` output folder or results file)",
+    )  # fmt: skip
     show.add_argument(
         "--level",
         type=float,
@@ -193,6 +196,8 @@ def _show(args: argparse.Namespace) -> int:
         check_writable_folder(args.plot.parent, "--plot folder")
     if not (0 <= args.level <= 1):
         raise ConfigError(f"--level = {args.level}: must be a Strehl ratio in [0, 1]")
+    if args.verify and _is_experiment_output(args.store):
+        return _verify_experiment_output(args.store)
     open_store(args.store).close()  # one line if it is not a sweep store
     if args.verify:
         good, bad = verify(args.store)
@@ -204,3 +209,33 @@ def _show(args: argparse.Namespace) -> int:
     if args.plot is not None:
         print(f"wrote {plot(args.store, args.plot)}")
     return 0
+
+
+def _is_experiment_output(path: Path) -> bool:
+    """A results file, or an output folder of ``dspgd run``/``paper`` (not a Zarr store)."""
+    if path.suffix == ".nc" and path.is_file():
+        return True
+    return (
+        path.is_dir()
+        and not (path / "zarr.json").exists()
+        and (any(path.glob("*.parts")) or any(path.glob("*.nc")))
+    )
+
+
+def _verify_experiment_output(path: Path) -> int:
+    """``dspgd show --verify`` of NetCDF results: every part's SHA-256 and every results
+    file's fletcher32 checksums."""
+    from dspgd.study.netcdf_store import NetCDFStore, verify_netcdf
+
+    files = [path] if path.is_file() else sorted(path.glob("*.nc"))
+    bad = [f"{f}: {why}" for f in files if (why := verify_netcdf(f))]
+    n = len(files)
+    if path.is_dir():
+        for parts in sorted(path.glob("*.parts")):
+            store = NetCDFStore(path, parts.name.removesuffix(".parts"))
+            n += len(list(parts.glob("*.nc")))
+            bad += store.verify()
+    for line in bad:
+        print(f"dspgd: bad: {line}", file=sys.stderr)
+    print(f"verified {n - len(bad)} of {n} NetCDF files in {path}; {len(bad)} bad")
+    return 1 if bad else 0
