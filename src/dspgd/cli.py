@@ -3,10 +3,12 @@ parameter studies ``dspgd sweep`` and ``dspgd show``.
 
 Exit status: 0 done, 2 bad input (one line on stderr naming the key, value and what is
 allowed; nothing has run) or a failed write (the path, and what was kept), 130 interrupted
-(finished points are on disk, the lost ones are named; rerun to resume); ``dspgd sweep``
-exits 1 when some tasks failed after their retries (listed on stderr), ``dspgd show
---verify`` when some task is bad. Output piped into a reader that closes early (``| head``)
-stops the log lines, not the computation: the results are still written.
+(finished points are on disk, the lost ones are named; rerun to resume). Exit status 1:
+``dspgd run``/``paper`` when a true Strehl came out non-finite (the run diverged; named on
+stderr, the results are written), ``dspgd sweep`` when some tasks failed after their retries
+(listed on stderr), ``dspgd show --verify`` when some task is bad. Output piped into a
+reader that closes early (``| head``) stops the log lines, not the computation: the results
+are still written.
 """
 
 from __future__ import annotations
@@ -198,6 +200,7 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
     _preflight(resolved, out)
     log = Console(quiet=args.quiet)
     progress = False if args.no_progress else None
+    unhealthy = []
     for cfg in resolved:
         name = cfg["experiment"]["name"]
         t = time.perf_counter()
@@ -229,6 +232,9 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
                 out / f"{name}.png", err, f"the results {out / (name + '.nc')} are kept"
             ) from None
         log(f"{name}: wrote {out / (name + '.nc')} and .png ({time.perf_counter() - t:.1f} s)")
+        where = _first_non_finite(ds)
+        if where is not None:
+            unhealthy.append((name, where))
     try:
         report = write_report(out)
     except OSError as err:
@@ -236,10 +242,27 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
 
         raise write_error(out / "REPORT.md", err, "the results and figures are kept") from None
     log(f"wrote {report} ({time.perf_counter() - t0:.1f} s in all)")
+    status = 0
+    for name, where in unhealthy:
+        print(f"dspgd: {name}: non-finite true Strehl ({where}): the run diverged; its "
+              "results are written with NaN", file=sys.stderr)  # fmt: skip
+        status = 1
     if log.broken:
         print("dspgd: output pipe closed; the run went on and its results are written",
               file=sys.stderr)  # fmt: skip
-    return 0
+    return status
+
+
+def _first_non_finite(ds) -> str | None:
+    """Where the true Strehl of ``ds`` is first non-finite (None: nowhere)."""
+    import numpy as np
+
+    s = ds["strehl"]
+    bad = ~np.isfinite(s.values)
+    if not bad.any():
+        return None
+    at = dict(zip(s.dims, np.argwhere(bad)[0], strict=True))
+    return ", ".join(f"{d}={ds[d].values[i] if d in ds.coords else i}" for d, i in at.items())
 
 
 def main(argv: list[str] | None = None) -> int:
