@@ -208,7 +208,7 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
             ds = run_experiment(cfg, out, progress=progress, log=log, jobs=args.jobs,
                                 scheduler=args.scheduler)  # fmt: skip
         except Interrupted as err:
-            lost = f"; lost (in flight): {', '.join(err.lost)}" if err.lost else ""
+            lost = err.lost_text()
             print(
                 f"dspgd: interrupted; {len(err.kept)} curves finished this run, kept with the "
                 f"earlier ones in {out / (name + '.parts')}{lost}; run the same command again "

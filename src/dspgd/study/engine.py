@@ -65,6 +65,15 @@ class Interrupted(KeyboardInterrupt):
         super().__init__(f"{len(kept)} kept, {len(lost)} lost")
         self.kept, self.lost = kept, lost
 
+    def lost_text(self, most: int = 5) -> str:
+        """``; lost (in flight): a, b and 3 more`` (empty when nothing was lost)."""
+        if not self.lost:
+            return ""
+        text = "; ".join(self.lost[:most])
+        if len(self.lost) > most:
+            text += f" and {len(self.lost) - most} more"
+        return f"; lost (in flight): {text}"
+
 
 @contextmanager
 def executor(

@@ -155,7 +155,7 @@ def _sweep(args: argparse.Namespace) -> int:
         print(f"dspgd: error: {err}", file=sys.stderr)
         return 2
     except Interrupted as err:
-        lost = f"; lost (in flight): {'; '.join(err.lost)}" if err.lost else ""
+        lost = err.lost_text()
         print(f"dspgd: interrupted; {len(err.kept)} tasks written this run and every earlier "
               f"one are kept in {args.store}{lost}; run the same command again to resume",
               file=sys.stderr)  # fmt: skip
