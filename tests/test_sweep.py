@@ -366,3 +366,18 @@ def test_store_of_another_format_is_refused(tmp_path):
     zarr.open_group(str(path), mode="a").attrs["store_format"] = STORE_FORMAT - 1
     with pytest.raises(ConfigError, match=f"store_format = {STORE_FORMAT - 1}"):
         prepare(path, s)
+
+
+def test_experiment_on_dask_matches_in_process(client, tmp_path):
+    """The one executor choice: an experiment's points on the Dask cluster give the numbers
+    of the serial run, bit for bit."""
+    from dspgd.experiments import parse_config, run_experiment
+
+    text = TINY.split("[sweep]")[0].replace("iterations = 3", "iterations = 3\nrealizations = 2")
+    text += '[[configuration]]\nlabel = "a"\n[[configuration]]\nlabel = "b"\n'
+    text += 'set = { "noise.r_noise" = 0.1 }\n'
+    cfg = parse_config(text)
+    serial = run_experiment(cfg, tmp_path / "serial")
+    on_dask = run_experiment(cfg, tmp_path / "dask", scheduler=client)
+    for q in (*QUANTITIES, "frames", "fitting_limit", "residual"):
+        np.testing.assert_array_equal(on_dask[q].values, serial[q].values, err_msg=q)
