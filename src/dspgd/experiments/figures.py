@@ -9,13 +9,13 @@
 
 from __future__ import annotations
 
-import tomllib
 import warnings
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
+from dspgd._compat import tomllib
 from dspgd.experiments.runner import has_steps
 
 _LABELS = {

@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import copy
 import os
-import tomllib
 from pathlib import Path
 
 import tomli_w
 import xarray as xr
 
+from dspgd._compat import tomllib
 from dspgd.experiments.schema import ConfigError, resolve
 
 

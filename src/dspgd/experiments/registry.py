@@ -3,10 +3,10 @@
 
 from __future__ import annotations
 
-import tomllib
 from importlib import resources
 from pathlib import Path
 
+from dspgd._compat import tomllib
 from dspgd.experiments.schema import ConfigError
 
 

@@ -8,7 +8,6 @@ means the mean curve first reaches 95 % of its total gain (``S0 + 0.95 (S_end - 
 
 from __future__ import annotations
 
-import tomllib
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -17,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from dspgd._compat import tomllib
 from dspgd.experiments.io import open_results
 from dspgd.experiments.registry import figure_order
 from dspgd.experiments.runner import STEP_AREA, STEP_WRAPPED_RMS, has_steps

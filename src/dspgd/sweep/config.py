@@ -29,13 +29,13 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import tomli_w
 
+from dspgd._compat import tomllib
 from dspgd.experiments.io import drop_none
 from dspgd.experiments.schema import (
     ConfigError,
