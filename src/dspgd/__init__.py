@@ -1,3 +1,96 @@
-"""dspgd: model-free adaptive optics."""
+"""dspgd: model-free adaptive optics.
+
+The stable surface, importable from the top level (``from dspgd import Pupil, build, run_loop``):
+
+====================================  ========================================================
+name                                  what
+====================================  ========================================================
+:class:`Pupil`                        aperture grid (``n_pix`` samples across ``D`` metres)
+:class:`ZernikeBasis`                 Noll-indexed orthonormal Zernike modes on a pupil
+:func:`kolmogorov_screens`,           turbulence phase screens (rad), batched
+:func:`von_karman_screens`,
+:func:`zernike_screens`
+:class:`ZernikeAR1`, :class:`FrozenFlow`  evolving turbulence
+:class:`DeformableMirror`             continuous face-sheet mirror (commands -> phase)
+:class:`FarField`                     PSF, Strehl and the SPGD metrics J1-J4
+:class:`ShackHartmann`,               wavefront sensors and the detector model
+:class:`PointDiffractionInterferometer`,
+:class:`Detector`
+:class:`StaticAberration`             a fixed stack of aberrations to correct
+:class:`System`, :func:`build`        the paper's methods by name: plant and controller
+:func:`run_loop`, :class:`History`    close the loop and record what happened
+:func:`tune_gains`                    grid search of a controller's gains
+:class:`Wavelength`                   phase (rad) <-> OPD (m) <-> mirror surface (m), r0 scaling
+====================================  ========================================================
+
+Names are imported on first use (module ``__getattr__``), so ``import dspgd`` stays cheap: it
+imports neither the optics nor Dask. Everything else lives in the sub-packages
+(:mod:`dspgd.optics`, :mod:`dspgd.sensors`, :mod:`dspgd.control`, :mod:`dspgd.experiments`,
+:mod:`dspgd.sweep`) and may change between minor versions.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
+
+#: public name -> module that defines it
+_API = {
+    "Pupil": "dspgd.optics.pupil",
+    "ZernikeBasis": "dspgd.optics.zernike",
+    "kolmogorov_screens": "dspgd.optics.turbulence",
+    "von_karman_screens": "dspgd.optics.turbulence",
+    "zernike_screens": "dspgd.optics.turbulence",
+    "ZernikeAR1": "dspgd.optics.turbulence",
+    "FrozenFlow": "dspgd.optics.turbulence",
+    "DeformableMirror": "dspgd.optics.deformable_mirror",
+    "FarField": "dspgd.optics.far_field",
+    "ShackHartmann": "dspgd.sensors.shack_hartmann",
+    "PointDiffractionInterferometer": "dspgd.sensors.point_diffraction",
+    "Detector": "dspgd.sensors.detector",
+    "StaticAberration": "dspgd.aberrations",
+    "System": "dspgd.methods",
+    "build": "dspgd.methods",
+    "run_loop": "dspgd.loop",
+    "History": "dspgd.loop",
+    "tune_gains": "dspgd.control.tuning",
+    "Wavelength": "dspgd.units",
+}
+
+__all__ = ["__version__", *_API]
+
+if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
+    from dspgd.aberrations import StaticAberration
+    from dspgd.control.tuning import tune_gains
+    from dspgd.loop import History, run_loop
+    from dspgd.methods import System, build
+    from dspgd.optics.deformable_mirror import DeformableMirror
+    from dspgd.optics.far_field import FarField
+    from dspgd.optics.pupil import Pupil
+    from dspgd.optics.turbulence import (
+        FrozenFlow,
+        ZernikeAR1,
+        kolmogorov_screens,
+        von_karman_screens,
+        zernike_screens,
+    )
+    from dspgd.optics.zernike import ZernikeBasis
+    from dspgd.sensors.detector import Detector
+    from dspgd.sensors.point_diffraction import PointDiffractionInterferometer
+    from dspgd.sensors.shack_hartmann import ShackHartmann
+    from dspgd.units import Wavelength
+
+
+def __getattr__(name: str) -> Any:
+    module = _API.get(name)
+    if module is None:
+        raise AttributeError(f"module 'dspgd' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # the next access skips __getattr__
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
