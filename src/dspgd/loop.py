@@ -31,6 +31,19 @@ import numpy as np
 from dspgd._validation import check_int
 from dspgd.random import BatchRNG
 
+#: ``units`` and ``long_name`` of the recorded quantities (CF conventions; "1" = dimensionless)
+_HISTORY_ATTRS = {
+    "strehl": {"long_name": "Strehl ratio (true, image peak)", "units": "1"},
+    "strehl_on_axis": {"long_name": "Strehl ratio on axis (exact)", "units": "1"},
+    "strehl_peak": {"long_name": "Strehl ratio at the sampled PSF maximum (J4)", "units": "1"},
+    "metric": {"long_name": "global metric seen by the controller", "units": "1"},
+    "residual_rms": {"long_name": "residual wavefront RMS, piston removed", "units": "rad"},
+    "eta": {"long_name": "correlation eta_E of perturbation and residual (Eq. 15b)", "units": "1"},
+    "eta_step": {"long_name": "correlation of the step and the negative residual", "units": "1"},
+    "frames": {"long_name": "sensor frames consumed, calibration included", "units": "1"},
+    "final_commands": {"long_name": "mirror commands after the last iteration", "units": "rad"},
+}
+
 
 @dataclass
 class History:
@@ -64,6 +77,144 @@ class History:
         if self.strehl_peak is not None:
             out["strehl_peak"] = self.strehl_peak
         return out
+
+    def to_xarray(self):
+        """The history as an :class:`xarray.Dataset` with CF-style ``units`` and ``long_name``.
+
+        Returns
+        -------
+        xarray.Dataset
+            Per-iteration quantities on ``(realization, iteration)``, ``frames`` on
+            ``(iteration,)``, ``final_commands`` on ``(realization, actuator)`` (in the
+            controller's command units: radians of phase at the mirror's peak response), any
+            other per-realization array on ``(realization,)``; :attr:`attrs` as dataset
+            attributes, ``Conventions = "CF-1.10"``.
+        """
+        import dataclasses
+
+        import xarray as xr
+
+        b, n_it = self.strehl.shape
+        data = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if f.name == "attrs" or value is None:
+                continue
+            a = np.asarray(value)
+            if a.shape == (b, n_it):
+                dims = ("realization", "iteration")
+            elif a.shape == (n_it,):
+                dims = ("iteration",)
+            elif a.shape == (b,):
+                dims = ("realization",)
+            elif a.ndim == 2 and a.shape[0] == b and f.name == "final_commands":
+                dims = ("realization", "actuator")
+            else:
+                dims = ("realization",) + tuple(f"{f.name}_{k}" for k in range(1, a.ndim))
+            if a.dtype == bool:
+                a = a.astype(np.int8)  # NetCDF has no boolean type
+            data[f.name] = xr.Variable(dims, a, attrs=dict(_HISTORY_ATTRS.get(f.name, {})))
+        coords = {
+            "realization": ("realization", np.arange(b), {"long_name": "realization index"}),
+            "iteration": (
+                "iteration", np.arange(n_it), {"long_name": "controller iteration", "units": "1"}
+            ),
+        }  # fmt: skip
+        attrs = {"Conventions": "CF-1.10", "title": "dspgd closed-loop history"}
+        for k, v in self.attrs.items():
+            attrs[k] = v if isinstance(v, (str, int, float, np.integer, np.floating)) else str(v)
+        return xr.Dataset(data, coords=coords, attrs=attrs)
+
+    def save(self, path) -> None:
+        """Write the history to ``path`` as NetCDF-4 (through :meth:`to_xarray`); read it back
+        with :meth:`load`.
+
+        Parameters
+        ----------
+        path : str or pathlib.Path
+            Output file (``.nc``); its folder must exist.
+        """
+        self.to_xarray().to_netcdf(path, engine="netcdf4")
+
+    @classmethod
+    def load(cls, path) -> History:
+        """Read a history written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : str or pathlib.Path
+            A NetCDF file written by :meth:`save`.
+
+        Returns
+        -------
+        History
+            The same arrays (float64 and int64 as saved) and attributes.
+        """
+        import dataclasses
+
+        import xarray as xr
+
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            ds = ds.load()
+        names = {f.name for f in dataclasses.fields(cls)} - {"attrs"}
+        kwargs = {n: ds[n].values for n in names if n in ds}
+        attrs = {k: v for k, v in ds.attrs.items() if k not in ("Conventions", "title")}
+        return cls(**kwargs, attrs=attrs)
+
+    def plot(self, quantity: str = "strehl", ax=None, x: str = "iteration", label=None):
+        """Plot the mean of ``quantity`` over realizations with its 10-90 % band.
+
+        Parameters
+        ----------
+        quantity : str, optional
+            One of :meth:`arrays` (default ``"strehl"``, the true Strehl).
+        ax : matplotlib.axes.Axes, optional
+            Axes to draw on (default: a new figure).
+        x : {"iteration", "frames"}, optional
+            Horizontal axis: controller iterations or sensor frames consumed.
+        label : str, optional
+            Legend label (default: the controller's name).
+
+        Returns
+        -------
+        matplotlib.axes.Axes
+            The axes drawn on. With fewer than 10 realizations the band is labelled as such.
+        """
+        import warnings
+
+        import matplotlib.pyplot as plt
+
+        arrays = self.arrays()
+        if quantity not in arrays:
+            raise ValueError(f"quantity = {quantity!r}: must be one of {sorted(arrays)}")
+        if x not in ("iteration", "frames"):
+            raise ValueError(f"x = {x!r}: must be 'iteration' or 'frames'")
+        if ax is None:
+            _, ax = plt.subplots(figsize=(5, 3.5), constrained_layout=True)
+        y = arrays[quantity]
+        t = self.frames if x == "frames" else np.arange(y.shape[1])
+        with warnings.catch_warnings():  # eta is NaN at iteration 0
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean = np.nanmean(y, axis=0)
+            lo, hi = np.nanpercentile(y, [10, 90], axis=0)
+        name = label if label is not None else str(self.attrs.get("controller", ""))
+        (line,) = ax.plot(t, mean, label=name or None, lw=1.4)
+        b = y.shape[0]
+        if b > 1:
+            few = " (fewer than 10: indicative)" if b < 10 else ""
+            ax.fill_between(
+                t, lo, hi, color=line.get_color(), alpha=0.15, lw=0,
+                label=f"10-90 % of {b} realizations{few}",
+            )  # fmt: skip
+        meta = _HISTORY_ATTRS.get(quantity, {})
+        unit = meta.get("units", "1")
+        ax.set_xlabel("sensor frames" if x == "frames" else "iteration")
+        ax.set_ylabel(meta.get("long_name", quantity) + ("" if unit == "1" else f" ({unit})"))
+        if quantity.startswith("strehl"):
+            ax.set_ylim(0, 1)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        return ax
 
 
 def correlation(b: np.ndarray, a: np.ndarray) -> np.ndarray:
