@@ -15,6 +15,8 @@ import time
 from pathlib import Path
 
 from dspgd import __version__
+from dspgd._compat import missing_extra
+from dspgd.export import add_export_parser, export_command
 from dspgd.sweep.commands import add_sweep_parsers, sweep_command
 
 
@@ -113,6 +115,7 @@ def build_parser() -> argparse.ArgumentParser:
     show = sub.add_parser("config", help="print a built-in experiment's config (to copy)")
     show.add_argument("name", help="experiment name from `dspgd list`")
     add_sweep_parsers(sub, _positive_int, _seed)  # dspgd sweep, dspgd show
+    add_export_parser(sub)  # dspgd export
     return parser
 
 
@@ -155,6 +158,9 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     t0 = time.perf_counter()
+    if (missing := missing_extra(args.command)) is not None:
+        print(f"dspgd: error: {missing}", file=sys.stderr)
+        return 1
     from dspgd.experiments import registry
     from dspgd.experiments.schema import ConfigError
 
@@ -168,6 +174,8 @@ def main(argv: list[str] | None = None) -> int:
             return 0
         if args.command == "run":
             return _run([(str(args.config), args.config)], args, t0)
+        if args.command == "export":
+            return export_command(args)
         if args.command in ("sweep", "show"):
             return sweep_command(args)
         names = registry.select(args.figure)
