@@ -1,10 +1,17 @@
-"""Figures of an experiment in the paper's layout (matplotlib, Agg backend, PNG).
+"""Figures of an experiment in the paper's layout (matplotlib, Agg backend; PNG, PDF or SVG).
 
-* ``plot = "curves"``: mean over realizations against iteration with the 10-90 % band of the
-  realizations, one row per recorded quantity (``experiment.quantities``), one panel per
-  method, per configuration or a single panel (``experiment.panels``);
-* ``plot = "residual-maps"``: the final residual phase of the saved realizations, one row per
-  method, colour bar in radians.
+* ``plot = "curves"``: mean over realizations against iteration (or against sensor frames,
+  ``x="frames"``) with the 10-90 % band of the realizations, one row per recorded quantity
+  (``experiment.quantities``), one panel per method, per configuration or a single panel
+  (``experiment.panels``);
+* ``plot = "residual-maps"``: the final residual of the saved realizations, one row per method,
+  on one shared, robust, symmetric colour scale (the 99th percentile of ``|residual|`` over
+  every map inside the pupil, so that one 2 pi-step screen does not wash out the others), in
+  radians of phase or, with a ``wavelength``, in metres of OPD; axes in metres on the pupil.
+
+Legends use the paper's method names (:data:`PAPER_NAMES`). A band or a figure drawn from
+fewer than :data:`FEW_REALIZATIONS` realizations carries a visible note. Figures are saved with
+a tight bounding box and a margin, so nothing is clipped; PNG at 300 dpi by default.
 """
 
 from __future__ import annotations
@@ -18,6 +25,28 @@ import xarray as xr
 from dspgd._compat import tomllib
 from dspgd.experiments.runner import has_steps
 
+#: Method ids -> the names the paper uses (legends and titles). The lead moves this table into
+#: the method registry.
+PAPER_NAMES = {
+    "spgd": "SPGD",
+    "sspgd": "SSPGD",
+    "dspgd1": "DSPGD1 (SDSPGD)",
+    "dspgd2-pdi": "DSPGD2 (PDI)",
+    "dspgd2-sh": "DSPGD2 (S-H)",
+    "dspgd3": "DSPGD3",
+    "dspgd4": "DSPGD4 (mixed)",
+    "m-dspgd1": "M-DSPGD1",
+    "m-dspgd2": "M-DSPGD2",
+    "wfc": "WFC (baseline)",
+}
+
+#: Fewer realizations than this make a band or a verdict indicative only (noted on the figure
+#: and in REPORT.md).
+FEW_REALIZATIONS = 10
+
+#: Output formats and their default resolution (dots per inch; vector formats ignore it).
+FORMATS = {"png": 300, "pdf": 300, "svg": 300}
+
 _LABELS = {
     "strehl": "Strehl ratio (true)",
     "strehl_on_axis": "on-axis Strehl",
@@ -28,10 +57,30 @@ _LABELS = {
 }
 
 
+def paper_name(method: str) -> str:
+    """The paper's name of the method id ``method`` (the id itself if it has none)."""
+    return PAPER_NAMES.get(method, method)
+
+
+def few_note(n: int) -> str | None:
+    """The caveat for results from ``n`` realizations, or None when there are enough."""
+    if n >= FEW_REALIZATIONS:
+        return None
+    return f"only {n} realization{'s' if n != 1 else ''} (< {FEW_REALIZATIONS}): indicative"
+
+
+def _dims(ds: xr.Dataset) -> tuple[str, str]:
+    """Names of the method and configuration dimensions (the first two of ``strehl``), so that
+    both old (``method``) and renamed files plot."""
+    dims = ds["strehl"].dims
+    return dims[0], dims[1]
+
+
 def _panels(ds: xr.Dataset, mode: str) -> list[tuple[str, list[tuple[str, int, int]]]]:
     """``[(panel title, [(curve label, method index, configuration index), ...]), ...]``."""
-    methods = [str(m) for m in ds.method.values]
-    confs = [str(c) for c in ds.configuration.values]
+    mdim, cdim = _dims(ds)
+    methods = [paper_name(str(m)) for m in ds[mdim].values]
+    confs = [str(c) for c in ds[cdim].values]
     nm, nc = len(methods), len(confs)
     if mode == "auto":
         mode = "method" if nm > 1 and nc > 1 else "single"
@@ -46,86 +95,161 @@ def _panels(ds: xr.Dataset, mode: str) -> list[tuple[str, list[tuple[str, int, i
     return [("", curves)]
 
 
-def plot_experiment(ds: xr.Dataset, path: str | Path) -> Path:
-    """Draw the figure of the results ``ds`` into ``path`` (PNG); returns the path."""
+def _format(path: Path, format: str | None) -> str:
+    fmt = (format or path.suffix.lstrip(".") or "png").lower()
+    if fmt not in FORMATS:
+        raise ValueError(f"format = {fmt!r}: must be one of {', '.join(FORMATS)}")
+    return fmt
+
+
+def plot_experiment(
+    ds: xr.Dataset,
+    path: str | Path,
+    format: str | None = None,
+    dpi: int | None = None,
+    x: str = "iteration",
+    wavelength: float | None = None,
+) -> Path:
+    """Draw the figure of the results ``ds`` into ``path``; returns the path written.
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        Results of :func:`dspgd.experiments.run_experiment` (or read by ``open_results``).
+    path : str or pathlib.Path
+        Output file. Its suffix is replaced by the format's (``fig9.png`` -> ``fig9.pdf``).
+    format : {"png", "pdf", "svg"}, optional
+        Output format (default: from the suffix of ``path``, else PNG).
+    dpi : int, optional
+        Resolution (default 300 dpi; vector formats keep text and lines as vectors).
+    x : {"iteration", "frames"}, optional
+        Horizontal axis of the curves: controller iterations (default) or sensor frames
+        consumed, calibration included (the paper's bandwidth argument is in frames).
+    wavelength : float, optional
+        Wavelength in metres: residual maps in metres of OPD instead of radians of phase.
+
+    Returns
+    -------
+    pathlib.Path
+        The file written.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    exp = tomllib.loads(ds.attrs["config"])["experiment"]
     path = Path(path)
+    fmt = _format(path, format)
+    path = path.with_suffix(f".{fmt}")
+    if x not in ("iteration", "frames"):
+        raise ValueError(f"x = {x!r}: must be 'iteration' or 'frames'")
+    exp = tomllib.loads(ds.attrs["config"])["experiment"]
     if exp["plot"] == "residual-maps":
-        fig = _residual_maps(ds, plt)
+        fig = _residual_maps(ds, plt, wavelength)
     else:
-        fig = _curves(ds, exp["quantities"], exp["panels"], plt)
+        fig = _curves(ds, exp["quantities"], exp["panels"], plt, x)
     title = f"Fig. {exp['figure']}: {exp['title']}" if exp["figure"] else exp["title"]
-    fig.suptitle(title, fontsize=10)
-    fig.savefig(path, dpi=110)
+    fig.suptitle(title, fontsize=10, wrap=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(
+        path, format=fmt, dpi=dpi or FORMATS[fmt], bbox_inches="tight", pad_inches=0.12,
+        facecolor="white",
+    )  # fmt: skip
     plt.close(fig)
     return path
 
 
-def _curves(ds: xr.Dataset, quantities: list[str], mode: str, plt):
+def _curves(ds: xr.Dataset, quantities: list[str], mode: str, plt, x: str):
+    mdim, cdim = _dims(ds)
     panels = _panels(ds, mode)
     rows, cols = len(quantities), len(panels)
     fig, axes = plt.subplots(
-        rows, cols, figsize=(4.6 * cols + 0.6, 3.4 * rows + 0.6), squeeze=False,
+        rows, cols, figsize=(4.6 * cols + 0.6, 3.4 * rows + 0.9), squeeze=False,
         constrained_layout=True,
     )  # fmt: skip
-    it = ds.iteration.values
+    it = ds["iteration"].values if "iteration" in ds.coords else np.arange(ds.sizes["iteration"])
     n_real = ds.sizes["realization"]
     for r, q in enumerate(quantities):
         for c, (title, curves) in enumerate(panels):
             ax = axes[r, c]
             for label, i, j in curves:
-                y = ds[q].isel(method=i, configuration=j).values
+                sel = {mdim: i, cdim: j}
+                y = ds[q].isel(sel).values
+                t = ds["frames"].isel(sel).values if x == "frames" else it
                 with warnings.catch_warnings():  # eta is undefined (NaN) at iteration 0
                     warnings.simplefilter("ignore", RuntimeWarning)
                     mean = np.nanmean(y, axis=0)
                     lo, hi = np.nanpercentile(y, [10, 90], axis=0)
-                (line,) = ax.plot(it, mean, label=label, lw=1.4)
+                (line,) = ax.plot(t, mean, label=label, lw=1.4)
                 if n_real > 1:
-                    ax.fill_between(it, lo, hi, color=line.get_color(), alpha=0.15, lw=0)
-            ax.set_xlabel("iteration")
-            ax.set_ylabel(_LABELS[q])
+                    ax.fill_between(t, lo, hi, color=line.get_color(), alpha=0.15, lw=0)
+            ax.set_xlabel("sensor frames (calibration included)" if x == "frames" else "iteration")
+            ax.set_ylabel(_LABELS.get(q, q))
             if q.startswith("strehl"):
                 ax.set_ylim(0, 1)
             ax.grid(alpha=0.3)
             ax.set_title(title, fontsize=9)
             ax.legend(fontsize=7, loc="best")
-    band = "mean and 10-90 % of" if n_real > 1 else ""
-    fig.text(0.005, 0.005, f"{band} {n_real} realizations", fontsize=7, color="0.4")
+    band = "mean and 10-90 % band of" if n_real > 1 else "one realization,"
+    note = few_note(n_real)
+    text = f"{band} {n_real} realizations" + (f"; {note}" if note else "")
+    fig.supxlabel(text, fontsize=8, color="firebrick" if note else "0.35")
     return fig
 
 
-def _residual_maps(ds: xr.Dataset, plt):
-    methods = [str(m) for m in ds.method.values]
-    maps = ds.sizes["map_realization"]
+def _residual_maps(ds: xr.Dataset, plt, wavelength: float | None):
+    mdim, cdim = _dims(ds)
+    methods = [str(m) for m in ds[mdim].values]
+    map_dim = next(d for d in ds["residual"].dims if d not in (mdim, cdim, "y", "x"))
+    maps = ds.sizes[map_dim]
     if maps == 0:
         raise ValueError("no residual maps saved (experiment.residual_maps = 0)")
+    cfg = tomllib.loads(ds.attrs["config"])
+    diameter = float(cfg.get("pupil", {}).get("diameter", 0.8))
+    res = ds["residual"].isel({cdim: 0}).values.astype(np.float64)  # (method, map, y, x)
+    if wavelength is None:
+        scale, unit, what = 1.0, "rad", "residual phase"
+    else:
+        from dspgd.units import Wavelength
+
+        scale, unit, what = Wavelength(wavelength).phase_to_opd(1.0), "m", "residual OPD"
+    res = res * scale
+    finite = np.abs(res[np.isfinite(res)])
+    vmax = float(np.percentile(finite, 99)) if finite.size else 1.0
+    vmax = vmax if vmax > 0 else 1.0
     fig, axes = plt.subplots(
-        len(methods), maps, figsize=(2.9 * maps + 0.8, 2.8 * len(methods) + 0.6),
+        len(methods), maps, figsize=(2.9 * maps + 1.2, 2.9 * len(methods) + 0.9),
         squeeze=False, constrained_layout=True,
     )  # fmt: skip
+    half = diameter / 2
+    im = None
     for i, m in enumerate(methods):
-        res = ds["residual"].isel(method=i, configuration=0).values
-        vmax = float(np.nanmax(np.abs(res)))
         for k in range(maps):
-            r = int(ds["map_realization"].values[k])
+            r = int(ds[map_dim].values[k])
             ax = axes[i, k]
-            im = ax.imshow(res[k], cmap="RdBu_r", vmin=-vmax, vmax=vmax, origin="lower")
-            sel = {"method": i, "configuration": 0}
+            im = ax.imshow(
+                res[i, k], cmap="RdBu_r", vmin=-vmax, vmax=vmax, origin="lower",
+                extent=(-half, half, -half, half),
+            )  # fmt: skip
+            sel = {mdim: i, cdim: 0}
             strehl = float(ds["strehl"].isel(sel).sel(realization=r).values[-1])
             rms = float(ds["residual_rms"].isel(sel).sel(realization=r).values[-1])
             wrapped = ds["final_wrapped_rms"].isel(sel).sel(realization=r).values
             area = ds["final_step_fraction"].isel(sel).sel(realization=r).values
-            steps = (
-                f", 2$\\pi$ steps on {100 * float(area):.0f} %" if has_steps(wrapped, area) else ""
+            steps = f", 2$\\pi$ steps {100 * float(area):.0f} %" if has_steps(wrapped, area) else ""
+            ax.set_title(
+                f"{paper_name(m)}, screen {r}\nS={strehl:.2f}, RMS {rms:.2f} rad{steps}", fontsize=8
             )
-            ax.set_title(f"{m}, screen {r}\nS={strehl:.2f}, RMS {rms:.2f} rad{steps}", fontsize=8)
-            ax.set_xlabel("x (pixels)", fontsize=7)
-            ax.set_ylabel("y (pixels)", fontsize=7)
+            ax.set_xlabel("x (m)", fontsize=7)
+            ax.set_ylabel("y (m)", fontsize=7)
             ax.tick_params(labelsize=6)
-        fig.colorbar(im, ax=axes[i, :].tolist(), shrink=0.8, label="residual phase (rad)")
+    fig.colorbar(
+        im, ax=axes.ravel().tolist(), shrink=0.8,
+        label=f"{what} ({unit}); shared scale, 99th percentile of |residual|",
+    )  # fmt: skip
+    n_real = ds.sizes["realization"]
+    note = few_note(n_real)
+    if note:
+        fig.supxlabel(f"maps of {maps} screens; statistics from {note}", fontsize=8,
+                      color="firebrick")  # fmt: skip
     return fig

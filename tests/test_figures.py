@@ -1,0 +1,134 @@
+"""Figures: every built-in experiment renders in PNG, PDF and SVG with nothing clipped (checked
+on the saved image: its outer margin is blank), the paper's method names in the legends, a
+visible note under 10 realizations, the frames axis, and residual maps on one shared, robust
+colour scale in metres across the pupil."""
+
+from __future__ import annotations
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+import matplotlib.image as mpimg  # noqa: E402
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from dspgd.cli import main  # noqa: E402
+from dspgd.experiments import figures  # noqa: E402
+from dspgd.experiments.figures import PAPER_NAMES, plot_experiment  # noqa: E402
+from dspgd.experiments.io import load_config, open_results  # noqa: E402
+from dspgd.experiments.registry import builtin_names, builtin_path  # noqa: E402
+from dspgd.experiments.runner import run_experiment  # noqa: E402
+
+TINY = """
+[experiment]
+name = "tiny"
+title = "A deliberately long title that would be cut off at both edges of a narrow figure"
+methods = ["spgd", "dspgd2-pdi"]
+realizations = 3
+iterations = 3
+residual_maps = 2
+quantities = ["strehl", "eta"]
+[pupil]
+n_pix = 32
+[mirror]
+actuators = 4
+[[configuration]]
+label = "4x4"
+[[configuration]]
+label = "R=0.1"
+set = { "noise.r_noise" = 0.1 }
+"""
+
+
+def assert_not_clipped(png) -> np.ndarray:
+    """The saved image's outer 3-pixel frame is blank white: no text, line or title touches or
+    crosses the canvas edge (a clipped element would reach it)."""
+    img = mpimg.imread(png)[..., :3]
+    frame = np.concatenate(
+        [img[:3].reshape(-1, 3), img[-3:].reshape(-1, 3),
+         img[:, :3].reshape(-1, 3), img[:, -3:].reshape(-1, 3)]
+    )  # fmt: skip
+    assert frame.min() > 0.99, f"{png}: something reaches the edge of the canvas"
+    return img
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("figs")
+    (out / "tiny.toml").write_text(TINY)
+    cfg = load_config(out / "tiny.toml")
+    return run_experiment(cfg, out / "run", progress=False, log=lambda m: None)
+
+
+def test_curves_png_300_dpi_not_clipped(tiny, tmp_path):
+    path = plot_experiment(tiny, tmp_path / "tiny.png")
+    img = assert_not_clipped(path)
+    assert img.shape[1] > 2000  # 2 panels x 4.6 in at 300 dpi
+
+
+@pytest.mark.parametrize("fmt, magic", [("pdf", b"%PDF"), ("svg", b"<?xml")])
+def test_vector_formats(tiny, tmp_path, fmt, magic):
+    path = plot_experiment(tiny, tmp_path / "tiny.png", format=fmt)
+    assert path.suffix == f".{fmt}" and path.read_bytes()[:5].startswith(magic)
+
+
+def test_bad_format_is_refused(tiny, tmp_path):
+    with pytest.raises(ValueError, match="format = 'gif'"):
+        plot_experiment(tiny, tmp_path / "tiny.gif")
+
+
+def test_legends_use_the_papers_names_and_note_few_realizations(tiny, tmp_path):
+    with matplotlib.rc_context({"svg.fonttype": "none"}):  # keep text as text in the SVG
+        svg = plot_experiment(tiny, tmp_path / "t.svg").read_text()
+    assert PAPER_NAMES["dspgd2-pdi"] in svg and PAPER_NAMES["spgd"] in svg
+    assert "dspgd2-pdi" not in svg
+    assert "only 3 realizations (&lt; 10): indicative" in svg
+
+
+def test_frames_axis_plots_against_frames(tiny):
+    fig = figures._curves(tiny, ["strehl"], "single", plt, "frames")
+    ax = fig.axes[0]
+    mdim, cdim = figures._dims(tiny)
+    frames = tiny["frames"].isel({mdim: 1, cdim: 0}).values
+    line = next(ln for ln in ax.get_lines() if ln.get_label().startswith("DSPGD2 (PDI) [4x4"))
+    np.testing.assert_array_equal(line.get_xdata(), frames)
+    assert "frames" in ax.get_xlabel()
+    plt.close(fig)
+
+
+def test_residual_maps_share_one_robust_scale_in_metres(tiny):
+    ds = tiny.copy()
+    ds.attrs = {**ds.attrs, "config": ds.attrs["config"].replace('plot = "curves"', "")}
+    fig = figures._residual_maps(ds, plt, wavelength=1.0e-6)
+    images = [im for ax in fig.axes for im in ax.get_images()]
+    assert len(images) == 4  # 2 methods x 2 maps
+    mdim, cdim = figures._dims(ds)
+    res = ds["residual"].isel({cdim: 0}).values * 1.0e-6 / (2 * np.pi)
+    expected = np.percentile(np.abs(res[np.isfinite(res)]), 99)
+    for im in images:
+        assert im.get_clim() == pytest.approx((-expected, expected), rel=1e-9)
+        assert im.get_extent() == pytest.approx([-0.4, 0.4, -0.4, 0.4])  # D = 0.8 m
+    assert "(m)" in fig.axes[-1].get_ylabel()  # the one colour bar
+    plt.close(fig)
+
+
+@pytest.fixture(scope="module")
+def paper_tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("paper-figs")
+    argv = ["paper", "all", "-o", str(out), "--screens", "2", "--iterations", "2", "-q"]
+    assert main([*argv, "--no-progress"]) == 0
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", builtin_names())
+def test_every_builtin_figure_renders_unclipped(paper_tiny, tmp_path, name):
+    ds = open_results(paper_tiny / f"{name}.nc")
+    assert_not_clipped(paper_tiny / f"{name}.png")  # the one the CLI wrote
+    for fmt in ("pdf", "svg"):
+        assert plot_experiment(ds, tmp_path / f"{name}.png", format=fmt).stat().st_size > 5000
+    cfg = load_config(builtin_path(name))
+    if cfg["experiment"]["plot"] == "curves":
+        assert_not_clipped(plot_experiment(ds, tmp_path / f"{name}-frames.png", x="frames"))
