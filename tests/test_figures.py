@@ -132,3 +132,20 @@ def test_every_builtin_figure_renders_unclipped(paper_tiny, tmp_path, name):
     cfg = load_config(builtin_path(name))
     if cfg["experiment"]["plot"] == "curves":
         assert_not_clipped(plot_experiment(ds, tmp_path / f"{name}-frames.png", x="frames"))
+
+
+def test_report_warns_under_ten_realizations(tiny, tmp_path):
+    from dspgd.experiments.io import write_results
+    from dspgd.experiments.report import write_report
+
+    ds = tiny.copy()
+    ds.attrs = {
+        **ds.attrs,
+        "config": ds.attrs["config"].replace('name = "tiny"', 'name = "fig11a"'),
+    }
+    write_results(tmp_path / "fig11a.nc", ds)  # the claims of Fig. 11(a) judged on 3 realizations
+    text = write_report(tmp_path).read_text()
+    assert "> **Caveat:** only 3 realizations (< 10): indicative." in text
+    assert "1 figure(s) from fewer than 10 realizations" in text
+    verdicts = [ln for ln in text.splitlines() if ln.count("**") >= 2 and ln.startswith("| §")]
+    assert verdicts and all("(3 realizations: indicative)" in ln for ln in verdicts)

@@ -17,6 +17,7 @@ import numpy as np
 import xarray as xr
 
 from dspgd._compat import tomllib
+from dspgd.experiments.figures import few_note
 from dspgd.experiments.io import open_results
 from dspgd.experiments.registry import figure_order
 from dspgd.experiments.runner import STEP_AREA, STEP_WRAPPED_RMS, has_steps
@@ -482,6 +483,7 @@ def write_report(outdir: str | Path) -> Path:
         "",
     ]
     counts = {"holds": 0, "partly": 0, "does not hold": 0}
+    few = 0
     for path in sorted(out.glob("*.nc"), key=lambda p: figure_order(p.stem)):
         ds = open_results(path)
         if "config" not in ds.attrs:
@@ -496,6 +498,15 @@ def write_report(outdir: str | Path) -> Path:
             f"dspgd {ds.attrs.get('dspgd_version', '?')}. Results: `{path.name}`.",
             "",
         ]
+        note = few_note(v.realizations)
+        if note:
+            lines += [
+                f"> **Caveat:** {note}. The verdicts below and the 10-90 % bands of the figure "
+                f"are from {v.realizations} realizations; rerun with `--screens 10` or more "
+                "(the paper's 50 by default) before drawing conclusions.",
+                "",
+            ]
+            few += 1
         png = path.with_suffix(".png")
         if png.exists():
             lines += [f"![{exp['name']}]({png.name})", ""]
@@ -510,11 +521,18 @@ def write_report(outdir: str | Path) -> Path:
             lines += ["| where | the paper says | measured | verdict |", "|---|---|---|---|"]
             for c in claims:
                 counts[c.verdict] += 1
-                lines.append(f"| {c.where} | {c.paper} | {c.measured} | **{c.verdict}** |")
+                tag = f" ({v.realizations} realizations: indicative)" if note else ""
+                lines.append(f"| {c.where} | {c.paper} | {c.measured} | **{c.verdict}**{tag} |")
             lines.append("")
     lines[4:4] = [
         f"Verdicts: {counts['holds']} hold, {counts['partly']} partly, "
-        f"{counts['does not hold']} do not hold.",
+        f"{counts['does not hold']} do not hold."
+        + (
+            f" **{few} figure(s) from fewer than 10 realizations: their verdicts are "
+            "indicative only.**"
+            if few
+            else ""
+        ),
         "",
     ]
     path = out / "REPORT.md"
