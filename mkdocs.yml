@@ -1,0 +1,57 @@
+# The documentation site: MkDocs Material + mkdocstrings (numpydoc). Build it with
+#   pip install ".[docs]" && mkdocs build --strict      (site/index.html; `mkdocs serve` to browse)
+# --strict turns every warning (a broken link, a docstring that does not parse) into an error;
+# tests/test_docs.py runs that build. The tutorials are the Python scripts in docs/tutorials/
+# (jupytext percent format), turned into pages by docs/hooks/tutorials.py and executed by the
+# tests, so none can rot.
+site_name: dspgd
+site_description: Model-free adaptive optics - SPGD and decoupled SPGD, batched physical optics
+docs_dir: docs
+site_dir: site
+strict: true
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+hooks:
+  - docs/hooks/tutorials.py
+exclude_docs: |
+  hooks/
+  tutorials/*.py
+nav:
+  - Home: index.md
+  - Tutorials:
+      - "1. The first closed loop": tutorials/first_loop.md
+      - "2. For HCIPy and OOPAO users": tutorials/hcipy_users.md
+      - "3. A paper figure, read with xarray": tutorials/paper_figure.md
+      - "4. A parameter study on Dask": tutorials/dask_sweep.md
+      - "5. Choosing gains with tune_gains": tutorials/tune_gains.md
+  - User guide:
+      - Experiments and results: experiments.md
+      - Parameter studies: sweeps.md
+      - Methods: methods.md
+      - Physics: physics.md
+      - Design: design.md
+      - Benchmarks: benchmarks.md
+  - API reference: api.md
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [src]
+          options:
+            docstring_style: numpy
+            show_source: false
+            show_root_heading: true
+            heading_level: 3
+            members_order: source
+            merge_init_into_class: true
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+  - pymdownx.highlight
