@@ -7,8 +7,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mkdocs.structure.files import File, Files
-
 
 def percent_to_markdown(source: str, name: str) -> str:
     """Markdown of a percent-format script: text cells unwrapped, code cells fenced."""
@@ -43,7 +41,10 @@ def percent_to_markdown(source: str, name: str) -> str:
     return "\n\n".join(out) + "\n"
 
 
-def on_files(files: Files, config) -> Files:
+def on_files(files, config):
+    """Add the generated tutorial pages to the site's files."""
+    from mkdocs.structure.files import File
+
     for script in sorted(Path(config["docs_dir"], "tutorials").glob("*.py")):
         page = percent_to_markdown(script.read_text(), script.stem)
         files.append(File.generated(config, f"tutorials/{script.stem}.md", content=page))

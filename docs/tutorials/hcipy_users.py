@@ -44,7 +44,9 @@ phase = np.asarray(layer.phase_for(wl.metres)).reshape(1, n_pix, n_pix)  # rad a
 pupil = dspgd.Pupil(n_pix, diameter)
 phase = phase - pupil.aperture_mean(phase)[:, None, None]  # piston carries no information
 print(f"D/r0 at 1.65 um: {wl.d_over_r0(diameter, r0_500):.2f}")
-print(f"screen RMS: {pupil.rms(phase)[0]:.2f} rad = {1e9 * wl.phase_to_opd(pupil.rms(phase)[0]):.0f} nm OPD")
+print(
+    f"screen RMS: {pupil.rms(phase)[0]:.2f} rad = {1e9 * wl.phase_to_opd(pupil.rms(phase)[0]):.0f} nm OPD"
+)
 
 # %% [markdown]
 # Close the loop with the paper's DSPGD2 and an 8 x 8 mirror; the result converts back to

@@ -42,8 +42,6 @@ print(np.array2string(result.scores, precision=3))  # rows: gammas, columns: tau
 # %%
 gamma, tau = result.gamma, result.tau
 fresh, _ = dspgd.zernike_screens(pupil, d_over_r0=6.0, batch=3, seed=8, target_rms=1.0)
-plant, controller = dspgd.build(
-    "spgd", dspgd.StaticAberration(fresh), system, gamma=gamma, tau=tau
-)
+plant, controller = dspgd.build("spgd", dspgd.StaticAberration(fresh), system, gamma=gamma, tau=tau)
 history = dspgd.run_loop(plant, controller, iterations=30, seed=1)
 print(f"true Strehl {history.strehl.mean(0)[0]:.2f} -> {history.strehl.mean(0)[-1]:.2f}")

@@ -59,7 +59,28 @@ _API = {
     "Wavelength": "dspgd.units",
 }
 
-__all__ = ["__version__", *_API]
+__all__ = [
+    "__version__",
+    "Pupil",
+    "ZernikeBasis",
+    "kolmogorov_screens",
+    "von_karman_screens",
+    "zernike_screens",
+    "ZernikeAR1",
+    "FrozenFlow",
+    "DeformableMirror",
+    "FarField",
+    "ShackHartmann",
+    "PointDiffractionInterferometer",
+    "Detector",
+    "StaticAberration",
+    "System",
+    "build",
+    "run_loop",
+    "History",
+    "tune_gains",
+    "Wavelength",
+]
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from dspgd.aberrations import StaticAberration

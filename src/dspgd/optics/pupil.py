@@ -18,18 +18,24 @@ from dspgd._validation import check_int, check_real
 class Pupil:
     """A circular aperture sampled on a square grid.
 
-    Parameters
-    ----------
-    n_pix:
-        Samples across the grid, ``P`` (default 128, as in the paper's §5.1).
-    diameter:
-        Aperture diameter ``D`` in metres (default 0.8 m, the paper's §5.3 telescope).
-    obstruction:
-        Central obstruction as a fraction of ``D`` (0 for a clear aperture).
-
     The grid spans exactly ``D``: the pixel pitch is ``D / P`` and pixel centres lie at
     ``(k - (P - 1) / 2) * D / P``. A pixel belongs to the aperture when its centre lies within
     ``D / 2`` of the axis (and outside the obstruction).
+
+    Parameters
+    ----------
+    n_pix : int, optional
+        Samples across the grid, ``P`` (>= 4; default 128, as in the paper's §5.1).
+    diameter : float, optional
+        Aperture diameter ``D`` in metres (> 0; default 0.8 m, the paper's §5.3 telescope).
+    obstruction : float, optional
+        Central obstruction as a fraction of ``D``, in ``[0, 1)`` (0 for a clear aperture).
+
+    Examples
+    --------
+    >>> pupil = Pupil(n_pix=64, diameter=0.8)
+    >>> pupil.pixel_scale, pupil.mask.shape
+    (0.0125, (64, 64))
     """
 
     n_pix: int = 128
