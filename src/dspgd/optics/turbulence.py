@@ -75,12 +75,12 @@ def phase_psd(f: np.ndarray, r0: float, outer_scale: float | None = None) -> np.
 
     Parameters
     ----------
-    f:
+    f : numpy.ndarray
         Spatial frequency modulus in cycles per metre (any shape). ``f = 0`` gives ``inf`` for
         Kolmogorov.
-    r0:
+    r0 : float
         Fried parameter in metres.
-    outer_scale:
+    outer_scale : float, optional
         Von Karman outer scale ``L0`` in metres, or ``None`` for Kolmogorov.
     """
     r0 = check_real("r0", r0, minimum=0.0, inclusive=False)
@@ -313,26 +313,26 @@ def kolmogorov_screens(
 
     Parameters
     ----------
-    pupil:
+    pupil : Pupil
         The grid; pixel pitch ``dx = pupil.pixel_scale`` (m), ``D = pupil.diameter``.
-    d_over_r0:
+    d_over_r0 : float
         ``D / r0`` (> 0); the Fried parameter is ``r0 = D / d_over_r0`` at the simulation
         wavelength.
-    batch:
+    batch : int, optional
         Number of realizations ``B``.
-    seed:
+    seed : int or BatchRNG, optional
         Master seed (int, realizations ``0..B-1`` on stream 0) or a :class:`BatchRNG` with
         ``B`` rows. Pass ``BatchRNG(seed, B, stream=s)`` to keep the screens apart from other
         consumers of the same seed.
-    outer_scale:
+    outer_scale : float, optional
         Von Karman outer scale ``L0`` in metres (> 0), ``None`` for Kolmogorov.
-    subharmonics:
+    subharmonics : bool, optional
         Add 3 levels of 3 x 3 subharmonics (Lane et al. 1992; Johansson & Gavel 1994) for the
         frequencies below the FFT grid's first bin; without them tip/tilt is far too small.
-    screen_pixels:
+    screen_pixels : int, optional
         Side ``N >= P`` of the square FFT grid (default ``2 P``); the central ``P x P`` is
         returned. The grid is ``N dx`` metres wide.
-    remove_piston, remove_tiptilt:
+    remove_piston, remove_tiptilt : bool, optional
         Subtract the least-squares fit over the aperture of piston (Z1), and of tip/tilt (Z2,
         Z3), extended over the full square.
 
@@ -443,24 +443,24 @@ def zernike_screens(
 
     Parameters
     ----------
-    pupil:
+    pupil : Pupil
         The grid.
-    d_over_r0:
+    d_over_r0 : float
         ``D / r0`` (> 0).
-    n_modes:
+    n_modes : int, optional
         Noll index of the last mode (``>= first``).
-    first:
+    first : int, optional
         Noll index of the first mode (``>= 2``: piston has no Kolmogorov variance).
-    batch:
+    batch : int, optional
         Number of realizations ``B``.
-    seed:
+    seed : int or BatchRNG, optional
         Master seed (int, stream 0) or a :class:`BatchRNG` with ``B`` rows.
-    target_rms:
+    target_rms : float, optional
         If given (rad, > 0), every realization is rescaled, coefficients included, so that its
         piston-removed RMS over the aperture (``pupil.rms``) is exactly ``target_rms``. This is
         a per-screen scaling: the shape statistics stay Kolmogorov, the strength does not
         fluctuate (the paper's §5.1 quotes RMS about 1.2 rad, Strehl about 0.27).
-    basis:
+    basis : ZernikeBasis, optional
         A precomputed ``ZernikeBasis(pupil, n_modes - first + 1, first)`` to reuse.
 
     Returns
@@ -543,17 +543,17 @@ class ZernikeAR1:
 
     Parameters
     ----------
-    wind_speed:
+    wind_speed : float
         ``V`` in m/s (> 0).
-    d_over_r0:
+    d_over_r0 : float, optional
         ``D / r0`` (> 0), default 6 (the paper's §5.3).
-    diameter:
+    diameter : float, optional
         Telescope diameter ``D`` in metres (default 0.8).
-    frame_rate:
+    frame_rate : float, optional
         Sampling rate ``f`` in Hz (default 1000).
-    max_radial_order:
+    max_radial_order : int, optional
         Highest radial order ``n_max`` (default 11).
-    form:
+    form : str, optional
         ``"paper"`` or ``"physical"``, see above.
     """
 
@@ -673,31 +673,31 @@ class FrozenFlow:
 
     Parameters
     ----------
-    pupil:
+    pupil : Pupil
         The grid (``P`` pixels of ``dx = D / P`` metres).
-    d_over_r0:
+    d_over_r0 : float
         ``D / r0`` (> 0).
-    wind_speed:
+    wind_speed : float
         ``V`` in m/s (>= 0).
-    frame_rate:
+    frame_rate : float
         Frames per second (> 0); frame ``k`` is at time ``k / frame_rate``.
-    direction_deg:
+    direction_deg : float, optional
         Direction the turbulence moves to: 0 (+x), 90 (+y), 180 (-x) or 270 (-y). Other
         directions are refused (the shift is done along one grid axis).
-    batch:
+    batch : int, optional
         Number of realizations ``B``.
-    seed:
+    seed : int or BatchRNG, optional
         Master seed (int, stream 0) or a :class:`BatchRNG` with ``B`` rows.
-    outer_scale:
+    outer_scale : float, optional
         Von Karman outer scale ``L0`` in metres, ``None`` for Kolmogorov.
-    length_pixels:
+    length_pixels : int, optional
         ``L >= 2 P``: the screen is the first ``P`` rows of an ``L x L`` FFT screen (default
         ``4 P``), so the strip is ``L`` pixels long along the wind and ``L`` is also the FFT
         grid that sets the low-frequency content. Memory and set-up time grow as ``L^2`` per
         realization (generated one at a time).
-    subharmonics:
+    subharmonics : bool, optional
         Add the 3-level subharmonics (as :func:`kolmogorov_screens`), default True.
-    remove_piston:
+    remove_piston : bool, optional
         Subtract from every frame its least-squares piston over the aperture (default True:
         the subharmonics carry tens of radians of piston over a long strip). With False, the
         frames are the raw windows of :attr:`screen` described below.

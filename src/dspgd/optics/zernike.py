@@ -81,11 +81,11 @@ class ZernikeBasis:
 
     Parameters
     ----------
-    pupil:
+    pupil : Pupil
         The sampling grid.
-    n_modes:
+    n_modes : int
         Number of modes.
-    first:
+    first : int, optional
         Noll index of the first mode (1 includes piston, 2 starts at tip, 4 at defocus).
 
     Attributes
