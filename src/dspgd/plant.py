@@ -50,11 +50,11 @@ class Reading:
 
     Attributes
     ----------
-    metric:
+    metric : numpy.ndarray
         Global metric ``J``, shape ``(B, K)``.
-    local:
+    local : numpy.ndarray or None
         Local metrics ``j_n``, shape ``(B, K, local_size)``, or None.
-    slopes:
+    slopes : numpy.ndarray or None
         Wavefront-sensor slopes (rad/m), shape ``(B, K, 2, n_subapertures)``, or None.
     """
 

@@ -465,9 +465,9 @@ def zernike_screens(
 
     Returns
     -------
-    phase:
+    phase : numpy.ndarray
         Float32 ``(B, P, P)`` in radians, zero outside the aperture.
-    coefficients:
+    coefficients : numpy.ndarray
         Float64 ``(B, n_modes - first + 1)``: Noll coefficients (rad RMS) of modes
         ``first .. n_modes``.
     """

@@ -90,9 +90,9 @@ class ZernikeBasis:
 
     Attributes
     ----------
-    modes:
+    modes : numpy.ndarray
         ``(n_modes, P, P)`` float64, zero outside the aperture.
-    indices:
+    indices : numpy.ndarray
         Noll indices, shape ``(n_modes,)``.
     """
 
