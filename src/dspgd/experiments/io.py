@@ -11,12 +11,12 @@
 from __future__ import annotations
 
 import copy
-import tomllib
 from pathlib import Path
 
 import tomli_w
 import xarray as xr
 
+from dspgd._compat import tomllib
 from dspgd.experiments.schema import ConfigError, resolve
 from dspgd.study.names import check_name
 

@@ -81,18 +81,18 @@ class ZernikeBasis:
 
     Parameters
     ----------
-    pupil:
+    pupil : Pupil
         The sampling grid.
-    n_modes:
+    n_modes : int
         Number of modes.
-    first:
+    first : int, optional
         Noll index of the first mode (1 includes piston, 2 starts at tip, 4 at defocus).
 
     Attributes
     ----------
-    modes:
+    modes : numpy.ndarray
         ``(n_modes, P, P)`` float64, zero outside the aperture.
-    indices:
+    indices : numpy.ndarray
         Noll indices, shape ``(n_modes,)``.
     """
 
