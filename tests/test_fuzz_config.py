@@ -12,11 +12,11 @@ from __future__ import annotations
 import json
 import math
 import os
-import tomllib
 
 import numpy as np
 import pytest
 import tomli_w
+import tomllib
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
