@@ -12,7 +12,7 @@ from typing import Protocol
 import numpy as np
 
 from dspgd.optics.zernike import ZernikeBasis
-from dspgd.random import BatchRNG
+from dspgd.random import BatchRNG, Stream
 
 
 class AberrationSource(Protocol):
@@ -63,7 +63,7 @@ class ModalProcess:
         self.reset()
 
     def reset(self) -> None:
-        self._rng = BatchRNG(self.seed, self.realizations, stream=11)
+        self._rng = BatchRNG(self.seed, self.realizations, stream=Stream.AR1)
         self._coeffs = self.model.initial(self.batch, self._rng)
         self._frame = 0
 

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dspgd._validation import check_int
-from dspgd.random import BatchRNG
+from dspgd.random import BatchRNG, Stream
 
 
 @dataclass
@@ -102,7 +102,7 @@ def run_loop(
     iterations = check_int("iterations", iterations, minimum=0)
     b = plant.batch
     realizations = getattr(plant, "realizations", range(b))
-    rng = BatchRNG(seed, realizations, stream=31)
+    rng = BatchRNG(seed, realizations, stream=Stream.LOOP)
     plant.reset()
     controller.start(plant, rng)
     honest = hasattr(plant, "evaluate")

@@ -5,13 +5,46 @@ realization index, all derived from one seed with :class:`numpy.random.SeedSeque
 ``i`` therefore sees the same numbers whether it runs alone, in a batch of 50, or in a chunk of
 a larger study (the property the sweep engine relies on): batched and one-by-one results are
 identical.
+
+Every consumer draws from its own sub-stream, and every sub-stream id is in one table,
+:class:`Stream` (unique values, checked by the tests): a new consumer takes a new id here.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from enum import IntEnum, unique
 
 import numpy as np
+
+
+@unique
+class Stream(IntEnum):
+    """The random sub-stream ids of the package (the third part of a realization's seed).
+
+    ========================  ===  ======================================================
+    member                    id   who draws from it
+    ========================  ===  ======================================================
+    ``SCREENS``               0    static phase screens of an experiment point
+    ``AR1``                   11   innovations of the modal AR(1) turbulence
+    ``PLANT_NOISE``           21   the simulated plant's metric and command noise
+    ``SENSOR``                22   the local sensor's detector (photon and read noise)
+    ``SLOPES``                23   the slope sensor's detector (the WFC's Shack-Hartmann)
+    ``LOOP``                  31   the controller's perturbations in ``run_loop`` and
+                                   ``tune_gains`` (the same numbers for both)
+    ``DETECTOR``              41   a detector read with an integer seed
+    ``CONTROLLER``            101  a controller started with an integer seed
+    ========================  ===  ======================================================
+    """
+
+    SCREENS = 0
+    AR1 = 11
+    PLANT_NOISE = 21
+    SENSOR = 22
+    SLOPES = 23
+    LOOP = 31
+    DETECTOR = 41
+    CONTROLLER = 101
 
 
 def realization_seed(seed: int, realization: int, *stream: int) -> np.random.SeedSequence:

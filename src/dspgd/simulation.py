@@ -6,7 +6,7 @@ controller learns ``u`` such that the mirror cancels the turbulence.
 
 What the controller gets per frame: the global far-field metric (any of
 :data:`dspgd.optics.far_field.METRICS`), optionally local metrics from a sensor adapter
-(:class:`PDIIntensity`, :class:`SubapertureRadius`, :class:`SubapertureSharpness`) and the
+(:mod:`dspgd.local_metrics`) and the
 Shack-Hartmann slopes, all with the measurement noise of :class:`NoiseModel` added.
 What the controller never gets: :meth:`SimulatedPlant.evaluate` computes the honest
 diagnostics (true Strehl of the residual wavefront, residual RMS, its Zernike content) for the
@@ -20,145 +20,25 @@ from dataclasses import dataclass
 import numpy as np
 
 from dspgd._linalg import rowwise_matmul
-from dspgd._validation import check_choice, check_real
+from dspgd._validation import check_real
 from dspgd.aberrations import AberrationSource
+from dspgd.geometry import normalize_columns, registration_matrix
+from dspgd.local_metrics import PDIIntensity, SubapertureRadius, SubapertureSharpness
 from dspgd.optics.deformable_mirror import DeformableMirror
 from dspgd.optics.far_field import FarField, get_metric
 from dspgd.optics.fourier import single_thread_blas
 from dspgd.optics.zernike import ZernikeBasis
 from dspgd.plant import Reading
-from dspgd.random import BatchRNG
+from dspgd.random import BatchRNG, Stream
 
-
-def _cell_overlap(n_sensor: int, n_mirror: int, geometry: str) -> np.ndarray:
-    """1-D overlap of sensor cells with actuator cells on the unit pupil width, divided by the
-    in-pupil width of each actuator cell: shape ``(n_sensor, n_mirror)``."""
-    s = np.arange(n_sensor + 1) / n_sensor
-    if geometry == "centred":  # actuator m at the centre of cell [m, m+1] / n_mirror
-        lo, hi = np.arange(n_mirror) / n_mirror, np.arange(1, n_mirror + 1) / n_mirror
-    else:  # "fried": n_mirror = N + 1 actuators on the corners m / N of an N-cell grid
-        c = np.arange(n_mirror) / (n_mirror - 1)
-        half = 0.5 / (n_mirror - 1)
-        lo, hi = np.clip(c - half, 0, 1), np.clip(c + half, 0, 1)
-    overlap = np.clip(np.minimum(s[1:, None], hi) - np.maximum(s[:-1, None], lo), 0, None)
-    return overlap / (hi - lo)
-
-
-def registration_matrix(n_sensor: int, n_mirror: int, geometry: str = "centred") -> np.ndarray:
-    """Registration of an ``n_sensor x n_sensor`` sensor on an ``n_mirror x n_mirror`` mirror.
-
-    Entry ``(l, c)`` is the fraction of the cell of actuator ``c`` covered by sensor cell ``l``
-    (row-major grids over the pupil square), shape ``(n_sensor**2, n_mirror**2)``; each column
-    sums to 1.
-
-    ``geometry="centred"``: actuator ``c`` sits at the centre of cell ``c`` of a regular
-    ``n_mirror`` split (the paper's matched layout). A matched pair gives the identity; a
-    sensor finer than the mirror averages the sensor cells inside each actuator cell (the
-    weights ``a_nk`` of Eq. 28); a coarser sensor gives the 0/1 groups of Eq. 26.
-
-    ``geometry="fried"``: ``n_mirror = N + 1`` actuators on the corners of an ``N x N`` cell
-    grid (Fried geometry); each actuator's cell is centred on its corner, so with an
-    ``N x N`` sensor it averages the (up to) four subapertures around it."""
-    check_choice("geometry", geometry, ("centred", "fried"))
-    if geometry == "fried" and n_mirror < 2:
-        raise ValueError(f"n_mirror={n_mirror}: the Fried geometry needs >= 2 actuators across")
-    o = _cell_overlap(n_sensor, n_mirror, geometry)
-    return np.kron(o, o)
-
-
-def _normalize_columns(matrix: np.ndarray) -> np.ndarray:
-    total = matrix.sum(axis=0, keepdims=True)
-    return np.divide(matrix, total, out=np.zeros_like(matrix), where=total > 0)
-
-
-class PDIIntensity:
-    """Local metrics from a point-diffraction interferometer: per-region fringe intensity
-    (DSPGD2-PDI, maximised). The PDI's regions are an ``n_sensor x n_sensor`` block split."""
-
-    maximize = True
-
-    def __init__(self, pdi, n_sensor: int, n_mirror: int) -> None:
-        self.pdi = pdi
-        self.n_sensor = n_sensor
-        self.size = n_sensor**2
-        self.registration = registration_matrix(n_sensor, n_mirror)
-
-    def evaluate(
-        self, phase: np.ndarray, rng: BatchRNG | None = None, noise: bool = True
-    ) -> np.ndarray:
-        return self.pdi.measure(phase, rng=rng, noise=noise).intensity
-
-
-class _ShackHartmannLocal:
-    """A per-subaperture Shack-Hartmann quantity as local metrics (see the subclasses)."""
-
-    maximize: bool
-
-    def __init__(
-        self, sh, n_mirror: int, reduction: str = "rss", geometry: str = "centred"
-    ) -> None:
-        check_choice("reduction", reduction, ("rss", "weighted"))
-        self.sh = sh
-        n = sh.n_lenslets
-        valid = np.asarray(sh.valid)
-        # only illuminated subapertures report: each actuator averages those it has
-        reg = _normalize_columns(registration_matrix(n, n_mirror, geometry)[valid])
-        self.geometry = geometry
-        if reduction == "weighted":
-            self.size = int(valid.sum())
-            self.registration = reg
-            self._membership = None
-        else:  # "rss": combine subapertures inside each actuator cell before the metric
-            member = (reg > 0).T.astype(np.float32)  # (n_act, n_valid_sub)
-            self.size = n_mirror**2
-            self.registration = np.eye(self.size)
-            self._membership = member
-        self.reduction = reduction
-
-    def evaluate(
-        self, phase: np.ndarray, rng: BatchRNG | None = None, noise: bool = True
-    ) -> np.ndarray:
-        values = self._values(self.sh.measure(phase, rng=rng, noise=noise))
-        if self._membership is None:
-            return values
-        return self._combine(values.astype(np.float32))
-
-
-class SubapertureRadius(_ShackHartmannLocal):
-    """Local metrics from a Shack-Hartmann: centroid displacement ``S_r`` (Eq. 18, minimised).
-
-    ``reduction="rss"`` gives each actuator the root sum of squares of the centroid
-    displacements of the subapertures in its cell (Eq. 29; for a matched centred sensor this
-    is ``S_r`` itself); ``"weighted"`` passes the per-subaperture ``S_r`` and lets the
-    registration average them (Eq. 28).
-
-    ``geometry`` is the registration of mirror and lenslets (:func:`registration_matrix`):
-    ``"centred"`` (actuators at subaperture centres, the paper's matched layout) or
-    ``"fried"`` (an (N+1) x (N+1) mirror with actuators on the subaperture corners). In the
-    centred layout an actuator's symmetric bump adds no mean slope to its own subaperture, so
-    its ``S_r`` does not respond to it at first order and DSPGD2-SH stalls; in the Fried
-    layout every actuator tilts the four subapertures around it (docs/methods.md)."""
-
-    maximize = False
-
-    def _values(self, reading) -> np.ndarray:
-        return reading.sr
-
-    def _combine(self, sr: np.ndarray) -> np.ndarray:
-        return np.sqrt(rowwise_matmul(sr**2, self._membership.T))
-
-
-class SubapertureSharpness(_ShackHartmannLocal):
-    """Local metrics from a Shack-Hartmann: per-subaperture ``J2`` of the spot (DSPGD3,
-    maximised); with a finer sensor, summed over the subapertures of each actuator cell."""
-
-    maximize = True
-
-    def _values(self, reading) -> np.ndarray:
-        return reading.j2
-
-    def _combine(self, j2: np.ndarray) -> np.ndarray:
-        return rowwise_matmul(j2, self._membership.T)
+__all__ = [
+    "NoiseModel",
+    "PDIIntensity",
+    "SimulatedPlant",
+    "SubapertureRadius",
+    "SubapertureSharpness",
+    "registration_matrix",
+]
 
 
 @dataclass(frozen=True)
@@ -283,7 +163,7 @@ class SimulatedPlant:
         if local is not None:
             reg = np.asarray(local.registration, dtype=np.float64)
             if self.command_matrix is not None:
-                reg = _normalize_columns(reg @ self.command_matrix)
+                reg = normalize_columns(reg @ self.command_matrix)
             self.local_to_command = reg
         self.noise = noise or NoiseModel()
         self.frame_rate = check_real("frame_rate", frame_rate, minimum=0.0, inclusive=False)
@@ -298,9 +178,9 @@ class SimulatedPlant:
         self.aberration.reset()
         self.frame = 0
         self._last_frame = 0
-        self._noise_rng = BatchRNG(self.seed, self.realizations, stream=21)
-        self._sensor_rng = BatchRNG(self.seed, self.realizations, stream=22)
-        self._slopes_rng = BatchRNG(self.seed, self.realizations, stream=23)
+        self._noise_rng = BatchRNG(self.seed, self.realizations, stream=Stream.PLANT_NOISE)
+        self._sensor_rng = BatchRNG(self.seed, self.realizations, stream=Stream.SENSOR)
+        self._slopes_rng = BatchRNG(self.seed, self.realizations, stream=Stream.SLOPES)
         self._calibrate_noise()
 
     @property

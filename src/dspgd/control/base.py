@@ -31,12 +31,12 @@ from dspgd._linalg import rowwise_matmul  # noqa: F401 - re-exported for the con
 from dspgd._validation import check_choice, check_int, check_real
 from dspgd.control.perturbations import PERTURBATION_KINDS
 from dspgd.plant import Plant, Reading
-from dspgd.random import BatchRNG, as_batch_rng
+from dspgd.random import BatchRNG, Stream, as_batch_rng
 
 #: Sub-stream used when :meth:`Controller.start` is given an integer seed instead of a
 #: :class:`BatchRNG`, so that the controller's perturbations never share numbers with the
 #: plant's screens or noise drawn from the same seed.
-CONTROLLER_STREAM = 101
+CONTROLLER_STREAM = int(Stream.CONTROLLER)
 
 
 @dataclass

@@ -5,6 +5,10 @@ fresh (reset) plant, all the plant's ``B`` realizations at once, and scores each
 global metric the controller itself saw (``StepInfo.metric``): what a bench can measure, never
 a hidden true Strehl. Every grid point uses the same seed, so the pairs are compared on the
 same perturbation sequences (common random numbers) and the same realizations.
+
+The perturbations come from the streams :func:`dspgd.loop.run_loop` uses
+(:attr:`dspgd.random.Stream.LOOP`, one per ``plant.realizations`` entry), so the run of the
+best pair is the run ``run_loop(plant, controller, iterations, seed)`` makes with those gains.
 """
 
 from __future__ import annotations
@@ -15,9 +19,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from dspgd._validation import check_choice, check_int
-from dspgd.control.base import CONTROLLER_STREAM, Controller, check_gain
+from dspgd.control.base import Controller, check_gain
 from dspgd.plant import Plant
-from dspgd.random import BatchRNG
+from dspgd.random import BatchRNG, Stream
 
 #: Accepted values of ``tune_gains(score=...)``.
 SCORES = ("final", "mean")
@@ -87,8 +91,9 @@ def tune_gains(
     iterations:
         Iterations per run (>= 1).
     seed:
-        Seed of the controllers' perturbations (realizations ``0 .. B-1``, sub-stream
-        :data:`dspgd.control.base.CONTROLLER_STREAM`); the same for every grid point.
+        Seed of the controllers' perturbations (realizations ``plant.realizations``, or
+        ``0 .. B-1``, on sub-stream :attr:`dspgd.random.Stream.LOOP`, as in
+        :func:`dspgd.loop.run_loop`); the same for every grid point.
     score:
         ``"final"`` (default): mean over realizations of the metric seen at the last
         iteration; ``"mean"``: mean over all iterations and realizations (rewards speed).
@@ -112,7 +117,8 @@ def tune_gains(
             plant.reset()
             maximize = bool(getattr(plant, "metric_maximize", True))
             controller = make_controller(float(gamma), float(tau))
-            controller.start(plant, BatchRNG(seed, plant.batch, stream=CONTROLLER_STREAM))
+            realizations = getattr(plant, "realizations", range(plant.batch))
+            controller.start(plant, BatchRNG(seed, realizations, stream=Stream.LOOP))
             history = np.empty((plant.batch, iterations))
             with np.errstate(over="ignore", invalid="ignore"):
                 for it in range(iterations):

@@ -33,11 +33,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from dspgd._validation import check_int, check_real
-from dspgd.random import BatchRNG, as_batch_rng
+from dspgd.random import BatchRNG, Stream, as_batch_rng
 
 #: Sub-stream used when ``read`` gets an integer seed (keeps detector noise independent of
 #: screens and perturbations drawn from the same seed on stream 0).
-DETECTOR_STREAM = 41
+DETECTOR_STREAM = int(Stream.DETECTOR)
 
 
 @dataclass(frozen=True)

@@ -10,12 +10,9 @@ Layout (docs/design.md): an ``n x n`` grid of square blocks of ``P / n`` pixels,
 block centre of an ``n x n`` mirror with pitch ``D / n`` and of subaperture ``(row, col)`` of an
 ``n x n`` Shack-Hartmann.
 
-Registration matrices (paper §3.2):
-
-* :func:`group_matrix` -- the 0/1 matrix ``G`` of Eq. 26 that copies a coarse command ``v`` of
-  ``k x k`` actuator groups onto the fine actuators, ``u = G v``.
-* :func:`overlap_weights` -- the area weights ``a_nk`` of Eq. 28 between any two square grids
-  over the same pupil, integer ratio or not.
+The registration matrices between square grids (``group_matrix``, Eq. 26, and
+``overlap_weights``, Eq. 28) live on the ground floor, in :mod:`dspgd.geometry`, since the
+mirror needs them too; they are re-exported here.
 """
 
 from __future__ import annotations
@@ -24,10 +21,12 @@ import numpy as np
 import scipy.sparse as sparse
 
 from dspgd._validation import check_choice, check_int, check_shape
+from dspgd.geometry import group_matrix, overlap_weights
 from dspgd.optics.pupil import Pupil
 
+__all__ = ["Regions", "block_regions", "group_matrix", "overlap_weights"]
+
 _REDUCE = ("mean", "sum")
-_NORMALIZE = ("columns", "rows")
 
 
 class Regions:
@@ -176,85 +175,3 @@ def block_regions(pupil: Pupil, n: int, reduce: str = "mean") -> Regions:
     return Regions(
         matrix, p, count=count, fraction=count / float(b * b), grid=(n, n), reduce=reduce
     )
-
-
-def group_matrix(n_fine: int, k: int, sparse_output: bool = False) -> np.ndarray:
-    """0/1 matrix of ``k x k`` actuator grouping (paper §3.2, Eq. 26).
-
-    Parameters
-    ----------
-    n_fine:
-        Fine grid size (``n_fine x n_fine`` actuators).
-    k:
-        Group size: each coarse cell is a ``k x k`` block of fine cells; ``n_fine % k == 0``.
-    sparse_output:
-        Return a scipy CSR matrix instead of a dense array.
-
-    Returns
-    -------
-    G : float64, shape ``(n_fine**2, (n_fine // k)**2)``
-        ``G[n, m] = 1`` when fine cell ``n = i * n_fine + j`` lies in coarse cell
-        ``m = (i // k) * (n_fine // k) + j // k`` (both row-major, row = y), else 0. A coarse
-        command vector ``v`` drives the fine actuators as ``u = G @ v``; each row has exactly
-        one 1, each column ``k**2``.
-    """
-    n_fine = check_int("n_fine", n_fine, minimum=1)
-    k = check_int("k", k, minimum=1)
-    if n_fine % k:
-        raise ValueError(f"k={k}: must divide n_fine={n_fine} (n_fine % k == 0)")
-    nc = n_fine // k
-    i = np.arange(n_fine)
-    coarse = ((i[:, None] // k) * nc + i[None, :] // k).ravel()
-    g = sparse.csr_matrix(
-        (np.ones(n_fine * n_fine), (np.arange(n_fine * n_fine), coarse)),
-        shape=(n_fine * n_fine, nc * nc),
-    )
-    return g if sparse_output else g.toarray()
-
-
-def _overlap_1d(n_fine: int, n_coarse: int) -> np.ndarray:
-    """Overlap length of fine interval ``i`` and coarse interval ``k`` of [0, 1], in units of
-    the fine interval, shape ``(n_fine, n_coarse)``; exact (integer arithmetic)."""
-    # On the common grid of n_fine * n_coarse units: fine i = [i*nc, (i+1)*nc],
-    # coarse k = [k*nf, (k+1)*nf].
-    i = np.arange(n_fine)[:, None]
-    k = np.arange(n_coarse)[None, :]
-    lo = np.maximum(i * n_coarse, k * n_fine)
-    hi = np.minimum((i + 1) * n_coarse, (k + 1) * n_fine)
-    return np.clip(hi - lo, 0, None) / n_coarse
-
-
-def overlap_weights(n_fine: int, n_coarse: int, normalize: str = "columns") -> np.ndarray:
-    """Area-overlap weights ``a_nk`` between an ``n_fine`` and an ``n_coarse`` square grid
-    (paper §3.2, Eq. 28).
-
-    Both grids tile the same square (the pupil grid, side ``D``): fine cell ``n = i * n_fine + j``
-    has side ``D / n_fine``, coarse cell ``k`` side ``D / n_coarse``; both row-major (row = y).
-    Any sizes are allowed (the ratio need not be an integer; ``n_coarse > n_fine`` works too).
-
-    Parameters
-    ----------
-    n_fine, n_coarse:
-        Cells across each grid.
-    normalize:
-        ``"columns"`` (default): ``a_nk = area(n & k) / area(k)``, so each column sums to 1 and
-        the coarse metric ``J_k = sum_n a_nk j_n`` (``J = a.T @ j``) is the area-weighted average
-        of the fine metrics ``j_n`` over coarse cell ``k``. Rows then sum to
-        ``(n_coarse / n_fine)**2``.
-        ``"rows"``: ``a_nk = area(n & k) / area(n)``, the fraction of fine cell ``n`` inside
-        coarse cell ``k``; each row sums to 1 (the weights with which coarse metrics drive fine
-        actuator ``n``). For an integer ratio ``n_fine = k n_coarse`` this is exactly
-        :func:`group_matrix` and the column-normalised matrix is ``group_matrix / k**2``.
-
-    Returns
-    -------
-    float64, shape ``(n_fine**2, n_coarse**2)``.
-    """
-    n_fine = check_int("n_fine", n_fine, minimum=1)
-    n_coarse = check_int("n_coarse", n_coarse, minimum=1)
-    check_choice("normalize", normalize, _NORMALIZE)
-    frac = np.kron(_overlap_1d(n_fine, n_coarse), _overlap_1d(n_fine, n_coarse))
-    if normalize == "rows":
-        return frac
-    # area(n & k) / area(k) = frac * area(n) / area(k)
-    return frac * (n_coarse / n_fine) ** 2
