@@ -28,8 +28,12 @@ from dspgd.optics.deformable_mirror import DeformableMirror
 from dspgd.optics.far_field import FarField, get_metric
 from dspgd.optics.fourier import single_thread_blas
 from dspgd.optics.zernike import ZernikeBasis
+from dspgd.parameters import check_parameters, parameter
 from dspgd.plant import Reading
 from dspgd.random import BatchRNG, Stream
+
+#: Largest noise ratio R_noise of :class:`NoiseModel` (noise std = the initial signal).
+MAX_NOISE_RATIO = 1.0
 
 __all__ = [
     "NoiseModel",
@@ -54,22 +58,34 @@ class NoiseModel:
       the aperture (rad^2), since commands are in radians of mirror phase.
 
     ``metric_std`` / ``command_std`` give absolute standard deviations instead (metric units,
-    rad). Command noise is per frame (actuator jitter on the applied voltage): the paper's
-    Eq. 31 adds it to the stored control vector instead; per frame is the physical reading
+    rad). Both ratios are bounded by :data:`MAX_NOISE_RATIO` = 1: at R_noise = 1 the noise
+    standard deviation already equals the whole initial signal (the initial metric, the spread
+    of the local metrics, or the initial wavefront RMS), so a measurement at the start holds no
+    more signal than noise and a larger ratio describes no bench worth simulating (the paper's
+    largest is 0.3, Fig. 9). Command noise is per frame (actuator jitter on the applied
+    voltage): the paper's Eq. 31 adds it to the stored control vector instead; per frame is the physical reading
     and the noise the controller cannot see.
     """
 
-    metric: float = 0.0
-    command: float = 0.0
-    metric_std: float | None = None
-    command_std: float | None = None
+    metric: float = parameter(
+        0.0, kind="float", minimum=0.0, maximum=MAX_NOISE_RATIO,
+        help="metric noise ratio R_noise = Var_noise / Var_initial (Eq. 32)",
+    )  # fmt: skip
+    command: float = parameter(
+        0.0, kind="float", minimum=0.0, maximum=MAX_NOISE_RATIO,
+        help="command noise ratio (Var_noise / initial wavefront variance, Eq. 31)",
+    )  # fmt: skip
+    metric_std: float | None = parameter(
+        None, kind="float", minimum=0.0, optional=True,
+        help="absolute metric noise std (metric units); replaces the ratio",
+    )  # fmt: skip
+    command_std: float | None = parameter(
+        None, kind="float", minimum=0.0, optional=True, units="rad",
+        help="absolute command noise std (rad); replaces the ratio",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
-        for name in ("metric", "command"):
-            check_real(f"noise.{name}", getattr(self, name), minimum=0.0)
-        for name in ("metric_std", "command_std"):
-            if getattr(self, name) is not None:
-                check_real(f"noise.{name}", getattr(self, name), minimum=0.0)
+        check_parameters(self)
 
     @property
     def active(self) -> bool:

@@ -67,7 +67,7 @@ class WFC(Controller):
         self,
         gain: float,
         poke: float,
-        rcond: float = 1e-2,
+        rcond: float = 1e-3,
         modal_matrix: np.ndarray | None = None,
     ) -> None:
         super().__init__()

@@ -21,11 +21,33 @@ from __future__ import annotations
 
 import numpy as np
 
+from dataclasses import dataclass
+
 from dspgd._linalg import rowwise_matmul
-from dspgd._validation import check_int, check_real, check_shape
+from dspgd._validation import check_finite, check_int, check_real, check_shape, finite_outside
+from dspgd.geometry import MIN_PIXELS_PER_PITCH, group_matrix, max_actuators
 from dspgd.optics.pupil import Pupil
 from dspgd.optics.zernike import ZernikeBasis
-from dspgd.sensors.regions import group_matrix
+from dspgd.parameters import check_parameter, check_parameters, default_of, parameter
+
+
+@dataclass(frozen=True)
+class MirrorParameters:
+    """The parameters of a :class:`DeformableMirror` that an experiment config sets (its
+    ``[mirror]`` section): one place for their defaults and limits."""
+
+    n_actuators: int = parameter(8, kind="int", minimum=2, help="actuators across (N)")
+    coupling: float = parameter(
+        0.15, kind="float", minimum=0.0, maximum=1.0, exclusive_min=True, exclusive_max=True,
+        help="Gaussian influence at the neighbouring actuator",
+    )  # fmt: skip
+    stroke: float | None = parameter(
+        None, kind="float", minimum=0.0, exclusive_min=True, optional=True, units="rad",
+        help="actuator stroke limit (rad of phase); unset: unlimited",
+    )  # fmt: skip
+
+    def __post_init__(self) -> None:
+        check_parameters(self)
 
 
 class DeformableMirror:
@@ -39,6 +61,10 @@ class DeformableMirror:
         Actuators across the grid, ``N`` (the paper uses 8, 16, 32).
     coupling:
         Inter-actuator coupling ``c`` of the Gaussian influence function, in (0, 1).
+
+    ``n_actuators``, ``coupling`` and ``stroke`` take their defaults and limits from
+    :class:`MirrorParameters`; the default pitch ``D / N`` must span at least 2 pupil pixels
+    (``N <= P / 2``, :func:`dspgd.geometry.max_actuators`).
     pitch:
         Actuator pitch in metres (default ``D / N``).
     stroke:
@@ -52,26 +78,33 @@ class DeformableMirror:
     def __init__(
         self,
         pupil: Pupil,
-        n_actuators: int = 8,
-        coupling: float = 0.15,
+        n_actuators: int = default_of(MirrorParameters, "n_actuators"),
+        coupling: float = default_of(MirrorParameters, "coupling"),
         pitch: float | None = None,
-        stroke: float | None = None,
+        stroke: float | None = default_of(MirrorParameters, "stroke"),
         influence: np.ndarray | None = None,
     ) -> None:
         self.pupil = pupil
-        self.n_actuators = check_int("n_actuators", n_actuators, minimum=1)
-        self.coupling = check_real(
-            "coupling", coupling, minimum=0.0, maximum=1.0, inclusive=False, inclusive_max=False
-        )
+        self.n_actuators = check_parameter(MirrorParameters, "n_actuators", n_actuators)
+        self.coupling = check_parameter(MirrorParameters, "coupling", coupling)
+        self.stroke = check_parameter(MirrorParameters, "stroke", stroke)
         n = self.n_actuators
-        self.pitch = (
-            pupil.diameter / n
-            if pitch is None
-            else check_real("pitch", pitch, minimum=0.0, inclusive=False)
-        )
-        self.stroke = (
-            None if stroke is None else check_real("stroke", stroke, minimum=0.0, inclusive=False)
-        )
+        if pitch is None:
+            limit = max_actuators(pupil.n_pix)
+            if n > limit:
+                raise ValueError(
+                    f"n_actuators={n}: must be <= pupil.n_pix / 2 = {limit} "
+                    f"({MIN_PIXELS_PER_PITCH} pixels per actuator pitch)"
+                )
+            self.pitch = pupil.diameter / n
+        else:
+            self.pitch = check_real("pitch", pitch, minimum=0.0, inclusive=False)
+            # the relative tolerance lets pitch = D / N through at N = P / 2 exactly
+            if self.pitch < MIN_PIXELS_PER_PITCH * pupil.pixel_scale * (1 - 1e-9):
+                raise ValueError(
+                    f"pitch={self.pitch!r}: must be >= {MIN_PIXELS_PER_PITCH} pupil pixels "
+                    f"({MIN_PIXELS_PER_PITCH * pupil.pixel_scale:g} m)"
+                )
         #: Actuator centre coordinates along one axis (m), shape (N,).
         self.actuator_coords = (np.arange(n) - (n - 1) / 2) * self.pitch
         self.separable = influence is None
@@ -84,6 +117,10 @@ class DeformableMirror:
             check_shape("influence", influence, (n * n, pupil.n_pix, pupil.n_pix))
             if influence.ndim != 3:
                 raise ValueError(f"influence has shape {influence.shape}: expected (N*N, P, P)")
+            # outside the aperture a non-finite value is zeroed by rule (it reaches no
+            # result); inside, the first one is refused
+            influence = finite_outside(influence, pupil.mask)
+            check_finite("influence", influence)
             self._g = None
             self._dense = influence.reshape(n * n, -1).T.copy()  # (P*P, N*N)
         self._influence_matrix: np.ndarray | None = None

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dspgd._validation import check_int, check_real
+from dspgd.parameters import check_parameters, parameter
 
 
 @dataclass(frozen=True)
@@ -21,7 +21,7 @@ class Pupil:
     Parameters
     ----------
     n_pix:
-        Samples across the grid, ``P`` (default 128, as in the paper's §5.1).
+        Samples across the grid, ``P`` (default 128, as in the paper's §5.1; at least 8).
     diameter:
         Aperture diameter ``D`` in metres (default 0.8 m, the paper's §5.3 telescope).
     obstruction:
@@ -32,15 +32,20 @@ class Pupil:
     ``D / 2`` of the axis (and outside the obstruction).
     """
 
-    n_pix: int = 128
-    diameter: float = 0.8
-    obstruction: float = 0.0
+    n_pix: int = parameter(
+        128, kind="int", minimum=8, help="pupil grid samples across (P)"
+    )
+    diameter: float = parameter(
+        0.8, kind="float", minimum=0.0, exclusive_min=True, units="m", help="aperture D"
+    )
+    obstruction: float = parameter(
+        0.0, kind="float", minimum=0.0, maximum=1.0, exclusive_max=True,
+        help="central obstruction (fraction of D)",
+    )  # fmt: skip
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        check_int("n_pix", self.n_pix, minimum=4)
-        check_real("diameter", self.diameter, minimum=0.0, inclusive=False)
-        check_real("obstruction", self.obstruction, minimum=0.0, maximum=1.0, inclusive_max=False)
+        check_parameters(self)
 
     @property
     def pixel_scale(self) -> float:

@@ -1,0 +1,171 @@
+"""Named methods of the paper, each a simulated plant + a controller with documented defaults.
+
+``build(method, aberration, system, seed=..., **gains)`` returns ``(plant, controller)`` ready
+for :func:`dspgd.loop.run_loop`. Every method is one :class:`MethodSpec` in the registry
+(:mod:`dspgd.methods.registry`); the paper's are in the family modules:
+
+=================  ============================  =============================================
+module             methods                       what they are (paper)
+=================  ============================  =============================================
+``spgd``           spgd, sspgd, dspgd1           global metric only (§2.1-2.2)
+``decoupled``      dspgd2-pdi, dspgd2-sh,        hardware-decoupled: PDI or Shack-Hartmann
+                   dspgd3, dspgd4                local metrics (§2.3-2.4)
+``mismatched``     m-dspgd1, m-dspgd2            sensor coarser than the mirror (§3.2)
+``wfc``            wfc                           wavefront-conjugation baseline
+=================  ============================  =============================================
+
+Third-party methods register through the ``dspgd.methods`` entry-point group (a
+:class:`MethodSpec` per entry point, see :mod:`dspgd.methods.registry`).
+
+Default gains (each :class:`GainSpec`'s ``default``; :data:`DEFAULT_GAINS` is a read-only view)
+were chosen with :func:`dspgd.control.tune_gains` on the paper's static setup (8 x 8 mirror,
+coupling 0.15, screens of Noll modes 4-20 at 1.2 rad RMS, Strehl metric from a 2x padded
+PSF); see ``docs/methods.md``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dspgd.aberrations import AberrationSource
+from dspgd.control.base import Controller
+from dspgd.methods import decoupled, mismatched, spgd, wfc
+from dspgd.methods.parts import fried_mirror, mirror
+from dspgd.methods.registry import (
+    ENTRY_POINT_GROUP,
+    DefaultGains,
+    GainSpec,
+    MethodNames,
+    MethodSpec,
+    Violation,
+    get_method,
+    method_names,
+    register,
+)
+from dspgd.methods.system import (
+    SECTIONS,
+    MetricParameters,
+    ModalParameters,
+    SensorParameters,
+    System,
+    WFCParameters,
+)
+from dspgd.optics.deformable_mirror import DeformableMirror, MirrorParameters
+from dspgd.optics.far_field import FarField
+from dspgd.simulation import NoiseModel, SimulatedPlant
+
+for _family in (spgd, decoupled, mismatched, wfc):
+    for _spec in _family.SPECS:
+        register(_spec)
+
+#: Every registered method (read-only live view of :func:`method_names`).
+METHODS = MethodNames()
+#: ``{method: {gain: default}}`` (read-only live view of the specs' gains).
+DEFAULT_GAINS = DefaultGains()
+
+__all__ = [
+    "DEFAULT_GAINS",
+    "ENTRY_POINT_GROUP",
+    "METHODS",
+    "SECTIONS",
+    "GainSpec",
+    "MethodSpec",
+    "MetricParameters",
+    "MirrorParameters",
+    "ModalParameters",
+    "NoiseModel",
+    "SensorParameters",
+    "System",
+    "Violation",
+    "WFCParameters",
+    "build",
+    "build_controller",
+    "build_plant",
+    "fitting_limit",
+    "fried_mirror",
+    "get_method",
+    "method_names",
+    "mirror",
+    "register",
+    "violations",
+]
+
+
+def _divisors(n: int) -> list[int]:
+    return [k for k in range(1, n // 2 + 1) if n % k == 0]
+
+
+def violations(method: str, system: System) -> list[Violation]:
+    """The cross-field rules that ``system`` breaks for ``method``: the sensor rules of the
+    sensors the spec needs (channels divide the pupil grid; a lenslet spans >= 2 x 2
+    pixels), then the spec's own rules. Keys are the config's dotted keys."""
+    spec = get_method(method)
+    sensors = spec.sensors(system)
+    p, c = system.n_pix, system.channels
+    key = (
+        "sensor.channels"
+        if system.sensor.channels is not None
+        else "mirror.n_actuators (matched sensor)"
+    )
+    out = []
+    if sensors and p % c:
+        out.append(
+            Violation(key, c, f"must divide pupil.n_pix = {p} for {method} "
+                              f"(allowed: {_divisors(p)})")  # fmt: skip
+        )
+    elif "sh" in sensors and p // c < 2:
+        out.append(
+            Violation(key, c, f"{method}: each lenslet needs >= 2 x 2 pixels "
+                              f"(<= {p // 2} for n_pix {p})")  # fmt: skip
+        )
+    return out + spec.violations(system)
+
+
+def _check(method: str, system: System) -> None:
+    bad = violations(method, system)
+    if bad:
+        v = bad[0]
+        raise ValueError(f"{v.key}={v.value!r}: {v.rule}")
+
+
+def build_plant(
+    method: str,
+    aberration: AberrationSource,
+    system: System,
+    seed: int = 0,
+    realizations=None,
+) -> SimulatedPlant:
+    """The simulated plant that ``method`` needs (sensor, mirror, command mapping)."""
+    spec = get_method(method)
+    _check(method, system)
+    return spec.plant(aberration, system, seed, realizations)
+
+
+def build_controller(method: str, plant: SimulatedPlant, system: System, **gains) -> Controller:
+    """The controller of ``method``, its spec's default gains updated by ``gains``."""
+    spec = get_method(method)
+    return spec.controller(plant, system, spec.check_gains(gains))
+
+
+def build(
+    method: str,
+    aberration: AberrationSource,
+    system: System | None = None,
+    seed: int = 0,
+    realizations=None,
+    **gains,
+) -> tuple[SimulatedPlant, Controller]:
+    """``(plant, controller)`` for ``method`` on ``aberration``; see the module docstring.
+    The gains are checked before the plant is built."""
+    system = System() if system is None else system
+    spec = get_method(method)
+    checked = spec.check_gains(gains)
+    plant = build_plant(method, aberration, system, seed=seed, realizations=realizations)
+    return plant, spec.controller(plant, system, checked)
+
+
+def fitting_limit(aberration_phase: np.ndarray, dm: DeformableMirror) -> np.ndarray:
+    """Strehl ``(B,)`` after the least-squares mirror fit of a static phase ``(B, P, P)``:
+    the best any controller can reach with this mirror (the fitting limit)."""
+    residual = aberration_phase - dm.phase(dm.fit(aberration_phase))
+    return FarField(dm.pupil).peak_strehl(residual)
