@@ -63,8 +63,8 @@ class NoiseModel:
     of the local metrics, or the initial wavefront RMS), so a measurement at the start holds no
     more signal than noise and a larger ratio describes no bench worth simulating (the paper's
     largest is 0.3, Fig. 9). Command noise is per frame (actuator jitter on the applied
-    voltage): the paper's Eq. 31 adds it to the stored control vector instead; per frame is the physical reading
-    and the noise the controller cannot see.
+    voltage): the paper's Eq. 31 adds it to the stored control vector instead; per frame is
+    the physical reading and the noise the controller cannot see.
     """
 
     metric: float = parameter(

@@ -19,9 +19,9 @@ the phase of a batch of commands is two small matrix products, ``Gy @ U @ Gx.T``
 
 from __future__ import annotations
 
-import numpy as np
-
 from dataclasses import dataclass
+
+import numpy as np
 
 from dspgd._linalg import rowwise_matmul
 from dspgd._validation import check_finite, check_int, check_real, check_shape, finite_outside
