@@ -42,7 +42,7 @@ name = "bench"
 methods = ["dspgd2-pdi", "spgd"]
 iterations = 40
 [mirror]
-actuators = 8
+n_actuators = 8
 [aberration]
 kind = "zernike"
 rms = 1.2
@@ -59,7 +59,7 @@ iterations = 1
 [pupil]
 n_pix = 32
 [mirror]
-actuators = 4
+n_actuators = 4
 [sweep]
 realizations = {tasks}
 chunk = 1

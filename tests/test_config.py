@@ -31,32 +31,32 @@ def check(text: str, key: str, rule: str = "") -> str:
     ("text", "key", "rule"),
     [
         ("[aberration]\nd_over_r0 = -1.0\n", "aberration.d_over_r0 = -1.0", "must be > 0"),
-        ("[mirror]\nactuators = 0\n", "mirror.actuators = 0", "must be >= 2"),
-        ("[mirror]\nactuators = 8.5\n", "mirror.actuators = 8.5", "must be an integer"),
+        ("[mirror]\nn_actuators = 0\n", "mirror.n_actuators = 0", "must be >= 2"),
+        ("[mirror]\nn_actuators = 8.5\n", "mirror.n_actuators = 8.5", "must be an integer"),
         ("[mirror]\nactuator = 8\n", "mirror.actuator", "unknown key"),
         ("[mirrors]\nactuators = 8\n", "mirrors", "unknown section"),
         ("[sensor]\nchannels = 7\n", "sensor.channels = 7", "must divide pupil.n_pix = 128"),
         ("[sensor]\nmodel = \"ray\"\n", "sensor.model = 'ray'", "allowed: diffractive, geometric"),
-        ("[noise]\nr_noise = -0.1\n", "noise.r_noise = -0.1", "must be >= 0"),
+        ("[noise]\nmetric = -0.1\n", "noise.metric = -0.1", "must be >= 0"),
         ("[aberration]\nkind = \"kolmo\"\n", "aberration.kind", "allowed: zernike"),
         ("[aberration]\nfirst_mode = 8\nlast_mode = 5\n", "aberration.last_mode = 5", ">= aber"),
         ("[mirror]\ncoupling = 1.5\n", "mirror.coupling = 1.5", "must be < 1"),
         ("[pupil]\nn_pix = \"128\"\n", "pupil.n_pix = '128'", "must be an integer"),
-        ("[mirror]\nactuators = 80\n", "mirror.actuators = 80", "<= pupil.n_pix / 2 = 64"),
+        ("[mirror]\nn_actuators = 80\n", "mirror.n_actuators = 80", "<= pupil.n_pix / 2 = 64"),
         ("[gains.spgd9]\ngamma = 1.0\n", "gains.spgd9", "unknown method"),
         ("[gains.dspgd2-pdi]\ngama = 1.0\n", "gains.dspgd2-pdi.gama", "allowed: gamma, tau"),
         ("[gains.dspgd2-pdi]\ngamma = -1.0\n", "gains.dspgd2-pdi.gamma = -1.0", "must be > 0"),
         ("[[configuration]]\nlabel = \"a\"\nset = { \"mirror.actuatorz\" = 8 }\n",
          "configuration[0] ('a'): mirror.actuatorz", "unknown key"),
-        ("[[configuration]]\nlabel = \"a\"\nset = { \"mirror.actuators\" = 0 }\n",
-         "configuration[0] ('a'): mirror.actuators = 0", "must be >= 2"),
+        ("[[configuration]]\nlabel = \"a\"\nset = { \"mirror.n_actuators\" = 0 }\n",
+         "configuration[0] ('a'): mirror.n_actuators = 0", "must be >= 2"),
         ("[[configuration]]\nlabel = \"a\"\nset = { \"sensor.channels\" = 6 }\n",
          "configuration[0] ('a'): sensor.channels = 6", "must divide"),
         ("[[configuration]]\nlabel = \"a\"\n[[configuration]]\nlabel = \"a\"\n",
          "configuration[1].label = 'a'", "used by another"),
         ("[[configuration]]\nlabel = \"a\"\nset = { \"experiment.iterations\" = 5 }\n",
          "experiment.iterations = 5", "same for every point"),
-        ("[overrides.spgd]\n\"mirror.actuators\" = 16\n", "overrides.spgd", "not a method"),
+        ("[overrides.spgd]\n\"mirror.n_actuators\" = 16\n", "overrides.spgd", "not a method"),
     ],
 )  # fmt: skip
 def test_errors_name_the_key(text, key, rule):
@@ -76,9 +76,9 @@ def test_experiment_fields_checked():
 
 
 def test_mismatch_rule_names_the_sensor_key():
-    text = '[experiment]\nname = "t"\nmethods = ["m-dspgd1"]\n[mirror]\nactuators = 16\n'
+    text = '[experiment]\nname = "t"\nmethods = ["m-dspgd1"]\n[mirror]\nn_actuators = 16\n'
     check(text + "[sensor]\nchannels = 6\n", "sensor.channels = 6", "divide")
-    check(text, "mirror.actuators (matched sensor) = 16", "coarser than the mirror")
+    check(text, "mirror.n_actuators (matched sensor) = 16", "coarser than the mirror")
     assert parse_config(text + "[sensor]\nchannels = 8\n")["sensor"]["channels"] == 8
 
 
@@ -89,7 +89,7 @@ def test_invalid_toml_is_one_line():
 
 def test_defaults_filled_and_round_trip():
     cfg = parse_config(BASE)
-    assert cfg["mirror"] == {"actuators": 8, "coupling": 0.15, "stroke": None}
+    assert cfg["mirror"] == {"n_actuators": 8, "coupling": 0.15, "stroke": None}
     assert cfg["pupil"]["n_pix"] == 128 and cfg["aberration"]["kind"] == "zernike"
     assert cfg["configuration"] == [{"label": "base", "set": {}}]
     assert parse_config(config_to_toml(cfg)) == cfg
@@ -99,9 +99,9 @@ def test_defaults_filled_and_round_trip():
 
 
 def test_nested_and_dotted_sets_agree():
-    a = parse_config(BASE + '[[configuration]]\nlabel = "x"\nset = { "noise.r_noise" = 0.1 }\n')
-    b = parse_config(BASE + '[[configuration]]\nlabel = "x"\nset.noise.r_noise = 0.1\n')
-    assert a == b and a["configuration"][0]["set"] == {"noise.r_noise": 0.1}
+    a = parse_config(BASE + '[[configuration]]\nlabel = "x"\nset = { "noise.metric" = 0.1 }\n')
+    b = parse_config(BASE + '[[configuration]]\nlabel = "x"\nset.noise.metric = 0.1\n')
+    assert a == b and a["configuration"][0]["set"] == {"noise.metric": 0.1}
 
 
 def test_builtin_selection():

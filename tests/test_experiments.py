@@ -24,10 +24,10 @@ iterations = 4
 residual_maps = 2
 [[configuration]]
 label = "8x8"
-set = { "mirror.actuators" = 8 }
+set = { "mirror.n_actuators" = 8 }
 [[configuration]]
 label = "R=0.1"
-set = { "noise.r_noise" = 0.1 }
+set = { "noise.metric" = 0.1 }
 """
 
 

@@ -40,7 +40,7 @@ def test_paper_initial_strehl(screens):
 @pytest.mark.slow
 @pytest.mark.parametrize("method", METHODS)
 def test_every_method_raises_mean_strehl(method, screens):
-    system = SYSTEM.with_(n_actuators=16, sensor_channels=8) if method[:2] == "m-" else SYSTEM
+    system = SYSTEM.with_(n_actuators=16, channels=8) if method[:2] == "m-" else SYSTEM
     h = run(method, screens, system)
     gain = h.strehl[:, -1] - h.strehl[:, 0]
     # paired over the 12 realizations: the mean gain is at least 3 standard errors above 0
@@ -83,14 +83,14 @@ def test_wfc_reaches_fitting_limit(screens):
 
 
 def test_mismatched_sensor_coarser_than_mirror(screens):
-    system = SYSTEM.with_(n_actuators=16, sensor_channels=8)
+    system = SYSTEM.with_(n_actuators=16, channels=8)
     g1 = run("m-dspgd1", screens[:4], system, iterations=30)
     g2 = run("m-dspgd2", screens[:4], system, iterations=30)
     # grouping accelerates (paper §3.3): M-DSPGD1 is ahead after 5 iterations
     assert g1.strehl[:, 5].mean() > g2.strehl[:, 5].mean() - 0.05
     assert g1.strehl[:, -1].mean() > 0.85 and g2.strehl[:, -1].mean() > 0.85
-    with pytest.raises(ValueError, match="sensor_channels=8"):
-        build("m-dspgd1", StaticAberration(screens[:1]), SYSTEM.with_(sensor_channels=8))
+    with pytest.raises(ValueError, match="channels=8"):
+        build("m-dspgd1", StaticAberration(screens[:1]), SYSTEM.with_(channels=8))
 
 
 def test_batch_equals_one_by_one(screens):

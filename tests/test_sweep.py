@@ -39,8 +39,8 @@ n_pix = 32
 realizations = 5
 chunk = 2
 [sweep.axes]
-"mirror.actuators" = [4, 8]
-"noise.r_noise" = [0, 0.1]
+"mirror.n_actuators" = [4, 8]
+"noise.metric" = [0, 0.1]
 """
 
 #: ~0.2 s a task, so that a worker can be killed while tasks are in flight.
@@ -105,12 +105,12 @@ def _data(ds: xr.Dataset) -> xr.Dataset:
 
 def test_config_grid_and_tasks():
     s = parse_sweep(TINY)
-    assert [a.key for a in s.axes] == ["method", "mirror.actuators", "noise.r_noise"]
+    assert [a.key for a in s.axes] == ["method", "mirror.n_actuators", "noise.metric"]
     assert s.axes[2].values == (0.0, 0.1)  # cleaned: floats for a float field
     assert s.shape == (2, 2, 2) and len(s.points) == 8 and s.n_chunks == 3
     p = s.points[5]  # C order: dspgd2-pdi, 4 actuators, R_noise 0.1
-    assert (p.method, p.changes) == ("dspgd2-pdi", {"mirror.actuators": 4, "noise.r_noise": 0.1})
-    assert p.config["mirror"]["actuators"] == 4 and p.config["noise"]["r_noise"] == 0.1
+    assert (p.method, p.changes) == ("dspgd2-pdi", {"mirror.n_actuators": 4, "noise.metric": 0.1})
+    assert p.config["mirror"]["n_actuators"] == 4 and p.config["noise"]["metric"] == 0.1
     tasks = s.tasks()
     assert len(tasks) == 24 and [t.id for t in tasks] == list(range(24))
     assert [list(t.realizations) for t in tasks[:3]] == [[0, 1], [2, 3], [4]]
@@ -123,22 +123,22 @@ def test_config_grid_and_tasks():
     assert parse_sweep(TINY, overrides={"iterations": 4}).digest() != s.digest()
     # an explicit method axis, in any position
     text = TINY.replace('methods = ["spgd", "dspgd2-pdi"]\n', "")
-    m = parse_sweep(text.replace('"noise.r_noise"', 'method = ["dspgd2-pdi"]\n"noise.r_noise"'))
-    assert [a.key for a in m.axes] == ["mirror.actuators", "method", "noise.r_noise"]
+    m = parse_sweep(text.replace('"noise.metric"', 'method = ["dspgd2-pdi"]\n"noise.metric"'))
+    assert [a.key for a in m.axes] == ["mirror.n_actuators", "method", "noise.metric"]
     assert m.base["experiment"]["methods"] == ["dspgd2-pdi"]
 
 
 BAD = [
     ('"mirror.actuator" = [8]', "sweep.axes.mirror.actuator = '...': unknown axis"),
-    ('"mirror.actuators" = [1, 8]',
-     "sweep.axes.mirror.actuators: mirror.actuators = 1: must be >= 2"),
-    ('"mirror.actuators" = [8, 32]',
-     "sweep point (method='spgd', mirror.actuators=32): mirror.actuators = 32: must be <= pupil"),
+    ('"mirror.n_actuators" = [1, 8]',
+     "sweep.axes.mirror.n_actuators: mirror.n_actuators = 1: must be >= 2"),
+    ('"mirror.n_actuators" = [8, 32]',
+     "sweep point (method='spgd', mirror.n_actuators=32): mirror.n_actuators = 32: must be <= pupil"),
     ('"sensor.channels" = [8, 6]',
      "sweep point (method='dspgd2-pdi', sensor.channels=6): sensor.channels = 6: must divide"),
-    ('"noise.r_noise" = [0, "high"]', "sweep.axes.noise.r_noise: noise.r_noise = 'high': must be"),
-    ('"noise.r_noise" = []', "sweep.axes.noise.r_noise = []: must be a non-empty list"),
-    ('"noise.r_noise" = [0, 0.0]', "lists a value twice"),
+    ('"noise.metric" = [0, "high"]', "sweep.axes.noise.metric: noise.metric = 'high': must be"),
+    ('"noise.metric" = []', "sweep.axes.noise.metric = []: must be a non-empty list"),
+    ('"noise.metric" = [0, 0.0]', "lists a value twice"),
     ('"experiment.iterations" = [3, 4]', "experiment fields (except frame_rate) are the same"),
     ('method = ["spgd", "dspgd9"]', "sweep.axes.method = 'dspgd9': not allowed"),
     ('method = ["spgd"]', "experiment.methods = ['spgd', 'dspgd2-pdi']: differs from sweep.axes"),
@@ -161,8 +161,8 @@ def test_bad_sweep_tables_rejected():
         (TINY.replace("chunk = 2", "chunks = 2"), "sweep.chunks = 2: unknown key"),
         (TINY.split("[sweep]")[0], "needs a [sweep] table"),
         (TINY.replace("iterations = 3", "iterations = 3\nrealizations = 4"), "differs from swee"),
-        (TINY.replace("[pupil]", "[overrides.spgd]\n'mirror.actuators' = 8\n[pupil]"),
-         "overrides.spgd.mirror.actuators = 8: is also a sweep axis"),
+        (TINY.replace("[pupil]", "[overrides.spgd]\n'mirror.n_actuators' = 8\n[pupil]"),
+         "overrides.spgd.mirror.n_actuators = 8: is also a sweep axis"),
         (TINY.replace("iterations = 3", "iterations = 3\nresidual_maps = 2"), "no residual maps"),
     ]  # fmt: skip
     for text, message in cases:
@@ -182,7 +182,7 @@ def test_bad_axis_rejected_before_anything_is_scheduled(client, tmp_path, monkey
     address = client.scheduler.address
     assert main(["sweep", str(cfg), "-o", str(store), "--scheduler", address]) == 2
     err = capsys.readouterr().err
-    assert err.startswith("dspgd: error: sweep point (method='spgd', mirror.actuators=64, noise")
+    assert err.startswith("dspgd: error: sweep point (method='spgd', mirror.n_actuators=64, noise")
     assert err.count("\n") == 1
     assert not store.exists()
     assert client.run_on_scheduler(lambda dask_scheduler: len(dask_scheduler.tasks)) == n_before
@@ -201,13 +201,13 @@ def test_dask_sweep_matches_in_process(client, tmp_path, tiny_reference):
     assert ds["done"].values.all()
     assert ds.attrs["store_format"] == STORE_FORMAT and ds.attrs["seed"] == 1
     assert parse_sweep(ds.attrs["config"]).digest() == s.digest() == ds.attrs["sweep_digest"]
-    assert ds["strehl"].dims == ("method", "mirror.actuators", "noise.r_noise", "realization",
+    assert ds["strehl"].dims == ("method", "mirror.n_actuators", "noise.metric", "realization",
                                  "iteration")  # fmt: skip
     assert list(ds["method"].values) == ["spgd", "dspgd2-pdi"]
     # against one batch of all realizations of a point (another split of the work)
     p = s.points[6]  # dspgd2-pdi, 8 actuators, R_noise 0
     whole = run_point(p.method, p.config, range(5))
-    got = ds.isel({"method": 1, "mirror.actuators": 1, "noise.r_noise": 0})
+    got = ds.isel({"method": 1, "mirror.n_actuators": 1, "noise.metric": 0})
     np.testing.assert_array_equal(got["metric"].values, whole["metric"].values)
     for q in QUANTITIES:
         np.testing.assert_allclose(got[q].values, whole[q].values, rtol=1e-12, atol=1e-14)
@@ -267,11 +267,11 @@ def test_interrupted_run_resumes_without_recomputing(client, tmp_path, tiny_refe
 def _failing_task(method, config, realizations, marker_dir):
     """Fails always for dspgd2-pdi with 8 actuators on realization 0; fails once (then works)
     for spgd on realization 4."""
-    if method == "dspgd2-pdi" and config["mirror"]["actuators"] == 8 and realizations[0] == 0:
-        if config["noise"]["r_noise"] == 0:
+    if method == "dspgd2-pdi" and config["mirror"]["n_actuators"] == 8 and realizations[0] == 0:
+        if config["noise"]["metric"] == 0:
             raise ValueError("boom")
-    if method == "spgd" and realizations[0] == 4 and config["mirror"]["actuators"] == 4:
-        marker = Path(marker_dir) / f"tried-{config['noise']['r_noise']}"
+    if method == "spgd" and realizations[0] == 4 and config["mirror"]["n_actuators"] == 4:
+        marker = Path(marker_dir) / f"tried-{config['noise']['metric']}"
         if not marker.exists():
             marker.write_text("1")
             raise RuntimeError("flaky")
@@ -291,7 +291,7 @@ def test_failing_task_retried_then_reported_others_complete(client, tmp_path, ti
     assert len(run.failed) == 1 and not run.complete
     f = run.failed[0]
     assert f.task.id == 18  # point 6 (dspgd2-pdi, 8, 0.0), chunk 0
-    assert "method='dspgd2-pdi', mirror.actuators=8, noise.r_noise=0.0" in str(f)
+    assert "method='dspgd2-pdi', mirror.n_actuators=8, noise.metric=0.0" in str(f)
     assert "realizations 0-1" in str(f) and "ValueError: boom" in str(f)
     assert sorted(run.written) == [i for i in range(24) if i != 18]  # flaky ones retried
     assert len(list(markers.iterdir())) == 2
@@ -327,7 +327,7 @@ def test_cli_sweep_and_show(tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(task_module, "run_task", failing)
     assert main(args) == 1
     err = capsys.readouterr().err
-    assert "task 8 (method='dspgd2-pdi', mirror.actuators=4, noise.r_noise=0.0; realizations " \
+    assert "task 8 (method='dspgd2-pdi', mirror.n_actuators=4, noise.metric=0.0; realizations " \
            "0-1) failed: ValueError: broken" in err  # fmt: skip
     assert "8 of 16 tasks failed" in err
     assert calls.count("dspgd2-pdi") == 8 * 3  # two retries each
@@ -337,7 +337,7 @@ def test_cli_sweep_and_show(tmp_path, capsys, monkeypatch):
     assert "8 of 16 tasks done earlier" in out and "8 tasks written" in out
     assert main(["show", str(store), "--level", "0.2", "--plot", str(tmp_path / "s.png")]) == 0
     out = capsys.readouterr().out
-    assert "complete: 16 / 16 tasks" in out and "mirror.actuators    2  4, 8" in out
+    assert "complete: 16 / 16 tasks" in out and "mirror.n_actuators    2  4, 8" in out
     assert "| dspgd2-pdi | 8                | 0.1           | 3 " in out
     assert (tmp_path / "s.png").stat().st_size > 10_000
     # another study in the same store is refused; a missing store too

@@ -81,11 +81,11 @@ class NoiseModel:
     )  # fmt: skip
     command_std: float | None = parameter(
         None, kind="float", minimum=0.0, optional=True, units="rad",
-        help="absolute command noise std (rad); replaces the ratio",
+        help="absolute command noise std; replaces the ratio",
     )  # fmt: skip
 
     def __post_init__(self) -> None:
-        check_parameters(self)
+        check_parameters(self, prefix="noise.")
 
     @property
     def active(self) -> bool:

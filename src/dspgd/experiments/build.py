@@ -8,58 +8,80 @@ stream=SCREEN_STREAM)`` and the plant and controller from their own per-realizat
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from dspgd.aberrations import AberrationSource, ModalProcess, StaticAberration
-from dspgd.methods import System
+from dspgd.methods import SECTIONS, System
 from dspgd.optics.turbulence import ZernikeAR1, kolmogorov_screens, zernike_screens
-from dspgd.random import BatchRNG
-from dspgd.sensors.detector import Detector
-from dspgd.simulation import NoiseModel
+from dspgd.parameters import check_parameters, parameter
+from dspgd.random import BatchRNG, Stream
 
-#: Random sub-stream of the static phase screens (the plant uses 21-23, the loop 31).
-SCREEN_STREAM = 0
+#: Random sub-stream of the static phase screens (:class:`dspgd.random.Stream`).
+SCREEN_STREAM = int(Stream.SCREENS)
+
+#: Highest Noll mode of the Zernike-statistics screens: the last of radial order 19. The
+#: Noll (1976) covariance of modes ``first..J`` stops being positive definite in float64 at
+#: J = 229 (first_mode 4) or 231 (first_mode 2), measured; beyond, the Cholesky factor fails
+#: (and J = 100000 would build a 10^10-entry matrix first).
+MAX_NOLL_MODE = 210
+#: Highest radial order of the AR(1) model: order 20 (231 modes) fails with "noise
+#: covariance C_w is not positive definite", order 19 passes (measured at D/r0 = 1-20, wind
+#: 0.1-30 m/s); 18 keeps one order of margin.
+MAX_AR1_RADIAL_ORDER = 18
+
+
+@dataclass(frozen=True)
+class AberrationParameters:
+    """The ``[aberration]`` section: which turbulence a point sees.
+
+    It chooses among several generators (:func:`~dspgd.optics.turbulence.zernike_screens`,
+    :func:`~dspgd.optics.turbulence.kolmogorov_screens`,
+    :class:`~dspgd.optics.turbulence.ZernikeAR1`), so its keys are the study's names; the
+    bounds of ``last_mode`` and ``max_radial_order`` are where the Noll covariance stops being
+    computable (:data:`MAX_NOLL_MODE`, :data:`MAX_AR1_RADIAL_ORDER`)."""
+
+    kind: str = parameter(
+        "zernike", kind="str", choices=("zernike", "kolmogorov", "von-karman", "ar1"),
+        help="static Zernike-statistics, FFT screens, or the AR(1) model (§5.3)",
+    )  # fmt: skip
+    d_over_r0: float = parameter(6.0, kind="float", minimum=0.0, exclusive_min=True,
+                                 help="D / r0")  # fmt: skip
+    first_mode: int = parameter(4, kind="int", minimum=2, help="first Noll mode (zernike)")
+    last_mode: int = parameter(
+        20, kind="int", minimum=2, maximum=MAX_NOLL_MODE, help="last Noll mode (zernike)"
+    )
+    rms: float | None = parameter(
+        None, kind="float", minimum=0.0, exclusive_min=True, optional=True, units="rad",
+        help="rescale every static screen to this RMS",
+    )  # fmt: skip
+    outer_scale: float = parameter(
+        20.0, kind="float", minimum=0.0, exclusive_min=True, units="m",
+        help="von Karman outer scale",
+    )  # fmt: skip
+    wind_speed: float = parameter(1.0, kind="float", minimum=0.0, exclusive_min=True,
+                                  units="m/s", help="ar1 wind")  # fmt: skip
+    max_radial_order: int = parameter(
+        11, kind="int", minimum=1, maximum=MAX_AR1_RADIAL_ORDER, help="ar1 highest radial order"
+    )
+    ar1_form: str = parameter(
+        "paper", kind="str", choices=("paper", "physical"),
+        help="ar1 pole: as printed, or with the 2 pi",
+    )  # fmt: skip
+
+    def __post_init__(self) -> None:
+        check_parameters(self)
 
 
 def system_from(cfg: dict) -> System:
-    """The :class:`~dspgd.methods.System` of a point config."""
-    s, m, met, nz = cfg["sensor"], cfg["mirror"], cfg["metric"], cfg["noise"]
-    detector = None
-    if s["photons"] is not None or s["read_noise"] > 0:
-        detector = Detector(photons=s["photons"], read_noise=s["read_noise"])
-    options = {}
-    if met["name"] in ("power_in_bucket", "J3"):
-        options["radius"] = met["bucket_radius"]
-    return System(
-        n_pix=cfg["pupil"]["n_pix"],
-        diameter=cfg["pupil"]["diameter"],
-        n_actuators=m["actuators"],
-        coupling=m["coupling"],
-        stroke=m["stroke"],
-        sensor_channels=s["channels"],
-        mismatch_sensor=s["mismatch"],
-        metric=met["name"],
-        metric_options=options,
-        padding=met["padding"],
-        sh_model=s["model"],
-        sh_padding=s["padding"],
-        sh_reduction=s["reduction"],
-        sh_geometry=s["geometry"],
-        pinhole_diameter=s["pinhole_diameter"],
-        detector=detector,
-        noise=NoiseModel(
-            metric=nz["r_noise"],
-            command=nz["command_r_noise"],
-            metric_std=nz["metric_std"],
-            command_std=nz["command_std"],
-        ),
-        frame_rate=cfg["experiment"]["frame_rate"],
-        modal_modes=cfg["modal"]["modes"],
-        modal_first=cfg["modal"]["first"],
-        dspgd1_weighting=cfg["modal"]["weighting"],
-        wfc_geometry=cfg["wfc"]["geometry"],
-    )
+    """The :class:`~dspgd.methods.System` of a point config: each section's keys are its
+    dataclass's fields, so this is one constructor call per section (no renaming)."""
+    sections = {}
+    for name, cls in SECTIONS.items():
+        names = [f.name for f in fields(cls) if f.init]
+        sections[name] = cls(**{k: cfg[name][k] for k in names if k in cfg[name]})
+    return System(**sections, frame_rate=cfg["experiment"]["frame_rate"])
 
 
 def is_static(cfg: dict) -> bool:

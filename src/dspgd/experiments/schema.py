@@ -9,8 +9,8 @@ value and what is allowed, before anything runs.
 Beside the sections, two tables change fields for part of the experiment:
 
 * ``[[configuration]]`` (array of tables, each ``label = "..."`` and ``set = {...}``): the
-  *configuration* axis of the results; ``set`` maps dotted keys (``"noise.r_noise" = 0.1``
-  or nested ``set.noise.r_noise = 0.1``) to values. Every method runs in every
+  *configuration* axis of the results; ``set`` maps dotted keys (``"noise.metric" = 0.1``
+  or nested ``set.noise.metric = 0.1``) to values. Every method runs in every
   configuration. Without the table there is one configuration labelled ``"base"``.
 * ``[overrides.<method>]``: dotted keys changed for one method in every configuration
   (e.g. a finer mirror for ``m-dspgd1``).
@@ -23,12 +23,14 @@ wavelength/D (``sensor.pinhole_diameter``).
 from __future__ import annotations
 
 import copy
-import math
-from dataclasses import dataclass
+from dataclasses import MISSING, dataclass, fields
 from typing import Any
 
-from dspgd.methods import DEFAULT_GAINS, METHODS
-from dspgd.optics.far_field import METRICS
+from dspgd.experiments.build import AberrationParameters, system_from
+from dspgd.experiments.resources import check_memory
+from dspgd.geometry import max_actuators
+from dspgd.methods import METHODS, SECTIONS, System, get_method, method_names, violations
+from dspgd.parameters import Limits, limits_of, parameter
 
 
 class ConfigError(ValueError):
@@ -37,121 +39,106 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class Field:
-    """One config field: its type, default and limits, and what it means (with units)."""
+    """One config field: its type, default and limits, and what it means (with units).
 
-    kind: str  # "int", "float", "str", "bool", "str-list", "table"
+    The experiment's sections are generated from the parameter dataclasses
+    (:func:`Field.of`); ``inclusive`` applies to both bounds of a hand-written field, while a
+    generated one carries its :class:`~dspgd.parameters.Limits` (both ends set apart)."""
+
+    kind: str  # "int", "float", "str", "bool", "str-list"
     default: Any = None
     help: str = ""
     minimum: float | None = None
     maximum: float | None = None
     inclusive: bool = True
-    choices: tuple[str, ...] | None = None
+    choices: Any = None
     optional: bool = False  # None allowed (the key may be omitted)
     required: bool = False
+    limits: Limits | None = None
+
+    @classmethod
+    def of(cls, limits: Limits, default: Any, required: bool = False) -> Field:
+        """The field of a parameter with ``limits`` and ``default``."""
+        help_ = f"{limits.help} ({limits.units})" if limits.units else limits.help
+        return cls(
+            limits.kind, default, help_, limits.minimum, limits.maximum,
+            not limits.exclusive_min, limits.choices, limits.optional, required, limits,
+        )  # fmt: skip
+
+    def allowed(self) -> str:
+        if self.limits is not None:
+            return self.limits.allowed()
+        if self.choices is not None:
+            return ", ".join(f"{c}" for c in self.choices)
+        parts = []
+        if self.minimum is not None:
+            parts.append(f"{'>=' if self.inclusive else '>'} {self.minimum:g}")
+        if self.maximum is not None:
+            parts.append(f"{'<=' if self.inclusive else '<'} {self.maximum:g}")
+        return ", ".join(parts)
 
 
 _QUANTITIES = ("strehl", "strehl_on_axis", "metric", "residual_rms", "eta", "eta_step")
 
-#: Every section and field of an experiment config.
-SCHEMA: dict[str, dict[str, Field]] = {
-    "experiment": {
-        "name": Field("str", required=True, help="experiment id (file names)"),
-        "title": Field("str", "", help="one-line description"),
-        "figure": Field("str", "", help="paper figure it reproduces (e.g. '4', '11a')"),
-        "methods": Field("str-list", required=True, choices=METHODS, help="methods to run"),
-        "realizations": Field("int", 50, minimum=1, help="phase screens / realizations"),
-        "iterations": Field("int", 100, minimum=1, help="controller iterations"),
-        "seed": Field("int", 1, minimum=0, help="master seed (screens, perturbations, noise)"),
-        "frame_rate": Field("float", 1000.0, minimum=0, inclusive=False, help="sensor Hz"),
-        "residual_maps": Field(
-            "int", 1, minimum=0, help="realizations whose final residual map is saved"
-        ),
-        "quantities": Field(
-            "str-list", ["strehl"], choices=_QUANTITIES, help="recorded quantities to plot"
-        ),
-        "panels": Field(
-            "str", "auto", choices=("auto", "method", "configuration", "single"),
-            help="one plot panel per method, per configuration, or all curves in one",
-        ),
-        "plot": Field(
-            "str", "curves", choices=("curves", "residual-maps"), help="figure layout"
-        ),
-    },
-    "pupil": {
-        "n_pix": Field("int", 128, minimum=8, help="pupil grid samples across"),
-        "diameter": Field("float", 0.8, minimum=0, inclusive=False, help="aperture D (m)"),
-    },
-    "mirror": {
-        "actuators": Field("int", 8, minimum=2, help="actuators across (N)"),
-        "coupling": Field(
-            "float", 0.15, minimum=0, maximum=1, inclusive=False,
-            help="Gaussian influence at the neighbouring actuator",
-        ),
-        "stroke": Field(
-            "float", None, minimum=0, inclusive=False, optional=True,
-            help="actuator stroke limit (rad of phase); omitted: unlimited",
-        ),
-    },
-    "sensor": {
-        "channels": Field(
-            "int", None, minimum=1, optional=True,
-            help="PDI regions / Shack-Hartmann lenslets across; omitted: matched (N)",
-        ),
-        "model": Field("str", "diffractive", choices=("diffractive", "geometric"),
-                       help="Shack-Hartmann model"),
-        "padding": Field("int", 2, minimum=1, help="Shack-Hartmann spot FFT padding"),
-        "reduction": Field("str", "rss", choices=("rss", "weighted"),
-                           help="how a finer SH's subapertures combine per actuator (Eq. 28-29)"),
-        "geometry": Field("str", "fried", choices=("fried", "centred"),
-                          help="SH registration of dspgd2-sh/dspgd3/dspgd4 (docs/methods.md)"),
-        "pinhole_diameter": Field("float", 1.0, minimum=0, inclusive=False,
-                                  help="PDI pinhole diameter (lambda/D)"),
-        "mismatch": Field("str", "pdi", choices=("pdi", "sh"),
-                          help="local sensor of m-dspgd1/m-dspgd2"),
-        "photons": Field("float", None, minimum=0, inclusive=False, optional=True,
-                         help="photo-electrons per frame; omitted: noiseless detector"),
-        "read_noise": Field("float", 0.0, minimum=0, help="read noise (e- RMS per pixel)"),
-    },
-    "metric": {
-        "name": Field("str", "strehl", choices=tuple(METRICS), help="global far-field metric"),
-        "padding": Field("int", 2, minimum=1, help="PSF zero-padding factor"),
-        "bucket_radius": Field("float", 1.22, minimum=0, inclusive=False,
-                               help="power-in-bucket radius (lambda/D)"),
-    },
-    "noise": {
-        "r_noise": Field("float", 0.0, minimum=0, help="metric noise R_noise = Var/Var_initial"),
-        "command_r_noise": Field("float", 0.0, minimum=0, help="command noise ratio"),
-        "metric_std": Field("float", None, minimum=0, optional=True,
-                            help="absolute metric noise std (metric units)"),
-        "command_std": Field("float", None, minimum=0, optional=True,
-                             help="absolute command noise std (rad)"),
-    },
-    "aberration": {
-        "kind": Field("str", "zernike", choices=("zernike", "kolmogorov", "von-karman", "ar1"),
-                      help="static Zernike-statistics, FFT screens, or the AR(1) model (§5.3)"),
-        "d_over_r0": Field("float", 6.0, minimum=0, inclusive=False, help="D / r0"),
-        "first_mode": Field("int", 4, minimum=2, help="first Noll mode (zernike)"),
-        "last_mode": Field("int", 20, minimum=2, help="last Noll mode (zernike)"),
-        "rms": Field("float", None, minimum=0, inclusive=False, optional=True,
-                     help="rescale every static screen to this RMS (rad)"),
-        "outer_scale": Field("float", 20.0, minimum=0, inclusive=False,
-                             help="von Karman outer scale (m)"),
-        "wind_speed": Field("float", 1.0, minimum=0, inclusive=False, help="ar1 wind (m/s)"),
-        "max_radial_order": Field("int", 11, minimum=1, help="ar1 highest radial order"),
-        "ar1_form": Field("str", "paper", choices=("paper", "physical"),
-                          help="ar1 pole: as printed, or with the 2 pi"),
-    },
-    "modal": {
-        "modes": Field("int", 19, minimum=1, help="Zernike modes of sspgd/dspgd1"),
-        "first": Field("int", 2, minimum=2, help="first Noll index of those modes"),
-        "weighting": Field("str", "variance", choices=("variance", "rms"),
-                           help="dspgd1 weights: Noll variances or their square roots"),
-    },
-    "wfc": {
-        "geometry": Field("str", "fried", choices=("fried", "matched"),
-                          help="WFC baseline mirror layout"),
-    },
-}  # fmt: skip
+
+@dataclass(frozen=True)
+class ExperimentParameters:
+    """The ``[experiment]`` section: the study's own keys (not a constructor's)."""
+
+    name: str = parameter(kind="str", help="experiment id (file names)")
+    methods: list = parameter(kind="str-list", choices=METHODS, help="methods to run")
+    title: str = parameter("", kind="str", help="one-line description")
+    figure: str = parameter("", kind="str", help="paper figure it reproduces (e.g. '4', '11a')")
+    realizations: int = parameter(50, kind="int", minimum=1, help="phase screens / realizations")
+    iterations: int = parameter(100, kind="int", minimum=1, help="controller iterations")
+    seed: int = parameter(
+        1, kind="int", minimum=0, help="master seed (screens, perturbations, noise)"
+    )
+    frame_rate: float = parameter(
+        System.__dataclass_fields__["frame_rate"].default, kind="float", minimum=0.0,
+        exclusive_min=True, units="Hz", help="sensor frame rate",
+    )  # fmt: skip
+    residual_maps: int = parameter(
+        1, kind="int", minimum=0, help="realizations whose final residual map is saved"
+    )
+    quantities: list = parameter(
+        kind="str-list", choices=_QUANTITIES, default_factory=lambda: ["strehl"],
+        help="recorded quantities to plot",
+    )  # fmt: skip
+    panels: str = parameter(
+        "auto", kind="str", choices=("auto", "method", "configuration", "single"),
+        help="one plot panel per method, per configuration, or all curves in one",
+    )  # fmt: skip
+    plot: str = parameter(
+        "curves", kind="str", choices=("curves", "residual-maps"), help="figure layout"
+    )
+
+
+def _fields_of(cls: type) -> dict[str, Field]:
+    out = {}
+    limits = limits_of(cls)
+    for f in fields(cls):
+        if f.name not in limits:
+            continue
+        if f.default is not MISSING:
+            out[f.name] = Field.of(limits[f.name], f.default)
+        elif f.default_factory is not MISSING:
+            out[f.name] = Field.of(limits[f.name], f.default_factory())
+        else:
+            out[f.name] = Field.of(limits[f.name], None, required=True)
+    return out
+
+
+#: The config's sections and the dataclasses they are generated from, in file order.
+SECTION_CLASSES: dict[str, type] = {
+    "experiment": ExperimentParameters,
+    **{k: v for k, v in SECTIONS.items() if k in ("pupil", "mirror", "sensor", "metric", "noise")},
+    "aberration": AberrationParameters,
+    **{k: v for k, v in SECTIONS.items() if k in ("modal", "wfc")},
+}
+
+#: Every section and field of an experiment config (generated from :data:`SECTION_CLASSES`).
+SCHEMA: dict[str, dict[str, Field]] = {s: _fields_of(c) for s, c in SECTION_CLASSES.items()}
 
 #: Tables beside the sections (validated by their own rules).
 EXTRA_TABLES = ("gains", "configuration", "overrides")
@@ -164,48 +151,17 @@ def _fail(key: str, value: Any, rule: str) -> ConfigError:
 def check_value(key: str, f: Field, value: Any) -> Any:
     """``value`` of the dotted ``key`` checked against ``f`` (ints accepted for floats);
     returns the clean value or raises :class:`ConfigError`."""
-    if value is None:
-        if f.optional:
-            return None
-        raise _fail(key, value, f"a value is required ({f.kind})")
-    if f.kind == "int":
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise _fail(key, value, "must be an integer")
-    elif f.kind == "float":
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise _fail(key, value, "must be a number")
-        value = float(value)
-        if not math.isfinite(value):
-            raise _fail(key, value, "must be finite")
-    elif f.kind == "str":
-        if not isinstance(value, str):
-            raise _fail(key, value, "must be a string")
-    elif f.kind == "bool":
-        if not isinstance(value, bool):
-            raise _fail(key, value, "must be true or false")
-    elif f.kind == "str-list":
-        if not isinstance(value, list) or not value or not all(isinstance(v, str) for v in value):
-            raise _fail(key, value, "must be a non-empty list of strings")
-        if f.choices is not None:
-            for v in value:
-                if v not in f.choices:
-                    raise _fail(key, v, f"not allowed (allowed: {', '.join(f.choices)})")
-        if len(set(value)) != len(value):
-            raise _fail(key, value, "lists a value twice")
-        return list(value)
-    if f.choices is not None and value not in f.choices:
-        raise _fail(key, value, f"not allowed (allowed: {', '.join(f.choices)})")
-    if f.minimum is not None:
-        ok = value >= f.minimum if f.inclusive else value > f.minimum
-        if not ok:
-            op = ">=" if f.inclusive else ">"
-            raise _fail(key, value, f"must be {op} {f.minimum:g}")
-    if f.maximum is not None:
-        ok = value <= f.maximum if f.inclusive else value < f.maximum
-        if not ok:
-            op = "<=" if f.inclusive else "<"
-            raise _fail(key, value, f"must be {op} {f.maximum:g}")
-    return value
+    limits = f.limits
+    if limits is None:  # a hand-written field: the same rule, one bound flag for both ends
+        limits = Limits(
+            f.kind, f.minimum, f.maximum, not f.inclusive, not f.inclusive,
+            None if f.choices is None else tuple(f.choices), f.optional,
+        )  # fmt: skip
+    try:
+        return limits.check(key, value)
+    except (TypeError, ValueError) as err:
+        msg = str(err)
+        raise ConfigError(msg.replace(f"{key}=", f"{key} = ", 1)) from None
 
 
 def check_sections(raw: dict, where: str = "") -> dict:
@@ -216,18 +172,18 @@ def check_sections(raw: dict, where: str = "") -> dict:
         if name not in SCHEMA and name not in EXTRA_TABLES:
             allowed = ", ".join([*SCHEMA, *EXTRA_TABLES])
             raise _fail(f"{where}{name}", "...", f"unknown section (allowed: {allowed})")
-    for section, fields in SCHEMA.items():
+    for section, fields_ in SCHEMA.items():
         given = raw.get(section, {})
         if not isinstance(given, dict):
             raise _fail(f"{where}{section}", given, "must be a table")
         for key in given:
-            if key not in fields:
+            if key not in fields_:
                 raise _fail(
                     f"{where}{section}.{key}", given[key],
-                    f"unknown key (allowed in [{section}]: {', '.join(fields)})",
+                    f"unknown key (allowed in [{section}]: {', '.join(fields_)})",
                 )  # fmt: skip
         resolved = {}
-        for key, f in fields.items():
+        for key, f in fields_.items():
             full = f"{where}{section}.{key}"
             if key not in given:
                 if f.required:
@@ -244,28 +200,27 @@ def _check_gains(gains: Any, where: str) -> dict:
     if not isinstance(gains, dict):
         raise _fail(where, gains, "must be a table of [gains.<method>] tables")
     out = {}
+    names = method_names()
     for method, table in gains.items():
-        if method not in DEFAULT_GAINS:
-            raise _fail(
-                f"{where}.{method}", "...", f"unknown method (allowed: {', '.join(METHODS)})"
-            )
+        if method not in names:
+            raise _fail(f"{where}.{method}", "...", f"unknown method (allowed: {', '.join(names)})")
         if not isinstance(table, dict):
             raise _fail(f"{where}.{method}", table, "must be a table of gain = number")
-        allowed = DEFAULT_GAINS[method]
+        spec = get_method(method)
         clean = {}
         for name, value in table.items():
             key = f"{where}.{method}.{name}"
-            if name not in allowed:
-                raise _fail(key, value, f"not a gain of {method} (allowed: {', '.join(allowed)})")
-            minimum, inclusive = (0.0, True) if name == "rcond" else (0.0, False)
-            clean[name] = check_value(key, Field("float", minimum=minimum, inclusive=inclusive),
-                                       value)  # fmt: skip
+            if name not in spec.gain_names:
+                raise _fail(
+                    key, value, f"not a gain of {method} (allowed: {', '.join(spec.gain_names)})"
+                )
+            clean[name] = check_value(key, Field.of(spec.gain(name).limits, None), value)
         out[method] = clean
     return out
 
 
 def flatten(table: dict, prefix: str = "") -> dict[str, Any]:
-    """Nested ``{"noise": {"r_noise": 0.1}}`` as dotted keys ``{"noise.r_noise": 0.1}``;
+    """Nested ``{"noise": {"metric": 0.1}}`` as dotted keys ``{"noise.metric": 0.1}``;
     already dotted keys are kept."""
     out: dict[str, Any] = {}
     for key, value in table.items():
@@ -280,7 +235,7 @@ def flatten(table: dict, prefix: str = "") -> dict[str, Any]:
 def settable_keys() -> list[str]:
     """Every dotted key a configuration, an override or a sweep axis may set."""
     keys = [f"{s}.{k}" for s, fields in SCHEMA.items() for k in fields]
-    keys += [f"gains.{m}.{g}" for m, gains in DEFAULT_GAINS.items() for g in gains]
+    keys += [f"gains.{m}.{g}" for m in method_names() for g in get_method(m).gain_names]
     return keys
 
 
@@ -288,7 +243,7 @@ def set_dotted(config: dict, key: str, value: Any, where: str = "") -> None:
     """Set the dotted ``key`` in a nested config (in place); unknown keys raise."""
     parts = key.split(".")
     if parts[0] == "gains" and len(parts) == 3:
-        if parts[1] not in DEFAULT_GAINS or parts[2] not in DEFAULT_GAINS[parts[1]]:
+        if parts[1] not in method_names() or parts[2] not in get_method(parts[1]).gain_names:
             raise _fail(f"{where}{key}", value, "unknown gain (allowed: gains.<method>.<gain>, "
                         "e.g. gains.spgd.gamma)")  # fmt: skip
         config.setdefault("gains", {}).setdefault(parts[1], {})[parts[2]] = value
@@ -296,8 +251,8 @@ def set_dotted(config: dict, key: str, value: Any, where: str = "") -> None:
     if len(parts) != 2 or parts[0] not in SCHEMA or parts[1] not in SCHEMA[parts[0]]:
         raise _fail(
             f"{where}{key}", value,
-            "unknown key (allowed: <section>.<field> of the config, e.g. mirror.actuators, "
-            "noise.r_noise, gains.<method>.<gain>)",
+            "unknown key (allowed: <section>.<field> of the config, e.g. mirror.n_actuators, "
+            "noise.metric, gains.<method>.<gain>)",
         )  # fmt: skip
     if parts[0] == "experiment" and parts[1] != "frame_rate":
         raise _fail(
@@ -401,76 +356,54 @@ def point_config(resolved: dict, method: str, configuration: int) -> dict:
     return sections
 
 
-def _divisors(n: int) -> list[int]:
-    return [k for k in range(1, n // 2 + 1) if n % k == 0]
-
-
 def check_point(method: str, cfg: dict, where: str = "") -> None:
-    """Cross-field rules of one point (raises :class:`ConfigError`)."""
+    """Cross-field rules of one point (raises :class:`ConfigError`): the mirror's pitch on
+    the pupil grid, the aberration's mode range, the rules of ``method``'s spec
+    (:func:`dspgd.methods.violations`) and the point's estimated peak memory
+    (:func:`dspgd.experiments.resources.check_memory`)."""
     p = cfg["pupil"]["n_pix"]
-    n = cfg["mirror"]["actuators"]
-    channels = cfg["sensor"]["channels"]
-    c = n if channels is None else channels
-    ckey = "mirror.actuators (matched sensor)" if channels is None else "sensor.channels"
-    if n > p // 2:
+    n = cfg["mirror"]["n_actuators"]
+    if n > max_actuators(p):
         raise _fail(
-            f"{where}mirror.actuators",
-            n,
-            f"must be <= pupil.n_pix / 2 = {p // 2} (2 pixels per actuator pitch)",
-        )
+            f"{where}mirror.n_actuators", n,
+            f"must be <= pupil.n_pix / 2 = {max_actuators(p)} (2 pixels per actuator pitch)",
+        )  # fmt: skip
     ab = cfg["aberration"]
     if ab["last_mode"] < ab["first_mode"]:
         raise _fail(
-            f"{where}aberration.last_mode",
-            ab["last_mode"],
+            f"{where}aberration.last_mode", ab["last_mode"],
             f"must be >= aberration.first_mode = {ab['first_mode']}",
-        )
-    uses_sh = method in ("dspgd2-sh", "dspgd3", "dspgd4", "wfc") or (
-        method in ("m-dspgd1", "m-dspgd2") and cfg["sensor"]["mismatch"] == "sh"
-    )
-    uses_pdi = method == "dspgd2-pdi" or (
-        method in ("m-dspgd1", "m-dspgd2") and cfg["sensor"]["mismatch"] == "pdi"
-    )
-    if (uses_sh or uses_pdi) and p % c:
-        raise _fail(
-            f"{where}{ckey}",
-            c,
-            f"must divide pupil.n_pix = {p} for {method} (allowed: {_divisors(p)})",
-        )
-    if uses_sh and p // c < 2:
-        raise _fail(
-            f"{where}{ckey}",
-            c,
-            f"{method}: each lenslet needs >= 2 x 2 pixels (<= {p // 2} for n_pix {p})",
-        )
-    if method in ("m-dspgd1", "m-dspgd2") and (c >= n or n % c):
-        raise _fail(
-            f"{where}{ckey}",
-            c,
-            f"{method} needs a sensor coarser than the mirror whose channel count "
-            f"divides mirror.actuators = {n}",
-        )
+        )  # fmt: skip
+    try:
+        system = system_from(cfg)
+    except (TypeError, ValueError) as err:  # a rule of the model objects themselves
+        raise ConfigError(f"{where}{err}") from None
+    for v in violations(method, system):
+        raise _fail(f"{where}{v.key}", v.value, v.rule)
+    check_memory(method, cfg, system, where)
 
 
 def schema_markdown() -> str:
-    """The config reference as a Markdown table (docs/experiments.md embeds it)."""
+    """The config reference as a Markdown table (docs/experiments.md embeds it), generated
+    from the same parameter dataclasses as the schema; gains follow, from the registry."""
     lines = ["| key | type | default | allowed | meaning |", "|---|---|---|---|---|"]
-    for section, fields in SCHEMA.items():
-        for key, f in fields.items():
+    for section, fields_ in SCHEMA.items():
+        for key, f in fields_.items():
             if f.required:
                 default = "(required)"
             elif f.default is None:
                 default = "(unset)"
             else:
                 default = f"`{f.default!r}`".replace("'", '"')
+            allowed = f.allowed()
             if f.choices is not None:
                 allowed = ", ".join(f"`{c}`" for c in f.choices)
-            else:
-                parts = []
-                if f.minimum is not None:
-                    parts.append(f"{'>=' if f.inclusive else '>'} {f.minimum:g}")
-                if f.maximum is not None:
-                    parts.append(f"{'<=' if f.inclusive else '<'} {f.maximum:g}")
-                allowed = ", ".join(parts)
             lines.append(f"| `{section}.{key}` | {f.kind} | {default} | {allowed} | {f.help} |")
+    for method in method_names():
+        for g in get_method(method).gains:
+            help_ = f"{g.help} ({g.units})" if g.units else g.help
+            lines.append(
+                f"| `gains.{method}.{g.name}` | float | `{g.default!r}` | "
+                f"{g.limits.allowed()} | {help_} |"
+            )
     return "\n".join(lines)

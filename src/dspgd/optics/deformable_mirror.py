@@ -43,7 +43,7 @@ class MirrorParameters:
     )  # fmt: skip
     stroke: float | None = parameter(
         None, kind="float", minimum=0.0, exclusive_min=True, optional=True, units="rad",
-        help="actuator stroke limit (rad of phase); unset: unlimited",
+        help="actuator stroke limit (of phase); unset: unlimited",
     )  # fmt: skip
 
     def __post_init__(self) -> None:

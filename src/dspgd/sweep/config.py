@@ -10,8 +10,8 @@ tables, plus a ``[sweep]`` table::
 
     [sweep.axes]         # grid: the Cartesian product, in the order written
     method = ["dspgd2-pdi", "dspgd2-sh"]      # default: experiment.methods
-    "mirror.actuators" = [8, 16, 32]
-    "noise.r_noise" = [0.0, 0.05, 0.15]
+    "mirror.n_actuators" = [8, 16, 32]
+    "noise.metric" = [0.0, 0.05, 0.15]
 
 An axis is ``method`` or any key of :func:`dspgd.experiments.schema.settable_keys` that may
 change between points (``experiment.*`` fields other than ``frame_rate`` may not). ``method``
@@ -90,7 +90,7 @@ class GridPoint:
     config: dict = field(repr=False)
 
     def label(self, axes: tuple[Axis, ...]) -> str:
-        """``method='spgd', mirror.actuators=16``: the point's axis values."""
+        """``method='spgd', mirror.n_actuators=16``: the point's axis values."""
         return ", ".join(f"{a.key}={a.values[i]!r}" for a, i in zip(axes, self.index, strict=True))
 
 
@@ -232,7 +232,7 @@ def _check_axis_key(key: str, keys: list[str]) -> None:
     where = f"sweep.axes.{key}"
     if key not in keys:
         raise _fail(where, "...", "unknown axis (allowed: method or a config key such as "
-                    "mirror.actuators, noise.r_noise, gains.<method>.<gain>)")  # fmt: skip
+                    "mirror.n_actuators, noise.metric, gains.<method>.<gain>)")  # fmt: skip
     if key.startswith("experiment.") and key != "experiment.frame_rate":
         raise _fail(where, "...", "experiment fields (except frame_rate) are the same for every "
                     "point (the number of realizations is sweep.realizations)")  # fmt: skip

@@ -1,0 +1,98 @@
+"""Resource limits checked before a point runs: its estimated peak memory.
+
+:func:`point_memory` estimates the peak memory of one (method, configuration) point run as one
+batch of ``experiment.realizations``: the per-frame arrays of every realization (the phase
+screens, the residual phase of the ``K`` frames an iteration measures, the padded far-field
+field and PSF, the sensors' padded fields), the mirror's fitting matrices and the history.
+It counts the large arrays and leaves out the interpreter and the small ones, so it is a lower
+bound of the true peak good to a factor of about two; it is meant to refuse in one line what
+cannot fit (``pupil.n_pix = 100000``, a million realizations), not to plan memory finely.
+
+:func:`check_memory` refuses a point whose estimate exceeds :func:`memory_limit`: 80 % of the
+physical memory, or ``DSPGD_MEMORY_LIMIT_GB`` (GB, 1e9 bytes) when that is set.
+"""
+
+from __future__ import annotations
+
+import os
+
+from dspgd.methods import System, get_method
+
+#: Environment variable overriding the memory limit (GB = 1e9 bytes).
+MEMORY_ENV = "DSPGD_MEMORY_LIMIT_GB"
+#: Default limit: this fraction of the physical memory.
+MEMORY_FRACTION = 0.8
+
+
+def physical_memory() -> int:
+    """Physical memory of this machine (bytes)."""
+    return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+
+
+def memory_limit() -> tuple[float, str]:
+    """``(limit in bytes, where it comes from)``."""
+    text = os.environ.get(MEMORY_ENV)
+    if text:
+        try:
+            value = float(text)
+        except ValueError:
+            value = -1.0
+        if not value > 0:
+            from dspgd.experiments.schema import ConfigError
+
+            raise ConfigError(f"{MEMORY_ENV} = {text!r}: must be a positive number of GB")
+        return value * 1e9, f"{MEMORY_ENV} = {text}"
+    return MEMORY_FRACTION * physical_memory(), f"{MEMORY_FRACTION:.0%} of physical memory"
+
+
+def per_realization_bytes(method: str, cfg: dict, system: System) -> float:
+    """Bytes one realization holds at the peak of a frame (see the module docstring)."""
+    spec = get_method(method)
+    p = float(system.n_pix)
+    k = float(spec.frames_per_iteration)
+    q = float(system.metric.padding)
+    screens = 4 * p * p  # the static screen (float32)
+    frames = k * 3 * 4 * p * p  # aberration + mirror phase + their sum, K frames (float32)
+    farfield = k * (8 + 8 + 4) * (q * p) ** 2  # padded complex64 field, its FFT, the PSF
+    sensors = 0.0
+    for sensor in spec.sensors(system):
+        pad = system.sensor.padding if sensor == "sh" else 2
+        sensors += k * (8 + 8 + 4) * (pad * p) ** 2
+    history = 8 * 8 * (cfg["experiment"]["iterations"] + 1)
+    return screens + frames + farfield + sensors + history
+
+
+def fixed_bytes(system: System) -> float:
+    """Bytes independent of the batch: the mirror's influence and fitting matrices (float64,
+    aperture pixels x actuators, a Fried mirror's included) and the diagnostic basis."""
+    p = float(system.n_pix)
+    n = system.n_actuators + 1
+    valid = 0.7854 * p * p
+    return 2 * 8 * valid * n * n + 8 * system.diagnostic_modes * p * p
+
+
+def point_memory(method: str, cfg: dict, system: System) -> float:
+    """Estimated peak memory (bytes) of the point ``cfg`` of ``method``."""
+    r = cfg["experiment"]["realizations"]
+    return fixed_bytes(system) + r * per_realization_bytes(method, cfg, system)
+
+
+def check_memory(method: str, cfg: dict, system: System, where: str = "") -> None:
+    """Refuse (one-line :class:`~dspgd.experiments.schema.ConfigError`) a point whose
+    estimated peak memory exceeds :func:`memory_limit`; names ``pupil.n_pix`` when a single
+    realization does not fit, else ``experiment.realizations``."""
+    from dspgd.experiments.schema import ConfigError
+
+    need = point_memory(method, cfg, system)
+    limit, source = memory_limit()
+    if need <= limit:
+        return
+    one = fixed_bytes(system) + per_realization_bytes(method, cfg, system)
+    if one > limit:
+        key, value = "pupil.n_pix", system.n_pix
+    else:
+        key, value = "experiment.realizations", cfg["experiment"]["realizations"]
+    raise ConfigError(
+        f"{where}{key} = {value!r}: {method} needs about {need / 1e9:.3g} GB at peak, above "
+        f"the limit of {limit / 1e9:.3g} GB ({source}; docs/experiments.md)"
+    )
