@@ -74,8 +74,9 @@ def check_finite(name: str, array) -> None:
     bad = ~np.isfinite(a)
     if bad.any():
         first = tuple(int(i) for i in np.argwhere(bad)[0])
+        value = complex(a[first]) if a.dtype.kind == "c" else float(a[first])
         raise ValueError(
-            f"{name}[{', '.join(map(str, first))}] = {a[first]!r}: must be finite "
+            f"{name}[{', '.join(map(str, first))}] = {value!r}: must be finite "
             f"({int(bad.sum())} non-finite value(s))"
         )
 

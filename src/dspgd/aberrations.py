@@ -11,6 +11,7 @@ from typing import Protocol
 
 import numpy as np
 
+from dspgd._validation import check_finite, finite_outside
 from dspgd.optics.zernike import ZernikeBasis
 from dspgd.random import BatchRNG, Stream
 
@@ -27,10 +28,26 @@ class StaticAberration:
     """A frozen phase (the paper's static screens): the same ``(B, P, P)`` at every frame."""
 
     def __init__(self, phase: np.ndarray) -> None:
-        self._phase = np.asarray(phase, dtype=np.float32)
+        raw = np.asarray(phase)
+        if raw.dtype.kind not in "fiu":
+            raise TypeError(f"phase has dtype {raw.dtype}: expected a real phase (rad)")
+        self._phase = raw.astype(np.float32)
         if self._phase.ndim != 3:
             raise ValueError(f"phase has shape {self._phase.shape}: expected (B, P, P)")
         self.batch = self._phase.shape[0]
+
+    def on_pupil(self, pupil) -> None:
+        """Check the screens against the plant's pupil (called by the plant): shape
+        ``(B, P, P)``; a NaN or infinity outside the aperture is zeroed by rule (no result
+        depends on those pixels), one inside is refused, naming its index."""
+        p = pupil.n_pix
+        if self._phase.shape[1:] != (p, p):
+            raise ValueError(
+                f"phase has shape {self._phase.shape}: expected ({self.batch}, {p}, {p}) "
+                f"for the pupil of n_pix={p}"
+            )
+        self._phase = finite_outside(self._phase, pupil.mask)
+        check_finite("phase", self._phase)
 
     def reset(self) -> None:
         pass

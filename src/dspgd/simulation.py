@@ -146,6 +146,8 @@ class SimulatedPlant:
         self.aberration = aberration
         self.mirror = mirror
         self.pupil = mirror.pupil
+        if hasattr(aberration, "on_pupil"):  # screens checked where they enter the plant
+            aberration.on_pupil(self.pupil)
         self.batch = aberration.batch
         self.realizations = (
             list(range(self.batch)) if realizations is None else [int(r) for r in realizations]
@@ -254,6 +256,8 @@ class SimulatedPlant:
             return self._measure(commands)
 
     def _measure(self, commands: np.ndarray) -> Reading:
+        if np.iscomplexobj(commands):
+            raise TypeError(f"commands has dtype {np.asarray(commands).dtype}: expected real")
         c = np.asarray(commands, dtype=np.float32)
         if c.ndim != 3 or c.shape[0] != self.batch or c.shape[2] != self.n_commands:
             raise ValueError(

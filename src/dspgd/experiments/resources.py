@@ -4,8 +4,10 @@
 batch of ``experiment.realizations``: the per-frame arrays of every realization (the phase
 screens, the residual phase of the ``K`` frames an iteration measures, the padded far-field
 field and PSF, the sensors' padded fields), the mirror's fitting matrices and the history.
-It counts the large arrays and leaves out the interpreter and the small ones, so it is a lower
-bound of the true peak good to a factor of about two; it is meant to refuse in one line what
+It counts the large arrays and leaves out the small ones; measured against the peak that
+``tracemalloc`` traces in ``run_point`` (P = 128, 16 realizations, 3 iterations), the traced
+peak is 0.84 of the estimate for spgd and 0.46-0.48 for dspgd2-pdi and dspgd2-sh, so the
+estimate errs high by up to a factor of about two. It is meant to refuse in one line what
 cannot fit (``pupil.n_pix = 100000``, a million realizations), not to plan memory finely.
 
 :func:`check_memory` refuses a point whose estimate exceeds :func:`memory_limit`: 80 % of the

@@ -110,13 +110,15 @@ def violations(method: str, system: System) -> list[Violation]:
     out = []
     if sensors and p % c:
         out.append(
-            Violation(key, c, f"must divide pupil.n_pix = {p} for {method} "
-                              f"(allowed: {_divisors(p)})")  # fmt: skip
+            Violation(
+                key, c, f"must divide pupil.n_pix = {p} for {method} (allowed: {_divisors(p)})"
+            )  # fmt: skip
         )
     elif "sh" in sensors and p // c < 2:
         out.append(
-            Violation(key, c, f"{method}: each lenslet needs >= 2 x 2 pixels "
-                              f"(<= {p // 2} for n_pix {p})")  # fmt: skip
+            Violation(
+                key, c, f"{method}: each lenslet needs >= 2 x 2 pixels (<= {p // 2} for n_pix {p})"
+            )  # fmt: skip
         )
     return out + spec.violations(system)
 

@@ -76,8 +76,14 @@ SPECS = (
         gains=(
             gamma(default=8.0),
             tau(),
-            GainSpec("eta", 8.0, 0.0, 1e6, exclusive_min=False,
-                     help="weight of the global metric (Eq. 22)"),
+            GainSpec(
+                "eta",
+                8.0,
+                0.0,
+                1e6,
+                exclusive_min=False,
+                help="weight of the global metric (Eq. 22)",
+            ),
         ),  # fmt: skip
         plant=_sh_plant("sr"),
         controller=lambda plant, system, g: MixedDSPGD(g["gamma"], g["tau"], g["eta"]),

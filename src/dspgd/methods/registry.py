@@ -181,9 +181,7 @@ def get_method(name: str) -> MethodSpec:
     """The spec of ``name``; one-line ``ValueError`` naming the allowed methods."""
     _load_entry_points()
     if not isinstance(name, str) or name not in _REGISTRY:
-        raise ValueError(
-            f"method={name!r}: must be one of {', '.join(repr(m) for m in _REGISTRY)}"
-        )
+        raise ValueError(f"method={name!r}: must be one of {', '.join(repr(m) for m in _REGISTRY)}")
     return _REGISTRY[name]
 
 

@@ -26,12 +26,19 @@ SPECS = (
         reference="§5 (baseline)",
         summary="wavefront conjugation: Shack-Hartmann, least-squares reconstructor, integrator",
         gains=(
-            GainSpec("gain", 0.5, 0.0, 2.0, exclusive_max=True,
-                     help="integrator gain (stable in (0, 2))"),
-            GainSpec("poke", 0.1, 0.0, math.pi, units="rad",
-                     help="calibration poke amplitude"),
-            GainSpec("rcond", RCOND, 0.0, 1.0, exclusive_min=False, exclusive_max=True,
-                     help="reconstructor SVD threshold (relative)"),
+            GainSpec(
+                "gain", 0.5, 0.0, 2.0, exclusive_max=True, help="integrator gain (stable in (0, 2))"
+            ),
+            GainSpec("poke", 0.1, 0.0, math.pi, units="rad", help="calibration poke amplitude"),
+            GainSpec(
+                "rcond",
+                RCOND,
+                0.0,
+                1.0,
+                exclusive_min=False,
+                exclusive_max=True,
+                help="reconstructor SVD threshold (relative)",
+            ),
         ),  # fmt: skip
         plant=_plant,
         controller=lambda plant, system, g: WFC(g["gain"], g["poke"], rcond=g["rcond"]),

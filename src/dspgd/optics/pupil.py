@@ -32,9 +32,7 @@ class Pupil:
     ``D / 2`` of the axis (and outside the obstruction).
     """
 
-    n_pix: int = parameter(
-        128, kind="int", minimum=8, help="pupil grid samples across (P)"
-    )
+    n_pix: int = parameter(128, kind="int", minimum=8, help="pupil grid samples across (P)")
     diameter: float = parameter(
         0.8, kind="float", minimum=0.0, exclusive_min=True, units="m", help="aperture D"
     )

@@ -1,0 +1,182 @@
+"""Bad input refused where it enters, in one line (issues #10 and #15): one limit per field,
+non-finite and mis-shaped data, physically meaningless config values, resource limits."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from dspgd._validation import check_reading
+from dspgd.aberrations import StaticAberration
+from dspgd.experiments import ConfigError, parse_config
+from dspgd.experiments.schema import SCHEMA, SECTION_CLASSES
+from dspgd.methods import System, build
+from dspgd.optics.deformable_mirror import DeformableMirror
+from dspgd.optics.pupil import Pupil
+from dspgd.plant import Reading
+from dspgd.simulation import NoiseModel
+
+BASE = '[experiment]\nname = "t"\nmethods = ["spgd"]\nrealizations = 2\niterations = 3\n'
+
+
+def refused(text: str) -> str:
+    with pytest.raises(ConfigError) as err:
+        parse_config(BASE + text)
+    msg = str(err.value)
+    assert "\n" not in msg
+    return msg
+
+
+def test_config_limits_are_the_dataclass_limits():
+    """One limit per field: every generated config field carries the very Limits object of
+    its dataclass field (no copy that could drift)."""
+    for section, cls in SECTION_CLASSES.items():
+        for f in dataclasses.fields(cls):
+            if "dspgd" in f.metadata:
+                assert SCHEMA[section][f.name].limits is f.metadata["dspgd"], (section, f.name)
+
+
+def test_one_actuator_limit_for_objects_and_configs():
+    with pytest.raises(ValueError) as err:
+        DeformableMirror(Pupil(64), n_actuators=100)
+    assert str(err.value) == (
+        "n_actuators=100: must be <= pupil.n_pix / 2 = 32 (2 pixels per actuator pitch)"
+    )
+    assert DeformableMirror(Pupil(64), n_actuators=32).pitch == pytest.approx(0.8 / 32)
+    msg = refused("[pupil]\nn_pix = 64\n[mirror]\nn_actuators = 33\n")
+    assert msg.startswith("mirror.n_actuators = 33: must be <= pupil.n_pix / 2 = 32")
+    # the same lower limits in both places
+    with pytest.raises(ValueError, match="n_actuators=1: must be >= 2"):
+        DeformableMirror(Pupil(64), n_actuators=1)
+    assert refused("[mirror]\nn_actuators = 1\n").startswith("mirror.n_actuators = 1: must be >= 2")
+    with pytest.raises(ValueError, match="n_pix=4: must be >= 8"):
+        Pupil(4)
+    assert refused("[pupil]\nn_pix = 4\n").startswith("pupil.n_pix = 4: must be >= 8")
+
+
+def _screens(n_pix=32, batch=2):
+    rng = np.random.default_rng(0)
+    return (rng.standard_normal((batch, n_pix, n_pix)) * 0.3).astype(np.float32)
+
+
+SMALL = System().with_({"pupil.n_pix": 32, "mirror.n_actuators": 4})
+
+
+def test_nan_outside_the_pupil_changes_nothing_inside_is_refused():
+    clean = _screens()
+    dirty = clean.copy()
+    dirty[:, 0, 0] = np.nan  # a corner pixel: outside the circular aperture
+    assert not SMALL.pupil.mask[0, 0]
+    results = []
+    for screens in (clean, dirty):
+        plant, ctl = build("spgd", StaticAberration(screens), SMALL, seed=1)
+        from dspgd.loop import run_loop
+
+        results.append(run_loop(plant, ctl, 3, seed=1))
+    np.testing.assert_array_equal(results[0].strehl, results[1].strehl)
+    np.testing.assert_array_equal(results[0].metric, results[1].metric)
+    inside = clean.copy()
+    inside[1, 16, 16] = np.inf
+    with pytest.raises(ValueError, match=r"^phase\[1, 16, 16\] = inf: must be finite"):
+        build("spgd", StaticAberration(inside), SMALL)
+
+
+def test_screens_of_the_wrong_kind_are_refused():
+    with pytest.raises(TypeError, match="phase has dtype complex64: expected a real phase"):
+        StaticAberration(_screens().astype(np.complex64))
+    with pytest.raises(ValueError, match=r"phase has shape \(2, 30, 30\): expected \(2, 32, 32\)"):
+        build("spgd", StaticAberration(_screens(30)), SMALL)
+
+
+def test_commands_of_another_batch_are_refused():
+    plant, _ = build("spgd", StaticAberration(_screens()), SMALL)
+    plant.measure(np.zeros((2, 1, 16)))
+    with pytest.raises(ValueError, match=r"commands has shape \(1, 1, 16\): expected \(2, K, 16\)"):
+        plant.measure(np.zeros((1, 1, 16)))  # the batch changes from 2 to 1 midway
+    with pytest.raises(TypeError, match="expected real"):
+        plant.measure(np.zeros((2, 1, 16), np.complex64))
+
+
+def test_influence_cube_checked():
+    pupil = Pupil(32)
+    cube = DeformableMirror(pupil, 4).influence_functions()
+    outside = cube.copy()
+    outside[:, 0, 0] = np.nan
+    dm = DeformableMirror(pupil, 4, influence=outside)
+    u = np.random.default_rng(1).standard_normal((3, 16)).astype(np.float32)
+    ref = DeformableMirror(pupil, 4, influence=cube)
+    np.testing.assert_array_equal(dm.phase(u)[:, pupil.mask], ref.phase(u)[:, pupil.mask])
+    assert np.all(np.isfinite(dm.phase(u)))
+    cube[5, 16, 16] = np.nan
+    with pytest.raises(ValueError, match=r"^influence\[5, 16, 16\] = nan: must be finite"):
+        DeformableMirror(pupil, 4, influence=cube)
+
+
+def test_user_plant_readings_checked():
+    check_reading(Reading(metric=np.ones((2, 3))), 2, 3)
+    with pytest.raises(ValueError, match=r"reading.metric has shape \(2,\): expected \(2, 3\)"):
+        check_reading(Reading(metric=np.ones(2)), 2, 3)
+    bad = np.ones((2, 3, 4))
+    bad[1, 2, 0] = np.nan
+    with pytest.raises(ValueError, match=r"^reading.local\[1, 2, 0\] = nan"):
+        check_reading(Reading(metric=np.ones((2, 3)), local=bad), 2, 3)
+
+
+@pytest.mark.parametrize(
+    ("text", "start"),
+    [
+        ("[noise]\nmetric = 1.5\n", "noise.metric = 1.5: must be <= 1"),
+        ("[noise]\ncommand = 2.0\n", "noise.command = 2.0: must be <= 1"),
+        ("[aberration]\nlast_mode = 100000\n", "aberration.last_mode = 100000: must be <= 210"),
+        ("[aberration]\nmax_radial_order = 40\n", "aberration.max_radial_order = 40: must be <= 18"),
+    ],
+)  # fmt: skip
+def test_meaningless_values_refused(text, start):
+    assert refused(text).startswith(start)
+
+
+def test_noise_model_shares_the_bound():
+    with pytest.raises(ValueError, match="noise.metric=1.5: must be <= 1"):
+        NoiseModel(metric=1.5)
+
+
+def test_largest_allowed_modes_are_computable():
+    """The bounds sit below where the covariances fail (measured: Noll J = 229, AR(1) radial
+    order 20): the largest allowed values build."""
+    from dspgd.experiments.build import MAX_AR1_RADIAL_ORDER, MAX_NOLL_MODE
+    from dspgd.optics.turbulence import ZernikeAR1, zernike_screens
+
+    zernike_screens(Pupil(16), 6.0, n_modes=MAX_NOLL_MODE, first=4, batch=1, seed=0)
+    ZernikeAR1(1.0, d_over_r0=6.0, max_radial_order=MAX_AR1_RADIAL_ORDER)
+
+
+def test_memory_limit(monkeypatch):
+    assert refused("[pupil]\nn_pix = 100000\n").startswith("pupil.n_pix = 100000: spgd needs")
+    with pytest.raises(ConfigError) as err:
+        parse_config('[experiment]\nname = "t"\nmethods = ["spgd"]\nrealizations = 1000000\n')
+    msg = str(err.value)
+    assert msg.startswith("experiment.realizations = 1000000: spgd needs about")
+    assert "of physical memory" in msg
+    monkeypatch.setenv("DSPGD_MEMORY_LIMIT_GB", "0.01")
+    with pytest.raises(ConfigError, match=r"DSPGD_MEMORY_LIMIT_GB = 0.01"):
+        parse_config(BASE)
+    monkeypatch.setenv("DSPGD_MEMORY_LIMIT_GB", "lots")
+    with pytest.raises(ConfigError, match="DSPGD_MEMORY_LIMIT_GB = 'lots'"):
+        parse_config(BASE)
+
+
+def test_memory_estimate_is_linear_in_realizations():
+    from dspgd.experiments.build import system_from
+    from dspgd.experiments.resources import per_realization_bytes, point_memory
+
+    cfg = parse_config(BASE)
+    system = system_from(cfg)
+    cfg["experiment"] = dict(cfg["experiment"], realizations=1)
+    one = point_memory("spgd", cfg, system)
+    cfg["experiment"] = dict(cfg["experiment"], realizations=3)
+    three = point_memory("spgd", cfg, system)
+    assert three - one == pytest.approx(2 * per_realization_bytes("spgd", cfg, system))
+    # P = 128, K = 2 frames, padding 2: the padded far field dominates: 2 * 20 B * 256^2
+    assert per_realization_bytes("spgd", cfg, system) > 2 * 20 * 256**2
