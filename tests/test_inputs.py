@@ -130,7 +130,8 @@ def test_user_plant_readings_checked():
         ("[noise]\nmetric = 1.5\n", "noise.metric = 1.5: must be <= 1"),
         ("[noise]\ncommand = 2.0\n", "noise.command = 2.0: must be <= 1"),
         ("[aberration]\nlast_mode = 100000\n", "aberration.last_mode = 100000: must be <= 210"),
-        ("[aberration]\nmax_radial_order = 40\n", "aberration.max_radial_order = 40: must be <= 18"),
+        ("[aberration]\nmax_radial_order = 40\n",
+         "aberration.max_radial_order = 40: must be <= 18"),
     ],
 )  # fmt: skip
 def test_meaningless_values_refused(text, start):

@@ -133,7 +133,8 @@ BAD = [
     ('"mirror.n_actuators" = [1, 8]',
      "sweep.axes.mirror.n_actuators: mirror.n_actuators = 1: must be >= 2"),
     ('"mirror.n_actuators" = [8, 32]',
-     "sweep point (method='spgd', mirror.n_actuators=32): mirror.n_actuators = 32: must be <= pupil"),
+     "sweep point (method='spgd', mirror.n_actuators=32): mirror.n_actuators = 32: "
+     "must be <= pupil"),
     ('"sensor.channels" = [8, 6]',
      "sweep point (method='dspgd2-pdi', sensor.channels=6): sensor.channels = 6: must divide"),
     ('"noise.metric" = [0, "high"]', "sweep.axes.noise.metric: noise.metric = 'high': must be"),
