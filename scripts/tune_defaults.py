@@ -50,7 +50,7 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     for method in args.methods:
         gammas, taus, its = GRIDS[method]
-        system = base.with_(n_actuators=16, sensor_channels=8) if method[:2] == "m-" else base
+        system = base.with_(n_actuators=16, channels=8) if method[:2] == "m-" else base
         gname, tname = NAMES.get(method, ("gamma", "tau"))
 
         def make_plant(method=method, system=system):

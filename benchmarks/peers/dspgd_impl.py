@@ -15,7 +15,7 @@ AVAILABLE = True
 class _Method:
     def __init__(self, method: str, screens: np.ndarray, n: int, seed: int, **gains) -> None:
         self.plant, self.ctl = build(
-            method, StaticAberration(screens), System(n_actuators=n), **gains
+            method, StaticAberration(screens), System().with_(n_actuators=n), **gains
         )
         self.ctl.start(self.plant, BatchRNG(seed, len(screens)))
 
