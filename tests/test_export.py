@@ -22,12 +22,12 @@ residual_maps = 2
 [pupil]
 n_pix = 32
 [mirror]
-actuators = 4
+n_actuators = 4
 [[configuration]]
 label = "4x4"
 [[configuration]]
 label = "8x8 R=0.1"
-set = { "mirror.actuators" = 8, "noise.r_noise" = 0.1 }
+set = { "mirror.n_actuators" = 8, "noise.metric" = 0.1 }
 """
 
 

@@ -33,12 +33,12 @@ quantities = ["strehl", "eta"]
 [pupil]
 n_pix = 32
 [mirror]
-actuators = 4
+n_actuators = 4
 [[configuration]]
 label = "4x4"
 [[configuration]]
 label = "R=0.1"
-set = { "noise.r_noise" = 0.1 }
+set = { "noise.metric" = 0.1 }
 """
 
 

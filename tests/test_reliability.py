@@ -37,12 +37,12 @@ iterations = 3
 [pupil]
 n_pix = 32
 [mirror]
-actuators = 4
+n_actuators = 4
 [[configuration]]
 label = "quiet"
 [[configuration]]
 label = "noisy"
-set = { "noise.r_noise" = 0.1 }
+set = { "noise.metric" = 0.1 }
 """
 
 TINY_SWEEP = """
@@ -56,7 +56,7 @@ n_pix = 32
 realizations = 4
 chunk = 2
 [sweep.axes]
-"mirror.actuators" = [4, 8]
+"mirror.n_actuators" = [4, 8]
 """
 
 RESULTS = [*runner.QUANTITIES, "frames", "fitting_limit", "final_wrapped_rms", "residual"]

@@ -36,7 +36,7 @@ realizations = 4
 chunk = 2
 
 [sweep.axes]
-"mirror.actuators" = [4, 8]
+"mirror.n_actuators" = [4, 8]
 """
 if __name__ == "__main__":
     work = Path(tempfile.mkdtemp())

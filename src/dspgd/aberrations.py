@@ -11,8 +11,9 @@ from typing import Protocol
 
 import numpy as np
 
+from dspgd._validation import check_finite, finite_outside
 from dspgd.optics.zernike import ZernikeBasis
-from dspgd.random import BatchRNG
+from dspgd.random import BatchRNG, Stream
 
 
 class AberrationSource(Protocol):
@@ -27,10 +28,26 @@ class StaticAberration:
     """A frozen phase (the paper's static screens): the same ``(B, P, P)`` at every frame."""
 
     def __init__(self, phase: np.ndarray) -> None:
-        self._phase = np.asarray(phase, dtype=np.float32)
+        raw = np.asarray(phase)
+        if raw.dtype.kind not in "fiu":
+            raise TypeError(f"phase has dtype {raw.dtype}: expected a real phase (rad)")
+        self._phase = raw.astype(np.float32)
         if self._phase.ndim != 3:
             raise ValueError(f"phase has shape {self._phase.shape}: expected (B, P, P)")
         self.batch = self._phase.shape[0]
+
+    def on_pupil(self, pupil) -> None:
+        """Check the screens against the plant's pupil (called by the plant): shape
+        ``(B, P, P)``; a NaN or infinity outside the aperture is zeroed by rule (no result
+        depends on those pixels), one inside is refused, naming its index."""
+        p = pupil.n_pix
+        if self._phase.shape[1:] != (p, p):
+            raise ValueError(
+                f"phase has shape {self._phase.shape}: expected ({self.batch}, {p}, {p}) "
+                f"for the pupil of n_pix={p}"
+            )
+        self._phase = finite_outside(self._phase, pupil.mask)
+        check_finite("phase", self._phase)
 
     def reset(self) -> None:
         pass
@@ -63,7 +80,7 @@ class ModalProcess:
         self.reset()
 
     def reset(self) -> None:
-        self._rng = BatchRNG(self.seed, self.realizations, stream=11)
+        self._rng = BatchRNG(self.seed, self.realizations, stream=Stream.AR1)
         self._coeffs = self.model.initial(self.batch, self._rng)
         self._frame = 0
 

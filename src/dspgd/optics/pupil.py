@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dspgd._validation import check_int, check_real
+from dspgd.parameters import check_parameters, parameter
 
 
 @dataclass(frozen=True)
@@ -25,7 +25,7 @@ class Pupil:
     Parameters
     ----------
     n_pix : int, optional
-        Samples across the grid, ``P`` (>= 4; default 128, as in the paper's §5.1).
+        Samples across the grid, ``P`` (>= 8; default 128, as in the paper's §5.1).
     diameter : float, optional
         Aperture diameter ``D`` in metres (> 0; default 0.8 m, the paper's §5.3 telescope).
     obstruction : float, optional
@@ -38,15 +38,18 @@ class Pupil:
     (0.0125, (64, 64))
     """
 
-    n_pix: int = 128
-    diameter: float = 0.8
-    obstruction: float = 0.0
+    n_pix: int = parameter(128, kind="int", minimum=8, help="pupil grid samples across (P)")
+    diameter: float = parameter(
+        0.8, kind="float", minimum=0.0, exclusive_min=True, units="m", help="aperture D"
+    )
+    obstruction: float = parameter(
+        0.0, kind="float", minimum=0.0, maximum=1.0, exclusive_max=True,
+        help="central obstruction (fraction of D)",
+    )  # fmt: skip
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        check_int("n_pix", self.n_pix, minimum=4)
-        check_real("diameter", self.diameter, minimum=0.0, inclusive=False)
-        check_real("obstruction", self.obstruction, minimum=0.0, maximum=1.0, inclusive_max=False)
+        check_parameters(self)
 
     @property
     def pixel_scale(self) -> float:
