@@ -22,6 +22,12 @@ Optional, for methods that need them (a bench supplies them from its calibration
 * ``local_to_command``: ``(local_size, n_commands)`` registration matrix: entry ``(l, c)`` is
   the weight with which local metric ``l`` drives command ``c`` (identity for a matched
   sensor and mirror; a 0/1 block matrix when actuators are grouped under one subaperture).
+* ``command_range``: ``(lo, hi)``, scalars or ``(n_commands,)`` arrays in command units: the
+  range the commands must stay in (a bench's device range in radians, a simulated mirror's
+  stroke). Controllers keep their integrator state inside it (anti-windup: an actuator held
+  at its limit stops integrating; :mod:`dspgd.control.base`). None or absent: unlimited.
+* ``max_step``: largest change of any command in one controller iteration (command units);
+  None or absent: unlimited.
 
 Example of a plant written outside the package (a bench driver)::
 

@@ -285,6 +285,8 @@ class SimulatedPlant:
             if self.command_matrix is not None:
                 reg = _normalize_columns(reg @ self.command_matrix)
             self.local_to_command = reg
+        #: The mirror's stroke as the controllers' command range (anti-windup), or None.
+        self.command_range = None if mirror.stroke is None else (-mirror.stroke, mirror.stroke)
         self.noise = noise or NoiseModel()
         self.frame_rate = check_real("frame_rate", frame_rate, minimum=0.0, inclusive=False)
         self.seed = int(seed)

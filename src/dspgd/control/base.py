@@ -18,6 +18,22 @@ Conventions
   :class:`dspgd.random.BatchRNG`, and products with calibration matrices are computed row by
   row (:func:`rowwise_matmul`), because a BLAS matrix product of a ``(B, L)`` block does not
   round the same way as the product of one of its rows.
+
+Command limits and anti-windup
+------------------------------
+A plant may expose ``command_range = (lo, hi)`` (scalars or ``(n_commands,)`` arrays, command
+units) and ``max_step`` (largest change of any command in one iteration, command units).
+The controller then keeps its integrator state ``u`` inside the range: every update is
+limited to ``+-max_step`` per command and the result clipped to ``[lo, hi]``. Clamping the
+*state*, not only the applied command, is the anti-windup: an actuator held at its limit
+stops integrating (an update that pushes it further out is dropped, one that pulls it back in
+acts at once), so when the range is widened again the loop resumes from the limit instead of
+unwinding an integral that grew while the actuator could not follow. ``held`` says which
+commands sat at a limit after the last update. Perturbed frames ``u +- du`` may still reach
+past the range by ``tau``: the plant clips what it applies (a bench always does).
+
+Warm start: :meth:`Controller.start` accepts ``initial`` commands (e.g. the last commands of
+a previous run), clipped into the range.
 """
 
 from __future__ import annotations
@@ -84,19 +100,52 @@ class Controller(ABC):
         self.rng: BatchRNG | None = None
         self.calibration_frames: int = 0
         self.iteration: int = 0
-        self._u: np.ndarray | None = None
+        #: Lower / upper command limits ``(n_commands,)`` and the largest step per iteration
+        #: (None: unlimited), from the plant at :meth:`start`.
+        self.command_lo: np.ndarray | None = None
+        self.command_hi: np.ndarray | None = None
+        self.max_step: float | None = None
+        #: Commands held at a limit after the last update, ``(B, n_commands)`` bool.
+        self.held: np.ndarray | None = None
+        self._state_u: np.ndarray | None = None
+
+    # The integrator state. Every assignment (``self._u = ...`` in the update laws) goes
+    # through the step limit and the range (anti-windup; see the module docstring).
+    @property
+    def _u(self) -> np.ndarray | None:
+        return self._state_u
+
+    @_u.setter
+    def _u(self, value: np.ndarray | None) -> None:
+        if value is None or (self.command_lo is None and self.max_step is None):
+            self._state_u = value
+            return
+        u = np.asarray(value, dtype=np.float64)
+        old = self._state_u
+        if self.max_step is not None and old is not None and old.shape == u.shape:
+            u = old + np.clip(u - old, -self.max_step, self.max_step)
+        if self.command_lo is not None:
+            u = np.clip(u, self.command_lo, self.command_hi)
+            self.held = (u <= self.command_lo) | (u >= self.command_hi)
+        self._state_u = u
 
     # ------------------------------------------------------------------ public interface
-    def start(self, plant: Plant, rng: int | BatchRNG) -> None:
-        """Bind to ``plant``: commands ``u = 0`` of shape ``(B, n_commands)``.
+    def start(
+        self, plant: Plant, rng: int | BatchRNG, initial: np.ndarray | None = None
+    ) -> None:
+        """Bind to ``plant``: commands ``u = 0`` (or ``initial``) of shape ``(B, n_commands)``.
 
         Parameters
         ----------
         plant:
-            The system to correct; only its attributes and ``measure`` are used.
+            The system to correct; only its attributes and ``measure`` are used. Its optional
+            ``command_range`` and ``max_step`` set the limits of the integrator state.
         rng:
             Per-realization generators with ``plant.batch`` rows, or an integer seed (then
             realizations ``0 .. B-1`` on sub-stream :data:`CONTROLLER_STREAM`).
+        initial:
+            Warm start: initial commands ``(B, n_commands)`` or ``(n_commands,)`` (broadcast
+            to every realization), clipped into ``command_range``; default zeros.
 
         Raises ``ValueError``/``TypeError`` when the plant lacks what the method needs.
         """
@@ -105,8 +154,32 @@ class Controller(ABC):
         self.rng = as_batch_rng(rng, self.batch, stream=CONTROLLER_STREAM)
         self.calibration_frames = 0
         self.iteration = 0
+        self._state_u = None
+        self.command_lo, self.command_hi = command_limits(plant, self.n_commands)
+        step = getattr(plant, "max_step", None)
+        self.max_step = None if step is None else check_gain("plant.max_step", step)
+        self.held = np.zeros((self.batch, self.n_commands), dtype=bool)
         self._u = np.zeros((self.batch, self.n_commands))
         self._setup(plant)
+        if initial is not None:
+            self.warm_start(initial)
+
+    def warm_start(self, initial: np.ndarray) -> None:
+        """Set the commands to ``initial`` (``(B, n)`` or ``(n,)``), clipped into the range.
+
+        Called by :meth:`start`; the step limit does not apply to this jump."""
+        self._state()
+        if getattr(self, "_a", None) is not None:
+            raise ValueError(
+                f"{self.name}: integrates mode coefficients, not commands; a warm start from "
+                "commands is only offered to the controllers whose state is the commands"
+            )
+        u = np.asarray(initial, dtype=np.float64)
+        if u.shape == (self.n_commands,):
+            u = np.broadcast_to(u, (self.batch, self.n_commands))
+        u = _finite_array("initial", u, (self.batch, self.n_commands))
+        self._state_u = None  # no step limit for the warm start itself
+        self._u = u
 
     @property
     def commands(self) -> np.ndarray:
@@ -150,6 +223,26 @@ class Controller(ABC):
 
 
 # ---------------------------------------------------------------------- shared helpers
+def command_limits(plant: Plant, n_commands: int) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """``plant.command_range`` as two float64 arrays ``(n_commands,)`` (``lo < hi``), or
+    ``(None, None)`` when the plant has no range."""
+    rng = getattr(plant, "command_range", None)
+    if rng is None:
+        return None, None
+    try:
+        lo, hi = rng
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"plant.command_range={rng!r}: expected (lo, hi), scalars or arrays of length "
+            f"{n_commands}"
+        ) from None
+    lo = np.broadcast_to(np.asarray(lo, dtype=np.float64), (n_commands,)).copy()
+    hi = np.broadcast_to(np.asarray(hi, dtype=np.float64), (n_commands,)).copy()
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)) and np.all(lo < hi)):
+        raise ValueError("plant.command_range: lo and hi must be finite with lo < hi everywhere")
+    return lo, hi
+
+
 def check_gain(name: str, value, allow_zero: bool = False) -> float:
     """A gain: finite real ``> 0`` (``>= 0`` with ``allow_zero``)."""
     return check_real(name, value, minimum=0.0, inclusive=allow_zero)
