@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 from dspgd import __version__
+from dspgd.bench.cli import add_bench_parser, bench_command
 from dspgd.sweep.commands import add_sweep_parsers, sweep_command
 
 
@@ -113,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     show = sub.add_parser("config", help="print a built-in experiment's config (to copy)")
     show.add_argument("name", help="experiment name from `dspgd list`")
     add_sweep_parsers(sub, _positive_int, _seed)  # dspgd sweep, dspgd show
+    add_bench_parser(sub)  # dspgd bench calibrate | run | flat | serve-virtual
     return parser
 
 
@@ -170,6 +172,8 @@ def main(argv: list[str] | None = None) -> int:
             return _run([(str(args.config), args.config)], args, t0)
         if args.command in ("sweep", "show"):
             return sweep_command(args)
+        if args.command == "bench":
+            return bench_command(args)
         names = registry.select(args.figure)
         return _run([(n, registry.builtin_path(n)) for n in names], args, t0)
     except ConfigError as err:

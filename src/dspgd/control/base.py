@@ -130,9 +130,7 @@ class Controller(ABC):
         self._state_u = u
 
     # ------------------------------------------------------------------ public interface
-    def start(
-        self, plant: Plant, rng: int | BatchRNG, initial: np.ndarray | None = None
-    ) -> None:
+    def start(self, plant: Plant, rng: int | BatchRNG, initial: np.ndarray | None = None) -> None:
         """Bind to ``plant``: commands ``u = 0`` (or ``initial``) of shape ``(B, n_commands)``.
 
         Parameters

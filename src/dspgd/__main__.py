@@ -1,0 +1,7 @@
+"""``python -m dspgd``: the same as the ``dspgd`` command."""
+
+import sys
+
+from dspgd.cli import main
+
+sys.exit(main())

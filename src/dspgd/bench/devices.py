@@ -1,0 +1,217 @@
+"""Device adapters: what a :class:`~dspgd.bench.plant.BenchPlant` needs from its devices.
+
+A mirror has ``name``, ``n_actuators`` and ``apply(pattern)`` (device units, shape
+``(n_actuators,)``); a camera has ``name`` and ``grab() -> (image, timestamp)`` (one new frame
+per call, the timestamp in seconds of ``time.time()``). Three ways to get them:
+
+* :class:`MicroscopeMirror` / :class:`MicroscopeCamera` wrap a python-microscope
+  ``microscope.abc.DeformableMirror`` / ``microscope.abc.Camera``, either a local object or a
+  ``microscope.clients.Client`` connected by Pyro URI (:func:`connect`). This reaches every
+  mirror and camera python-microscope supports (ALPAO, BMC, Mirao, ...): no vendor code here.
+* :class:`CallableMirror` / :class:`CallableCamera` wrap two plain callables
+  ``apply(commands)`` and ``grab() -> image`` for anything else.
+
+Frames from a python-microscope camera: the camera pushes each frame to a data client
+(``set_client`` / ``receiveData``). :class:`MicroscopeCamera` registers a receiver (a
+``microscope.clients.DataClient`` served by a loopback Pyro daemon for a remote camera, a
+local queue for a local one), software-triggers, and waits for that trigger's frame with a
+timeout, counting triggers so that a frame that arrives late for an earlier trigger is
+discarded, never taken for the current one (frames arrive in trigger order). The pull call
+``Camera.grab_next_data()`` is not used: in python-microscope 0.7 it acquires its condition
+lock and never releases it, so the first Pyro worker thread that calls it keeps the lock and a
+second client connection (another thread) blocks forever (found on the virtual bench: a second
+``dspgd bench run`` against the same server hung on its first frame).
+
+Transport errors (``Pyro4.errors.CommunicationError``: closed connection, refused, timeout) are
+turned into :class:`~dspgd.bench.errors.DeviceLost` naming the device.
+"""
+
+from __future__ import annotations
+
+import queue
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from dspgd.bench.errors import DeviceLost
+
+
+def _transport_errors() -> tuple[type[BaseException], ...]:
+    try:
+        import Pyro4.errors
+    except ImportError:  # pragma: no cover - the bench extra is not installed
+        return (ConnectionError, TimeoutError)
+    return (Pyro4.errors.CommunicationError, ConnectionError, TimeoutError, OSError)
+
+
+class CallableMirror:
+    """A mirror from a callable ``apply(pattern)`` (device units, ``(n_actuators,)``)."""
+
+    def __init__(self, apply: Callable[[np.ndarray], None], n_actuators: int, name="mirror"):
+        self._apply = apply
+        self.n_actuators = int(n_actuators)
+        self.name = str(name)
+
+    def apply(self, pattern: np.ndarray) -> None:
+        self._apply(np.asarray(pattern, dtype=np.float64))
+
+
+class CallableCamera:
+    """A camera from a callable ``grab() -> image`` or ``grab() -> (image, timestamp)``.
+
+    Without a timestamp the frame is stamped with ``time.time()`` when ``grab`` returns."""
+
+    def __init__(self, grab: Callable[[], object], name: str = "camera"):
+        self._grab = grab
+        self.name = str(name)
+
+    def grab(self) -> tuple[np.ndarray, float]:
+        out = self._grab()
+        if isinstance(out, tuple):
+            return np.asarray(out[0]), float(out[1])
+        return np.asarray(out), time.time()
+
+
+class MicroscopeMirror:
+    """A python-microscope deformable mirror (local object or Pyro client).
+
+    Parameters
+    ----------
+    device:
+        ``microscope.abc.DeformableMirror`` or a ``microscope.clients.Client`` of one.
+    name:
+        Role and address used in error messages.
+    """
+
+    def __init__(self, device, name: str = "mirror") -> None:
+        self.device = device
+        self.name = str(name)
+        errors = _transport_errors()
+        try:
+            self.n_actuators = int(device.n_actuators)
+            _software_trigger(device)
+            device.enable()
+        except errors as exc:
+            raise DeviceLost(self.name, exc) from exc
+        self._errors = errors
+
+    def apply(self, pattern: np.ndarray) -> None:
+        try:
+            self.device.apply_pattern(np.asarray(pattern, dtype=np.float64))
+        except self._errors as exc:
+            raise DeviceLost(self.name, exc) from exc
+
+
+class _LocalReceiver:
+    """The data client of a local camera object: frames into a queue."""
+
+    def __init__(self) -> None:
+        self._buffer: queue.Queue = queue.Queue()
+
+    def receiveData(self, data, timestamp, *args) -> None:  # noqa: N802 - microscope's name
+        self._buffer.put((data, timestamp))
+
+
+class MicroscopeCamera:
+    """A python-microscope camera (local object or :func:`connect_camera` client); one frame
+    per software trigger, pushed to a receiver (see the module docstring).
+
+    Parameters
+    ----------
+    device:
+        ``microscope.abc.Camera`` or the ``DataClient`` of :func:`connect_camera`.
+    name:
+        Role and address used in error messages.
+    timeout:
+        Seconds to wait for a frame after its trigger.
+    """
+
+    def __init__(self, device, name: str = "camera", timeout: float = 5.0) -> None:
+        self.device = device
+        self.name = str(name)
+        self.timeout = float(timeout)
+        self._outstanding = 0
+        errors = _transport_errors()
+        try:
+            _software_trigger(device)
+            if hasattr(device, "_buffer"):  # a DataClient: enable() registers it as client
+                self._buffer = device._buffer
+                device.enable()
+            else:
+                receiver = _LocalReceiver()
+                self._buffer = receiver._buffer
+                device.set_client(receiver)
+                device.enable()
+            self.sensor_shape = tuple(int(v) for v in device.get_sensor_shape())
+        except errors as exc:
+            raise DeviceLost(self.name, exc) from exc
+        self._errors = errors
+
+    def grab(self) -> tuple[np.ndarray, float]:
+        try:
+            self.device.trigger()
+        except self._errors as exc:
+            raise DeviceLost(self.name, exc) from exc
+        self._outstanding += 1
+        deadline = time.monotonic() + self.timeout
+        while True:
+            left = deadline - time.monotonic()
+            try:
+                data, timestamp = self._buffer.get(timeout=max(left, 0.0))
+            except queue.Empty:
+                raise DeviceLost(self.name, f"no frame within {self.timeout:g} s") from None
+            self._outstanding -= 1
+            if isinstance(data, Exception):
+                raise DeviceLost(self.name, data)
+            if self._outstanding == 0:
+                return np.asarray(data), float(timestamp)
+
+    def close(self) -> None:
+        """Stop sending frames to this receiver."""
+        try:
+            self.device.set_client(None)
+        except Exception:  # noqa: BLE001 - the device may be gone
+            pass
+
+
+def _software_trigger(device) -> None:
+    import microscope
+
+    if device.trigger_type is not microscope.TriggerType.SOFTWARE:
+        device.set_trigger(microscope.TriggerType.SOFTWARE, microscope.TriggerMode.ONCE)
+
+
+def connect(uri: str, role: str, connect_timeout: float = 2.0, frame_timeout: float = 5.0,
+            data: bool = False):  # fmt: skip
+    """A ``microscope.clients.Client`` (``DataClient`` with ``data``, for a camera: its frames
+    come back to a Pyro daemon on 127.0.0.1 for a loopback URI) for the device at ``uri``.
+
+    Connecting waits at most ``connect_timeout`` seconds; every later call at most
+    ``frame_timeout``. Raises :class:`DeviceLost` naming ``role`` and ``uri`` when the device
+    does not answer."""
+    import microscope.clients
+    import Pyro4
+
+    name = f"{role} {uri}"
+    saved = Pyro4.config.COMMTIMEOUT
+    Pyro4.config.COMMTIMEOUT = float(connect_timeout)
+    try:
+        cls = microscope.clients.DataClient if data else microscope.clients.Client
+        client = cls(uri)
+    except (Pyro4.errors.PyroError, OSError) as exc:
+        raise DeviceLost(name, exc) from exc
+    finally:
+        Pyro4.config.COMMTIMEOUT = saved
+    client._proxy._pyroTimeout = float(frame_timeout)
+    return client
+
+
+def release(client) -> None:
+    """Close the Pyro connection of a client made by :func:`connect` (no-op otherwise)."""
+    proxy = getattr(client, "_proxy", None)
+    if proxy is not None:
+        try:
+            proxy._pyroRelease()
+        except Exception:  # noqa: BLE001 - closing a dead connection must not raise
+            pass

@@ -1,0 +1,52 @@
+"""The one place where the bench builds controllers.
+
+Today through :func:`dspgd.methods.build_controller` and :data:`dspgd.methods.DEFAULT_GAINS`;
+switch to the method registry here when it lands. Only methods whose state is the command
+vector and that need no mirror model run on a bench (the modal sspgd/dspgd1 need the mirror's
+modal matrix, which a bench would have to measure).
+"""
+
+from __future__ import annotations
+
+from dspgd.bench.errors import ConfigError
+from dspgd.control.base import Controller
+
+#: Methods that run on a bench, and the wavefront sensor each needs.
+BENCH_METHODS: tuple[str, ...] = ("spgd", "dspgd2-pdi", "dspgd2-sh", "dspgd3", "dspgd4", "wfc")
+_WFS = {
+    "spgd": "none",
+    "dspgd2-pdi": "pdi",
+    "dspgd2-sh": "shack-hartmann",
+    "dspgd3": "shack-hartmann",
+    "dspgd4": "shack-hartmann",
+    "wfc": "shack-hartmann",
+}
+
+
+def needs_wfs(method: str) -> str:
+    """``"none"``, ``"pdi"`` or ``"shack-hartmann"``."""
+    return _WFS[method]
+
+
+def local_kind(method: str) -> str | None:
+    """Which local metric the method reads: ``"pdi"``, ``"sr"``, ``"j2"`` or None."""
+    return {"dspgd2-pdi": "pdi", "dspgd2-sh": "sr", "dspgd3": "j2", "dspgd4": "sr",
+            "wfc": "sr"}.get(method)  # fmt: skip
+
+
+def default_gains(method: str) -> dict[str, float]:
+    from dspgd.methods import DEFAULT_GAINS
+
+    return dict(DEFAULT_GAINS[method])
+
+
+def build(method: str, plant, gains: dict[str, float]) -> Controller:
+    """The controller of ``method`` with its default gains updated by ``gains``."""
+    from dspgd.methods import System, build_controller
+
+    if method not in BENCH_METHODS:
+        raise ConfigError(f"method={method!r}: allowed on a bench: {', '.join(BENCH_METHODS)}")
+    try:
+        return build_controller(method, plant, System(), **gains)
+    except ValueError as exc:
+        raise ConfigError(f"[control] gains: {exc}") from None

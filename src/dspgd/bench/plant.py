@@ -1,0 +1,249 @@
+"""The bench as a :class:`dspgd.plant.Plant`: one mirror, one focal-plane camera, optionally
+one wavefront-sensor camera.
+
+One frame = clip the command vector into the range, convert it to device units, apply it,
+wait the settle time, grab the focal-plane camera (and the wavefront-sensor camera), check the
+frames (:class:`~dspgd.bench.safety.Watchdog`) and turn them into the global metric and the
+local metrics. Every frame is timestamped; :meth:`BenchPlant.statistics` reports the loop rate
+and the latency (apply to last image received).
+
+Local metrics (``local``): a :class:`PDILocal` (region intensities, maximised) or a
+:class:`ShackHartmannLocal` (``S_r`` minimised or ``J2`` maximised, per subaperture or, with a
+membership matrix from the calibration, combined per actuator as the simulation's ``"rss"``
+reduction). With a Shack-Hartmann the plant also returns the slopes (spot displacements in
+pixels, for the wavefront-conjugation baseline).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from dspgd.bench.errors import SafetyError
+from dspgd.bench.images import FocalMetric, ImagePipeline, PDIImage, ShackHartmannImage
+from dspgd.bench.safety import CommandUnits, Watchdog
+from dspgd.plant import Reading
+
+
+class PDILocal:
+    """PDI region intensities as local metrics (maximised)."""
+
+    maximize = True
+
+    def __init__(self, pdi: PDIImage) -> None:
+        self.pdi = pdi
+        self.size = pdi.size
+
+    def evaluate(self, image: np.ndarray) -> tuple[np.ndarray, None]:
+        return self.pdi.intensities(image), None
+
+
+class ShackHartmannLocal:
+    """Shack-Hartmann local metrics from camera images.
+
+    Parameters
+    ----------
+    sh:
+        The :class:`ShackHartmannImage` (registered grid, threshold, reference).
+    kind:
+        ``"sr"`` (Eq. 18, minimised) or ``"j2"`` (maximised).
+    membership:
+        Optional ``(n_actuators, n_valid)`` 0/1 matrix from the calibration: actuator ``c``
+        gets the root sum of squares of the ``S_r`` (or the sum of the ``J2``) of the
+        subapertures it moves (the simulation's ``"rss"`` reduction, Eq. 29). None: one
+        metric per valid subaperture.
+    """
+
+    def __init__(self, sh: ShackHartmannImage, kind: str = "sr", membership=None) -> None:
+        if kind not in ("sr", "j2"):
+            raise ValueError(f"kind={kind!r}: allowed 'sr', 'j2'")
+        self.sh = sh
+        self.kind = kind
+        self.maximize = kind == "j2"
+        self.membership = None if membership is None else np.asarray(membership, np.float64)
+        self.size = sh.n_valid if membership is None else self.membership.shape[0]
+
+    def evaluate(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        m = self.sh.measure(image)
+        values = np.asarray(m[self.kind], np.float64)
+        if self.membership is not None:
+            if self.kind == "sr":
+                values = np.sqrt(np.square(values) @ self.membership.T)
+            else:
+                values = values @ self.membership.T
+        return values, np.asarray(m["centroids"], np.float64)
+
+
+class BenchPlant:
+    """A lab bench behind the :class:`dspgd.plant.Plant` interface (``batch = 1``).
+
+    Parameters
+    ----------
+    mirror:
+        Device with ``name``, ``n_actuators``, ``apply(pattern)`` (:mod:`dspgd.bench.devices`).
+    camera:
+        Focal-plane camera (``name``, ``grab() -> (image, timestamp)``): the global metric.
+    units:
+        :class:`CommandUnits` of the mirror (gain, flat offset, range, stroke).
+    metric:
+        :class:`FocalMetric` computed on the processed focal-plane frame.
+    camera_pipeline:
+        :class:`ImagePipeline` (ROI, background, saturation) of the focal-plane camera.
+    wfs, wfs_pipeline, local:
+        Optional wavefront-sensor camera, its pipeline and its local-metric adapter
+        (:class:`PDILocal` or :class:`ShackHartmannLocal`).
+    local_to_command:
+        Registration ``(local_size, n_commands)`` from the calibration (None: identity).
+    settle_time:
+        Seconds between applying a pattern and triggering the cameras.
+    max_step:
+        Largest change of a command per controller iteration (rad), passed to the
+        controllers as ``plant.max_step``; None: unlimited.
+    watchdog:
+        :class:`Watchdog` (stale / frozen / saturated frames).
+    dry_run:
+        Exercise the devices without closing the loop: every frame applies the flat pattern,
+        triggers and grabs the cameras and computes the metrics; the controller's commands are
+        checked and clipped but never sent.
+    """
+
+    batch = 1
+
+    def __init__(
+        self,
+        mirror,
+        camera,
+        units: CommandUnits,
+        metric: FocalMetric | None = None,
+        camera_pipeline: ImagePipeline | None = None,
+        wfs=None,
+        wfs_pipeline: ImagePipeline | None = None,
+        local=None,
+        local_to_command: np.ndarray | None = None,
+        settle_time: float = 0.0,
+        max_step: float | None = None,
+        watchdog: Watchdog | None = None,
+        dry_run: bool = False,
+    ) -> None:
+        self.mirror = mirror
+        self.camera = camera
+        self.n_commands = int(mirror.n_actuators)
+        if units.n != self.n_commands:
+            raise ValueError(f"units are for {units.n} actuators: the mirror has {self.n_commands}")
+        self.units = units
+        self.metric = metric or FocalMetric()
+        self.metric_maximize = self.metric.maximize
+        self.camera_pipeline = camera_pipeline or ImagePipeline()
+        self.wfs = wfs
+        self.wfs_pipeline = wfs_pipeline or ImagePipeline()
+        self.local = local
+        self.local_size = None if local is None else int(local.size)
+        self.local_maximize = None if local is None else bool(local.maximize)
+        self.local_to_command = local_to_command
+        self.settle_time = float(settle_time)
+        self.max_step = max_step
+        self.watchdog = watchdog or Watchdog()
+        self.dry_run = bool(dry_run)
+        #: ``(lo, hi)`` in radians, ``(n_commands,)`` each: the controllers' range.
+        self.command_range = units.range
+        self.clipped = 0
+        self.frames = 0
+        self.last_applied = np.zeros(self.n_commands)
+        self._latency: list[float] = []
+        self._stamps: list[float] = []
+        #: Per frame of the last :meth:`measure` call: camera timestamps (s).
+        self.last_timestamps: list[float] = []
+        #: Mean local metrics of the frames of the last :meth:`measure` call (or None).
+        self.last_local: np.ndarray | None = None
+        self._t0: float | None = None
+
+    # ------------------------------------------------------------------ device actions
+    def apply(self, u: np.ndarray) -> np.ndarray:
+        """Check, clip and apply radian commands ``(n,)``; returns what was applied (rad)."""
+        u = np.asarray(u, dtype=np.float64).reshape(self.n_commands)
+        if not np.all(np.isfinite(u)):
+            raise SafetyError("commands contain NaN or inf: not applied")
+        c, n_out = self.units.clip(u)
+        self.clipped += n_out
+        if self.dry_run:
+            c = np.zeros(self.n_commands)
+        pattern = np.clip(self.units.to_device(c), *self.units.device_range)
+        self.mirror.apply(pattern)
+        self.last_applied = c
+        return c
+
+    def flat(self) -> None:
+        """Apply the flat pattern (``u = 0``, the offset)."""
+        self.mirror.apply(np.clip(self.units.offset, *self.units.device_range))
+        self.last_applied = np.zeros(self.n_commands)
+
+    def reset(self) -> None:
+        self.flat()
+
+    def grab(self, camera, pipeline: ImagePipeline) -> tuple[np.ndarray, float]:
+        raw, stamp = camera.grab()
+        image, sat = pipeline.process(raw)
+        self.watchdog.check(camera.name, image, stamp, sat)
+        return image, stamp
+
+    # ------------------------------------------------------------------ Plant interface
+    def frame(self, u: np.ndarray) -> tuple[float, np.ndarray | None, np.ndarray | None, float]:
+        """One frame: ``(metric, local or None, centroids or None, timestamp)``."""
+        start = time.perf_counter()
+        if self._t0 is None:
+            self._t0 = start
+        self.apply(u)
+        if self.settle_time > 0:
+            while time.perf_counter() - start < self.settle_time:
+                pass
+        image, stamp = self.grab(self.camera, self.camera_pipeline)
+        metric = float(self.metric.evaluate(image))
+        local = cent = None
+        if self.local is not None:
+            wimage, _ = self.grab(self.wfs, self.wfs_pipeline)
+            local, cent = self.local.evaluate(wimage)
+        end = time.perf_counter()
+        self._latency.append(end - start)
+        self._stamps.append(end)
+        self.frames += 1
+        return metric, local, cent, stamp
+
+    def measure(self, commands: np.ndarray) -> Reading:
+        c = np.asarray(commands, dtype=np.float64)
+        if c.ndim != 3 or c.shape[0] != 1 or c.shape[2] != self.n_commands:
+            raise ValueError(f"commands has shape {c.shape}: expected (1, K, {self.n_commands})")
+        metric, local, cent, stamps = [], [], [], []
+        for u in c[0]:
+            j, loc, ce, t = self.frame(u)
+            metric.append(j)
+            local.append(loc)
+            cent.append(ce)
+            stamps.append(t)
+        self.last_timestamps = stamps
+        self.last_local = None if self.local is None else np.mean(local, axis=0)
+        reading = Reading(metric=np.array([metric]))
+        if self.local is not None:
+            reading.local = np.array([local])
+            if cent[0] is not None:
+                reading.slopes = np.array([cent])
+        return reading
+
+    # ------------------------------------------------------------------ diagnostics
+    def statistics(self) -> dict[str, float]:
+        """Loop rate (frames/s over the frames so far) and frame latency (s): mean, median,
+        99th percentile, max."""
+        lat = np.array(self._latency)
+        if lat.size == 0:
+            return {"frames": 0}
+        span = self._stamps[-1] - self._t0
+        return {
+            "frames": int(lat.size),
+            "rate": float(lat.size / span) if span > 0 else float("nan"),
+            "latency_mean": float(lat.mean()),
+            "latency_median": float(np.median(lat)),
+            "latency_p99": float(np.percentile(lat, 99)),
+            "latency_max": float(lat.max()),
+            "clipped": int(self.clipped),
+            "bad_frames": int(self.watchdog.bad_total),
+        }
