@@ -144,6 +144,19 @@ def load_bench(path: str | Path) -> dict:
                          ("wfs", "background"), ("calibration", "file")):  # fmt: skip
         if isinstance(cfg[section][key], str):
             cfg[section][key] = str(base / cfg[section][key])
+    from dspgd.bench.safety import load_vector
+
+    n = cfg["mirror"]["actuators"]
+    for key in ("gain", "offset"):  # files read now: a bad file stops before any connection
+        if isinstance(cfg["mirror"][key], str):
+            try:
+                cfg["mirror"][key] = load_vector(cfg["mirror"][key], n, f"[mirror] {key}")
+            except ValueError as exc:
+                raise ConfigError(f"{path}: {exc}") from None
+    for section in ("camera", "wfs"):
+        bg = cfg[section]["background"]
+        if bg is not None and not Path(bg).is_file():
+            raise ConfigError(f"{path}: [{section}] background = {bg!r}: no such file")
     lo, hi = cfg["mirror"]["range"]
     if not lo < hi:
         raise ConfigError(f"{path}: [mirror] range = {[lo, hi]}: need lo < hi")

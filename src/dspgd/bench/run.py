@@ -67,7 +67,7 @@ def _vector(value, n: int, name: str) -> np.ndarray:
             return load_vector(value, n, name)
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-    return np.full(n, float(value))
+    return np.broadcast_to(np.asarray(value, np.float64), (n,)).copy()
 
 
 def _background(path: str | None, name: str):
@@ -176,7 +176,7 @@ def _plant(cfg, src, mirror, camera, wfs, dry_run, local, calibration) -> BenchP
     return BenchPlant(
         mirror, camera, units, metric, cam_pipe, wfs=wfs, wfs_pipeline=wfs_pipe, local=adapter,
         local_to_command=registration, settle_time=m["settle_time"], max_step=m["max_step"],
-        watchdog=Watchdog(s["max_bad_frames"], s["saturation_fraction"]), dry_run=dry_run,
+        watchdog=Watchdog(s["max_bad_frames"], s["saturation_fraction"], s["check_frozen"]), dry_run=dry_run,
     )  # fmt: skip
 
 

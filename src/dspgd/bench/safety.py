@@ -100,12 +100,16 @@ class Watchdog:
 
     A frame is bad when its timestamp is not later than the previous frame's of the same
     camera (stale: the camera returned an old frame), when it is bit-identical to the previous
-    one (a frozen camera), or when more than ``saturation_fraction`` of its ROI pixels are
+    one (a frozen camera; a real camera always has noise, a noise-free simulated one gives
+    identical frames for identical commands: ``check_frozen=False``), or when more than ``saturation_fraction`` of its ROI pixels are
     saturated. ``max_bad_frames`` bad frames in a row raise :class:`SafetyError`.
     """
 
-    def __init__(self, max_bad_frames: int = 3, saturation_fraction: float = 0.001) -> None:
+    def __init__(
+        self, max_bad_frames: int = 3, saturation_fraction: float = 0.001, check_frozen=True
+    ) -> None:
         self.max_bad_frames = int(max_bad_frames)
+        self.check_frozen = bool(check_frozen)
         self.saturation_fraction = float(saturation_fraction)
         self._last: dict[str, tuple[float, np.ndarray | None]] = {}
         self.bad_in_row = 0
@@ -117,7 +121,7 @@ class Watchdog:
         prev = self._last.get(camera)
         if prev is not None and timestamp <= prev[0]:
             why = f"stale frame (timestamp {timestamp:.6f} not after {prev[0]:.6f})"
-        elif prev is not None and prev[1] is not None and np.array_equal(prev[1], image):
+        elif self.check_frozen and prev is not None and np.array_equal(prev[1], image):
             why = "frozen frame (identical to the previous one)"
         elif saturated > self.saturation_fraction:
             why = f"saturated frame ({100 * saturated:.2f} % of the ROI pixels)"

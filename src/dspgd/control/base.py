@@ -162,6 +162,16 @@ class Controller(ABC):
         if initial is not None:
             self.warm_start(initial)
 
+    def update_limits(self, plant: Plant) -> None:
+        """Re-read ``plant.command_range`` / ``plant.max_step`` (after the range changed); the
+        commands are clipped into the new range."""
+        self._state()
+        self.command_lo, self.command_hi = command_limits(plant, self.n_commands)
+        step = getattr(plant, "max_step", None)
+        self.max_step = None if step is None else check_gain("plant.max_step", step)
+        u, self._state_u = self._state_u, None
+        self._u = u
+
     def warm_start(self, initial: np.ndarray) -> None:
         """Set the commands to ``initial`` (``(B, n)`` or ``(n,)``), clipped into the range.
 
