@@ -111,6 +111,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "saturation_fraction": Key(
             "float", 0.001, "saturated pixels allowed", minimum=0, maximum=1
         ),  # fmt: skip
+        "check_frozen": Key("bool", True, "refuse frames identical to the previous one"),
     },
     "control": {
         "method": Key("str", "spgd", "method", choices=()),
@@ -122,7 +123,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "poke": Key("float", 0.3, "push-pull poke amplitude (rad)", minimum=0, strict=True),
         "threshold": Key(
             "float",
-            0.3,
+            0.5,
             "registration threshold (fraction of the strongest)",
             minimum=0,
             maximum=1,

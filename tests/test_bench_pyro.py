@@ -1,0 +1,310 @@
+"""The virtual bench over Pyro on 127.0.0.1: python-microscope's device server started by the
+test as a subprocess (its own session, so the whole server is stopped by the test), driven by
+``dspgd bench`` exactly as a lab would drive real devices."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("microscope")
+pytest.importorskip("Pyro4")
+
+SRC = str(Path(__file__).resolve().parents[1] / "src")
+ENV = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    """``dspgd bench serve-virtual`` in a subprocess of its own session."""
+
+    def __init__(self, folder: Path, virtual: str, port: int | None = None) -> None:
+        self.folder = folder
+        self.port = port or _free_port()
+        self.config = folder / f"virtual_{self.port}.toml"
+        self.config.write_text(virtual.replace("PORT", str(self.port)))
+        self.start()
+
+    def start(self) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "dspgd", "bench", "serve-virtual", str(self.config),
+             "--dir", str(self.folder / "server")],
+            env=ENV, start_new_session=True, stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )  # fmt: skip
+        import Pyro4
+
+        import microscope.clients  # noqa: F401 - pickle serializer
+
+        deadline = time.monotonic() + 90
+        while True:
+            try:
+                with Pyro4.Proxy(self.uri("truth")) as p:
+                    p._pyroTimeout = 2
+                    p.frame()
+                return
+            except Exception:
+                if time.monotonic() > deadline or self.proc.poll() is not None:
+                    self.stop()
+                    raise RuntimeError("virtual bench did not start") from None
+                time.sleep(0.3)
+
+    def uri(self, name: str) -> str:
+        return f"PYRO:{name}@127.0.0.1:{self.port}"
+
+    def truth(self, method: str):
+        import Pyro4
+
+        with Pyro4.Proxy(self.uri("truth")) as p:
+            p._pyroTimeout = 10
+            return getattr(p, method)()
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+        self.proc.wait(timeout=10)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(timeout=10)
+
+
+VIRTUAL_PDI = """
+[virtual]
+port = PORT
+[wfs]
+kind = "pdi"
+"""
+
+VIRTUAL_SH = """
+[virtual]
+port = PORT
+[mirror]
+geometry = "fried"
+[wfs]
+kind = "shack-hartmann"
+"""
+
+
+def bench_toml(server: Server, method: str, actuators: int, wfs: str, extra: str = "") -> str:
+    refs = server.truth("references")
+    wfs_lines = "" if wfs == "none" else f'wfs = "{server.uri("wfs")}"'
+    return f"""
+[devices]
+mirror = "{server.uri("mirror")}"
+camera = "{server.uri("camera")}"
+{wfs_lines}
+truth = "{server.uri("truth")}"
+[mirror]
+actuators = {actuators}
+gain = {refs["gain"]}
+offset = {refs["offset"]}
+[camera]
+strehl_reference = {refs["strehl_reference"]}
+[wfs]
+kind = "{wfs}"
+channels = 8
+[control]
+method = "{method}"
+{extra}
+"""
+
+
+def dspgd(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "dspgd", *map(str, args)], env=ENV,
+                          capture_output=True, text=True, timeout=timeout, **kw)  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def pdi_server(tmp_path_factory):
+    server = Server(tmp_path_factory.mktemp("pdi"), VIRTUAL_PDI)
+    yield server
+    server.stop()
+
+
+# ----------------------------------------------------------------------------- quick
+def test_bad_device_configs_exit_2_before_anything_moves(pdi_server, tmp_path):
+    cases = [
+        ("actuators", bench_toml(pdi_server, "spgd", 97, "none"), "actuators = 97"),
+        ("roi", bench_toml(pdi_server, "spgd", 64, "none").replace(
+            "[camera]", "[camera]\nroi = [0, 0, 300, 16]"), "roi = [0, 0, 300, 16]: outside"),
+    ]  # fmt: skip
+    for name, text, match in cases:
+        path = tmp_path / f"{name}.toml"
+        path.write_text(text)
+        r = dspgd("bench", "run", path, "-o", tmp_path / name, timeout=60)
+        assert r.returncode == 2, r.stderr
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and match in lines[0], r.stderr
+        assert not (tmp_path / name / "run.nc").exists()
+    assert np.all(pdi_server.truth("commands") == 0)  # the mirror never moved
+
+
+def test_registration_by_pokes_matches_the_simulation(pdi_server, tmp_path):
+    """The registration measured by push-pull pokes over Pyro equals the simulated plant's
+    ``local_to_command`` (the identity of the matched 8 x 8 PDI) exactly, 0/1 entry by entry,
+    on every actuator whose region is lit. Exact, because the registration is 0/1 by
+    construction and the response-weighted centroid of each actuator's answering regions lies
+    within half a cell of its own (checked: the largest distance is printed). The four corner
+    actuators sit over unlit regions, whose simulated metric is identically 0: the simulation's
+    column there carries no information and the bench assigns them to the nearest lit region."""
+    from dspgd.aberrations import StaticAberration
+    from dspgd.bench.calibration import Calibration
+    from dspgd.bench.images import PDIImage
+    from dspgd.methods import System, build_plant
+
+    path = tmp_path / "bench.toml"
+    path.write_text(bench_toml(pdi_server, "dspgd2-pdi", 64, "pdi"))
+    r = dspgd("bench", "calibrate", path, timeout=120)
+    assert r.returncode == 0, r.stderr
+    cal = Calibration.load(tmp_path / "calibration.npz")
+    assert cal.metadata["poke"] == 0.3 and cal.metadata["devices"]["wfs"] == pdi_server.uri("wfs")
+    sim = build_plant("dspgd2-pdi", StaticAberration(np.zeros((1, 128, 128))), System())
+    lit = PDIImage(128, 8).regions.valid
+    np.testing.assert_array_equal(cal.local_to_command[:, lit], sim.local_to_command[:, lit])
+    assert (~lit).sum() == 4
+
+
+@pytest.mark.slow
+def test_short_closed_loop_over_pyro_logs_every_iteration(pdi_server, tmp_path):
+    path = tmp_path / "bench.toml"
+    path.write_text(bench_toml(pdi_server, "dspgd2-pdi", 64, "pdi"))
+    assert dspgd("bench", "calibrate", path, timeout=120).returncode == 0
+    dspgd("bench", "flat", path, timeout=60)
+    s0 = pdi_server.truth("true_strehl")
+    r = dspgd("bench", "run", path, "--iterations", 25, "-o", tmp_path / "out", timeout=180)
+    assert r.returncode == 0, r.stderr
+    import netCDF4
+
+    with netCDF4.Dataset(tmp_path / "out" / "run.nc") as ds:
+        assert ds.dimensions["iteration"].size == 25
+        strehl = np.asarray(ds["true_strehl"][:])
+        u = np.asarray(ds["commands"][:])
+    assert strehl[-1] > s0 + 0.1, (s0, strehl[-1])
+    np.testing.assert_allclose(np.load(tmp_path / "out" / "final.npy"), u[-1])
+    from astropy.io import fits
+
+    with fits.open(tmp_path / "out" / "final.fits") as h:
+        np.testing.assert_allclose(h[0].data, u[-1])
+    assert "frames/s" in r.stdout
+
+
+# ----------------------------------------------------------------------------- slow
+@pytest.mark.slow
+def test_dspgd2_pdi_raises_true_strehl_above_0p9(pdi_server, tmp_path):
+    path = tmp_path / "bench.toml"
+    path.write_text(bench_toml(pdi_server, "dspgd2-pdi", 64, "pdi"))
+    assert dspgd("bench", "calibrate", path, timeout=120).returncode == 0
+    dspgd("bench", "flat", path, timeout=60)
+    s0 = pdi_server.truth("true_strehl")
+    r = dspgd("bench", "run", path, "--iterations", 200, "-o", tmp_path / "out", timeout=400)
+    assert r.returncode == 0, r.stderr
+    s1 = pdi_server.truth("true_strehl")
+    assert 0.15 < s0 < 0.35 and s1 > 0.9, (s0, s1)
+
+
+@pytest.mark.slow
+def test_spgd_on_the_focal_camera_gains_0p2(pdi_server, tmp_path):
+    path = tmp_path / "bench.toml"
+    path.write_text(bench_toml(pdi_server, "spgd", 64, "none"))
+    dspgd("bench", "flat", path, timeout=60)
+    s0 = pdi_server.truth("true_strehl")
+    r = dspgd("bench", "run", path, "--iterations", 300, "-o", tmp_path / "out", timeout=500)
+    assert r.returncode == 0, r.stderr
+    s1 = pdi_server.truth("true_strehl")
+    assert s1 > s0 + 0.2, (s0, s1)
+
+
+@pytest.mark.slow
+def test_dspgd2_sh_with_the_grid_found_on_the_camera(tmp_path):
+    """DSPGD2-SH on a Fried 9 x 9 mirror and 8 x 8 lenslets: the lenslet grid is registered on
+    the camera image (with a dark border), the membership of subapertures on actuators by
+    pokes; it matches the simulation's on every actuator with a valid neighbour subaperture."""
+    from dspgd.bench.calibration import Calibration
+    from dspgd.methods import System, _shack_hartmann
+    from dspgd.simulation import SubapertureRadius
+
+    server = Server(tmp_path, VIRTUAL_SH)
+    try:
+        path = tmp_path / "bench.toml"
+        path.write_text(bench_toml(server, "dspgd2-sh", 81, "shack-hartmann"))
+        r = dspgd("bench", "calibrate", path, timeout=200)
+        assert r.returncode == 0, r.stderr
+        cal = Calibration.load(tmp_path / "calibration.npz")
+        assert cal.grid["origin"] == [6, 6] and cal.grid["pixels"] == 32
+        sim = SubapertureRadius(_shack_hartmann(System(), 8), 9, "rss", "fried")
+        np.testing.assert_array_equal(np.asarray(cal.grid["valid"]), sim.sh.valid)
+        has = sim._membership.sum(axis=1) > 0
+        agree = np.all(cal.membership[has] == sim._membership[has], axis=1)
+        assert agree.mean() >= 0.9, agree
+        dspgd("bench", "flat", path, timeout=60)
+        s0 = server.truth("true_strehl")
+        r = dspgd("bench", "run", path, "--iterations", 250, "-o", tmp_path / "out", timeout=500)
+        assert r.returncode == 0, r.stderr
+        s1 = server.truth("true_strehl")
+        assert s1 > 0.85, (s0, s1)
+    finally:
+        server.stop()
+
+
+@pytest.mark.slow
+def test_killing_the_server_mid_run_then_resume(tmp_path):
+    import netCDF4
+
+    server = Server(tmp_path, VIRTUAL_PDI)
+    try:
+        path = tmp_path / "bench.toml"
+        path.write_text(bench_toml(server, "dspgd2-pdi", 64, "pdi"))
+        assert dspgd("bench", "calibrate", path, timeout=120).returncode == 0
+        out = tmp_path / "out"
+        client = subprocess.Popen(
+            [sys.executable, "-m", "dspgd", "bench", "run", str(path), "--iterations", "400",
+             "-o", str(out)], env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        time.sleep(8.0)
+        assert client.poll() is None
+        server.kill()
+        t_kill = time.monotonic()
+        stdout, stderr = client.communicate(timeout=10)
+        elapsed = time.monotonic() - t_kill
+        print(f"client stopped {elapsed:.2f} s after the server was killed")
+        assert client.returncode == 1
+        lines = [x for x in (stdout + stderr).strip().splitlines() if "stopped" in x]
+        assert len(lines) == 1 and f"127.0.0.1:{server.port}" in lines[0], stdout + stderr
+        assert "lost device" in lines[0]
+        with netCDF4.Dataset(out / "run.nc") as ds:
+            n = ds.dimensions["iteration"].size
+            last = np.asarray(ds["commands"][n - 1])
+            np.testing.assert_array_equal(ds["iteration"][:], np.arange(n))
+        assert 0 < n < 400
+        np.testing.assert_array_equal(np.load(out / "last_good.npy"), last)
+        # rerun with --resume on a fresh server: continues from the last commands
+        server.start()
+        r = dspgd("bench", "run", path, "--iterations", n + 5, "-o", out, "--resume",
+                  timeout=120)  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        with netCDF4.Dataset(out / "run.nc") as ds:
+            assert ds.dimensions["iteration"].size == n + 5
+            u = np.asarray(ds["commands"][:])
+        step = np.abs(u[n] - last).max()
+        assert step < 0.5 * np.abs(last).max(), step  # from the last commands, not from flat
+    finally:
+        server.stop()
