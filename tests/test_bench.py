@@ -38,8 +38,9 @@ from dspgd.sensors.shack_hartmann import ShackHartmann
 @pytest.fixture(scope="module")
 def screens():
     pupil = Pupil(128, 0.8)
-    phase, _ = zernike_screens(pupil, 6.0, n_modes=20, first=4, batch=3,
-                               seed=BatchRNG(1, [0, 1, 2]), target_rms=1.2)  # fmt: skip
+    phase, _ = zernike_screens(
+        pupil, 6.0, n_modes=20, first=4, batch=3, seed=BatchRNG(1, [0, 1, 2]), target_rms=1.2
+    )
     return pupil, phase
 
 
@@ -50,20 +51,25 @@ def test_focal_metrics_equal_the_simulation_on_its_psf(screens):
     psf = ff.psf(phase, centred=True)
     s_ref, j2_ref = diffraction_references(ff.diffraction_limited_psf)
     q = psf.shape[-1]
-    kw = dict(strehl_reference=s_ref, sharpness_reference=j2_ref, pixel_scale=0.5,
-              axis=(q // 2, q // 2))  # fmt: skip
+    kw = dict(
+        strehl_reference=s_ref, sharpness_reference=j2_ref, pixel_scale=0.5, axis=(q // 2, q // 2)
+    )
     # peak / flux over the diffraction-limited ratio is the Strehl (flux is conserved)
     np.testing.assert_allclose(FocalMetric("J4", **kw).evaluate(psf), ff.strehl(psf), rtol=1e-5)
-    np.testing.assert_allclose(FocalMetric("J2", **kw).evaluate(psf), ff.sharpness(psf),
-                               rtol=1e-5)  # fmt: skip
-    np.testing.assert_allclose(FocalMetric("J3", **kw).evaluate(psf),
-                               ff.power_in_bucket(psf, 1.22, centred=True), rtol=1e-5)  # fmt: skip
-    np.testing.assert_allclose(FocalMetric("J1", **kw).evaluate(psf),
-                               ff.mean_square_radius(psf, centred=True), rtol=1e-5)  # fmt: skip
+    np.testing.assert_allclose(FocalMetric("J2", **kw).evaluate(psf), ff.sharpness(psf), rtol=1e-5)
+    np.testing.assert_allclose(
+        FocalMetric("J3", **kw).evaluate(psf),
+        ff.power_in_bucket(psf, 1.22, centred=True),
+        rtol=1e-5,
+    )
+    np.testing.assert_allclose(
+        FocalMetric("J1", **kw).evaluate(psf), ff.mean_square_radius(psf, centred=True), rtol=1e-5
+    )
     assert FocalMetric("J1").maximize is False and FocalMetric("J4").maximize is True
     # a camera's exposure does not change a flux-normalised metric
-    np.testing.assert_allclose(FocalMetric("J4", **kw).evaluate(37.0 * psf), ff.strehl(psf),
-                               rtol=1e-5)  # fmt: skip
+    np.testing.assert_allclose(
+        FocalMetric("J4", **kw).evaluate(37.0 * psf), ff.strehl(psf), rtol=1e-5
+    )
 
 
 def test_shack_hartmann_image_finds_the_grid_and_reproduces_sr(screens):
@@ -95,8 +101,9 @@ def test_lenslet_grid_refuses_a_fractional_pitch():
 
 def test_pdi_image_intensities_equal_the_simulation(screens):
     pupil, phase = screens
-    pdi = PointDiffractionInterferometer(pupil, pinhole_diameter=1.0,
-                                         regions=block_regions(pupil, 8))  # fmt: skip
+    pdi = PointDiffractionInterferometer(
+        pupil, pinhole_diameter=1.0, regions=block_regions(pupil, 8)
+    )
     rd = pdi.measure(phase, return_image=True)
     got = PDIImage(128, 8).intensities(rd.interferogram)
     np.testing.assert_allclose(got, rd.intensity, rtol=1e-5, atol=1e-7)
@@ -110,8 +117,9 @@ class ToyBench:
     def __init__(self, repeat_timestamp: bool = False, saturate: float | None = None):
         self.pupil = Pupil(32, 0.8)
         self.dm = DeformableMirror(self.pupil, 6, 0.15)
-        phase, _ = zernike_screens(self.pupil, 6.0, n_modes=10, first=4, batch=1, seed=3,
-                                   target_rms=0.8)  # fmt: skip
+        phase, _ = zernike_screens(
+            self.pupil, 6.0, n_modes=10, first=4, batch=1, seed=3, target_rms=0.8
+        )
         self.phase = phase
         self.ff = FarField(self.pupil, padding=2)
         self.patterns: list[np.ndarray] = []
@@ -135,14 +143,20 @@ class ToyBench:
         return img, self.t
 
     def true_strehl(self):
-        return float(self.ff.peak_strehl(self.phase + self.dm.phase(
-            self.rad()[None].astype(np.float32)))[0])  # fmt: skip
+        return float(
+            self.ff.peak_strehl(self.phase + self.dm.phase(self.rad()[None].astype(np.float32)))[0]
+        )
 
     def plant(self, device_range=(0.0, 1.0), **kw) -> BenchPlant:
         s_ref, _ = diffraction_references(self.ff.diffraction_limited_psf)
         units = CommandUnits(36, gain=0.05, offset=0.5, device_range=device_range)
-        return BenchPlant(CallableMirror(self.apply, 36), CallableCamera(self.grab), units,
-                          FocalMetric("strehl", s_ref), **kw)  # fmt: skip
+        return BenchPlant(
+            CallableMirror(self.apply, 36),
+            CallableCamera(self.grab),
+            units,
+            FocalMetric("strehl", s_ref),
+            **kw,
+        )
 
 
 def test_bench_plant_closes_the_loop_with_spgd_on_callables():
@@ -297,14 +311,18 @@ def test_run_log_is_flushed_per_iteration_and_resumes(tmp_path):
 
 
 def test_calibration_round_trip_and_mismatch(tmp_path):
-    cal = Calibration("pdi", 64, local_to_command=np.eye(64),
-                      metadata={"channels": 8, "roi": None, "poke": 0.3})  # fmt: skip
+    cal = Calibration(
+        "pdi", 64, local_to_command=np.eye(64), metadata={"channels": 8, "roi": None, "poke": 0.3}
+    )
     cal.save(tmp_path / "c.npz")
     back = Calibration.load(tmp_path / "c.npz")
     assert back.kind == "pdi" and back.metadata["poke"] == 0.3
     np.testing.assert_array_equal(back.local_to_command, np.eye(64))
-    cfg = {"_path": "b.toml", "wfs": {"kind": "pdi", "channels": 8, "roi": None},
-           "mirror": {"actuators": 81}}  # fmt: skip
+    cfg = {
+        "_path": "b.toml",
+        "wfs": {"kind": "pdi", "channels": 8, "roi": None},
+        "mirror": {"actuators": 81},
+    }
     with pytest.raises(ConfigError, match="n_actuators"):
         back.check(cfg)
 

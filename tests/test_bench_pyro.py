@@ -40,14 +40,23 @@ class Server:
 
     def start(self) -> None:
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "dspgd", "bench", "serve-virtual", str(self.config),
-             "--dir", str(self.folder / "server")],
-            env=ENV, start_new_session=True, stdout=subprocess.DEVNULL,
+            [
+                sys.executable,
+                "-m",
+                "dspgd",
+                "bench",
+                "serve-virtual",
+                str(self.config),
+                "--dir",
+                str(self.folder / "server"),
+            ],
+            env=ENV,
+            start_new_session=True,
+            stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
-        )  # fmt: skip
-        import Pyro4
-
+        )
         import microscope.clients  # noqa: F401 - pickle serializer
+        import Pyro4
 
         deadline = time.monotonic() + 90
         while True:
@@ -129,8 +138,14 @@ method = "{method}"
 
 
 def dspgd(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "dspgd", *map(str, args)], env=ENV,
-                          capture_output=True, text=True, timeout=timeout, **kw)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "dspgd", *map(str, args)],
+        env=ENV,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        **kw,
+    )
 
 
 @pytest.fixture(scope="module")
@@ -144,9 +159,14 @@ def pdi_server(tmp_path_factory):
 def test_bad_device_configs_exit_2_before_anything_moves(pdi_server, tmp_path):
     cases = [
         ("actuators", bench_toml(pdi_server, "spgd", 97, "none"), "actuators = 97"),
-        ("roi", bench_toml(pdi_server, "spgd", 64, "none").replace(
-            "[camera]", "[camera]\nroi = [0, 0, 300, 16]"), "roi = [0, 0, 300, 16]: outside"),
-    ]  # fmt: skip
+        (
+            "roi",
+            bench_toml(pdi_server, "spgd", 64, "none").replace(
+                "[camera]", "[camera]\nroi = [0, 0, 300, 16]"
+            ),
+            "roi = [0, 0, 300, 16]: outside",
+        ),
+    ]
     for name, text, match in cases:
         path = tmp_path / f"{name}.toml"
         path.write_text(text)
@@ -276,9 +296,23 @@ def test_killing_the_server_mid_run_then_resume(tmp_path):
         assert dspgd("bench", "calibrate", path, timeout=120).returncode == 0
         out = tmp_path / "out"
         client = subprocess.Popen(
-            [sys.executable, "-m", "dspgd", "bench", "run", str(path), "--iterations", "400",
-             "-o", str(out)], env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        )  # fmt: skip
+            [
+                sys.executable,
+                "-m",
+                "dspgd",
+                "bench",
+                "run",
+                str(path),
+                "--iterations",
+                "400",
+                "-o",
+                str(out),
+            ],
+            env=ENV,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         time.sleep(8.0)
         assert client.poll() is None
         server.kill()
@@ -298,8 +332,7 @@ def test_killing_the_server_mid_run_then_resume(tmp_path):
         np.testing.assert_array_equal(np.load(out / "last_good.npy"), last)
         # rerun with --resume on a fresh server: continues from the last commands
         server.start()
-        r = dspgd("bench", "run", path, "--iterations", n + 5, "-o", out, "--resume",
-                  timeout=120)  # fmt: skip
+        r = dspgd("bench", "run", path, "--iterations", n + 5, "-o", out, "--resume", timeout=120)
         assert r.returncode == 0, r.stderr
         with netCDF4.Dataset(out / "run.nc") as ds:
             assert ds.dimensions["iteration"].size == n + 5

@@ -162,8 +162,12 @@ def measure(plant, raw_local, poke: float, threshold: float, metadata: dict) -> 
         values.append(v)
         cents.append(c)
     plant.flat()
-    meta = dict(metadata, poke=poke, threshold=threshold,
-                date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"))  # fmt: skip
+    meta = dict(
+        metadata,
+        poke=poke,
+        threshold=threshold,
+        date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+    )
     if cents[0] is None:  # PDI
         j = np.asarray(values)  # (2n + 1, L)
         d_plus, d_minus = j[1 : n + 1] - j[0], j[n + 1 :] - j[0]  # (n, L)
@@ -176,6 +180,10 @@ def measure(plant, raw_local, poke: float, threshold: float, metadata: dict) -> 
     response = np.hypot(d[:, 0], d[:, 1]).T  # (S, n)
     membership = _select(response, threshold).T.astype(np.float64)  # (n, S)
     return Calibration(
-        "shack-hartmann", n, membership=membership, interaction_matrix=interaction,
-        response=response, metadata=meta,
-    )  # fmt: skip
+        "shack-hartmann",
+        n,
+        membership=membership,
+        interaction_matrix=interaction,
+        response=response,
+        metadata=meta,
+    )

@@ -24,8 +24,11 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
     r.add_argument("--iterations", type=int, default=None, help="override [control] iterations")
     r.add_argument("-o", "--output", type=Path, default=Path("bench-out"), help="output folder")
     r.add_argument("--resume", action="store_true", help="continue the run log in the folder")
-    r.add_argument("--dry-run", action="store_true",
-                   help="exercise the devices without closing the loop (mirror stays flat)")  # fmt: skip
+    r.add_argument(
+        "--dry-run",
+        action="store_true",
+        help="exercise the devices without closing the loop (mirror stays flat)",
+    )
     f = sub.add_parser("flat", help="send the mirror to flat")
     f.add_argument("config", type=Path, help="BENCH.toml")
     s = sub.add_parser("serve-virtual", help="serve a virtual bench on 127.0.0.1")
@@ -50,8 +53,10 @@ def bench_command(args) -> int:
         cfg = load_bench(args.config)
         if args.bench_command == "calibrate":
             cal = run.calibrate(cfg)
-            print(f"dspgd bench calibrate: {cal.kind}, {cal.n_actuators} actuators, saved "
-                  f"{cfg['calibration']['file']}")  # fmt: skip
+            print(
+                f"dspgd bench calibrate: {cal.kind}, {cal.n_actuators} actuators, saved "
+                f"{cfg['calibration']['file']}"
+            )
             return 0
         if args.bench_command == "flat":
             run.flat(cfg)
@@ -64,8 +69,9 @@ def bench_command(args) -> int:
         print(f"dspgd bench: {exc}", file=sys.stderr)
         return 2
     except ImportError as exc:
-        print(f"dspgd bench: {exc}: install the bench extra (pip install '.[bench]')",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"dspgd bench: {exc}: install the bench extra (pip install '.[bench]')", file=sys.stderr
+        )
         return 2
 
 

@@ -85,13 +85,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
                 "J3",
                 "J4",
             ),
-        ),  # fmt: skip
+        ),
         "strehl_reference": Key(
             "float", 1.0, "diffraction-limited peak / flux", minimum=0, strict=True
-        ),  # fmt: skip
+        ),
         "sharpness_reference": Key(
             "float", 1.0, "diffraction-limited sum I^2/(sum I)^2", minimum=0, strict=True
-        ),  # fmt: skip
+        ),
         "pixel_scale": Key("float", 1.0, "lambda/D per pixel", minimum=0, strict=True),
         "bucket_radius": Key("float", 1.22, "J3 radius (lambda/D)", minimum=0, strict=True),
     },
@@ -104,13 +104,13 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "threshold": Key("float", 0.0, "centre-of-gravity threshold", minimum=0, maximum=0.99),
         "min_illumination": Key(
             "float", 0.5, "valid lenslet flux fraction", minimum=0, maximum=1, strict=True
-        ),  # fmt: skip
+        ),
     },
     "safety": {
         "max_bad_frames": Key("int", 3, "bad frames in a row before abort", minimum=1),
         "saturation_fraction": Key(
             "float", 0.001, "saturated pixels allowed", minimum=0, maximum=1
-        ),  # fmt: skip
+        ),
         "check_frozen": Key("bool", True, "refuse frames identical to the previous one"),
     },
     "control": {
@@ -128,7 +128,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
             minimum=0,
             maximum=1,
             strict=True,
-        ),  # fmt: skip
+        ),
     },
 }
 
@@ -141,8 +141,13 @@ def load_bench(path: str | Path) -> dict:
     path = Path(path)
     cfg = load(path, SCHEMA)
     base = path.resolve().parent
-    for section, key in (("mirror", "gain"), ("mirror", "offset"), ("camera", "background"),
-                         ("wfs", "background"), ("calibration", "file")):  # fmt: skip
+    for section, key in (
+        ("mirror", "gain"),
+        ("mirror", "offset"),
+        ("camera", "background"),
+        ("wfs", "background"),
+        ("calibration", "file"),
+    ):
         if isinstance(cfg[section][key], str):
             cfg[section][key] = str(base / cfg[section][key])
     from dspgd.bench.safety import load_vector

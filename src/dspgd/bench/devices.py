@@ -182,8 +182,13 @@ def _software_trigger(device) -> None:
         device.set_trigger(microscope.TriggerType.SOFTWARE, microscope.TriggerMode.ONCE)
 
 
-def connect(uri: str, role: str, connect_timeout: float = 2.0, frame_timeout: float = 5.0,
-            data: bool = False):  # fmt: skip
+def connect(
+    uri: str,
+    role: str,
+    connect_timeout: float = 2.0,
+    frame_timeout: float = 5.0,
+    data: bool = False,
+):
     """A ``microscope.clients.Client`` (``DataClient`` with ``data``, for a camera: its frames
     come back to a Pyro daemon on 127.0.0.1 for a loopback URI) for the device at ``uri``.
 

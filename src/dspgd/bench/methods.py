@@ -30,8 +30,13 @@ def needs_wfs(method: str) -> str:
 
 def local_kind(method: str) -> str | None:
     """Which local metric the method reads: ``"pdi"``, ``"sr"``, ``"j2"`` or None."""
-    return {"dspgd2-pdi": "pdi", "dspgd2-sh": "sr", "dspgd3": "j2", "dspgd4": "sr",
-            "wfc": "sr"}.get(method)  # fmt: skip
+    return {
+        "dspgd2-pdi": "pdi",
+        "dspgd2-sh": "sr",
+        "dspgd3": "j2",
+        "dspgd4": "sr",
+        "wfc": "sr",
+    }.get(method)
 
 
 def default_gains(method: str) -> dict[str, float]:

@@ -19,6 +19,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import scipy.sparse as sparse
 
 from dspgd.bench.errors import SafetyError
 from dspgd.bench.images import FocalMetric, ImagePipeline, PDIImage, ShackHartmannImage
@@ -63,15 +64,17 @@ class ShackHartmannLocal:
         self.maximize = kind == "j2"
         self.membership = None if membership is None else np.asarray(membership, np.float64)
         self.size = sh.n_valid if membership is None else self.membership.shape[0]
+        # sparse: an actuator touches at most a few subapertures (O(nnz), no BLAS threads)
+        self._member = None if membership is None else sparse.csr_matrix(self.membership)
 
     def evaluate(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         m = self.sh.measure(image)
         values = np.asarray(m[self.kind], np.float64)
         if self.membership is not None:
             if self.kind == "sr":
-                values = np.sqrt(np.square(values) @ self.membership.T)
+                values = np.sqrt(self._member @ np.square(values))
             else:
-                values = values @ self.membership.T
+                values = self._member @ values
         return values, np.asarray(m["centroids"], np.float64)
 
 

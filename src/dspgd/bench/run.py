@@ -79,8 +79,12 @@ def _background(path: str | None, name: str):
     return np.load(p) if p.suffix == ".npy" else np.loadtxt(p)
 
 
-def open_bench(cfg: dict, dry_run: bool = False, local: str | None = "method",
-               calibration: Calibration | None = None) -> Bench:  # fmt: skip
+def open_bench(
+    cfg: dict,
+    dry_run: bool = False,
+    local: str | None = "method",
+    calibration: Calibration | None = None,
+) -> Bench:
     """Connect and check everything (raises ``ConfigError`` / ``DeviceLost``); nothing moves.
 
     ``local``: ``"method"`` (the local metric of ``[control] method``, from the calibration),
@@ -131,19 +135,29 @@ def _plant(cfg, src, mirror, camera, wfs, dry_run, local, calibration) -> BenchP
     n = mirror.n_actuators
     try:
         units = CommandUnits(
-            n, _vector(m["gain"], n, "[mirror] gain"), _vector(m["offset"], n, "[mirror] offset"),
-            m["range"], m["stroke"],
-        )  # fmt: skip
+            n,
+            _vector(m["gain"], n, "[mirror] gain"),
+            _vector(m["offset"], n, "[mirror] offset"),
+            m["range"],
+            m["stroke"],
+        )
     except ValueError as exc:
         raise ConfigError(f"{src}: {exc}") from None
     c = cfg["camera"]
-    metric = FocalMetric(c["metric"], c["strehl_reference"], c["sharpness_reference"],
-                         c["pixel_scale"], c["bucket_radius"])  # fmt: skip
-    cam_pipe = ImagePipeline(c["roi"], _background(c["background"], "[camera] background"),
-                             c["saturation"])  # fmt: skip
+    metric = FocalMetric(
+        c["metric"],
+        c["strehl_reference"],
+        c["sharpness_reference"],
+        c["pixel_scale"],
+        c["bucket_radius"],
+    )
+    cam_pipe = ImagePipeline(
+        c["roi"], _background(c["background"], "[camera] background"), c["saturation"]
+    )
     w = cfg["wfs"]
-    wfs_pipe = ImagePipeline(w["roi"], _background(w["background"], "[wfs] background"),
-                             w["saturation"])  # fmt: skip
+    wfs_pipe = ImagePipeline(
+        w["roi"], _background(w["background"], "[wfs] background"), w["saturation"]
+    )
     adapter, registration = None, None
     kind = bench_methods.local_kind(cfg["control"]["method"]) if local == "method" else None
     if local == "raw" or kind is not None:
@@ -164,8 +178,13 @@ def _plant(cfg, src, mirror, camera, wfs, dry_run, local, calibration) -> BenchP
                 calibration = calibration or Calibration.load(cfg["calibration"]["file"])
                 calibration.check(cfg)
                 g = calibration.grid
-                grid = LensletGrid(g["n_lenslets"], g["pixels"], tuple(g["origin"]),
-                                   tuple(g["pitch"]), np.asarray(g["valid"], bool))  # fmt: skip
+                grid = LensletGrid(
+                    g["n_lenslets"],
+                    g["pixels"],
+                    tuple(g["origin"]),
+                    tuple(g["pitch"]),
+                    np.asarray(g["valid"], bool),
+                )
                 sh = ShackHartmannImage(grid, w["threshold"])
                 adapter = ShackHartmannLocal(sh, kind, calibration.membership)
             else:  # raw: register the lenslet grid on a frame taken now (flat mirror)
@@ -174,10 +193,20 @@ def _plant(cfg, src, mirror, camera, wfs, dry_run, local, calibration) -> BenchP
                 adapter = ShackHartmannLocal(ShackHartmannImage(grid, w["threshold"]), "sr")
     s = cfg["safety"]
     return BenchPlant(
-        mirror, camera, units, metric, cam_pipe, wfs=wfs, wfs_pipeline=wfs_pipe, local=adapter,
-        local_to_command=registration, settle_time=m["settle_time"], max_step=m["max_step"],
-        watchdog=Watchdog(s["max_bad_frames"], s["saturation_fraction"], s["check_frozen"]), dry_run=dry_run,
-    )  # fmt: skip
+        mirror,
+        camera,
+        units,
+        metric,
+        cam_pipe,
+        wfs=wfs,
+        wfs_pipeline=wfs_pipe,
+        local=adapter,
+        local_to_command=registration,
+        settle_time=m["settle_time"],
+        max_step=m["max_step"],
+        watchdog=Watchdog(s["max_bad_frames"], s["saturation_fraction"], s["check_frozen"]),
+        dry_run=dry_run,
+    )
 
 
 def calibrate(cfg: dict, out: Path | None = None) -> Calibration:
@@ -192,15 +221,23 @@ def calibrate(cfg: dict, out: Path | None = None) -> Calibration:
         plant.flat()
         meta = {
             "devices": {k: v for k, v in cfg["devices"].items() if isinstance(v, str)},
-            "roi": cfg["wfs"]["roi"], "camera_roi": cfg["camera"]["roi"],
-            "channels": cfg["wfs"]["channels"], "file": cfg["calibration"]["file"],
-        }  # fmt: skip
-        cal = measure(plant, plant.local, cfg["calibration"]["poke"],
-                      cfg["calibration"]["threshold"], meta)  # fmt: skip
+            "roi": cfg["wfs"]["roi"],
+            "camera_roi": cfg["camera"]["roi"],
+            "channels": cfg["wfs"]["channels"],
+            "file": cfg["calibration"]["file"],
+        }
+        cal = measure(
+            plant, plant.local, cfg["calibration"]["poke"], cfg["calibration"]["threshold"], meta
+        )
         if cfg["wfs"]["kind"] == "shack-hartmann":
             g = plant.local.sh.grid
-            cal.grid = {"n_lenslets": g.n_lenslets, "pixels": g.pixels, "origin": list(g.origin),
-                        "pitch": list(g.pitch), "valid": g.valid}  # fmt: skip
+            cal.grid = {
+                "n_lenslets": g.n_lenslets,
+                "pixels": g.pixels,
+                "origin": list(g.origin),
+                "pitch": list(g.pitch),
+                "valid": g.valid,
+            }
         cal.save(cfg["calibration"]["file"])
         return cal
     finally:
@@ -222,8 +259,15 @@ def save_commands(out: Path, name: str, plant: BenchPlant, u: np.ndarray, header
     save_fits(out / f"{name}.fits", u, plant.units.to_device(c), header)
 
 
-def run(cfg: dict, out: Path, method: str | None = None, iterations: int | None = None,
-        resume: bool = False, dry_run: bool = False, echo=print) -> int:  # fmt: skip
+def run(
+    cfg: dict,
+    out: Path,
+    method: str | None = None,
+    iterations: int | None = None,
+    resume: bool = False,
+    dry_run: bool = False,
+    echo=print,
+) -> int:
     """The closed loop; returns the exit status (0 done, 1 fault, 130 interrupted)."""
     out = Path(out)
     if method is not None:
@@ -248,8 +292,13 @@ def run(cfg: dict, out: Path, method: str | None = None, iterations: int | None 
     controller = bench_methods.build(method, plant, cfg["control"]["gains"])
     out.mkdir(parents=True, exist_ok=True)
     header = {"METHOD": method, "BENCH": cfg["bench"]["name"]}
-    log = RunLog(log_path, plant.n_commands, plant.local_size,
-                 {"method": method, "config": cfg, "dry_run": dry_run}, resume=resume)  # fmt: skip
+    log = RunLog(
+        log_path,
+        plant.n_commands,
+        plant.local_size,
+        {"method": method, "config": cfg, "dry_run": dry_run},
+        resume=resume,
+    )
     last_good = initial if initial is not None else np.zeros(plant.n_commands)
     status = 0
     try:
@@ -261,8 +310,17 @@ def run(cfg: dict, out: Path, method: str | None = None, iterations: int | None 
             u = controller.commands[0]
             truth = None if bench.truth is None else float(bench.truth.true_strehl())
             local = plant.last_local
-            log.write(i, u, float(info.metric[0]), local, t0, time.time(), info.frames,
-                      plant.clipped, truth)  # fmt: skip
+            log.write(
+                i,
+                u,
+                float(info.metric[0]),
+                local,
+                t0,
+                time.time(),
+                info.frames,
+                plant.clipped,
+                truth,
+            )
             last_good = u
         if not dry_run:
             plant.apply(last_good)  # leave the correction on the mirror

@@ -23,9 +23,13 @@ class RunLog:
     """A NetCDF run log (create, or append with ``resume``)."""
 
     def __init__(
-        self, path: str | Path, n_commands: int, local_size: int | None, attrs: dict,
+        self,
+        path: str | Path,
+        n_commands: int,
+        local_size: int | None,
+        attrs: dict,
         resume: bool = False,
-    ) -> None:  # fmt: skip
+    ) -> None:
         self.path = Path(path)
         if resume:
             self.ds = netCDF4.Dataset(self.path, "a")
@@ -62,8 +66,18 @@ class RunLog:
     def iterations(self) -> int:
         return self.ds.dimensions["iteration"].size
 
-    def write(self, iteration: int, commands, metric: float, local, t_start: float,
-              t_end: float, frames: int, clipped: int, true_strehl: float | None = None) -> None:  # fmt: skip
+    def write(
+        self,
+        iteration: int,
+        commands,
+        metric: float,
+        local,
+        t_start: float,
+        t_end: float,
+        frames: int,
+        clipped: int,
+        true_strehl: float | None = None,
+    ) -> None:
         i = self.iterations
         ds = self.ds
         ds["iteration"][i] = iteration

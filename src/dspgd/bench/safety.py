@@ -101,8 +101,9 @@ class Watchdog:
     A frame is bad when its timestamp is not later than the previous frame's of the same
     camera (stale: the camera returned an old frame), when it is bit-identical to the previous
     one (a frozen camera; a real camera always has noise, a noise-free simulated one gives
-    identical frames for identical commands: ``check_frozen=False``), or when more than ``saturation_fraction`` of its ROI pixels are
-    saturated. ``max_bad_frames`` bad frames in a row raise :class:`SafetyError`.
+    identical frames for identical commands: ``check_frozen=False``), or when more than
+    ``saturation_fraction`` of its ROI pixels are saturated. ``max_bad_frames`` bad frames in
+    a row raise :class:`SafetyError`.
     """
 
     def __init__(

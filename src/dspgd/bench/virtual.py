@@ -125,15 +125,22 @@ class VirtualOptics:
         if ab["kind"] == "zernike":
             rng = BatchRNG(seed, [screen], stream=0)
             phase, _ = zernike_screens(
-                pupil, ab["d_over_r0"], n_modes=ab["last_mode"], first=ab["first_mode"],
-                batch=1, seed=rng, target_rms=ab["rms"],
-            )  # fmt: skip
+                pupil,
+                ab["d_over_r0"],
+                n_modes=ab["last_mode"],
+                first=ab["first_mode"],
+                batch=1,
+                seed=rng,
+                target_rms=ab["rms"],
+            )
             self.aberration = StaticAberration(phase)
         else:
             model = ZernikeAR1(
-                ab["wind_speed"], d_over_r0=ab["d_over_r0"], diameter=v["diameter"],
+                ab["wind_speed"],
+                d_over_r0=ab["d_over_r0"],
+                diameter=v["diameter"],
                 frame_rate=cam["frame_rate"],
-            )  # fmt: skip
+            )
             self.aberration = ModalProcess(model, model.basis(pupil), seed, [screen])
         self.farfield = FarField(pupil, padding=cam["padding"])
         self.camera_detector = _detector(cam)
@@ -141,9 +148,11 @@ class VirtualOptics:
         self.wfs_kind = w["kind"]
         if w["kind"] == "pdi":
             self.pdi = PointDiffractionInterferometer(
-                pupil, pinhole_diameter=w["pinhole_diameter"],
-                regions=block_regions(pupil, w["channels"]), detector=self.wfs_detector,
-            )  # fmt: skip
+                pupil,
+                pinhole_diameter=w["pinhole_diameter"],
+                regions=block_regions(pupil, w["channels"]),
+                detector=self.wfs_detector,
+            )
         elif w["kind"] == "shack-hartmann":
             self.sh = ShackHartmann(
                 pupil, w["channels"], padding=w["sh_padding"], detector=self.wfs_detector
