@@ -11,8 +11,8 @@ Usage::
 2. Overhead per frame (us of CPU time of this process, BLAS on one thread, so that other
    load on the machine does not count): a BenchPlant whose devices are free (the camera
    callables return pre-rendered frames), so what is timed is the controller update, the
-   frame bookkeeping, the safety checks and the metrics from the images: focal-plane J4 on a 64 x 64 ROI and
-   the local metrics (PDI: 16 px per region across; Shack-Hartmann: 8 x 8 px per
+   frame bookkeeping, the safety checks and the metrics from the images: focal-plane J4 on
+   a 64 x 64 ROI and the local metrics (PDI: 16 px per region across; Shack-Hartmann: 8 x 8 px per
    lenslet, an N x N lenslet image of 8N x 8N px), for N = 8, 16, 32.
 """
 
