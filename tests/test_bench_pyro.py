@@ -313,13 +313,24 @@ def test_killing_the_server_mid_run_then_resume(tmp_path):
             stderr=subprocess.PIPE,
             text=True,
         )
-        time.sleep(8.0)
-        assert client.poll() is None
+        seen = []
+        for line in client.stdout:  # progress lines: kill once 20 iterations are logged
+            seen.append(line)
+            if line.startswith("iteration 20/"):
+                break
+        assert client.poll() is None, seen
         server.kill()
         t_kill = time.monotonic()
-        stdout, stderr = client.communicate(timeout=10)
-        elapsed = time.monotonic() - t_kill
-        print(f"client stopped {elapsed:.2f} s after the server was killed")
+        stdout = ""
+        for line in client.stdout:  # the one line comes as soon as the loss is seen
+            stdout += line
+            if "stopped" in line:
+                break
+        t_line = time.monotonic() - t_kill
+        rest, stderr = client.communicate(timeout=30)
+        stdout += rest
+        t_exit = time.monotonic() - t_kill
+        print(f"server killed: line after {t_line:.2f} s, client exited after {t_exit:.2f} s")
         assert client.returncode == 1
         lines = [x for x in (stdout + stderr).strip().splitlines() if "stopped" in x]
         assert len(lines) == 1 and f"127.0.0.1:{server.port}" in lines[0], stdout + stderr
@@ -328,7 +339,7 @@ def test_killing_the_server_mid_run_then_resume(tmp_path):
             n = ds.dimensions["iteration"].size
             last = np.asarray(ds["commands"][n - 1])
             np.testing.assert_array_equal(ds["iteration"][:], np.arange(n))
-        assert 0 < n < 400
+        assert 20 <= n < 400
         np.testing.assert_array_equal(np.load(out / "last_good.npy"), last)
         # rerun with --resume on a fresh server: continues from the last commands
         server.start()

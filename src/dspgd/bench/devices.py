@@ -17,6 +17,8 @@ Frames from a python-microscope camera: the camera pushes each frame to a data c
 local queue for a local one), software-triggers, and waits for that trigger's frame with a
 timeout, counting triggers so that a frame that arrives late for an earlier trigger is
 discarded, never taken for the current one (frames arrive in trigger order). The pull call
+A frame later than :data:`PING_AFTER` triggers one cheap call to the camera, so a server
+that died after the trigger is reported at once instead of after the timeout.
 ``Camera.grab_next_data()`` is not used: in python-microscope 0.7 it acquires its condition
 lock and never releases it, so the first Pyro worker thread that calls it keeps the lock and a
 second client connection (another thread) blocks forever (found on the virtual bench: a second
@@ -103,6 +105,10 @@ class MicroscopeMirror:
             raise DeviceLost(self.name, exc) from exc
 
 
+#: Seconds a frame may be late before the camera is asked whether it is still there.
+PING_AFTER = 0.1
+
+
 class _LocalReceiver:
     """The data client of a local camera object: frames into a queue."""
 
@@ -158,14 +164,24 @@ class MicroscopeCamera:
         while True:
             left = deadline - time.monotonic()
             try:
-                data, timestamp = self._buffer.get(timeout=max(left, 0.0))
+                data, timestamp = self._buffer.get(timeout=min(max(left, 0.0), PING_AFTER))
             except queue.Empty:
-                raise DeviceLost(self.name, f"no frame within {self.timeout:g} s") from None
+                if time.monotonic() >= deadline:
+                    raise DeviceLost(self.name, f"no frame within {self.timeout:g} s") from None
+                self._ping()  # a late frame: is the device still there?
+                continue
             self._outstanding -= 1
             if isinstance(data, Exception):
                 raise DeviceLost(self.name, data)
             if self._outstanding == 0:
                 return np.asarray(data), float(timestamp)
+
+    def _ping(self) -> None:
+        """One cheap call to the device; a dead server raises :class:`DeviceLost` at once."""
+        try:
+            self.device.get_is_enabled()
+        except self._errors as exc:
+            raise DeviceLost(self.name, exc) from exc
 
     def close(self) -> None:
         """Stop sending frames to this receiver."""

@@ -32,6 +32,8 @@ from dspgd.bench.safety import CommandUnits, Watchdog, load_vector
 from dspgd.random import BatchRNG
 
 LOG_NAME = "run.nc"
+#: A progress line every this many iterations.
+PROGRESS_EVERY = 10
 
 
 @dataclass
@@ -287,6 +289,8 @@ def run(
         done, initial = last_commands(log_path)
     elif log_path.exists():
         raise ConfigError(f"{str(log_path)!r} exists: pass --resume to continue it, or use -o")
+    import astropy.io.fits  # noqa: F401 - imported now, so an abort never waits on an import
+
     bench = open_bench(cfg, dry_run=dry_run)
     plant = bench.plant
     controller = bench_methods.build(method, plant, cfg["control"]["gains"])
@@ -322,6 +326,12 @@ def run(
                 truth,
             )
             last_good = u
+            if (i + 1) % PROGRESS_EVERY == 0:
+                echo(
+                    f"iteration {i + 1}/{total}: metric {float(info.metric[0]):.4g}"
+                    + ("" if truth is None else f", true Strehl {truth:.3f}"),
+                    flush=True,
+                )
         if not dry_run:
             plant.apply(last_good)  # leave the correction on the mirror
         stats = plant.statistics()
@@ -353,5 +363,8 @@ def _abort(plant: BenchPlant, why: str, echo, out: Path, lost: str | None = None
             plant.flat()
         except Exception:  # noqa: BLE001
             flat = "mirror did not answer the flat command"
-    echo(f"dspgd bench run: stopped: {why}; {flat}; last good commands in {out}/last_good.npy")
+    echo(
+        f"dspgd bench run: stopped: {why}; {flat}; last good commands in {out}/last_good.npy",
+        flush=True,
+    )
     return 1
