@@ -238,6 +238,7 @@ def test_dspgd2_pdi_raises_true_strehl_above_0p9(pdi_server, tmp_path):
     r = dspgd("bench", "run", path, "--iterations", 200, "-o", tmp_path / "out", timeout=400)
     assert r.returncode == 0, r.stderr
     s1 = pdi_server.truth("true_strehl")
+    print(f"DSPGD2-PDI over Pyro: true Strehl {s0:.3f} -> {s1:.3f} in 200 iterations")
     assert 0.15 < s0 < 0.35 and s1 > 0.9, (s0, s1)
 
 
@@ -250,6 +251,7 @@ def test_spgd_on_the_focal_camera_gains_0p2(pdi_server, tmp_path):
     r = dspgd("bench", "run", path, "--iterations", 300, "-o", tmp_path / "out", timeout=500)
     assert r.returncode == 0, r.stderr
     s1 = pdi_server.truth("true_strehl")
+    print(f"SPGD over Pyro: true Strehl {s0:.3f} -> {s1:.3f} in 300 iterations")
     assert s1 > s0 + 0.2, (s0, s1)
 
 
@@ -274,12 +276,14 @@ def test_dspgd2_sh_with_the_grid_found_on_the_camera(tmp_path):
         np.testing.assert_array_equal(np.asarray(cal.grid["valid"]), sim.sh.valid)
         has = sim._membership.sum(axis=1) > 0
         agree = np.all(cal.membership[has] == sim._membership[has], axis=1)
+        print(f"SH membership: {agree.sum()} of {has.sum()} actuators as in the simulation")
         assert agree.mean() >= 0.9, agree
         dspgd("bench", "flat", path, timeout=60)
         s0 = server.truth("true_strehl")
         r = dspgd("bench", "run", path, "--iterations", 250, "-o", tmp_path / "out", timeout=500)
         assert r.returncode == 0, r.stderr
         s1 = server.truth("true_strehl")
+        print(f"DSPGD2-SH over Pyro: true Strehl {s0:.3f} -> {s1:.3f} in 250 iterations")
         assert s1 > 0.85, (s0, s1)
     finally:
         server.stop()
