@@ -13,7 +13,8 @@ same controllers that run in simulation run on the bench. Modules, one job each:
 ``plant``              :class:`BenchPlant`: apply, settle, trigger, grab, timestamp
 ``calibration``        push-pull pokes: registration ``local_to_command``, interaction matrix
 ``runlog``             NetCDF run log flushed per iteration, final commands as FITS, resume
-``config``             the TOML bench config and its validation
+``schema``             a small TOML schema (one-line errors)
+``config``             the bench config and its validation
 ``methods``            the one place where bench controllers are built
 ``run``                the closed loop with abort-to-flat
 ``virtual``            python-microscope devices whose images come from dspgd's optics
