@@ -21,6 +21,7 @@ from pathlib import Path
 from dspgd import __version__
 from dspgd._compat import missing_extra
 from dspgd.export import add_export_parser, export_command
+from dspgd.bench.cli import add_bench_parser, bench_command
 from dspgd.sweep.commands import add_sweep_parsers, sweep_command
 
 
@@ -137,6 +138,7 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("name", help="experiment name from `dspgd list`")
     add_sweep_parsers(sub, _positive_int, _seed)  # dspgd sweep, dspgd show
     add_export_parser(sub)  # dspgd export
+    add_bench_parser(sub)  # dspgd bench calibrate | run | flat | serve-virtual
     return parser
 
 
@@ -292,7 +294,8 @@ def main(argv: list[str] | None = None) -> int:
             return export_command(args)
         if args.command in ("sweep", "show"):
             return sweep_command(args)
-
+        if args.command == "bench":
+            return bench_command(args)
         names = registry.select(args.figure)
         return _run([(n, registry.builtin_path(n)) for n in names], args, t0)
     except (ConfigError, ClusterError) as err:
