@@ -20,8 +20,8 @@ from pathlib import Path
 
 from dspgd import __version__
 from dspgd._compat import missing_extra
-from dspgd.export import add_export_parser, export_command
 from dspgd.bench.cli import add_bench_parser, bench_command
+from dspgd.export import add_export_parser, export_command
 from dspgd.sweep.commands import add_sweep_parsers, sweep_command
 
 

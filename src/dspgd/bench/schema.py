@@ -8,10 +8,11 @@ allowed (the style of the experiment configs). Used by the bench and the virtual
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import tomllib
 
 from dspgd.bench.errors import ConfigError
 
