@@ -16,7 +16,33 @@ Per iteration and realization :func:`run_loop` records
 
 The honest quantities come from the plant's ``evaluate`` (only simulated plants have it); a
 plant without it (a bench) gets only ``metric`` and ``frames``. Index 0 is the state before
-the first iteration. The diagnostics cost about one PSF and one small matrix Fourier transform
+the first iteration.
+
+Divergence and failure, per realization
+---------------------------------------
+Realization ``b`` is flagged (``History.diverged[b]``, first flagged iteration in
+``History.divergence_iteration[b]``, -1 where healthy) at iteration ``i`` when
+
+* its commands after the step, or the metric it saw, are not finite (NaN or inf), or
+* its seen metric has been worse than its starting value ``m_1`` (the metric of iteration 1,
+  the first the loop sees) by more than ``divergence_drop * |m_1|``, in the metric's sense
+  (``plant.metric_maximize``), for ``divergence_window`` consecutive iterations (default 20 %
+  for 10 iterations; ``divergence_window=0`` turns this test off). The flag is at the last
+  iteration of the window.
+
+From the iteration it is flagged on, a realization's commands are held at its last finite
+commands (those before the step that failed; for a collapse, those of the flagged
+iteration): the plant only ever receives those held commands for it, whatever the
+controller computes, and its recorded diagnostics stay those of the held commands. Rows of
+a batch never mix (batch invariance), so a diverged realization cannot change the others.
+The flag is recorded, never averaged away: whoever reduces a History must count or exclude
+flagged realizations explicitly.
+
+A plant or controller that raises midway does not lose the run: :func:`run_loop` raises
+:class:`LoopInterrupted` (chained to the original exception) carrying the History of the
+iterations completed before it.
+
+The diagnostics cost about one PSF and one small matrix Fourier transform
 per realization and iteration (24 ms for B = 50 on 2 cores), beside the controller's own
 frames.
 """
@@ -28,7 +54,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dspgd._validation import check_int
+from dspgd._validation import check_int, check_real
 from dspgd.random import BatchRNG
 
 
@@ -45,7 +71,16 @@ class History:
     frames: np.ndarray
     strehl_peak: np.ndarray | None = None
     final_commands: np.ndarray | None = None
+    diverged: np.ndarray | None = None
+    divergence_iteration: np.ndarray | None = None
     attrs: dict = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        b = self.strehl.shape[0]
+        if self.diverged is None:
+            self.diverged = np.zeros(b, dtype=bool)
+        if self.divergence_iteration is None:
+            self.divergence_iteration = np.where(self.diverged, 0, -1).astype(np.int64)
 
     @property
     def iterations(self) -> int:
@@ -66,6 +101,45 @@ class History:
         return out
 
 
+class LoopInterrupted(RuntimeError):
+    """A plant or controller raised during :func:`run_loop`; ``history`` holds what was done.
+
+    Attributes
+    ----------
+    history:
+        :class:`History` of iterations ``0 .. iteration`` (arrays ``(B, iteration + 1)``).
+    iteration:
+        Number of iterations completed before the failure.
+    """
+
+    def __init__(self, message: str, history: History, iteration: int) -> None:
+        super().__init__(message)
+        self.history = history
+        self.iteration = iteration
+
+
+class _HeldRows:
+    """The plant as the controller sees it: rows of flagged realizations (and any non-finite
+    row) are replaced by that realization's held commands before ``measure``; every other
+    attribute is the plant's."""
+
+    def __init__(self, plant, held: np.ndarray, frozen: np.ndarray) -> None:
+        self._plant = plant
+        self.held = held  # (B, n) last finite commands, updated by run_loop
+        self.frozen = frozen  # (B,) bool
+
+    def __getattr__(self, name):
+        return getattr(self._plant, name)
+
+    def measure(self, commands):
+        c = np.asarray(commands)
+        bad = self.frozen | ~np.all(np.isfinite(c.reshape(c.shape[0], -1)), axis=1)
+        if bad.any():
+            c = np.array(c, dtype=np.float64, copy=True)
+            c[bad] = self.held[bad][:, None, :]
+        return self._plant.measure(c)
+
+
 def correlation(b: np.ndarray, a: np.ndarray) -> np.ndarray:
     """Normalised correlation ``sum(b a) / (|b| |a|)`` over the last axis (Eq. 15b); 0 where a
     norm vanishes."""
@@ -81,6 +155,8 @@ def run_loop(
     seed: int = 0,
     peak_strehl: bool = False,
     callback: Callable[[int, dict], None] | None = None,
+    divergence_window: int = 10,
+    divergence_drop: float = 0.2,
 ) -> History:
     """Run ``controller`` on ``plant`` for ``iterations`` iterations.
 
@@ -98,13 +174,33 @@ def run_loop(
         Also record the PSF-maximum Strehl (one extra PSF per iteration).
     callback:
         Called as ``callback(iteration, record)`` after each iteration (progress, logging).
+    divergence_window, divergence_drop:
+        The collapse test of the module docstring: flagged after ``divergence_window``
+        consecutive iterations (>= 0; 0 = off) with the seen metric worse than the first
+        seen one by more than ``divergence_drop`` (>= 0) times its magnitude.
+
+    Raises
+    ------
+    LoopInterrupted
+        When the plant or the controller raises after ``start``; it carries the History of
+        the completed iterations.
     """
     iterations = check_int("iterations", iterations, minimum=0)
+    window = check_int("divergence_window", divergence_window, minimum=0)
+    drop = check_real("divergence_drop", divergence_drop, minimum=0.0)
     b = plant.batch
     realizations = getattr(plant, "realizations", range(b))
     rng = BatchRNG(seed, realizations, stream=31)
     plant.reset()
     controller.start(plant, rng)
+    n = controller.commands.shape[1]
+    held = np.zeros((b, n))
+    diverged = np.zeros(b, dtype=bool)
+    div_iter = np.full(b, -1, dtype=np.int64)
+    guarded = _HeldRows(plant, held, diverged)
+    maximize = getattr(plant, "metric_maximize", None)
+    sense = 1.0 if maximize is None or maximize else -1.0
+    below = np.zeros(b, dtype=np.int64)  # consecutive iterations below the start
     honest = hasattr(plant, "evaluate")
     shape = (b, iterations + 1)
     strehl = np.full(shape, np.nan)
@@ -117,6 +213,12 @@ def run_loop(
     frames = np.zeros(iterations + 1, dtype=np.int64)
     frames[0] = getattr(controller, "calibration_frames", 0)
 
+    def applied() -> np.ndarray:
+        """The commands the plant holds: the controller's, held where flagged."""
+        u = np.array(controller.commands, dtype=np.float64, copy=True)
+        u[diverged] = held[diverged]
+        return u
+
     def record(i: int, u: np.ndarray) -> dict | None:
         if not honest:
             return None
@@ -128,31 +230,74 @@ def run_loop(
             peak[:, i] = d["strehl_peak"]
         return d
 
-    state = record(0, controller.commands)
-    for i in range(1, iterations + 1):
-        u_before = np.array(controller.commands, copy=True)
-        info = controller.step(plant)
-        u_after = controller.commands
-        metric[:, i] = info.metric
-        frames[i] = frames[i - 1] + info.frames
-        new_state = record(i, u_after)
-        if honest:
-            res_before = state["residual_modes"]
-            if info.perturbation is not None:
-                eta[:, i] = correlation(plant.command_modes(info.perturbation), res_before)
-            eta_step[:, i] = correlation(plant.command_modes(u_after - u_before), -res_before)
-        state = new_state
-        if callback is not None:
-            callback(i, {"strehl": strehl[:, i], "metric": metric[:, i], "frames": frames[i]})
-    return History(
-        strehl=strehl,
-        strehl_on_axis=on_axis,
-        metric=metric,
-        residual_rms=resid,
-        eta=eta,
-        eta_step=eta_step,
-        frames=frames,
-        strehl_peak=peak,
-        final_commands=np.array(controller.commands, copy=True),
-        attrs={"controller": getattr(controller, "name", type(controller).__name__), "seed": seed},
-    )
+    def history(done: int) -> History:
+        cut = slice(0, done + 1)
+        return History(
+            strehl=strehl[:, cut],
+            strehl_on_axis=on_axis[:, cut],
+            metric=metric[:, cut],
+            residual_rms=resid[:, cut],
+            eta=eta[:, cut],
+            eta_step=eta_step[:, cut],
+            frames=frames[cut],
+            strehl_peak=None if peak is None else peak[:, cut],
+            final_commands=applied(),
+            diverged=diverged.copy(),
+            divergence_iteration=div_iter.copy(),
+            attrs={
+                "controller": getattr(controller, "name", type(controller).__name__),
+                "seed": seed,
+                "divergence_window": window,
+                "divergence_drop": drop,
+            },
+        )
+
+    u0 = applied()
+    held[:] = np.where(np.isfinite(u0), u0, 0.0)
+    state = record(0, held.copy())
+    done = 0
+    try:
+        for i in range(1, iterations + 1):
+            u_before = held.copy()
+            with np.errstate(over="ignore", invalid="ignore"):
+                info = controller.step(guarded)
+            seen = np.asarray(info.metric, dtype=np.float64)
+            u_new = np.asarray(controller.commands, dtype=np.float64)
+            bad = ~diverged & ~(np.all(np.isfinite(u_new), axis=1) & np.isfinite(seen))
+            collapsed = np.zeros(b, dtype=bool)
+            if window and i > 1:
+                start = metric[:, 1]
+                with np.errstate(invalid="ignore"):
+                    worse = sense * (seen - start) < -drop * np.abs(start)
+                below = np.where(worse & ~diverged & ~bad, below + 1, 0)
+                collapsed = ~diverged & ~bad & (below >= window)
+            ok = ~diverged & ~bad
+            held[ok] = u_new[ok]
+            new = bad | collapsed
+            div_iter[new] = i
+            diverged |= new
+            metric[:, i] = seen
+            frames[i] = frames[i - 1] + info.frames
+            new_state = record(i, held.copy())
+            if honest:
+                res_before = state["residual_modes"]
+                with np.errstate(over="ignore", invalid="ignore"):
+                    if info.perturbation is not None:
+                        du = np.where(diverged[:, None], 0.0, info.perturbation)
+                        eta[:, i] = correlation(plant.command_modes(du), res_before)
+                    eta_step[:, i] = correlation(plant.command_modes(held - u_before), -res_before)
+                eta[diverged, i] = np.nan
+                eta_step[diverged, i] = np.nan
+            state = new_state
+            done = i
+            if callback is not None:
+                callback(i, {"strehl": strehl[:, i], "metric": metric[:, i], "frames": frames[i]})
+    except Exception as exc:
+        raise LoopInterrupted(
+            f"run_loop stopped at iteration {done + 1} of {iterations}: "
+            f"{type(exc).__name__}: {exc} (the History of iterations 0..{done} is in "
+            "LoopInterrupted.history)",
+            history(done),
+            done,
+        ) from exc
+    return history(iterations)

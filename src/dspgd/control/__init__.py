@@ -12,12 +12,23 @@ as plain arrays. Nothing here imports :mod:`dspgd.optics` or :mod:`dspgd.sensors
 * DSPGD4 (Eq. 22): :class:`MixedDSPGD`, DSPGD2 ``+ s eta gamma dJ du``;
 * M-DSPGD1 (Eq. 26): :class:`MismatchedDSPGD1`, ``u += s_l gamma (dj dg) @ R``;
 * M-DSPGD2 (Eq. 27): :class:`MismatchedDSPGD2`, M-DSPGD1 ``+ s_l gamma2 (dj @ R) dv``;
-* WFC baseline: :class:`WFC`, ``u -= g pinv(D) s(u)``;
+* WFC baseline: :class:`WFC`, ``u -= g R s(u)`` (truncated-SVD or MAP reconstructor ``R``);
+* accelerated SPGD (:mod:`dspgd.control.accelerated`): :class:`MomentumSPGD`,
+  :class:`AdamSPGD`, :class:`NAdamSPGD`, :class:`CoolMomentumSPGD` on ``g = s dJ du``;
+* Booth's modal sensorless method: :class:`ModalSensorless`, a fit of the metric per mode
+  from 2M+1 or M+1 biased frames;
 * :func:`tune_gains`: grid search of ``(gamma, tau)`` on the metric the controller sees.
 
 (``s`` / ``s_l``: +1 when the global / local metric is maximised, -1 when minimised.)
 """
 
+from dspgd.control.accelerated import (
+    AdamSPGD,
+    CoolMomentumSPGD,
+    MomentumSPGD,
+    NAdamSPGD,
+    cooling_schedule,
+)
 from dspgd.control.base import CONTROLLER_STREAM, Controller, StepInfo
 from dspgd.control.decoupled import (
     DecoupledSPGD,
@@ -30,6 +41,7 @@ from dspgd.control.decoupled import (
     group_index,
 )
 from dspgd.control.modal import ModalSPGD, SoftDecoupledSPGD, mode_weights
+from dspgd.control.modal_sensorless import ModalSensorless
 from dspgd.control.perturbations import (
     PERTURBATION_KINDS,
     bernoulli_perturbation,
@@ -47,6 +59,12 @@ DSPGD2 = DecoupledSPGD
 DSPGD4 = MixedDSPGD
 
 __all__ = [
+    "AdamSPGD",
+    "CoolMomentumSPGD",
+    "ModalSensorless",
+    "MomentumSPGD",
+    "NAdamSPGD",
+    "cooling_schedule",
     "CONTROLLER_STREAM",
     "DSPGD1",
     "DSPGD2",

@@ -16,6 +16,13 @@ the coefficients by ``da`` (``+-tau``, optionally scaled per mode by ``rho_u``, 
 
       a_i <- a_i + s * gamma * dJ * jr_i * da_i
 
+  Three readings of the weights (``weighting``): ``"variance"`` (``jr = rho_j^2``, the
+  paper's Table 1), ``"rms"`` (``jr = rho_j``), and ``"perturbation"``: the metric is not
+  split (``jr = 1``) and the perturbation is statistically weighted instead,
+  ``da_i = +-tau rho_i / max(rho)`` (Vorontsov's statistically weighted SPGD); its mean step
+  ``E[dJ da_i] = 2 tau^2 rho_i^2 dJ/da_i / max(rho)^2`` has the variance weighting in
+  expectation, while the perturbation itself follows the turbulence.
+
 with ``dJ = J(u + du) - J(u - du)`` and ``s = +1`` (maximise) / ``-1`` (minimise).
 """
 
@@ -36,7 +43,7 @@ from dspgd.control.perturbations import draw_perturbation
 from dspgd.plant import Plant
 
 #: Accepted values of ``SoftDecoupledSPGD(weighting=...)``.
-WEIGHTINGS = ("variance", "rms")
+WEIGHTINGS = ("variance", "rms", "perturbation")
 
 
 def _modal_matrix(value) -> np.ndarray:
@@ -64,7 +71,8 @@ def mode_weights(mode_variances: np.ndarray, weighting: str = "variance") -> np.
         unit: only ratios matter), all > 0; e.g. ``dspgd.optics.zernike.noll_variances``.
     weighting:
         ``"variance"`` (default; the paper's Table 1 ``rho_j^2``): ``jr ∝ variance``;
-        ``"rms"``: ``jr ∝ sqrt(variance)``.
+        ``"rms"`` and ``"perturbation"``: ``jr ∝ sqrt(variance)`` (for ``"perturbation"``
+        these are the perturbation amplitudes ``rho_j``, not update weights).
 
     Returns
     -------
@@ -178,8 +186,10 @@ class SoftDecoupledSPGD(ModalSPGD):
         Kolmogorov variances of the controlled modes, shape ``(M_modes,)``, all > 0 (the
         caller computes them, e.g. ``dspgd.optics.zernike.noll_variances(M_modes, first=2)``).
     weighting:
-        ``"variance"`` (default; ``jr = rho_j^2`` as in the paper's Table 1) or ``"rms"``
-        (``jr = rho_j``). Ignored with ``weights``.
+        ``"variance"`` (default; ``jr = rho_j^2`` as in the paper's Table 1), ``"rms"``
+        (``jr = rho_j``) or ``"perturbation"`` (``jr = 1``, perturbation amplitudes
+        ``tau rho_j / max(rho)``; needs ``mode_variances`` and no ``perturbation_weights``).
+        Ignored with ``weights``.
     weights:
         Explicit ``jr``, shape ``(M_modes,)``, entries >= 0.
     """
@@ -214,6 +224,14 @@ class SoftDecoupledSPGD(ModalSPGD):
                     f"({self.n_modes},), one per column of modal_matrix"
                 )
             jr = mode_weights(mode_variances, self.weighting)
+            if self.weighting == "perturbation":
+                if perturbation_weights is not None:
+                    raise ValueError(
+                        "perturbation_weights: not allowed with weighting='perturbation' "
+                        "(the perturbation weights are then rho_j / max(rho))"
+                    )
+                self.perturbation_weights = jr
+                jr = np.ones(self.n_modes)
         jr = np.array(jr)
         jr.setflags(write=False)
         self.update_weights = jr
