@@ -33,7 +33,8 @@ all modes, every frame of it in ONE ``measure`` call, and then all coefficients 
 (The metric sense ``s`` is applied first: a minimised metric is fitted as ``-J``.) The step is
 ``a <- a + gain * clip(c, -max_step, max_step)``; where the three points of a mode are not
 concave (no maximum: far from the optimum, or noise) the mode moves by ``max_step`` towards
-its better side. ``gain = 1`` is one-shot correction of the quadratic model; repeated sweeps
+its better side (not at all when both sides are equal, e.g. tilt under a tilt-blind
+metric). ``gain = 1`` is one-shot correction of the quadratic model; repeated sweeps
 (iterations) correct what the model leaves (non-orthogonal modes, higher orders of ``J``).
 
 Every operation is elementwise or row by row, so a realization's trajectory is bit-identical
@@ -172,9 +173,9 @@ class ModalSensorless(Controller):
                 curv = f_plus + f_minus - 2.0 * f0
                 c = -b * (f_plus - f_minus) / (2.0 * curv)
                 valid = (curv < 0) & np.isfinite(c)
-                # not concave: one max_step towards the better side
-                fallback = np.where(f_plus >= f_minus, 1.0, -1.0) * self.max_step
-                fallback = np.where(np.isfinite(f_plus - f_minus), fallback, 0.0)
+                # not concave: one max_step towards the better side (none if level)
+                slope = np.sign(f_plus - f_minus)
+                fallback = np.where(np.isfinite(slope), slope, 0.0) * self.max_step
             else:
                 c = (f_plus - f0) / (2.0 * b * self.curvature) + 0.5 * b
                 valid = np.isfinite(c)

@@ -1,0 +1,146 @@
+"""run_loop: the per-realization divergence flag, held commands, and the partial history of a
+run interrupted by a failing plant."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from toy_plants import ToyPlant
+
+from dspgd.aberrations import StaticAberration
+from dspgd.control import SPGD
+from dspgd.control.base import Controller, StepInfo, measure
+from dspgd.loop import LoopInterrupted, run_loop
+from dspgd.methods import System, build
+from dspgd.optics.turbulence import zernike_screens
+
+
+class ScaledToy(ToyPlant):
+    """A toy plant whose metric is multiplied per realization by ``scale[realization]``."""
+
+    def __init__(self, *args, scale, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.scale = np.array([scale[r] for r in self.realizations], dtype=np.float64)
+
+    def measure(self, commands):
+        r = super().measure(commands)
+        return type(r)(metric=r.metric * self.scale[:, None], local=r.local, slopes=r.slopes)
+
+
+class WalkAway(Controller):
+    """Moves every command by ``+step`` per iteration, whatever it sees (finite, harmful)."""
+
+    name = "walk-away"
+    frames_per_iteration = 1
+
+    def __init__(self, step: float) -> None:
+        super().__init__()
+        self.step_size = step
+
+    def step(self, plant):
+        self._check_plant(plant)
+        reading = measure(plant, self._u[:, None, :], self.name)
+        self._u = self._u + self.step_size
+        self.iteration += 1
+        return StepInfo(metric=reading.metric[:, 0], perturbation=None, frames=1)
+
+
+class FailingPlant(ToyPlant):
+    """Raises on the ``fail_at``-th call of ``measure``."""
+
+    def __init__(self, *args, fail_at: int, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.fail_at = fail_at
+
+    def measure(self, commands):
+        if self.calls + 1 >= self.fail_at:
+            raise OSError("camera lost")
+        return super().measure(commands)
+
+
+def test_healthy_loop_is_not_flagged():
+    h = run_loop(ToyPlant(10, batch=4, seed=1), SPGD(2.0, 0.1), 80)
+    assert not h.diverged.any()
+    np.testing.assert_array_equal(h.divergence_iteration, -1)
+    assert h.diverged.shape == (4,) and h.divergence_iteration.dtype == np.int64
+
+
+def test_huge_gain_is_flagged_and_commands_are_held_finite():
+    # quadratic metric: a gain of 1e8 overshoots by a growing factor every iteration until
+    # the metric overflows; the loop flags it and never sends non-finite commands
+    plant = ToyPlant(10, batch=3, seed=1, metric="quadratic")
+    h = run_loop(plant, SPGD(1e8, 0.1), 60)
+    assert h.diverged.all()
+    assert np.all(h.divergence_iteration >= 1)
+    assert np.all(np.isfinite(h.final_commands))
+    assert np.all(np.isfinite(h.metric[:, 1:]))  # the plant only ever saw finite commands
+
+
+def test_a_diverged_realization_does_not_poison_the_others():
+    # realization 1 sees its metric scaled by 1e9: the same gain drives it into divergence
+    scale = {0: 1.0, 1: 1e9, 2: 1.0}
+    batch = run_loop(ScaledToy(8, batch=[0, 1, 2], seed=4, scale=scale), SPGD(2.0, 0.1), 40)
+    alone = run_loop(ScaledToy(8, batch=[2], seed=4, scale=scale), SPGD(2.0, 0.1), 40)
+    np.testing.assert_array_equal(batch.diverged, [False, True, False])
+    np.testing.assert_array_equal(batch.metric[2], alone.metric[0])
+    np.testing.assert_array_equal(batch.final_commands[2], alone.final_commands[0])
+
+
+@pytest.mark.parametrize("window", [3, 10])
+def test_sustained_collapse_is_flagged_at_the_end_of_the_window(window):
+    # J = exp(-|e|^2 / n) falls for ever as the commands walk away from the target; with a
+    # step of 0.5 per command it is worse than J(iteration 1) by far more than 20 % from
+    # iteration 2 on, so the window fills at iteration 1 + window
+    plant = ToyPlant(6, batch=2, seed=2, target=np.zeros(6))
+    h = run_loop(plant, WalkAway(0.5), 30, divergence_window=window)
+    np.testing.assert_array_equal(h.divergence_iteration, window + 1)
+    # held from then on: the metric stops falling
+    i = window + 1
+    np.testing.assert_array_equal(h.metric[:, i + 1 :], h.metric[:, [i + 1]].repeat(30 - i, 1))
+    np.testing.assert_allclose(h.final_commands, 0.5 * i)
+
+
+def test_collapse_test_can_be_turned_off():
+    plant = ToyPlant(6, batch=2, seed=2, target=np.zeros(6))
+    h = run_loop(plant, WalkAway(0.5), 30, divergence_window=0)
+    assert not h.diverged.any()
+
+
+def test_a_short_dip_is_not_a_collapse():
+    # walk away for 5 iterations, then come back: never 10 in a row below the start
+    class DipAndBack(WalkAway):
+        def step(self, plant):
+            info = super().step(plant)
+            if self.iteration == 5:
+                self._u = self._u * 0.0
+            return info
+
+    h = run_loop(ToyPlant(6, batch=1, target=np.zeros(6)), DipAndBack(0.5), 8)
+    assert not h.diverged.any()
+
+
+def test_failing_plant_keeps_the_partial_history():
+    plant = FailingPlant(6, batch=2, seed=1, fail_at=6)
+    with pytest.raises(LoopInterrupted, match="iteration 6 of 20") as info:
+        run_loop(plant, SPGD(2.0, 0.1), 20)
+    h = info.value.history
+    assert info.value.iteration == 5 and isinstance(info.value.__cause__, OSError)
+    assert h.metric.shape == (2, 6) and h.frames.shape == (6,)
+    assert np.all(np.isfinite(h.metric[:, 1:]))
+    ok = run_loop(ToyPlant(6, batch=2, seed=1), SPGD(2.0, 0.1), 5)
+    np.testing.assert_array_equal(h.metric, ok.metric)
+
+
+@pytest.fixture(scope="module")
+def screens():
+    return zernike_screens(System().pupil, 6.0, batch=2, seed=1, target_rms=1.2)[0]
+
+
+def test_real_plant_huge_gain_flagged_default_healthy(screens):
+    plant, _ = build("spgd", StaticAberration(screens), System())
+    wild = run_loop(plant, SPGD(1e7, 0.1), 15, seed=2)
+    assert wild.diverged.all()
+    assert np.all(np.isfinite(wild.strehl))  # held commands: the true Strehl stays defined
+    plant, ctl = build("spgd", StaticAberration(screens), System())
+    sane = run_loop(plant, ctl, 15, seed=2)
+    assert not sane.diverged.any()
