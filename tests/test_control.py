@@ -202,6 +202,35 @@ def test_law_modal_and_soft_decoupled():
         assert np.allclose(ctrl.commands, ctrl.coefficients @ modes.T)
 
 
+def test_law_dspgd1_perturbation_reading():
+    """weighting='perturbation': da_i = +-tau rho_i / max(rho), metric not split (jr = 1)."""
+    n, m = 12, 5
+    modes = orthonormal_modes(n, m)
+    var = np.array([1.0, 0.5, 0.1, 0.1, 0.02])
+    rho = np.sqrt(var / var.max())
+    plant = ToyPlant(n, batch=3, target_rms=0.3)
+    ctrl = SoftDecoupledSPGD(modes, 0.4, 0.05, mode_variances=var, weighting="perturbation")
+    np.testing.assert_array_equal(ctrl.weights, np.ones(m))
+    np.testing.assert_allclose(ctrl.perturbation_weights, rho, rtol=1e-15)
+
+    def law(c, info, r):
+        da = np.linalg.lstsq(modes, info.perturbation.T, rcond=None)[0].T
+        assert np.allclose(np.abs(da), c.tau * rho, atol=1e-12)
+        dj = r.metric[:, 0] - r.metric[:, 1]
+        return (c.gamma * dj[:, None] * da) @ modes.T
+
+    _check_law(ctrl, plant, law)
+    with pytest.raises(ValueError, match="perturbation_weights"):
+        SoftDecoupledSPGD(
+            modes,
+            0.4,
+            0.05,
+            mode_variances=var,
+            weighting="perturbation",
+            perturbation_weights=np.ones(m),
+        )
+
+
 def test_law_decoupled_dense_registration_and_mixed():
     n, n_local = 6, 9
     w = np.random.default_rng(8).random((n_local, n))
@@ -508,6 +537,70 @@ def test_wfc_truncates_unseen_modes():
     seen = ctrl.commands[0] - (ctrl.commands[0] @ vt[-1]) * vt[-1]
     t = plant.target[0] - (plant.target[0] @ vt[-1]) * vt[-1]
     assert np.allclose(seen, t, atol=1e-6)
+
+
+def test_wfc_map_is_the_wiener_filter_of_the_svd():
+    """C_u = c I, C_n = sigma^2 I: R = V diag(c s / (c s^2 + sigma^2)) U^T (the filter
+    factor of each mode follows its visibility s and the noise), and the prior form equals the
+    information form (D^T C_n^-1 D + C_u^-1)^-1 D^T C_n^-1 for a general C_u."""
+    n = 8
+    u_mat, _, vt = np.linalg.svd(full_rank_slopes(n, 6), full_matrices=False)
+    sv = np.geomspace(1.0, 1e-4, n)
+    g = u_mat @ np.diag(sv) @ vt
+    plant = ToyPlant(n, 2, slopes=g)
+    c, sigma2 = 2.0, 1e-3
+    ctrl = WFC(
+        0.5, 0.1, reconstructor="map", command_covariance=c * np.eye(n), noise_variance=sigma2
+    )
+    ctrl.start(plant, 0)
+    d = ctrl.interaction_matrix[0]
+    np.testing.assert_allclose(d, g, atol=1e-10)  # linear plant: push-pull D = G
+    u2, s2, vt2 = np.linalg.svd(d, full_matrices=False)
+    wiener = vt2.T @ np.diag(c * s2 / (c * s2**2 + sigma2)) @ u2.T
+    np.testing.assert_allclose(ctrl.reconstructor[0], wiener, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(ctrl.reconstructor[0], ctrl.reconstructor[1], rtol=1e-9)
+    # a mode seen 1e4 times less than the best gets weight ~ c s^2 / sigma^2 = 2e-5, not 1/s
+    filt = np.abs(vt2[-1] @ ctrl.reconstructor[0] @ u2[:, -1]) * s2[-1]
+    assert filt < 1e-4
+    # general prior: information form
+    a = np.random.default_rng(2).standard_normal((n, n))
+    cov = a @ a.T + 0.1 * np.eye(n)
+    noise = np.linspace(1e-3, 3e-3, 12)
+    ctrl = WFC(0.5, 0.1, reconstructor="map", command_covariance=cov, noise_variance=noise)
+    ctrl.start(plant, 0)
+    ni = np.diag(1 / noise)
+    info_form = np.linalg.solve(d.T @ ni @ d + np.linalg.inv(cov), d.T @ ni)
+    np.testing.assert_allclose(ctrl.reconstructor[0], info_form, rtol=1e-8, atol=1e-10)
+
+
+def test_wfc_map_converges_where_the_noise_is_small():
+    # sigma^2 -> 0 with a well-conditioned D: MAP -> least squares, the loop reaches u*
+    n = 6
+    plant = ToyPlant(n, 2, slopes=full_rank_slopes(n, 8))
+    ctrl = WFC(0.5, 0.1, reconstructor="map", noise_variance=1e-12)
+    ctrl.start(plant, 0)
+    for _ in range(60):
+        ctrl.step(plant)
+    np.testing.assert_allclose(ctrl.commands, plant.target, atol=1e-8)
+
+
+def test_wfc_reconstructor_options_are_checked():
+    with pytest.raises(ValueError, match="reconstructor"):
+        WFC(0.5, 0.1, reconstructor="lsq")
+    with pytest.raises(ValueError, match="noise_variance"):
+        WFC(0.5, 0.1, reconstructor="map")
+    with pytest.raises(ValueError, match="noise_variance"):
+        WFC(0.5, 0.1, reconstructor="map", noise_variance=0.0)
+    with pytest.raises(ValueError, match="only used with"):
+        WFC(0.5, 0.1, noise_variance=1.0)
+    with pytest.raises(ValueError, match="symmetric"):
+        WFC(
+            0.5,
+            0.1,
+            reconstructor="map",
+            noise_variance=1.0,
+            command_covariance=[[1.0, 0.5], [0.0, 1.0]],
+        )
 
 
 # --------------------------------------------------------------------------- frames

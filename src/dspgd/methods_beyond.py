@@ -79,9 +79,9 @@ FRAMES_PER_ITERATION = {m: 2 for m in METHODS[:-1]}
 #: Defaults tuned on the Fig. 11(b) setup (module docstring, docs/methods.md).
 DEFAULT_GAINS: dict[str, dict[str, float]] = {
     "momentum-spgd": {"gamma": 32.0, "tau": 0.1, "beta": 0.5},
-    "adam-spgd": {"gamma": 0.04, "tau": 0.1, "beta1": 0.9, "beta2": 0.999, "eps": 1e-8},
-    "nadam-spgd": {"gamma": 0.04, "tau": 0.1, "beta1": 0.9, "beta2": 0.999, "eps": 1e-8},
-    "coolmomentum-spgd": {"gamma": 64.0, "tau": 0.1, "rho0": 0.9, "cooling_iterations": 100},
+    "adam-spgd": {"gamma": 0.08, "tau": 0.1, "beta1": 0.9, "beta2": 0.999, "eps": 1e-8},
+    "nadam-spgd": {"gamma": 0.08, "tau": 0.1, "beta1": 0.9, "beta2": 0.999, "eps": 1e-8},
+    "coolmomentum-spgd": {"gamma": 16.0, "tau": 0.1, "rho0": 0.9, "cooling_iterations": 100},
     "modal-sensorless": {"gain": 1.0, "bias": 0.5},
 }
 

@@ -14,9 +14,29 @@ second-order response. The reconstructor is
 * zonal (default): ``R = pinv(D)``, shape ``(n, 2S)``;
 * modal (``modal_matrix=M``, ``(n, M_modes)``): ``R = M pinv(D M)``,
 
-with a truncated SVD: singular values below ``rcond * max(singular value)`` are dropped (this
-removes the modes the sensor does not see, e.g. piston and waffle). Each iteration measures
-the slopes at the current commands (1 frame) and integrates::
+with a truncated SVD (``reconstructor="tsvd"``, the default and the paper experiments'
+reading): singular values below ``rcond * max(singular value)`` are dropped (this removes the
+modes the sensor does not see, e.g. piston and waffle). The threshold is a hard cut chosen by
+hand: a mode just above it is inverted with gain ``1 / sigma`` however little the sensor sees
+it, so slope errors the mirror cannot fit (aliasing of the fitting residual, noise) drive it.
+
+``reconstructor="map"`` is the maximum a posteriori (minimum-variance, Wiener) reconstructor
+for commands with prior covariance ``C_u`` (``command_covariance``, e.g. the covariance of the
+least-squares mirror fit of the turbulence) and slope errors of covariance ``C_n =
+diag(noise_variance)`` (detector noise plus the aliasing of what the mirror cannot fit)::
+
+    R = C_u D^T (D C_u D^T + C_n)^-1 = (D^T C_n^-1 D + C_u^-1)^-1 D^T C_n^-1
+
+In the eigenbasis of the problem each mode is passed with the weight
+``sigma_k^2 / (sigma_k^2 + 1)`` where ``sigma_k^2`` is its signal-to-error ratio (the
+visibility of the mode to the sensor times its prior variance over the slope error): modes
+the sensor sees well are inverted, modes that are expected small or poorly seen are
+suppressed smoothly. Nothing is tuned on the metric; both covariances are statistics of the
+turbulence and the sensor. With ``C_u = I`` it is Tikhonov regularisation with parameter
+``noise_variance``. The modal form uses ``D M`` and the prior ``C_a`` of the modal
+coefficients (``command_covariance`` then has shape ``(M_modes, M_modes)``).
+
+Each iteration measures the slopes at the current commands (1 frame) and integrates::
 
     u <- u - gain * R @ s(u)
 
@@ -29,10 +49,49 @@ from __future__ import annotations
 
 import numpy as np
 
-from dspgd._validation import check_real
+from dspgd._validation import check_choice, check_real
 from dspgd.control.base import Controller, StepInfo, check_gain, measure
 from dspgd.control.modal import _modal_matrix
 from dspgd.plant import Plant
+
+#: Accepted values of ``WFC(reconstructor=...)``.
+RECONSTRUCTORS = ("tsvd", "map")
+
+
+def map_reconstructor(
+    interaction: np.ndarray,
+    command_covariance: np.ndarray | None,
+    noise_variance: float | np.ndarray,
+) -> np.ndarray:
+    """``R = C_u D^T (D C_u D^T + C_n)^-1`` for each ``D`` of a batch.
+
+    Parameters
+    ----------
+    interaction:
+        ``D``, shape ``(B, 2S, n)`` (slopes per command unit).
+    command_covariance:
+        ``C_u``, ``(n, n)``, symmetric positive semi-definite; None for the identity.
+    noise_variance:
+        Diagonal of ``C_n``: scalar or ``(2S,)``, > 0.
+
+    Returns
+    -------
+    ndarray ``(B, n, 2S)``. ``D C_u D^T + C_n`` is symmetric positive definite (``C_n > 0``),
+    so the solve is well posed whatever the rank of ``D``.
+    """
+    d = np.asarray(interaction, dtype=np.float64)
+    n_s, n = d.shape[1:]
+    cov = np.eye(n) if command_covariance is None else np.asarray(command_covariance)
+    if cov.shape != (n, n):
+        raise ValueError(
+            f"command_covariance has shape {cov.shape}: expected ({n}, {n}) to match the "
+            f"interaction matrix of shape {d.shape[1:]}"
+        )
+    noise = np.broadcast_to(np.asarray(noise_variance, dtype=np.float64), (n_s,))
+    dc = np.matmul(d, cov)  # (B, 2S, n) = D C_u
+    m = np.matmul(dc, np.swapaxes(d, 1, 2)) + np.diag(noise)  # (B, 2S, 2S)
+    # R^T = M^-1 D C_u (M symmetric)
+    return np.swapaxes(np.linalg.solve(m, dc), 1, 2)
 
 
 class WFC(Controller):
@@ -46,7 +105,15 @@ class WFC(Controller):
         Calibration poke amplitude (> 0), command units.
     rcond:
         Relative singular-value threshold of the truncated pseudo-inverse, in [0, 1)
-        (default 1e-2).
+        (default 1e-2); ``reconstructor="tsvd"`` only.
+    reconstructor:
+        ``"tsvd"`` (default) or ``"map"`` (module docstring).
+    command_covariance:
+        ``"map"``: prior covariance ``C_u`` of the commands, ``(n_commands, n_commands)``
+        (of the modal coefficients, ``(M_modes, M_modes)``, with ``modal_matrix``),
+        symmetric positive semi-definite, command units^2; default the identity.
+    noise_variance:
+        ``"map"``: slope-error variance, scalar or ``(2S,)`` (x then y), > 0, slope units^2.
     modal_matrix:
         Optional ``M`` (``(n_commands, M_modes)``) for a modal reconstructor ``M pinv(D M)``.
 
@@ -69,6 +136,9 @@ class WFC(Controller):
         poke: float,
         rcond: float = 1e-2,
         modal_matrix: np.ndarray | None = None,
+        reconstructor: str = "tsvd",
+        command_covariance: np.ndarray | None = None,
+        noise_variance: float | np.ndarray | None = None,
     ) -> None:
         super().__init__()
         self.gain = check_real(
@@ -77,6 +147,38 @@ class WFC(Controller):
         self.poke = check_gain("poke", poke)
         self.rcond = check_real("rcond", rcond, minimum=0.0, maximum=1.0, inclusive_max=False)
         self.modal_matrix = None if modal_matrix is None else _modal_matrix(modal_matrix)
+        self.reconstructor_kind = check_choice("reconstructor", reconstructor, RECONSTRUCTORS)
+        if reconstructor == "tsvd" and (
+            command_covariance is not None or noise_variance is not None
+        ):
+            raise ValueError(
+                "command_covariance / noise_variance: only used with reconstructor='map' "
+                f"(got reconstructor={reconstructor!r})"
+            )
+        if reconstructor == "map":
+            if noise_variance is None:
+                raise ValueError(
+                    "noise_variance: required with reconstructor='map' (the slope-error "
+                    "variance, > 0; use reconstructor='tsvd' for a noise-free inverse)"
+                )
+            nv = np.array(noise_variance, dtype=np.float64)
+            if nv.ndim > 1 or not np.all(np.isfinite(nv)) or np.any(nv <= 0):
+                raise ValueError(
+                    f"noise_variance={noise_variance!r}: expected a scalar or a (2S,) vector, "
+                    "every entry finite and > 0"
+                )
+            self.noise_variance = nv
+            if command_covariance is not None:
+                cov = np.array(command_covariance, dtype=np.float64)
+                if cov.ndim != 2 or cov.shape[0] != cov.shape[1] or not np.all(np.isfinite(cov)):
+                    raise ValueError(
+                        f"command_covariance has shape {cov.shape}: expected a finite square matrix"
+                    )
+                if not np.allclose(cov, cov.T, rtol=1e-10, atol=1e-12 * np.abs(cov).max()):
+                    raise ValueError("command_covariance: must be symmetric")
+                self.command_covariance = cov
+            else:
+                self.command_covariance = None
         self.interaction_matrix: np.ndarray | None = None
         self.reconstructor: np.ndarray | None = None
 
@@ -96,13 +198,15 @@ class WFC(Controller):
         self.n_slopes = slopes.shape[2]
         d = (slopes[:, :n] - slopes[:, n:]) / (2.0 * self.poke)  # (B, n, 2S)
         self.interaction_matrix = np.ascontiguousarray(np.swapaxes(d, 1, 2))  # (B, 2S, n)
-        if self.modal_matrix is None:
-            self.reconstructor = np.linalg.pinv(self.interaction_matrix, rcond=self.rcond)
+        d = self.interaction_matrix
+        if self.modal_matrix is not None:
+            d = np.matmul(d, self.modal_matrix)  # (B, 2S, M)
+        if self.reconstructor_kind == "tsvd":
+            r = np.linalg.pinv(d, rcond=self.rcond)
         else:
-            dm = np.matmul(self.interaction_matrix, self.modal_matrix)  # (B, 2S, M)
-            self.reconstructor = np.matmul(
-                self.modal_matrix, np.linalg.pinv(dm, rcond=self.rcond)
-            )  # (B, n, 2S)
+            r = map_reconstructor(d, self.command_covariance, self.noise_variance)
+        # (B, n, 2S)
+        self.reconstructor = r if self.modal_matrix is None else np.matmul(self.modal_matrix, r)
         self.calibration_frames = 2 * n
 
     def step(self, plant: Plant) -> StepInfo:
