@@ -82,7 +82,7 @@ DEFAULT_GAINS: dict[str, dict[str, float]] = {
     "adam-spgd": {"gamma": 0.08, "tau": 0.1, "beta1": 0.9, "beta2": 0.999, "eps": 1e-8},
     "nadam-spgd": {"gamma": 0.08, "tau": 0.1, "beta1": 0.9, "beta2": 0.999, "eps": 1e-8},
     "coolmomentum-spgd": {"gamma": 16.0, "tau": 0.1, "rho0": 0.9, "cooling_iterations": 100},
-    "modal-sensorless": {"gain": 1.0, "bias": 0.5},
+    "modal-sensorless": {"gain": 0.25, "bias": 1.0},
 }
 
 
