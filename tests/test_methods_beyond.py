@@ -136,3 +136,22 @@ def test_registry_tables_are_complete():
         build_controller("adam-spgd", plant, SYSTEM, rho0=0.5)
     with pytest.raises(ValueError, match="method"):
         build_plant("lion-spgd", StaticAberration(np.zeros((1, 128, 128))), SYSTEM)
+
+
+@pytest.mark.slow
+def test_wfc_map_reconstructor_reaches_the_fitting_limit(screens):
+    """MAP reconstructor with priors from 40 other draws of the same statistics: within 1 %
+    of the Fried mirror's fitting limit (measured on 12 screens: 0.994 against 0.997, where the
+    truncated SVD of the methods' default rcond = 1e-3 reaches 0.987 and rcond = 1e-2 0.970)."""
+    from dspgd.control import WFC
+    from dspgd.methods import build_plant as paper_plant
+    from dspgd.methods import fitting_limit
+    from dspgd.methods_beyond import wfc_map_priors
+
+    prior = zernike_screens(SYSTEM.pupil, 6.0, batch=40, seed=1000, target_rms=1.2)[0]
+    plant = paper_plant("wfc", StaticAberration(screens), SYSTEM, seed=1)
+    cov, sigma2 = wfc_map_priors(plant, prior)
+    ctl = WFC(0.5, 0.1, reconstructor="map", command_covariance=cov, noise_variance=sigma2)
+    h = run_loop(plant, ctl, 15, seed=1)
+    limit = fitting_limit(screens, plant.mirror)
+    assert np.all(h.strehl[:, -1] > limit - 0.01), (h.strehl[:, -1], limit)

@@ -27,6 +27,8 @@ not the test screens), scored by the mean seen metric over the iterations; see
 
 from __future__ import annotations
 
+import numpy as np
+
 from dspgd._validation import check_choice
 from dspgd.aberrations import AberrationSource
 from dspgd.control import (
@@ -125,6 +127,33 @@ def build_controller(method: str, plant: SimulatedPlant, system: System, **gains
             g["gamma"], g["tau"], rho0=g["rho0"], cooling_iterations=int(g["cooling_iterations"])
         )
     return ModalSensorless(modal_matrix(plant, system), g["bias"], gain=g["gain"])
+
+
+def wfc_map_priors(plant: SimulatedPlant, screens: np.ndarray) -> tuple[np.ndarray, float]:
+    """The two covariances of the WFC's MAP reconstructor, from turbulence draws.
+
+    Parameters
+    ----------
+    plant:
+        The WFC plant (``dspgd.methods.build_plant("wfc", ...)``): its mirror and its
+        Shack-Hartmann are used, no frame is spent.
+    screens:
+        Phase screens ``(K, P, P)`` rad with the statistics of the turbulence to correct
+        (draws of the model with their own seed, never the screens of the run).
+
+    Returns
+    -------
+    ``(command_covariance, noise_variance)``: the covariance ``(n, n)`` of the least-squares
+    mirror fit of the screens (command units^2), and the mean square of the noiseless slopes of
+    the fitting residual (the aliasing the mirror cannot correct but the sensor sees, slope
+    units^2). Add the detector's slope-noise variance to the second for a noisy sensor.
+    """
+    dm = plant.mirror
+    c = dm.fit(np.asarray(screens)).astype(np.float64)  # (K, n)
+    cov = c.T @ c / c.shape[0]
+    residual = np.asarray(screens) - dm.phase(c.astype(np.float32))
+    slopes = np.asarray(plant.slopes_sensor.measure(residual, noise=False).slopes, np.float64)
+    return cov, float(np.mean(slopes**2))
 
 
 def build(
