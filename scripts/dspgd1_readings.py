@@ -1,7 +1,8 @@
 """The three readings of DSPGD1 (soft decoupling) on the Fig. 10 setup, gains searched until
 they diverge.
 
-Run: ``python scripts/dspgd1_readings.py [--test-screens 12] [--iterations 100]``.
+Run: ``python scripts/dspgd1_readings.py [--test-screens 12] [--iterations 100]
+[--min-log2 0] [--modes 2-10 4-10]``.
 
 Readings (``SoftDecoupledSPGD(weighting=...)``): ``variance`` (jr = rho_j^2, Table 1),
 ``rms`` (jr = rho_j), ``perturbation`` (jr = 1, da_j = +-tau rho_j / max rho). Controlled
@@ -35,17 +36,20 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--test-screens", type=int, default=12)
     ap.add_argument("--iterations", type=int, default=100)
+    ap.add_argument("--min-log2", type=int, default=0)
     ap.add_argument("--max-log2", type=int, default=16)
+    ap.add_argument("--modes", nargs="*", default=list(MODES))
     args = ap.parse_args()
     base = System()
     tune, _ = zernike_screens(base.pupil, 6.0, batch=4, seed=100, target_rms=1.2)
     test, _ = zernike_screens(base.pupil, 6.0, batch=args.test_screens, seed=1, target_rms=1.2)
     print(
         "| reading | modes | gammas searched | diverged at | best gamma (score) "
-        "| S(0) | S(10) | S(20) | S(40) | S(100) | first it. >= 0.50 | flagged |"
+        "| S(0) | S(10) | S(20) | S(40) | S(end) | first it. >= 0.50 | flagged |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for modes, (first, count) in MODES.items():
+    for modes in args.modes:
+        first, count = MODES[modes]
         for reading in READINGS:
             system = base.with_(modal_first=first, modal_modes=count, dspgd1_weighting=reading)
             t0 = time.perf_counter()
@@ -59,7 +63,7 @@ def main() -> None:
                 return build_controller("dspgd1", pl, system, gamma=g, tau=t)
 
             gammas, scores, diverged_at = [], [], None
-            for k in range(args.max_log2 + 1):
+            for k in range(args.min_log2, args.max_log2 + 1):
                 g = 2.0**k
                 try:
                     res = tune_gains(
@@ -88,8 +92,9 @@ def main() -> None:
             reach = np.flatnonzero(s >= 0.5)
             first_it = int(reach[0]) if reach.size else "never"
             cols = " | ".join(f"{s[i]:.3f}" for i in (0, 10, 20, 40, args.iterations))
+            # diverged_at None: no divergence up to 2^max_log2
             print(
-                f"| {reading} | {modes} | 1..{gammas[-1]:g} | {diverged_at} | {best:g} "
+                f"| {reading} | {modes} | {gammas[0]:g}..{gammas[-1]:g} | {diverged_at} | {best:g} "
                 f"({np.nanmax(scores):.3f}) | {cols} | {first_it} | {int(h.diverged.sum())} |"
                 f"  <!-- {time.perf_counter() - t0:.0f} s -->",
                 flush=True,
