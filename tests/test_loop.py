@@ -87,17 +87,18 @@ def test_a_diverged_realization_does_not_poison_the_others():
 
 
 @pytest.mark.parametrize("window", [3, 10])
-def test_sustained_collapse_is_flagged_at_the_end_of_the_window(window):
+def test_a_run_that_ends_collapsed_is_flagged_and_left_unchanged(window):
     # J = exp(-|e|^2 / n) falls for ever as the commands walk away from the target; with a
     # step of 0.5 per command it is worse than J(iteration 1) by far more than 20 % from
-    # iteration 2 on, so the window fills at iteration 1 + window
+    # iteration 2 to the end: flagged, from iteration 2; the run itself is not altered
     plant = ToyPlant(6, batch=2, seed=2, target=np.zeros(6))
     h = run_loop(plant, WalkAway(0.5), 30, divergence_window=window)
-    np.testing.assert_array_equal(h.divergence_iteration, window + 1)
-    # held from then on: the metric stops falling
-    i = window + 1
-    np.testing.assert_array_equal(h.metric[:, i + 1 :], h.metric[:, [i + 1]].repeat(30 - i, 1))
-    np.testing.assert_allclose(h.final_commands, 0.5 * i)
+    np.testing.assert_array_equal(h.diverged, True)
+    np.testing.assert_array_equal(h.divergence_iteration, 2)
+    assert np.all(np.diff(h.metric[:, 1:], axis=1) < 0)
+    np.testing.assert_allclose(h.final_commands, 0.5 * 30)
+    short = run_loop(plant, WalkAway(0.5), window, divergence_window=window)
+    assert not short.diverged.any()  # too few iterations after the first to fill the window
 
 
 def test_collapse_test_can_be_turned_off():
@@ -106,17 +107,19 @@ def test_collapse_test_can_be_turned_off():
     assert not h.diverged.any()
 
 
-def test_a_short_dip_is_not_a_collapse():
-    # walk away for 5 iterations, then come back: never 10 in a row below the start
+def test_a_dip_the_loop_recovers_from_is_not_a_collapse():
+    # walk away for 15 iterations (more than the window), then come back to the target
     class DipAndBack(WalkAway):
         def step(self, plant):
             info = super().step(plant)
-            if self.iteration == 5:
+            if self.iteration == 15:
                 self._u = self._u * 0.0
             return info
 
-    h = run_loop(ToyPlant(6, batch=1, target=np.zeros(6)), DipAndBack(0.5), 8)
+    h = run_loop(ToyPlant(6, batch=1, target=np.zeros(6)), DipAndBack(0.5), 25)
     assert not h.diverged.any()
+    ended_low = run_loop(ToyPlant(6, batch=1, target=np.zeros(6)), DipAndBack(0.5), 15)
+    np.testing.assert_array_equal(ended_low.divergence_iteration, 2)
 
 
 def test_failing_plant_keeps_the_partial_history():

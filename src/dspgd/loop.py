@@ -24,19 +24,21 @@ Realization ``b`` is flagged (``History.diverged[b]``, first flagged iteration i
 ``History.divergence_iteration[b]``, -1 where healthy) at iteration ``i`` when
 
 * its commands after the step, or the metric it saw, are not finite (NaN or inf), or
-* its seen metric has been worse than its starting value ``m_1`` (the metric of iteration 1,
-  the first the loop sees) by more than ``divergence_drop * |m_1|``, in the metric's sense
-  (``plant.metric_maximize``), for ``divergence_window`` consecutive iterations (default 20 %
-  for 10 iterations; ``divergence_window=0`` turns this test off). The flag is at the last
-  iteration of the window.
+* its seen metric is worse than its starting value ``m_1`` (the metric of iteration 1, the
+  first the loop sees) by more than ``divergence_drop * |m_1|``, in the metric's sense
+  (``plant.metric_maximize``), in every one of the last iterations of the run, for at least
+  ``divergence_window`` of them (default 20 % over 10 iterations; ``divergence_window=0``
+  turns this test off): the run ends collapsed. ``divergence_iteration`` is then the first
+  iteration of that final stretch. A dip the loop recovers from (a transient of dynamic
+  turbulence, say) is not a failure and is not flagged.
 
-From the iteration it is flagged on, a realization's commands are held at its last finite
-commands (those before the step that failed; for a collapse, those of the flagged
-iteration): the plant only ever receives those held commands for it, whatever the
-controller computes, and its recorded diagnostics stay those of the held commands. Rows of
-a batch never mix (batch invariance), so a diverged realization cannot change the others.
-The flag is recorded, never averaged away: whoever reduces a History must count or exclude
-flagged realizations explicitly.
+A realization whose commands or metric turned non-finite has its commands held at their last
+finite value (those before the step that failed) from then on: the plant only ever receives
+those held commands for it, whatever the controller computes, and its recorded diagnostics
+stay those of the held commands (``eta`` and ``eta_step`` are NaN). A collapse changes
+nothing in the run: it is only flagged. Rows of a batch never mix (batch invariance), so a
+diverged realization cannot change the others. The flag is recorded, never averaged away:
+whoever reduces a History must count or exclude flagged realizations explicitly.
 
 A plant or controller that raises midway does not lose the run: :func:`run_loop` raises
 :class:`LoopInterrupted` (chained to the original exception) carrying the History of the
@@ -175,9 +177,10 @@ def run_loop(
     callback:
         Called as ``callback(iteration, record)`` after each iteration (progress, logging).
     divergence_window, divergence_drop:
-        The collapse test of the module docstring: flagged after ``divergence_window``
-        consecutive iterations (>= 0; 0 = off) with the seen metric worse than the first
-        seen one by more than ``divergence_drop`` (>= 0) times its magnitude.
+        The collapse test of the module docstring: flagged when the last
+        ``divergence_window`` (>= 0; 0 = off) or more iterations all have the seen metric
+        worse than the first seen one by more than ``divergence_drop`` (>= 0) times its
+        magnitude.
 
     Raises
     ------
@@ -200,7 +203,6 @@ def run_loop(
     guarded = _HeldRows(plant, held, diverged)
     maximize = getattr(plant, "metric_maximize", None)
     sense = 1.0 if maximize is None or maximize else -1.0
-    below = np.zeros(b, dtype=np.int64)  # consecutive iterations below the start
     honest = hasattr(plant, "evaluate")
     shape = (b, iterations + 1)
     strehl = np.full(shape, np.nan)
@@ -232,6 +234,16 @@ def run_loop(
 
     def history(done: int) -> History:
         cut = slice(0, done + 1)
+        flagged, first = diverged.copy(), div_iter.copy()
+        if window and done > window:
+            seen = metric[:, 2 : done + 1]  # iterations 2 .. done against iteration 1
+            start = metric[:, 1:2]
+            with np.errstate(invalid="ignore"):
+                below = sense * (seen - start) < -drop * np.abs(start)
+            trailing = np.cumprod(below[:, ::-1], axis=1).sum(axis=1)  # run ending at `done`
+            collapsed = ~flagged & (trailing >= window)
+            first[collapsed] = done - trailing[collapsed] + 1
+            flagged |= collapsed
         return History(
             strehl=strehl[:, cut],
             strehl_on_axis=on_axis[:, cut],
@@ -242,8 +254,8 @@ def run_loop(
             frames=frames[cut],
             strehl_peak=None if peak is None else peak[:, cut],
             final_commands=applied(),
-            diverged=diverged.copy(),
-            divergence_iteration=div_iter.copy(),
+            diverged=flagged,
+            divergence_iteration=first,
             attrs={
                 "controller": getattr(controller, "name", type(controller).__name__),
                 "seed": seed,
@@ -264,18 +276,10 @@ def run_loop(
             seen = np.asarray(info.metric, dtype=np.float64)
             u_new = np.asarray(controller.commands, dtype=np.float64)
             bad = ~diverged & ~(np.all(np.isfinite(u_new), axis=1) & np.isfinite(seen))
-            collapsed = np.zeros(b, dtype=bool)
-            if window and i > 1:
-                start = metric[:, 1]
-                with np.errstate(invalid="ignore"):
-                    worse = sense * (seen - start) < -drop * np.abs(start)
-                below = np.where(worse & ~diverged & ~bad, below + 1, 0)
-                collapsed = ~diverged & ~bad & (below >= window)
             ok = ~diverged & ~bad
             held[ok] = u_new[ok]
-            new = bad | collapsed
-            div_iter[new] = i
-            diverged |= new
+            div_iter[bad] = i
+            diverged |= bad
             metric[:, i] = seen
             frames[i] = frames[i - 1] + info.frames
             new_state = record(i, held.copy())
