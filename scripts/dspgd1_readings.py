@@ -23,10 +23,11 @@ import time
 import numpy as np
 
 from dspgd.aberrations import StaticAberration
-from dspgd.control import tune_gains
+from dspgd.control import SoftDecoupledSPGD, tune_gains
 from dspgd.loop import run_loop
-from dspgd.methods import System, build, build_controller
+from dspgd.methods import System, build_plant
 from dspgd.optics.turbulence import zernike_screens
+from dspgd.optics.zernike import ZernikeBasis, noll_variances
 
 READINGS = ("variance", "rms", "perturbation")
 MODES = {"2-10": (2, 9), "4-10": (4, 7)}
@@ -39,6 +40,7 @@ def main() -> None:
     ap.add_argument("--min-log2", type=int, default=0)
     ap.add_argument("--max-log2", type=int, default=16)
     ap.add_argument("--modes", nargs="*", default=list(MODES))
+    ap.add_argument("--readings", nargs="*", default=list(READINGS))
     args = ap.parse_args()
     base = System()
     tune, _ = zernike_screens(base.pupil, 6.0, batch=4, seed=100, target_rms=1.2)
@@ -50,17 +52,19 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for modes in args.modes:
         first, count = MODES[modes]
-        for reading in READINGS:
-            system = base.with_(modal_first=first, modal_modes=count, dspgd1_weighting=reading)
+        for reading in args.readings:
+            system = base.with_(modal_first=first, modal_modes=count)
             t0 = time.perf_counter()
 
             def make_plant(system=system):
-                return build("dspgd1", StaticAberration(tune), system, seed=100)[0]
+                return build_plant("dspgd1", StaticAberration(tune), system, seed=100)
 
             pl = make_plant()
+            modal = pl.mirror.modal_matrix(ZernikeBasis(system.pupil, count, first=first))
+            var = noll_variances(count, first=first)
 
-            def make_controller(g, t, pl=pl, system=system):
-                return build_controller("dspgd1", pl, system, gamma=g, tau=t)
+            def make_controller(g, t, modal=modal, var=var, reading=reading):
+                return SoftDecoupledSPGD(modal, g, t, mode_variances=var, weighting=reading)
 
             gammas, scores, diverged_at = [], [], None
             for k in range(args.min_log2, args.max_log2 + 1):
@@ -86,7 +90,8 @@ def main() -> None:
                     break
             scores = np.array(scores)
             best = gammas[int(np.nanargmax(scores))]
-            plant, ctl = build("dspgd1", StaticAberration(test), system, seed=1, gamma=best)
+            plant = build_plant("dspgd1", StaticAberration(test), system, seed=1)
+            ctl = make_controller(best, 0.1)
             h = run_loop(plant, ctl, args.iterations, seed=1)
             s = h.strehl.mean(axis=0)
             reach = np.flatnonzero(s >= 0.5)
