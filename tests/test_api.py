@@ -44,7 +44,7 @@ def test_first_closed_loop_from_the_top_level():
     pupil = dspgd.Pupil(n_pix=64)
     static, _ = dspgd.zernike_screens(pupil, 6.0, batch=2, seed=1, target_rms=1.0)
     plant, controller = dspgd.build(
-        "dspgd2-pdi", dspgd.StaticAberration(static), dspgd.System(n_pix=64, n_actuators=8)
+        "dspgd2-pdi", dspgd.StaticAberration(static), dspgd.System().with_(n_pix=64, n_actuators=8)
     )
     history = dspgd.run_loop(plant, controller, iterations=20, seed=0)
     assert isinstance(history, dspgd.History)

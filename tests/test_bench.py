@@ -236,7 +236,7 @@ def test_anti_windup_on_the_simulated_stroke_limit(screens):
     as fast as a fresh start."""
     pupil, phase = screens
     ab = StaticAberration(phase[:2])
-    plant, ctrl = build("dspgd2-pdi", ab, System(stroke=0.15), seed=1)
+    plant, ctrl = build("dspgd2-pdi", ab, System().with_(stroke=0.15), seed=1)
     assert plant.command_range == (-0.15, 0.15)
     ctrl.start(plant, 7)
     for _ in range(80):
@@ -244,7 +244,7 @@ def test_anti_windup_on_the_simulated_stroke_limit(screens):
         assert np.abs(ctrl.commands).max() <= 0.15 + 1e-12
     assert ctrl.held.mean() > 0.2
     # the same loop with the clamp hidden from the controller winds up
-    plant_w, ctrl_w = build("dspgd2-pdi", ab, System(stroke=0.15), seed=1)
+    plant_w, ctrl_w = build("dspgd2-pdi", ab, System().with_(stroke=0.15), seed=1)
     plant_w.command_range = None
     ctrl_w.start(plant_w, 7)
     for _ in range(80):

@@ -20,7 +20,7 @@ def history() -> History:
     pupil = Pupil(n_pix=32)
     static, _ = zernike_screens(pupil, 6.0, batch=3, seed=2, target_rms=1.0)
     plant, controller = build(
-        "dspgd2-pdi", StaticAberration(static), System(n_pix=32, n_actuators=4)
+        "dspgd2-pdi", StaticAberration(static), System().with_(n_pix=32, n_actuators=4)
     )
     return run_loop(plant, controller, iterations=6, seed=0)
 

@@ -205,7 +205,7 @@ def test_decoupled_control_tracks_ar1_turbulence():
     from dspgd.loop import run_loop
     from dspgd.methods import System, build
 
-    system = System(channels=32)
+    system = System().with_(channels=32)
     finals = []
     for wind in (1.0, 10.0):
         model = ZernikeAR1(wind_speed=wind, d_over_r0=6.0, max_radial_order=11)

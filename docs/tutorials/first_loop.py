@@ -13,7 +13,7 @@ import dspgd
 
 pupil = dspgd.Pupil(n_pix=64, diameter=0.8)  # 64 x 64 samples across D = 0.8 m
 screens, _ = dspgd.zernike_screens(pupil, d_over_r0=6.0, batch=4, seed=1, target_rms=1.2)
-system = dspgd.System(n_pix=64, n_actuators=8)  # the paper's 8 x 8 mirror and sensors
+system = dspgd.System().with_(n_pix=64, n_actuators=8)  # the paper's 8 x 8 mirror and sensors
 plant, controller = dspgd.build("dspgd2-pdi", dspgd.StaticAberration(screens), system)
 history = dspgd.run_loop(plant, controller, iterations=40, seed=0)
 strehl = history.strehl.mean(axis=0)  # the true Strehl, mean over the 4 screens

@@ -53,7 +53,7 @@ print(
 # metres of mirror surface for a real mirror's driver:
 
 # %%
-system = dspgd.System(n_pix=n_pix, diameter=diameter, n_actuators=8)
+system = dspgd.System().with_(n_pix=n_pix, diameter=diameter, n_actuators=8)
 plant, controller = dspgd.build("dspgd2-pdi", dspgd.StaticAberration(phase), system)
 history = dspgd.run_loop(plant, controller, iterations=40, seed=0)
 print(f"true Strehl {history.strehl[0, 0]:.2f} -> {history.strehl[0, -1]:.2f}")

@@ -17,7 +17,7 @@ from dspgd.control import SPGD
 
 pupil = dspgd.Pupil(n_pix=32)
 screens, _ = dspgd.zernike_screens(pupil, d_over_r0=6.0, batch=3, seed=7, target_rms=1.0)
-system = dspgd.System(n_pix=32, n_actuators=4)
+system = dspgd.System().with_(n_pix=32, n_actuators=4)
 
 
 def make_plant():
