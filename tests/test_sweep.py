@@ -341,6 +341,7 @@ def test_cli_sweep_and_show(tmp_path, capsys, monkeypatch):
     out = capsys.readouterr().out
     assert "complete: 16 / 16 tasks" in out and "mirror.n_actuators    2  4, 8" in out
     assert "| dspgd2-pdi | 8" + " " * 18 + "| 0.1" + " " * 10 + "| 3 " in out
+    assert out.count("| diverged |") == 1 and "| 0/3      |" in out  # healthy points: none
     assert (tmp_path / "s.png").stat().st_size > 10_000
     # another study in the same store is refused; a missing store too
     assert main([*args, "--iterations", "4"]) == 2

@@ -102,6 +102,20 @@ def _run_options(p: argparse.ArgumentParser, what: str) -> None:
         help="no progress bar (it is off anyway when stderr is not a terminal)",
     )
     p.add_argument("-q", "--quiet", action="store_true", help="no per-curve log lines")  # fmt: skip
+    p.add_argument(
+        "--format",
+        choices=("png", "pdf", "svg"),
+        default="png",
+        help="figure file format (default: png, at 300 dpi)",
+    )
+    p.add_argument(
+        "--x",
+        dest="x_axis",
+        choices=("iteration", "frames"),
+        default="iteration",
+        help="figure abscissa: controller iterations or sensor frames consumed (the paper's "
+        "bandwidth axis; default: iteration)",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -229,17 +243,21 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
             )
             return 130
         try:
-            plot_experiment(ds, out / f"{name}.png")
+            figure = out / f"{name}.{args.format}"
+            plot_experiment(ds, figure, format=args.format, x=args.x_axis)
         except OSError as err:
             from dspgd.study.integrity import write_error
 
-            raise write_error(
-                out / f"{name}.png", err, f"the results {out / (name + '.nc')} are kept"
-            ) from None
-        log(f"{name}: wrote {out / (name + '.nc')} and .png ({time.perf_counter() - t:.1f} s)")
+            raise write_error(figure, err, f"the results {out / (name + '.nc')} are kept") from None
+        log(
+            f"{name}: wrote {out / (name + '.nc')} and .{args.format} "
+            f"({time.perf_counter() - t:.1f} s)"
+        )
         where = _first_non_finite(ds)
         if where is not None:
             unhealthy.append((name, where))
+        for line in _diverged_lines(ds):
+            print(f"dspgd: {name}: {line}", file=sys.stderr)
     try:
         report = write_report(out)
     except OSError as err:
@@ -256,6 +274,27 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
         print("dspgd: output pipe closed; the run went on and its results are written",
               file=sys.stderr)  # fmt: skip
     return status
+
+
+def _diverged_lines(ds) -> list[str]:
+    """One warning per (method, configuration) with realizations flagged as diverged."""
+    import numpy as np
+
+    if "diverged" not in ds:
+        return []
+    flags = ds["diverged"]
+    extra = [d for d in flags.dims if d != "realization"]
+    out = []
+    for index in np.ndindex(*[flags.sizes[d] for d in extra]):
+        sel = dict(zip(extra, index, strict=True))
+        f = np.asarray(flags.isel(sel).values, dtype=bool)
+        if f.any():
+            where = ", ".join(f"{d}={ds[d].values[i]}" for d, i in sel.items())
+            out.append(
+                f"{int(f.sum())} of {f.size} realizations flagged as diverged ({where}); "
+                "they are counted in REPORT.md and kept in the results"
+            )
+    return out
 
 
 def _first_non_finite(ds) -> str | None:

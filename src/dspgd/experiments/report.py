@@ -451,21 +451,28 @@ def _bandwidth(v: View, frame_rate: float) -> tuple[list[str], list[Claim]]:
 
 
 def summary_lines(v: View) -> list[str]:
-    """Markdown table: mean Strehl at iterations 0, 10, 40 and the end, and fitting limit."""
+    """Markdown table: mean Strehl at iterations 0, 10, 40 and the end, the fitting limit, and
+    the realizations the loop flagged as diverged (they are in the means: counted here so
+    that none is averaged in silently; ``-`` for results written before the flag existed)."""
     end = v.iterations
     lines = [
         f"| method | configuration | S(0) | S(10) | S(40) | S({end}) | worst S({end}) | "
-        "fitting limit |",
-        "|---|---|---|---|---|---|---|---|",
+        "fitting limit | diverged |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for m in v.methods:
         for j, lab in enumerate(v.labels):
             worst = float(np.nanmin(v.ds["strehl"].isel(v._sel(m, j)).values[:, -1]))
             lim = v.limit(m, j)
+            if "diverged" in v.ds:
+                flags = np.asarray(v.ds["diverged"].isel(v._sel(m, j)).values, dtype=bool)
+                diverged = f"{int(flags.sum())}/{flags.size}"
+            else:
+                diverged = "-"
             lines.append(
                 f"| {m} | {lab} | {v.at(m, 0, j):.3f} | {v.at(m, 10, j):.3f} | "
                 f"{v.at(m, 40, j):.3f} | {v.final(m, j):.3f} | {worst:.3f} | "
-                f"{'-' if np.isnan(lim) else f'{lim:.3f}'} |"
+                f"{'-' if np.isnan(lim) else f'{lim:.3f}'} | {diverged} |"
             )
     return lines
 

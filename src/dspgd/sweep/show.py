@@ -40,16 +40,24 @@ def point_rows(ds: xr.Dataset, level: float = 0.8) -> list[dict]:
     written), ``start`` and ``final`` (mean true Strehl at iteration 0 and at the last one),
     ``final_std`` (its standard deviation over realizations), ``to_level`` (first iteration
     where the mean curve reaches ``level``; None if it does not), ``reached`` (realizations
-    whose curve reaches ``level`` at some iteration)."""
+    whose curve reaches ``level`` at some iteration), ``diverged`` (written realizations that
+    the loop flagged as diverged: they are in the means, and counted here so that they are
+    never averaged in silently)."""
     axes = _axes(ds)
     strehl = np.asarray(ds["strehl"].values)  # (*axes, R, I)
     mask = np.asarray(realization_mask(ds).transpose(*axes, "realization").values)
+    flagged = (
+        np.asarray(ds["diverged"].transpose(*axes, "realization").values, dtype=bool)
+        if "diverged" in ds
+        else np.zeros(mask.shape, dtype=bool)
+    )
     values = {a: _values(ds, a) for a in axes}
     rows = []
     for index in np.ndindex(*strehl.shape[: len(axes)]):
         row = {a: values[a][i] for a, i in zip(axes, index, strict=True)}
         s = strehl[index][mask[index]]  # (n, I)
         row["n"] = len(s)
+        row["diverged"] = int(flagged[index][mask[index]].sum())
         if len(s):
             mean = s.mean(axis=0)
             hit = np.flatnonzero(mean >= level)
@@ -105,16 +113,16 @@ def summary(path: str | Path, level: float = 0.8) -> str:
         out.append(f"not trusted (rerun `dspgd sweep` to recompute): {line}")
     rows = point_rows(ds, level)
     header = [*map(_shown, axes), "realizations", "Strehl 0", "final Strehl (mean ± std)",
-              f"iterations to {level:g}", f"reached {level:g}"]  # fmt: skip
+              f"iterations to {level:g}", f"reached {level:g}", "diverged"]  # fmt: skip
     cells = []
     for r in rows:
         head = [_fmt(r[a]) for a in axes] + [str(r["n"])]
         if not r["n"]:
-            cells.append([*head, "-", "-", "-", "-"])
+            cells.append([*head, "-", "-", "-", "-", "-"])
             continue
         to = "-" if r["to_level"] is None else str(r["to_level"])
         cells.append([*head, f"{r['start']:.3f}", f"{r['final']:.3f} ± {r['final_std']:.3f}",
-                      to, f"{r['reached']}/{r['n']}"])  # fmt: skip
+                      to, f"{r['reached']}/{r['n']}", f"{r['diverged']}/{r['n']}"])  # fmt: skip
     out += ["", f"true Strehl over the written realizations (iterations to {level:g}: first "
             "iteration where the mean curve reaches it; reached: realizations that reach it)",
             "", *_table(header, cells)]  # fmt: skip
