@@ -97,7 +97,9 @@ class ModalSensorless(Controller):
     gain:
         Fraction of the fitted correction applied per sweep, in (0, 2] (default 1).
     max_step:
-        Largest correction of one mode per sweep (> 0; default ``2 * bias``).
+        Largest correction of one mode per sweep (> 0; default ``2 * bias``); stored as
+        :attr:`modal_max_step` (``max_step`` is the plant's per-command limit, as for every
+        controller).
 
     Attributes
     ----------
@@ -137,7 +139,11 @@ class ModalSensorless(Controller):
         self.gain = check_real(
             "gain", gain, minimum=0.0, maximum=2.0, inclusive=False, inclusive_max=True
         )
-        self.max_step = 2.0 * self.bias if max_step is None else check_gain("max_step", max_step)
+        # not ``self.max_step``: that is the base class's per-command step limit, read from the
+        # plant by ``start`` (it would overwrite this one)
+        self.modal_max_step = (
+            2.0 * self.bias if max_step is None else check_gain("max_step", max_step)
+        )
         self.pattern = bias_pattern(self.n_modes, self.bias, self.scheme)  # (K, M_modes)
         self.pattern.setflags(write=False)
         self.frames_per_iteration = self.pattern.shape[0]
@@ -175,13 +181,13 @@ class ModalSensorless(Controller):
                 valid = (curv < 0) & np.isfinite(c)
                 # not concave: one max_step towards the better side (none if level)
                 slope = np.sign(f_plus - f_minus)
-                fallback = np.where(np.isfinite(slope), slope, 0.0) * self.max_step
+                fallback = np.where(np.isfinite(slope), slope, 0.0) * self.modal_max_step
             else:
                 c = (f_plus - f0) / (2.0 * b * self.curvature) + 0.5 * b
                 valid = np.isfinite(c)
                 fallback = np.zeros_like(c)
         c = np.where(valid, c, fallback)
-        return np.clip(c, -self.max_step, self.max_step)
+        return np.clip(c, -self.modal_max_step, self.modal_max_step)
 
     def step(self, plant: Plant) -> StepInfo:
         self._check_plant(plant)
