@@ -71,7 +71,10 @@ _HISTORY_ATTRS = {
     "frames": {"long_name": "sensor frames consumed, calibration included", "units": "1"},
     "final_commands": {"long_name": "mirror commands after the last iteration", "units": "rad"},
     "diverged": {"long_name": "realization flagged as diverged", "units": "1"},
-    "divergence_iteration": {"long_name": "iteration of the divergence flag (-1: healthy)", "units": "1"},
+    "divergence_iteration": {
+        "long_name": "iteration of the divergence flag (-1: healthy)",
+        "units": "1",
+    },
 }
 
 
