@@ -51,7 +51,7 @@ def per_realization_bytes(method: str, cfg: dict, system: System) -> float:
     """Bytes one realization holds at the peak of a frame (see the module docstring)."""
     spec = get_method(method)
     p = float(system.n_pix)
-    k = float(spec.frames_per_iteration)
+    k = float(spec.frames(system))
     q = float(system.metric.padding)
     screens = 4 * p * p  # the static screen (float32)
     frames = k * 3 * 4 * p * p  # aberration + mirror phase + their sum, K frames (float32)

@@ -403,7 +403,7 @@ def schema_markdown() -> str:
         for g in get_method(method).gains:
             help_ = f"{g.help} ({g.units})" if g.units else g.help
             lines.append(
-                f"| `gains.{method}.{g.name}` | float | `{g.default!r}` | "
+                f"| `gains.{method}.{g.name}` | {g.kind} | `{g.default!r}` | "
                 f"{g.limits.allowed()} | {help_} |"
             )
     return "\n".join(lines)

@@ -26,7 +26,8 @@ ENTRY_POINT_GROUP = "dspgd.methods"
 
 @dataclass(frozen=True)
 class GainSpec:
-    """One gain of a method: name, default, limits (exclusive unless said), units, help."""
+    """One gain of a method: name, default, limits (exclusive unless said), units, help;
+    ``kind`` ``"float"`` (default) or ``"int"`` (a count, e.g. iterations)."""
 
     name: str
     default: float
@@ -36,12 +37,17 @@ class GainSpec:
     exclusive_max: bool = False
     units: str = ""
     help: str = ""
+    kind: str = "float"
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("float", "int"):
+            raise ValueError(f"gain {self.name!r}: kind={self.kind!r} must be 'float' or 'int'")
 
     @property
     def limits(self) -> Limits:
-        """The gain as a config parameter (a float)."""
+        """The gain as a config parameter (a float, or an int for ``kind="int"``)."""
         return Limits(
-            "float", self.minimum, self.maximum, self.exclusive_min, self.exclusive_max,
+            self.kind, self.minimum, self.maximum, self.exclusive_min, self.exclusive_max,
             units=self.units, help=self.help,
         )  # fmt: skip
 
@@ -84,7 +90,9 @@ class MethodSpec:
     rules:
         Cross-field rules, each ``rule(system) -> Violation | None``.
     frames_per_iteration:
-        Sensor frames one iteration costs (documentation).
+        Sensor frames one iteration costs, all measured in one call (the memory estimate
+        reads it): an int, or ``frames_per_iteration(system) -> int`` where it depends on the
+        system (e.g. ``2 M + 1`` for M modes); :meth:`frames` evaluates it.
     """
 
     name: str
@@ -96,7 +104,7 @@ class MethodSpec:
     controller: Callable[..., Any]
     sensors: Callable[[Any], tuple[str, ...]] = lambda system: ()
     rules: tuple[Callable[[Any], Violation | None], ...] = ()
-    frames_per_iteration: int = 2
+    frames_per_iteration: int | Callable[[Any], int] = 2
     _gain_index: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -130,6 +138,11 @@ class MethodSpec:
         for name, value in gains.items():
             out[name] = self.gain(name).check(f"{prefix}{name}", value)
         return out
+
+    def frames(self, system: Any) -> int:
+        """Sensor frames one iteration costs on ``system``."""
+        k = self.frames_per_iteration
+        return int(k(system) if callable(k) else k)
 
     def violations(self, system: Any) -> list[Violation]:
         """The cross-field rules ``system`` breaks (empty: none)."""
