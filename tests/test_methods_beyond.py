@@ -13,26 +13,28 @@ import pytest
 from dspgd.aberrations import StaticAberration
 from dspgd.control import ModalSensorless
 from dspgd.loop import run_loop
-from dspgd.methods import System, mirror
-from dspgd.methods_beyond import (
+from dspgd.methods import (
     DEFAULT_GAINS,
-    LABELS,
-    METHODS,
-    REFERENCES,
+    System,
     build,
     build_controller,
     build_plant,
+    get_method,
+    method_names,
+    mirror,
     modal_matrix,
 )
 from dspgd.optics.turbulence import zernike_screens
 
 SYSTEM = System()
+#: The methods beyond the paper, in registry order (after the paper's ten).
+METHODS = ("momentum-spgd", "adam-spgd", "nadam-spgd", "coolmomentum-spgd", "modal-sensorless")
 
 
 @pytest.fixture(scope="module")
 def defocus_setup():
     """Modes Noll 2-10 through the 8 x 8 mirror and the mirror's defocus mode."""
-    system = SYSTEM.with_(modal_first=2, modal_modes=9)
+    system = SYSTEM.with_({"modal.first": 2, "modal.modes": 9})
     dm = mirror(system)
     plant0 = build_plant("modal-sensorless", StaticAberration(np.zeros((1, 128, 128))), system)
     m = modal_matrix(plant0, system)
@@ -124,18 +126,63 @@ def test_every_new_method_raises_the_true_strehl(method, screens):
     gain = h.strehl[:, -1] - h.strehl[:, 0]
     assert np.all(gain > 0.05), (method, h.strehl[:, [0, -1]])
     assert not h.diverged.any()
-    per_iteration = 2 * SYSTEM.modal_modes + 1 if method == "modal-sensorless" else 2
+    per_iteration = 2 * SYSTEM.modal.modes + 1 if method == "modal-sensorless" else 2
     assert np.all(np.diff(h.frames) == per_iteration)
+    assert get_method(method).frames(SYSTEM) == per_iteration
 
 
-def test_registry_tables_are_complete():
-    for table in (LABELS, REFERENCES, DEFAULT_GAINS):
-        assert set(table) == set(METHODS)
-    plant = build_plant("adam-spgd", StaticAberration(np.zeros((1, 128, 128))), SYSTEM)
-    with pytest.raises(ValueError, match="not parameters of adam-spgd"):
+def test_new_methods_are_registry_specs_after_the_papers():
+    assert method_names()[10:15] == METHODS
+    for name in METHODS:
+        spec = get_method(name)
+        assert spec.label and spec.summary and spec.sensors(SYSTEM) == ()
+        assert DEFAULT_GAINS[name] == spec.default_gains
+    assert "10.1364/AO.428465" in get_method("adam-spgd").reference
+    assert "Photonics 10, 102" in get_method("coolmomentum-spgd").reference
+    assert "Booth" in get_method("modal-sensorless").reference
+    # the tuned defaults (docs/methods.md, scripts/tune_beyond.py)
+    assert DEFAULT_GAINS["momentum-spgd"] == {"gamma": 32.0, "tau": 0.1, "beta": 0.5}
+    assert DEFAULT_GAINS["adam-spgd"] == {
+        "gamma": 0.08, "tau": 0.1, "beta1": 0.9, "beta2": 0.999, "eps": 1e-8
+    }  # fmt: skip
+    assert DEFAULT_GAINS["nadam-spgd"] == DEFAULT_GAINS["adam-spgd"]
+    assert DEFAULT_GAINS["coolmomentum-spgd"] == {
+        "gamma": 16.0, "tau": 0.1, "rho0": 0.9, "cooling_iterations": 100
+    }  # fmt: skip
+    assert DEFAULT_GAINS["modal-sensorless"] == {"gain": 0.25, "bias": 1.0}
+    assert get_method("modal-sensorless").frames(SYSTEM.with_(modes=5)) == 11
+
+
+def test_new_methods_build_their_controllers_by_name():
+    from dspgd.control import AdamSPGD, CoolMomentumSPGD, MomentumSPGD, NAdamSPGD
+
+    system = System().with_(n_pix=32, n_actuators=4)
+    aberration = StaticAberration(np.zeros((2, 32, 32)))
+    classes = (MomentumSPGD, AdamSPGD, NAdamSPGD, CoolMomentumSPGD, ModalSensorless)
+    for name, cls in zip(METHODS, classes, strict=True):
+        plant, ctl = build(name, aberration, system, seed=1)
+        assert type(ctl) is cls and plant.local is None and plant.slopes_sensor is None
+    _, ctl = build("adam-spgd", aberration, system, gamma=0.02, beta2=0.99)
+    assert (ctl.gamma, ctl.beta2, ctl.beta1) == (0.02, 0.99, 0.9)
+    _, ctl = build("coolmomentum-spgd", aberration, system, cooling_iterations=7)
+    assert ctl.cooling_iterations == 7
+    _, ctl = build("modal-sensorless", aberration, system.with_(modes=5), bias=0.5)
+    assert ctl.frames_per_iteration == 11 and ctl.bias == 0.5 and ctl.gain == 0.25
+
+
+def test_new_methods_gains_are_checked_by_their_specs():
+    aberration = StaticAberration(np.zeros((1, 128, 128)))
+    plant = build_plant("adam-spgd", aberration, SYSTEM)
+    with pytest.raises(ValueError, match="rho0=0.5: not a gain of adam-spgd"):
         build_controller("adam-spgd", plant, SYSTEM, rho0=0.5)
+    with pytest.raises(ValueError, match="beta1=1.0: must be < 1"):
+        build("adam-spgd", aberration, SYSTEM, beta1=1.0)
+    with pytest.raises(TypeError, match="cooling_iterations=10.5: must be an integer"):
+        build("coolmomentum-spgd", aberration, SYSTEM, cooling_iterations=10.5)
+    with pytest.raises(ValueError, match="gain=3.0: must be <= 2"):
+        build("modal-sensorless", aberration, SYSTEM, gain=3.0)
     with pytest.raises(ValueError, match="method"):
-        build_plant("lion-spgd", StaticAberration(np.zeros((1, 128, 128))), SYSTEM)
+        build_plant("lion-spgd", aberration, SYSTEM)
 
 
 @pytest.mark.slow
@@ -144,14 +191,100 @@ def test_wfc_map_reconstructor_reaches_the_fitting_limit(screens):
     of the Fried mirror's fitting limit (measured on 12 screens: 0.994 against 0.997, where the
     truncated SVD of the methods' default rcond = 1e-3 reaches 0.987 and rcond = 1e-2 0.970)."""
     from dspgd.control import WFC
-    from dspgd.methods import build_plant as paper_plant
-    from dspgd.methods import fitting_limit
-    from dspgd.methods_beyond import wfc_map_priors
+    from dspgd.methods import fitting_limit, wfc_map_priors
 
     prior = zernike_screens(SYSTEM.pupil, 6.0, batch=40, seed=1000, target_rms=1.2)[0]
-    plant = paper_plant("wfc", StaticAberration(screens), SYSTEM, seed=1)
+    plant = build_plant("wfc", StaticAberration(screens), SYSTEM, seed=1)
     cov, sigma2 = wfc_map_priors(plant, prior)
     ctl = WFC(0.5, 0.1, reconstructor="map", command_covariance=cov, noise_variance=sigma2)
     h = run_loop(plant, ctl, 15, seed=1)
     limit = fitting_limit(screens, plant.mirror)
     assert np.all(h.strehl[:, -1] > limit - 0.01), (h.strehl[:, -1], limit)
+
+
+TINY = """
+[experiment]
+name = "beyond"
+methods = ["momentum-spgd", "adam-spgd", "nadam-spgd", "coolmomentum-spgd", "modal-sensorless"]
+realizations = 2
+iterations = 3
+seed = 4
+[pupil]
+n_pix = 32
+[mirror]
+n_actuators = 4
+[modal]
+modes = 5
+[gains.adam-spgd]
+gamma = 0.04
+[gains.coolmomentum-spgd]
+cooling_iterations = 2
+"""
+
+
+def test_new_methods_run_through_dspgd_run(tmp_path):
+    """A tiny ``dspgd run`` of every new method by name, gains from ``[gains.<method>]``."""
+    import xarray as xr
+
+    from dspgd.cli import main
+
+    config = tmp_path / "beyond.toml"
+    config.write_text(TINY)
+    out = tmp_path / "out"
+    assert main(["run", str(config), "-o", str(out), "-q", "--no-progress"]) == 0
+    with xr.open_dataset(out / "beyond.nc") as ds:
+        assert list(ds.method_name.values) == list(METHODS)
+        assert np.all(np.isfinite(ds.strehl.values))
+        frames = np.diff(ds.frames.values, axis=-1)  # (method, configuration, realization, it)
+        assert np.all(frames[:4] == 2) and np.all(frames[4] == 2 * 5 + 1)
+
+
+@pytest.mark.parametrize(
+    ("table", "key", "rule"),
+    [
+        ("[gains.momentum-spgd]\nbeta = 1.0\n", "gains.momentum-spgd.beta = 1.0", "must be < 1"),
+        ("[gains.adam-spgd]\ngamma = 4.0\n", "gains.adam-spgd.gamma = 4.0", "must be <= 3.14159"),
+        ("[gains.nadam-spgd]\neps = -1e-8\n", "gains.nadam-spgd.eps = -1e-08", "must be >= 0"),
+        ("[gains.coolmomentum-spgd]\ncooling_iterations = 0\n",
+         "gains.coolmomentum-spgd.cooling_iterations = 0", "must be >= 1"),
+        ("[gains.coolmomentum-spgd]\ncooling_iterations = 2.5\n",
+         "gains.coolmomentum-spgd.cooling_iterations = 2.5", "must be an integer"),
+        ("[gains.modal-sensorless]\ngain = 2.5\n", "gains.modal-sensorless.gain = 2.5",
+         "must be <= 2"),
+        ("[gains.modal-sensorless]\nbias = 0.0\n", "gains.modal-sensorless.bias = 0.0",
+         "must be > 0"),
+    ],
+)  # fmt: skip
+def test_new_methods_gains_are_refused_by_the_schema(table, key, rule):
+    from dspgd._compat import tomllib
+    from dspgd.experiments import ConfigError
+    from dspgd.experiments.schema import resolve
+
+    text = '[experiment]\nname = "t"\nmethods = ["spgd"]\nrealizations = 2\niterations = 3\n'
+    with pytest.raises(ConfigError) as err:
+        resolve(tomllib.loads(text + table))
+    msg = str(err.value)
+    assert msg.startswith(key) and rule in msg and "\n" not in msg, msg
+
+
+def test_dspgd1_perturbation_reading_from_a_config():
+    """``modal.weighting = "perturbation"``: the config accepts it and dspgd1 is built with
+    unsplit updates (jr = 1) and perturbations weighted by rho_j / max(rho)."""
+    from dspgd.experiments import parse_config
+    from dspgd.experiments.build import system_from
+    from dspgd.experiments.schema import point_config
+    from dspgd.optics.zernike import noll_variances
+
+    cfg = parse_config(
+        '[experiment]\nname = "t"\nmethods = ["dspgd1"]\nrealizations = 2\niterations = 3\n'
+        "[pupil]\nn_pix = 32\n[mirror]\nn_actuators = 4\n[modal]\nmodes = 5\nfirst = 4\n"
+        'weighting = "perturbation"\n'
+    )
+    assert cfg["modal"]["weighting"] == "perturbation"
+    system = system_from(point_config(cfg, "dspgd1", 0))
+    assert system.modal.weighting == "perturbation"
+    _, ctl = build("dspgd1", StaticAberration(np.zeros((2, 32, 32))), system)
+    rho = np.sqrt(noll_variances(5, first=4))
+    assert ctl.weighting == "perturbation"
+    np.testing.assert_array_equal(ctl.update_weights, np.ones(5))
+    np.testing.assert_allclose(ctl.perturbation_weights, rho / rho.max())

@@ -2,17 +2,24 @@
 
 ``build(method, aberration, system, seed=..., **gains)`` returns ``(plant, controller)`` ready
 for :func:`dspgd.loop.run_loop`. Every method is one :class:`MethodSpec` in the registry
-(:mod:`dspgd.methods.registry`); the paper's are in the family modules:
+(:mod:`dspgd.methods.registry`); the built-in ones are in the family modules:
 
-=================  ============================  =============================================
-module             methods                       what they are (paper)
-=================  ============================  =============================================
-``spgd``           spgd, sspgd, dspgd1           global metric only (§2.1-2.2)
-``decoupled``      dspgd2-pdi, dspgd2-sh,        hardware-decoupled: PDI or Shack-Hartmann
-                   dspgd3, dspgd4                local metrics (§2.3-2.4)
-``mismatched``     m-dspgd1, m-dspgd2            sensor coarser than the mirror (§3.2)
-``wfc``            wfc                           wavefront-conjugation baseline
-=================  ============================  =============================================
+====================  =========================  =============================================
+module                methods                    what they are
+====================  =========================  =============================================
+``spgd``              spgd, sspgd, dspgd1        global metric only (§2.1-2.2)
+``decoupled``         dspgd2-pdi, dspgd2-sh,     hardware-decoupled: PDI or Shack-Hartmann
+                      dspgd3, dspgd4             local metrics (§2.3-2.4)
+``mismatched``        m-dspgd1, m-dspgd2         sensor coarser than the mirror (§3.2)
+``wfc``               wfc                        wavefront-conjugation baseline
+``accelerated``       momentum-spgd, adam-spgd,  beyond the paper: accelerated SPGD, global
+                      nadam-spgd,                metric only (Zhao et al. 2021, Zhang et al.
+                      coolmomentum-spgd          2023)
+``modal_sensorless``  modal-sensorless           beyond the paper: Booth's modal method,
+                                                 2 M + 1 frames per sweep
+====================  =========================  =============================================
+
+The registry lists the paper's methods first, in the paper's order, then these, then plug-ins.
 
 Third-party methods register through the ``dspgd.methods`` entry-point group (a
 :class:`MethodSpec` per entry point, see :mod:`dspgd.methods.registry`).
@@ -29,8 +36,15 @@ import numpy as np
 
 from dspgd.aberrations import AberrationSource
 from dspgd.control.base import Controller
-from dspgd.methods import decoupled, mismatched, spgd, wfc
-from dspgd.methods.parts import fried_mirror, mirror
+from dspgd.methods import (
+    accelerated,
+    decoupled,
+    mismatched,
+    modal_sensorless,
+    spgd,
+    wfc,
+)
+from dspgd.methods.parts import fried_mirror, mirror, modal_matrix
 from dspgd.methods.registry import (
     ENTRY_POINT_GROUP,
     DefaultGains,
@@ -50,11 +64,12 @@ from dspgd.methods.system import (
     System,
     WFCParameters,
 )
+from dspgd.methods.wfc import wfc_map_priors
 from dspgd.optics.deformable_mirror import DeformableMirror, MirrorParameters
 from dspgd.optics.far_field import FarField
 from dspgd.simulation import NoiseModel, SimulatedPlant
 
-for _family in (spgd, decoupled, mismatched, wfc):
+for _family in (spgd, decoupled, mismatched, wfc, accelerated, modal_sensorless):
     for _spec in _family.SPECS:
         register(_spec)
 
@@ -86,8 +101,10 @@ __all__ = [
     "get_method",
     "method_names",
     "mirror",
+    "modal_matrix",
     "register",
     "violations",
+    "wfc_map_priors",
 ]
 
 

@@ -12,6 +12,7 @@ from dspgd.local_metrics import PDIIntensity, SubapertureRadius, SubapertureShar
 from dspgd.methods.registry import GainSpec, Violation
 from dspgd.methods.system import System
 from dspgd.optics.deformable_mirror import DeformableMirror
+from dspgd.optics.zernike import ZernikeBasis
 from dspgd.sensors.point_diffraction import PointDiffractionInterferometer
 from dspgd.sensors.regions import block_regions
 from dspgd.sensors.shack_hartmann import ShackHartmann
@@ -111,6 +112,20 @@ def simulated_plant(
         padding=system.metric.padding,
         diagnostic_modes=system.diagnostic_modes,
     )
+
+
+def sensorless_plant(aberration: AberrationSource, system: System, seed: int, realizations):
+    """The plant of the sensorless methods: the N x N mirror and the global metric only."""
+    return simulated_plant(aberration, system, mirror(system), seed, realizations)
+
+
+def modal_matrix(plant: SimulatedPlant, system: System) -> np.ndarray:
+    """The Zernike modal matrix of the modal methods (sspgd, dspgd1, modal-sensorless):
+    ``modal.modes`` modes from Noll ``modal.first``, least-squares on the plant's mirror,
+    ``(n_commands, modes)``."""
+    m = system.modal
+    basis = ZernikeBasis(system.pupil, m.modes, first=m.first)
+    return plant.mirror.modal_matrix(basis)
 
 
 def channels_key(system: System) -> str:

@@ -3,29 +3,19 @@
 from __future__ import annotations
 
 from dspgd.control import SPGD, ModalSPGD, SoftDecoupledSPGD
-from dspgd.methods.parts import gamma, mirror, simulated_plant, tau
+from dspgd.methods.parts import gamma, modal_matrix, sensorless_plant, tau
 from dspgd.methods.registry import MethodSpec
-from dspgd.optics.zernike import ZernikeBasis, noll_variances
-
-
-def _plain_plant(aberration, system, seed, realizations):
-    return simulated_plant(aberration, system, mirror(system), seed, realizations)
-
-
-def _modal_matrix(plant, system):
-    m = system.modal
-    basis = ZernikeBasis(system.pupil, m.modes, first=m.first)
-    return plant.mirror.modal_matrix(basis)
+from dspgd.optics.zernike import noll_variances
 
 
 def _sspgd(plant, system, g):
-    return ModalSPGD(_modal_matrix(plant, system), g["gamma"], g["tau"])
+    return ModalSPGD(modal_matrix(plant, system), g["gamma"], g["tau"])
 
 
 def _dspgd1(plant, system, g):
     m = system.modal
     return SoftDecoupledSPGD(
-        _modal_matrix(plant, system), g["gamma"], g["tau"],
+        modal_matrix(plant, system), g["gamma"], g["tau"],
         mode_variances=noll_variances(m.modes, first=m.first), weighting=m.weighting,
     )  # fmt: skip
 
@@ -37,7 +27,7 @@ SPECS = (
         reference="§2.1, Eq. 1, 30b",
         summary="SPGD, two-sided, global far-field metric",
         gains=(gamma(default=64.0), tau()),
-        plant=_plain_plant,
+        plant=sensorless_plant,
         controller=lambda plant, system, g: SPGD(g["gamma"], g["tau"]),
     ),
     MethodSpec(
@@ -46,7 +36,7 @@ SPECS = (
         reference="§2.2, Eq. 7-8",
         summary="modal SPGD without sensor: perturbations of Zernike modes",
         gains=(gamma(default=4.0), tau()),
-        plant=_plain_plant,
+        plant=sensorless_plant,
         controller=_sspgd,
     ),
     MethodSpec(
@@ -55,7 +45,7 @@ SPECS = (
         reference="§2.2, Eq. 9-10",
         summary="soft-decoupled SPGD: modal SPGD, metric split by Kolmogorov weights",
         gains=(gamma(default=64.0), tau()),
-        plant=_plain_plant,
+        plant=sensorless_plant,
         controller=_dspgd1,
     ),
 )

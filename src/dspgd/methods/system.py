@@ -129,13 +129,15 @@ class MetricParameters:
 
 @dataclass(frozen=True)
 class ModalParameters:
-    """The Zernike modes controlled by sspgd and dspgd1 (``[modal]``)."""
+    """The Zernike modes controlled by sspgd, dspgd1 and modal-sensorless (``[modal]``)."""
 
-    modes: int = parameter(19, kind="int", minimum=1, help="Zernike modes of sspgd/dspgd1")
+    modes: int = parameter(
+        19, kind="int", minimum=1, help="Zernike modes of sspgd, dspgd1, modal-sensorless"
+    )
     first: int = parameter(2, kind="int", minimum=2, help="first Noll index of those modes")
     weighting: str = parameter(
-        "variance", kind="str", choices=("variance", "rms"),
-        help="dspgd1 weights: Noll variances or their square roots",
+        "variance", kind="str", choices=("variance", "rms", "perturbation"),
+        help="dspgd1 reading: Noll-variance weights, their square roots, or weighted perturbations",
     )  # fmt: skip
 
     def __post_init__(self) -> None:

@@ -1,9 +1,12 @@
-"""Spec of the classical wavefront-conjugation baseline (WFC)."""
+"""Spec of the classical wavefront-conjugation baseline (WFC), and the priors of its MAP
+reconstructor (:func:`wfc_map_priors`)."""
 
 from __future__ import annotations
 
 import inspect
 import math
+
+import numpy as np
 
 from dspgd.control import WFC
 from dspgd.methods.parts import fried_mirror, mirror, shack_hartmann, simulated_plant
@@ -46,3 +49,31 @@ SPECS = (
         frames_per_iteration=1,
     ),
 )
+
+
+def wfc_map_priors(plant, screens: np.ndarray) -> tuple[np.ndarray, float]:
+    """The two covariances of the WFC's MAP reconstructor, from turbulence draws.
+
+    Parameters
+    ----------
+    plant:
+        The WFC plant (``dspgd.methods.build_plant("wfc", ...)``): its mirror and its
+        Shack-Hartmann are used, no frame is spent.
+    screens:
+        Phase screens ``(K, P, P)`` rad with the statistics of the turbulence to correct
+        (draws of the model with their own seed, never the screens of the run).
+
+    Returns
+    -------
+    ``(command_covariance, noise_variance)``: the covariance ``(n, n)`` of the least-squares
+    mirror fit of the screens (command units^2), and the mean square of the noiseless slopes of
+    the fitting residual (the aliasing the mirror cannot correct but the sensor sees, slope
+    units^2). Add the detector's slope-noise variance to the second for a noisy sensor.
+    Pass them to ``WFC(reconstructor="map", command_covariance=..., noise_variance=...)``.
+    """
+    dm = plant.mirror
+    c = dm.fit(np.asarray(screens)).astype(np.float64)  # (K, n)
+    cov = c.T @ c / c.shape[0]
+    residual = np.asarray(screens) - dm.phase(c.astype(np.float32))
+    slopes = np.asarray(plant.slopes_sensor.measure(residual, noise=False).slopes, np.float64)
+    return cov, float(np.mean(slopes**2))
