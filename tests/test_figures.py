@@ -92,7 +92,8 @@ def test_frames_axis_plots_against_frames(tiny):
     ax = fig.axes[0]
     mdim, cdim = figures._dims(tiny)
     frames = tiny["frames"].isel({mdim: 1, cdim: 0}).values
-    line = next(ln for ln in ax.get_lines() if ln.get_label().startswith("DSPGD2 (PDI) [4x4"))
+    pdi = f"{PAPER_NAMES['dspgd2-pdi']} [4x4"  # the registry label, then the configuration
+    line = next(ln for ln in ax.get_lines() if ln.get_label().startswith(pdi))
     np.testing.assert_array_equal(line.get_xdata(), frames)
     assert "frames" in ax.get_xlabel()
     plt.close(fig)

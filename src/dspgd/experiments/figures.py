@@ -9,14 +9,16 @@
   every map inside the pupil, so that one 2 pi-step screen does not wash out the others), in
   radians of phase or, with a ``wavelength``, in metres of OPD; axes in metres on the pupil.
 
-Legends use the paper's method names (:data:`PAPER_NAMES`). A band or a figure drawn from
-fewer than :data:`FEW_REALIZATIONS` realizations carries a visible note. Figures are saved with
-a tight bounding box and a margin, so nothing is clipped; PNG at 300 dpi by default.
+Legends use the method registry's labels (:data:`PAPER_NAMES`, each spec's ``label``). A
+band or a figure drawn from fewer than :data:`FEW_REALIZATIONS` realizations carries a visible
+note. Figures are saved with a tight bounding box and a margin, so nothing is clipped; PNG at
+300 dpi by default.
 """
 
 from __future__ import annotations
 
 import warnings
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -24,21 +26,27 @@ import xarray as xr
 
 from dspgd._compat import tomllib
 from dspgd.experiments.runner import has_steps
+from dspgd.methods import get_method, method_names
 
-#: Method ids -> the names the paper uses (legends and titles). The lead moves this table into
-#: the method registry.
-PAPER_NAMES = {
-    "spgd": "SPGD",
-    "sspgd": "SSPGD",
-    "dspgd1": "DSPGD1 (SDSPGD)",
-    "dspgd2-pdi": "DSPGD2 (PDI)",
-    "dspgd2-sh": "DSPGD2 (S-H)",
-    "dspgd3": "DSPGD3",
-    "dspgd4": "DSPGD4 (mixed)",
-    "m-dspgd1": "M-DSPGD1",
-    "m-dspgd2": "M-DSPGD2",
-    "wfc": "WFC (baseline)",
-}
+
+class _Labels(Mapping):
+    """Read-only live view ``{method id: label}`` of the method registry."""
+
+    def __getitem__(self, method: str) -> str:
+        if method not in method_names():
+            raise KeyError(method)
+        return get_method(method).label
+
+    def __len__(self) -> int:
+        return len(method_names())
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(method_names())
+
+
+#: Method ids -> the names legends and titles use: each spec's ``label`` (read-only live view
+#: of the registry, plug-ins included).
+PAPER_NAMES = _Labels()
 
 #: Fewer realizations than this make a band or a verdict indicative only (noted on the figure
 #: and in REPORT.md).
@@ -58,7 +66,8 @@ _LABELS = {
 
 
 def paper_name(method: str) -> str:
-    """The paper's name of the method id ``method`` (the id itself if it has none)."""
+    """The registry label of the method id ``method`` (the id itself for an unknown method,
+    e.g. a plug-in's results plotted without the plug-in installed)."""
     return PAPER_NAMES.get(method, method)
 
 
