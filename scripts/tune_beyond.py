@@ -1,4 +1,4 @@
-"""Tune the default gains of dspgd.methods_beyond on the Fig. 11(b) setup.
+"""Tune the default gains of the methods beyond the paper on the Fig. 11(b) setup.
 
 Run: ``python scripts/tune_beyond.py [--realizations 4] [--seed 100] [--methods ...]``.
 As scripts/tune_defaults.py: :func:`dspgd.control.tune_gains` on 4 screens of seed 100 (Noll
@@ -16,8 +16,7 @@ import numpy as np
 
 from dspgd.aberrations import StaticAberration
 from dspgd.control import tune_gains
-from dspgd.methods import System
-from dspgd.methods_beyond import DEFAULT_GAINS, build, build_controller
+from dspgd.methods import DEFAULT_GAINS, System, build, build_controller
 from dspgd.optics.turbulence import zernike_screens
 
 G = (4, 8, 16, 32, 64, 128, 256, 512)
