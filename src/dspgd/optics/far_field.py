@@ -33,7 +33,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from dspgd._validation import check_choice, check_int, check_real
-from dspgd.optics.fourier import CHUNK_IMAGES, fft2_padded, pupil_field
+from dspgd.optics.fourier import (
+    CHUNK_IMAGES,
+    MatrixFourierTransform,
+    fft2_padded,
+    padded_peak_intensity,
+    pupil_field,
+)
 from dspgd.optics.pupil import Pupil
 
 
@@ -69,7 +75,7 @@ class FarField:
             fx, fy = np.meshgrid(kk, kk, indexing="xy")
             self._grids[centred] = (fx, fy, (fx**2 + fy**2).astype(np.float32))
         self._coords_fft = np.fft.ifftshift(k)  # coordinates of the FFT-order pixels
-        self._refine: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._refine: dict[int, tuple[np.ndarray, MatrixFourierTransform]] = {}
         # amplitude scaled so that |FFT|^2 is directly in units of the diffraction-limited peak
         self._amp_scaled = (self.amplitude / self._amp_sum).astype(np.float32)
         self._sharpness_dl: float | None = None
@@ -151,21 +157,21 @@ class FarField:
         rx = np.exp(-2j * np.pi * self._coords_fft[ix][:, None] * xn).astype(np.complex64)
         field *= ry[:, :, None]
         field *= rx[:, None, :]
-        local = np.matmul(np.matmul(steps, field), steps.T)  # (B, S, S)
+        local = steps.forward(field)  # (B, S, S)
         peak = (local.real.astype(np.float64) ** 2 + local.imag.astype(np.float64) ** 2).max(
             axis=(-2, -1)
         )
         return peak.reshape(lead)
 
-    def _refine_grid(self, refine: int) -> tuple[np.ndarray, np.ndarray]:
-        """Pupil coordinate (units of D) ``(P,)`` and the MFT matrix ``(S, P)`` of the refine
-        grid of :meth:`peak_strehl`, cached per ``refine``."""
+    def _refine_grid(self, refine: int) -> tuple[np.ndarray, MatrixFourierTransform]:
+        """Pupil coordinate (units of D) ``(P,)`` and the matrix Fourier transform onto the
+        ``(S, S)`` refine grid of :meth:`peak_strehl`, cached per ``refine``."""
         if refine not in self._refine:
             p = self.pupil.n_pix
             xn = (np.arange(p) - (p - 1) / 2) / p
             steps = np.arange(-refine, refine + 1) / (refine * self.padding)  # lambda/D
             w = np.exp(-2j * np.pi * steps[:, None] * xn).astype(np.complex64)
-            self._refine[refine] = (xn, w)
+            self._refine[refine] = (xn, MatrixFourierTransform(w, w))
         return self._refine[refine]
 
     # --- metrics on a PSF (..., Q, Q) as returned by psf() ---
@@ -186,11 +192,13 @@ class FarField:
         lead = phase.shape[:-2]
         stack = phase.reshape((-1,) + phase.shape[-2:])
         peak = np.empty(stack.shape[0])
-        # chunks: the focal fields of a large stack are never all in memory at once
+        # chunks: the fields of a large stack are never all in memory at once
         for start in range(0, stack.shape[0], CHUNK_IMAGES):
-            f = self.field(stack[start : start + CHUNK_IMAGES], centred=False)
-            peak[start : start + CHUNK_IMAGES] = np.abs(f).reshape(len(f), -1).max(axis=-1)
-        return np.square(peak).reshape(lead)
+            field = pupil_field(stack[start : start + CHUNK_IMAGES], self._amp_scaled)
+            peak[start : start + CHUNK_IMAGES] = padded_peak_intensity(
+                field, self.size, self.workers
+            )
+        return peak.reshape(lead)
 
     def axis_value(self, psf: np.ndarray, centred: bool = True) -> np.ndarray:
         """PSF value on the optical axis, ``(...)`` (equals :meth:`on_axis_strehl`)."""

@@ -1,123 +1,46 @@
-"""FFT helpers shared by the far field and the sensors (single precision kept).
+"""The Fourier seam: every transform of a field in dspgd goes through this module.
 
-Backends (:func:`fft_backend`, environment variable ``DSPGD_FFT_BACKEND``):
+The far field (:mod:`dspgd.optics.far_field`), the Shack-Hartmann
+(:mod:`dspgd.sensors.shack_hartmann`) and the PDI (:mod:`dspgd.sensors.point_diffraction`)
+use only these functions; the array and FFT libraries come from :mod:`dspgd.backend`.
 
-``"scipy"`` (default)
-    scipy.fft (pocketfft). It keeps complex64 in single precision and caches its plans, so a
-    repeated transform of the same shape costs one FFT; results are bit-reproducible from
-    run to run and process to process (what seeded studies and Dask sweeps rely on).
-``"pyfftw"``
-    FFTW through pyfftw (optional, ``pip install dspgd[bench]``): plans measured once per
-    shape (``FFTW_MEASURE``) and applied one realization at a time, so a realization's result
-    does not depend on the batch it is in. FFTW picks its plan by timing it, so the last bits
-    of a result may differ from one process to the next (~1e-7 relative; measured: 1 run in 4
-    gave other bits), which is why it is opt-in. About 2x faster per transform than scipy.fft
-    on this project's machine (docs/benchmarks.md).
-``"auto"``
-    ``"pyfftw"`` when it is installed, else ``"scipy"``.
+* :func:`pupil_field` -- the complex field ``A exp(i phi)`` (complex64), built one way.
+* :func:`fft2_padded` -- 2-D FFT of a field zero-padded to ``Q x Q``, zero frequency at
+  ``[0, 0]``. *Pruned*: the ``P`` non-zero rows are transformed first (``P`` row FFTs
+  instead of ``Q``), then all the columns, 3/4 of the work of a full 2-D FFT at ``Q = 2P``.
+  The same DFT as ``scipy.fft.fft2(field, s=(Q, Q))`` up to rounding (~1e-7 relative).
+* :func:`ifft2_cropped` -- the inverse, cropped back to the ``P x P`` pupil grid.
+* :func:`padded_peak_intensity` -- ``max |FFT|^2`` of padded fields without keeping the
+  focal fields (the Strehl metric's path).
+* :class:`MatrixFourierTransform` -- a separable DFT ``F = Wy X Wx^T`` onto chosen output
+  samples by two matrix products, its matrices built once and cached (as prysm's
+  ``fttools.MDFT`` and hcipy's ``MatrixFourierTransform``).
+* :func:`plan_transform` -- the planner: FFT or MFT, whichever costs less (as hcipy's
+  ``make_fourier_transform``).
 
-``workers`` follows scipy's convention (threads per call); the default comes from
-:func:`default_workers`. FFTW plans use :func:`fftw_threads` (1 unless
-``DSPGD_FFTW_THREADS`` is set).
-
-Zero-padded 2-D transforms (:func:`fft2_padded`) are *pruned*: the ``P`` non-zero rows of the
-``Q x Q`` padded field are transformed first (``P`` row FFTs instead of ``Q``), then all the
-columns, 3/4 of the work of a full 2-D FFT at ``Q = 2P``. The result is the same DFT (it
-differs from ``scipy.fft.fft2(field, s=(Q, Q))`` only by rounding, ~1e-7 relative).
-
-All array code here takes and returns NumPy arrays; :mod:`dspgd.optics.far_field` and the
-sensors reach the transforms only through this module, which is the seam where a GPU array
-library would plug in (docs/design.md, "Array backend").
+Backends of :func:`fft2_padded` (:func:`~dspgd.backend.fft_backend`, ``DSPGD_FFT_BACKEND``):
+``"scipy"`` (pocketfft) or ``"pyfftw"`` (FFTW, fixed-shape blocks of :data:`FFTW_BLOCK`
+images, plans from the machine's wisdom; :class:`~dspgd.backend.FFTWBlockPlan`). Both keep a
+realization's bits independent of the batch it is in.
 """
 
 from __future__ import annotations
 
-import os
+import math
+from dataclasses import dataclass
 
 import numpy as np
-import scipy.fft
 
-BACKENDS = ("auto", "scipy", "pyfftw")
+from dspgd import backend
+from dspgd.backend import (  # noqa: F401 - re-exported: the seam's public names
+    BACKENDS,
+    default_workers,
+    fft_backend,
+    fftw_threads,
+    single_thread_blas,
+)
 
-
-def default_workers() -> int:
-    """Threads per FFT call: ``DSPGD_FFT_WORKERS`` if set, else the number of usable cores."""
-    env = os.environ.get("DSPGD_FFT_WORKERS")
-    if env:
-        return max(1, int(env))
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - non-Linux
-        return max(1, os.cpu_count() or 1)
-
-
-def _pyfftw_available() -> bool:
-    try:
-        import pyfftw  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-def fft_backend() -> str:
-    """The FFT backend in use: ``"scipy"`` or ``"pyfftw"`` (see the module notes).
-
-    Read from ``DSPGD_FFT_BACKEND`` (``auto``, ``scipy`` or ``pyfftw``) at every call, so a
-    test or a benchmark can switch it; ``pyfftw`` asked for but not installed raises."""
-    name = os.environ.get("DSPGD_FFT_BACKEND", "scipy").strip().lower() or "scipy"
-    if name not in BACKENDS:
-        raise ValueError(f"DSPGD_FFT_BACKEND={name!r}: expected one of {', '.join(BACKENDS)}")
-    if name == "auto":
-        return "pyfftw" if _pyfftw_available() else "scipy"
-    if name == "pyfftw" and not _pyfftw_available():
-        raise ImportError("DSPGD_FFT_BACKEND=pyfftw but pyfftw is not installed")
-    return name
-
-
-def fftw_threads() -> int:
-    """Threads per FFTW plan: ``DSPGD_FFTW_THREADS`` if set, else 1.
-
-    Not :func:`default_workers`: FFTW's threads wait for each other at every pass, and when
-    other processes share the cores a 2-thread 256 x 256 transform was measured ~80x slower
-    than a 1-thread one (0.1 ms -> 8-17 ms on the project's 2-core machine under load),
-    while scipy's workers degrade gracefully."""
-    env = os.environ.get("DSPGD_FFTW_THREADS")
-    return max(1, int(env)) if env else 1
-
-
-def pupil_field(phase: np.ndarray, amplitude: np.ndarray) -> np.ndarray:
-    """Complex field ``A exp(i phase)`` as complex64, shape of ``phase`` (``(..., P, P)``)."""
-    ph = np.asarray(phase, dtype=np.float32)
-    field = np.empty(ph.shape, dtype=np.complex64)
-    np.cos(ph, out=field.real)
-    np.sin(ph, out=field.imag)
-    field *= amplitude
-    return field
-
-
-def fft2_padded(
-    field: np.ndarray, size: int, workers: int | None = None, backend: str | None = None
-) -> np.ndarray:
-    """2-D FFT of ``field`` (``(..., P, P)``) zero-padded to ``size x size`` over the last axes.
-
-    Pruned (non-zero rows first, then columns); the zero frequency stays at index ``[0, 0]``
-    (no shift). ``backend``: ``"scipy"`` or ``"pyfftw"`` (default :func:`fft_backend`).
-    complex64 in, complex64 out (complex128 stays complex128 on the scipy backend)."""
-    w = default_workers() if workers is None else workers
-    backend = fft_backend() if backend is None else backend
-    field = np.asarray(field)
-    p = field.shape[-1]
-    if backend == "pyfftw" and field.dtype == np.complex64 and field.shape[-2] == p <= size:
-        return _fftw_padded(field, size, fftw_threads())
-    src = field.reshape((-1,) + field.shape[-2:])
-    if src.shape[0] <= CHUNK_IMAGES:
-        return _scipy_padded(field, size, w)
-    out = np.empty((src.shape[0], size, size), dtype=np.result_type(field.dtype, np.complex64))
-    for start in range(0, src.shape[0], CHUNK_IMAGES):
-        stop = start + CHUNK_IMAGES
-        out[start:stop] = _scipy_padded(src[start:stop], size, w)
-    return out.reshape(field.shape[:-2] + (size, size))
-
+xp = backend.xp
 
 #: Images per scipy.fft call in :func:`fft2_padded`: larger stacks (e.g. the 2 x 81 pokes of
 #: 50 realizations of a WFC calibration, 8100 images) are transformed in chunks, so the
@@ -125,89 +48,243 @@ def fft2_padded(
 #: the result does not depend on the chunking.
 CHUNK_IMAGES = 64
 
+#: Images per FFTW block (:class:`~dspgd.backend.FFTWBlockPlan`): fixed, so that every image
+#: sees the same plan whatever the stack's length (the two frames of one SPGD iteration).
+FFTW_BLOCK = 2
+
+
+def pupil_field(phase: np.ndarray, amplitude: np.ndarray) -> np.ndarray:
+    """Complex field ``A exp(i phase)`` as complex64, shape of ``phase`` broadcast with
+    ``amplitude`` (``(..., P, P)``; both real, radians and field amplitude)."""
+    ph = xp.asarray(phase, dtype=np.float32)
+    field = xp.empty(xp.broadcast_shapes(ph.shape, xp.shape(amplitude)), dtype=np.complex64)
+    xp.cos(ph, out=field.real)
+    xp.sin(ph, out=field.imag)
+    field *= amplitude
+    return field
+
+
+# --- FFTs -----------------------------------------------------------------------------------
+
+
+def _fftw_usable(field: np.ndarray, size: int) -> bool:
+    return field.dtype == np.complex64 and field.shape[-2] == field.shape[-1] <= size
+
+
+def fft2_padded(
+    field: np.ndarray, size: int, workers: int | None = None, backend_name: str | None = None,
+    *, backend: str | None = None,
+) -> np.ndarray:  # fmt: skip
+    """2-D FFT of ``field`` (``(..., P, P)``) zero-padded to ``size x size`` over the last axes.
+
+    Pruned (non-zero rows first, then columns); the zero frequency stays at index ``[0, 0]``
+    (no shift). ``backend``: ``"scipy"`` or ``"pyfftw"`` (default
+    :func:`~dspgd.backend.fft_backend`). complex64 in, complex64 out (complex128 stays
+    complex128 on the scipy backend)."""
+    name = backend or backend_name or fft_backend()
+    field = xp.asarray(field)
+    if name == "pyfftw" and _fftw_usable(field, size):
+        return _fftw_padded(field, size)
+    w = default_workers() if workers is None else workers
+    src = field.reshape((-1,) + field.shape[-2:])
+    if src.shape[0] <= CHUNK_IMAGES:
+        return _scipy_padded(field, size, w)
+    out = xp.empty((src.shape[0], size, size), dtype=np.result_type(field.dtype, np.complex64))
+    for start in range(0, src.shape[0], CHUNK_IMAGES):
+        stop = start + CHUNK_IMAGES
+        out[start:stop] = _scipy_padded(src[start:stop], size, w)
+    return out.reshape(field.shape[:-2] + (size, size))
+
 
 def _scipy_padded(field: np.ndarray, size: int, workers: int) -> np.ndarray:
-    f = scipy.fft.fft(field, n=size, axis=-1, workers=workers)  # (..., P, Q): non-zero rows
-    return scipy.fft.fft(f, n=size, axis=-2, workers=workers, overwrite_x=True)
+    f = backend.fft(field, n=size, axis=-1, workers=workers)  # (..., P, Q): non-zero rows
+    return backend.fft(f, n=size, axis=-2, workers=workers, overwrite_x=True)
 
 
-# --- pyfftw backend -------------------------------------------------------------------------
-
-_FFTW_PLANS: dict[tuple[int, int, int], tuple] = {}
-
-
-def _fftw_plans(p: int, q: int, workers: int) -> tuple:
-    """In-place FFTW plans on one ``(Q, Q)`` complex64 buffer: the first ``P`` rows along x,
-    then all columns along y. Built once per ``(P, Q, workers)`` in this process."""
-    key = (p, q, workers)
-    if key not in _FFTW_PLANS:
-        import pyfftw
-
-        buf = pyfftw.empty_aligned((q, q), dtype=np.complex64)
-        flags = ("FFTW_MEASURE",)
-        rows = pyfftw.FFTW(buf[:p], buf[:p], axes=(-1,), threads=workers, flags=flags)
-        cols = pyfftw.FFTW(buf, buf, axes=(-2,), threads=workers, flags=flags)
-        _FFTW_PLANS[key] = (buf, rows, cols)
-    return _FFTW_PLANS[key]
+def _fftw_blocks(field: np.ndarray, q: int):
+    """Yield ``(start, stop, transformed block buffer)`` over a ``(n, P, P)`` stack, one fixed
+    :data:`FFTW_BLOCK`-image FFTW block at a time (the last block zero-padded)."""
+    n, p = field.shape[0], field.shape[-1]
+    plan = backend.fftw_block_plan(p, q, FFTW_BLOCK)
+    buf = plan.buffer
+    for start in range(0, n, FFTW_BLOCK):
+        stop = min(start + FFTW_BLOCK, n)
+        buf[:, :, p:] = 0
+        buf[:, p:, :p] = 0
+        buf[: stop - start, :p, :p] = field[start:stop]
+        if stop - start < FFTW_BLOCK:
+            buf[stop - start :, :p, :p] = 0
+        yield start, stop, plan.execute()
 
 
-def _fftw_padded(field: np.ndarray, q: int, workers: int) -> np.ndarray:
-    """The pruned padded FFT with FFTW, one realization at a time through fixed plans."""
-    import pyfftw
-
+def _fftw_padded(field: np.ndarray, q: int) -> np.ndarray:
     p = field.shape[-1]
-    lead = field.shape[:-2]
     src = field.reshape((-1, p, p))
-    _, rows, cols = _fftw_plans(p, q, workers)
-    out = pyfftw.zeros_aligned((src.shape[0], q, q), dtype=np.complex64)
-    for i in range(src.shape[0]):
-        o = out[i]
-        o[:p, :p] = src[i]
-        rows.update_arrays(o[:p], o[:p])
-        rows.execute()
-        cols.update_arrays(o, o)
-        cols.execute()
-    return out.reshape(lead + (q, q))
+    out = xp.empty((src.shape[0], q, q), dtype=np.complex64)
+    for start, stop, buf in _fftw_blocks(src, q):
+        out[start:stop] = buf[: stop - start]
+    return out.reshape(field.shape[:-2] + (q, q))
 
 
-# --- BLAS threads ---------------------------------------------------------------------------
+def padded_peak_intensity(
+    field: np.ndarray, size: int, workers: int | None = None, backend_name: str | None = None
+) -> np.ndarray:
+    """``max |F|^2`` over the ``size x size`` zero-padded FFT ``F`` of each field
+    ``(..., P, P)``: shape ``(...)`` float64 (the maximum of ``|F|``, complex64, squared).
 
-_BLAS: list | None = None
-_BLAS_DEPTH = [0]
+    The focal fields are never all in memory: the scipy path goes through
+    :data:`CHUNK_IMAGES` images at a time, the FFTW path reads each block's maximum straight
+    from its buffer. Bit-identical to ``abs(fft2_padded(field)).max() ** 2``."""
+    name = backend_name or fft_backend()
+    field = xp.asarray(field)
+    lead = field.shape[:-2]
+    stack = field.reshape((-1,) + field.shape[-2:])
+    peak = xp.empty(stack.shape[0])
+    if name == "pyfftw" and _fftw_usable(stack, size):
+        for start, stop, buf in _fftw_blocks(stack, size):
+            peak[start:stop] = xp.abs(buf[: stop - start]).reshape(stop - start, -1).max(axis=-1)
+    else:
+        for start in range(0, stack.shape[0], CHUNK_IMAGES):
+            f = fft2_padded(stack[start : start + CHUNK_IMAGES], size, workers, "scipy")
+            peak[start : start + CHUNK_IMAGES] = xp.abs(f).reshape(len(f), -1).max(axis=-1)
+    return xp.square(peak).reshape(lead)
 
 
-def _blas_controllers() -> list:
-    global _BLAS
-    if _BLAS is None:
-        try:
-            from threadpoolctl import ThreadpoolController
-        except ImportError:
-            _BLAS = []
-        else:
-            _BLAS = [c for c in ThreadpoolController().lib_controllers if c.user_api == "blas"]
-    return _BLAS
+def ifft2_cropped(f: np.ndarray, p: int, workers: int | None = None) -> np.ndarray:
+    """Inverse 2-D FFT of ``(..., Q, Q)`` spectra, cropped to the first ``p x p`` samples
+    (the pupil grid of :func:`fft2_padded`): ``(..., p, p)``, ``1/Q^2`` normalised. The
+    column transforms run first and only the ``p`` kept rows go through the row transforms.
+    ``f`` is overwritten."""
+    w = default_workers() if workers is None else workers
+    u = backend.ifft(f, axis=-2, workers=w, overwrite_x=True)[..., :p, :]  # (..., p, Q)
+    return backend.ifft(u, axis=-1, workers=w, overwrite_x=True)[..., :p]
 
 
-class single_thread_blas:  # noqa: N801 - used as a context manager, like contextlib's
-    """Context manager: BLAS runs on one thread inside (no-op without ``threadpoolctl``).
+# --- matrix Fourier transform ---------------------------------------------------------------
 
-    The small stacked products of the mirror and the Shack-Hartmann matrix transform are
-    bound by memory, not arithmetic; OpenBLAS's threads add nothing there and, when other
-    processes load the cores, their spin-waiting makes such a product up to ~100x slower.
-    Nested uses set the threads once."""
 
-    def __enter__(self) -> single_thread_blas:
-        if _BLAS_DEPTH[0] == 0:
-            self._saved = [(c, c.num_threads) for c in _blas_controllers()]
-            for c, n in self._saved:
-                if n != 1:
-                    c.set_num_threads(1)
-        _BLAS_DEPTH[0] += 1
-        return self
+def dft_matrix(
+    n_in: int, n_fft: int, bins: np.ndarray | None = None, scale: float = 1.0
+) -> np.ndarray:
+    """Rows of the ``n_fft``-point DFT matrix applied to ``n_in`` samples (zero-padded):
+    ``W[k, x] = scale * exp(-2 pi i (bins[k] x mod n_fft) / n_fft)``, ``(len(bins), n_in)``
+    complex64 (``bins`` default ``0 .. n_fft - 1``). The phase is reduced modulo ``n_fft``
+    in integers, so the matrix is exact to complex64 rounding."""
+    k = np.arange(n_fft) if bins is None else np.asarray(bins, dtype=np.int64)
+    x = np.arange(n_in)
+    return (scale * np.exp(-2j * np.pi * (np.outer(k, x) % n_fft) / n_fft)).astype(np.complex64)
 
-    def __exit__(self, *exc) -> None:
-        _BLAS_DEPTH[0] -= 1
-        if _BLAS_DEPTH[0] == 0:
-            for c, n in self._saved:
-                if n != 1:
-                    c.set_num_threads(n)
+
+class MatrixFourierTransform:
+    """Separable discrete Fourier transform ``F = Wy X Wx^T`` by two matrix products.
+
+    Parameters
+    ----------
+    wy, wx:
+        The 1-D transform matrices along y and x, ``(Sy, Py)`` and ``(Sx, Px)``, complex64
+        (e.g. from :func:`dft_matrix`); stored once, with the transposes and conjugates the
+        products need.
+
+    The products run per *frame* (the first axis of the input; a frame holds one image
+    ``(Py, Px)`` or a stack ``(n, Py, Px)``), each frame one fixed-shape BLAS call, so a
+    frame's result does not depend on how many frames are transformed together (batch
+    invariance). :meth:`forward` contracts x first (``X Wx^T``, all the frame's rows at once),
+    then y: by ``Wy @`` for single images, by one product over the transposed stack for
+    stacks of small images (one call per frame instead of one per image). :meth:`adjoint`
+    runs the same steps in reverse order with the conjugate matrices.
+    """
+
+    def __init__(self, wy: np.ndarray, wx: np.ndarray) -> None:
+        self.wy = xp.ascontiguousarray(wy, dtype=np.complex64)
+        self.wx = xp.ascontiguousarray(wx, dtype=np.complex64)
+        self._wx_t = xp.ascontiguousarray(self.wx.T)  # (Px, Sx)
+        self._wy_t = xp.ascontiguousarray(self.wy.T)  # (Py, Sy)
+        self._wy_h = xp.ascontiguousarray(self.wy.conj().T)  # (Py, Sy)
+        self._wx_c = xp.ascontiguousarray(self.wx.conj())  # (Sx, Px)
+
+    @property
+    def input_shape(self) -> tuple[int, int]:
+        """``(Py, Px)``."""
+        return self.wy.shape[1], self.wx.shape[1]
+
+    @property
+    def output_shape(self) -> tuple[int, int]:
+        """``(Sy, Sx)``."""
+        return self.wy.shape[0], self.wx.shape[0]
+
+    @classmethod
+    def padded_fft_bins(
+        cls, n_in: int, n_fft: int, rows=None, cols=None, scale: float = 1.0
+    ) -> MatrixFourierTransform:
+        """The bins ``rows`` (y) x ``cols`` (x) of the ``n_fft x n_fft`` zero-padded FFT of an
+        ``n_in x n_in`` image (default all bins), times ``scale``; cached per arguments."""
+        key = (n_in, n_fft, _key(rows), _key(cols), float(scale))
+        if key not in _MFT_CACHE:
+            wy = dft_matrix(n_in, n_fft, rows, scale)
+            wx = wy if _key(rows) == _key(cols) else dft_matrix(n_in, n_fft, cols)
+            _MFT_CACHE[key] = cls(wy, wx)
+        return _MFT_CACHE[key]
+
+    def forward(self, x: np.ndarray) -> np.ndarray:
+        """``Wy X Wx^T`` of frames ``(F, Py, Px)`` or ``(F, n, Py, Px)``: ``(F, [n,] Sy, Sx)``."""
+        py, px = self.input_shape
+        sy, sx = self.output_shape
+        x = xp.asarray(x, dtype=np.complex64)
+        if x.ndim == 3:
+            return xp.matmul(self.wy, xp.matmul(x, self._wx_t))
+        f, n = x.shape[0], x.shape[1]
+        t = xp.matmul(x.reshape(f, n * py, px), self._wx_t)  # (F, n Py, Sx): x bins
+        t = t.reshape(f, n, py, sx).transpose(0, 1, 3, 2).reshape(f, n * sx, py)
+        out = xp.matmul(t, self._wy_t)  # (F, n Sx, Sy)
+        return out.reshape(f, n, sx, sy).transpose(0, 1, 3, 2)
+
+    def adjoint(self, f: np.ndarray) -> np.ndarray:
+        """``Wy^H F conj(Wx)`` of single-image frames ``(F, Sy, Sx)``: ``(F, Py, Px)``
+        (the adjoint of :meth:`forward`; the inverse up to scale for a complete DFT)."""
+        return xp.matmul(xp.matmul(self._wy_h, f), self._wx_c)
+
+    def cost(self) -> float:
+        """Complex multiply-adds of one forward transform of one image (x first)."""
+        py, px = self.input_shape
+        sy, sx = self.output_shape
+        return float(py * px * sx + sy * py * sx)
+
+
+_MFT_CACHE: dict[tuple, MatrixFourierTransform] = {}
+
+
+def _key(bins) -> tuple | None:
+    return None if bins is None else tuple(int(b) for b in np.asarray(bins).ravel())
+
+
+# --- planner --------------------------------------------------------------------------------
+
+#: Speed of a BLAS complex multiply-add relative to one FFT "flop" (``5 N log2 N`` per
+#: length-``N`` transform), measured at the project's sizes: a Shack-Hartmann spot grid of
+#: ``M = 16`` is 2-3x faster by MFT (cost ratio 3.2), ``M = 32`` faster by FFT (ratio 5.1);
+#: the PDI's pinhole support is faster by MFT up to ~Q/4 across (ratio 3.2).
+MFT_EFFICIENCY = 4.0
+
+
+@dataclass(frozen=True)
+class TransformPlan:
+    """What :func:`plan_transform` chose: ``method`` (``"fft"`` or ``"mft"``) and the two
+    cost estimates (FFT flops, MFT multiply-adds scaled by :data:`MFT_EFFICIENCY`)."""
+
+    method: str
+    fft_cost: float
+    mft_cost: float
+
+
+def fft_cost(n_in: int, n_fft: int) -> float:
+    """Flops of the pruned zero-padded 2-D FFT of an ``n_in x n_in`` image to ``n_fft``:
+    ``n_in + n_fft`` transforms of length ``n_fft`` at ``5 N log2 N``."""
+    return 5.0 * n_fft * math.log2(max(n_fft, 2)) * (n_in + n_fft)
+
+
+def plan_transform(n_in: int, n_fft: int, n_rows: int, n_cols: int) -> TransformPlan:
+    """FFT or MFT for ``n_rows x n_cols`` bins of the ``n_fft``-point padded 2-D DFT of an
+    ``n_in x n_in`` image, whichever the cost model says is cheaper (ties go to the FFT)."""
+    fc = fft_cost(n_in, n_fft)
+    mc = 8.0 * (n_in * n_in * n_cols + n_rows * n_in * n_cols) / MFT_EFFICIENCY
+    return TransformPlan("mft" if mc < fc else "fft", fc, mc)

@@ -50,10 +50,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.fft as sfft
 
 from dspgd._linalg import rowwise_matmul
 from dspgd._validation import check_choice, check_int, check_real, check_shape
+from dspgd.backend import fftfreq
+from dspgd.optics.fourier import (
+    MatrixFourierTransform,
+    dft_matrix,
+    fft2_padded,
+    ifft2_cropped,
+    plan_transform,
+    pupil_field,
+)
 from dspgd.optics.pupil import Pupil
 from dspgd.sensors.regions import Regions
 
@@ -103,11 +111,11 @@ def pinhole_transmission(n_fft: int, pixel: float, diameter: float) -> np.ndarra
     Returns
     -------
     float32, shape ``(Q, Q)``, in unshifted FFT order (zero frequency at ``[0, 0]``, index
-    ``k`` at ``scipy.fft.fftfreq(Q) * Q * pixel`` lambda/D), values in [0, 1].
+    ``k`` at ``fftfreq(Q) * Q * pixel`` lambda/D), values in [0, 1].
     """
     q = n_fft
     r = diameter / 2
-    f = sfft.fftfreq(q) * q * pixel  # (Q,) lambda/D
+    f = fftfreq(q) * q * pixel  # (Q,) lambda/D
     fy, fx = f[:, None], f[None, :]
     dist = np.hypot(fx, fy)
     half_diag = pixel * np.sqrt(0.5)
@@ -159,10 +167,11 @@ class PointDiffractionInterferometer:
         ``"fft"`` (zero-padded batched FFTs), ``"mft"`` (the same DFT evaluated only on the
         focal pixels the pinhole transmits, by two small matrix products -- identical result,
         much faster for a small pinhole) or ``"auto"`` (default: ``"mft"`` when the pinhole
-        spans at most ``Q / 4`` focal pixels across; measured at ``P = 128``, ``Q = 256``,
-        ``B = 50``: 1.3 ms against 18 ms for the default pinhole, break-even near ``Q / 2``).
+        the cost model of :func:`~dspgd.optics.fourier.plan_transform` finds it cheaper: a
+        pinhole up to ~``0.3 Q`` focal pixels across at ``Q = 2 P``; measured at ``P = 128``,
+        ``Q = 256``, ``B = 50``: 1.3 ms against 18 ms for the default pinhole).
     workers:
-        Threads for scipy.fft (default -1: all cores).
+        FFT threads (default -1: all cores).
 
     Attributes
     ----------
@@ -244,21 +253,18 @@ class PointDiffractionInterferometer:
         self._mean_weights = (self._mask_f32 / pupil.n_valid).ravel()  # aperture mean, (P*P,)
 
         # --- MFT operators on the pinhole's support (rows / columns it touches) ---
-        k = np.rint(sfft.fftfreq(q) * q).astype(np.int64)  # signed frequency index per bin
+        k = np.rint(fftfreq(q) * q).astype(np.int64)  # signed frequency index per bin
         rows = np.flatnonzero(self.pinhole.any(axis=1))
         cols = np.flatnonzero(self.pinhole.any(axis=0))
-        support = max(len(rows), len(cols))
-        self.method = (
-            ("mft" if support <= max(8, q // 4) else "fft") if method == "auto" else method
-        )
+        #: The planner's choice and cost estimates for the pinhole's support.
+        self.plan = plan_transform(p, q, len(rows), len(cols))
+        self.method = self.plan.method if method == "auto" else method
         if self.method == "mft":
-            y = np.arange(p)
-            wy = np.exp(-2j * np.pi * ((np.outer(k[rows], y)) % q) / q)  # (Sy, P)
-            wx = np.exp(-2j * np.pi * ((np.outer(k[cols], y)) % q) / q)  # (Sx, P)
-            self._wy = wy.astype(np.complex64)
-            self._wx_t = np.ascontiguousarray(wx.T).astype(np.complex64)  # (P, Sx)
-            self._wy_h = np.ascontiguousarray(wy.conj().T / q).astype(np.complex64)  # (P, Sy)
-            self._wx_c = (wx.conj() / q).astype(np.complex64)  # (Sx, P)
+            # forward onto the support; the inverse is the adjoint of the 1/Q-scaled matrices
+            self._mft = MatrixFourierTransform.padded_fft_bins(p, q, k[rows], k[cols])
+            self._imft = MatrixFourierTransform(
+                dft_matrix(p, q, k[rows], 1.0 / q), dft_matrix(p, q, k[cols], 1.0 / q)
+            )
             self._pinhole_box = self.pinhole[np.ix_(rows, cols)].astype(np.complex64)
 
         # --- flat-wavefront reference, and the resolved t and g ---
@@ -307,10 +313,7 @@ class PointDiffractionInterferometer:
                     f"amplitude has shape {amp.shape}: must broadcast to phase {phase.shape}"
                 ) from None
             amp = np.where(self._mask, amp, 0).astype(np.float32)
-        out = np.empty(np.broadcast_shapes(amp.shape, phase.shape), dtype=np.complex64)
-        np.multiply(amp, np.cos(phase), out=out.real)
-        np.multiply(amp, np.sin(phase), out=out.imag)
-        return out
+        return pupil_field(phase, amp)
 
     def reference_wave(self, field: np.ndarray) -> np.ndarray:
         """Reference wave ``E_ref`` (before the gain ``g``) of pupil fields ``(..., P, P)``.
@@ -323,18 +326,13 @@ class PointDiffractionInterferometer:
         lead = e.shape[:-2]
         e = e.reshape(-1, p, p)
         if self.method == "mft":
-            t = np.matmul(e, self._wx_t)  # (B, P, Sx); stacked products keep rows batch-independent
-            f = np.matmul(self._wy, t)  # (B, Sy, Sx): F[E] on the pinhole support
+            f = self._mft.forward(e)  # (B, Sy, Sx): F[E] on the pinhole support
             f *= self._pinhole_box
-            u = np.matmul(self._wy_h, f)  # (B, P, Sx)
-            ref = np.matmul(u, self._wx_c)  # (B, P, P)
+            ref = self._imft.adjoint(f)  # (B, P, P)
         else:
-            w = self.workers
-            f = sfft.fft(e, n=q, axis=-1, workers=w)  # (B, P, Q)
-            f = sfft.fft(f, n=q, axis=-2, workers=w, overwrite_x=True)  # (B, Q, Q)
+            f = fft2_padded(e, q, self.workers, "scipy")  # (B, Q, Q)
             f *= self.pinhole
-            u = sfft.ifft(f, axis=-2, workers=w, overwrite_x=True)[:, :p, :]  # (B, P, Q)
-            ref = sfft.ifft(u, axis=-1, workers=w, overwrite_x=True)[..., :p]
+            ref = ifft2_cropped(f, p, self.workers)
         ref *= self._mask_f32  # restrict to the aperture
         return ref.reshape(*lead, p, p)
 

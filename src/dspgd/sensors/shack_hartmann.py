@@ -68,18 +68,21 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.fft
 
 from dspgd._validation import check_choice, check_int, check_real, check_shape
-from dspgd.optics.fourier import default_workers, single_thread_blas
+from dspgd.optics.fourier import (
+    MatrixFourierTransform,
+    default_workers,
+    fft2_padded,
+    plan_transform,
+    pupil_field,
+    single_thread_blas,
+)
 from dspgd.optics.pupil import Pupil
 from dspgd.random import BatchRNG
 from dspgd.sensors.detector import Detector
 
 MODELS = ("diffractive", "geometric")
-
-#: Largest spot grid ``M`` for which the spots are formed by matrix products, not FFTs.
-MFT_MAX_SIZE = 16
 
 #: Push-pull tilt (in FFT bins of spot shift) used to calibrate the centroid gain.
 GAIN_CALIBRATION_SHIFT = 0.1
@@ -142,7 +145,7 @@ class ShackHartmann:
     calibrate_gain:
         Measure and divide out the centroid gain in :meth:`calibrate` (diffractive model).
     workers:
-        FFT threads for scipy.fft (None: all usable cores).
+        FFT threads (None: all usable cores).
     """
 
     def __init__(
@@ -238,14 +241,12 @@ class ShackHartmann:
         # exp(i pi (M-1) r / M) per axis shifts the spectrum by (M-1)/2 bins: the optical axis
         # lands on the centre of the M x M image (fftshift, plus half a bin when M is even, so
         # the window is symmetric about the axis and the centroid response is odd).
-        #: Spot transform: ``"mft"`` (two small matrix products per frame, used for
-        #: ``M <= MFT_MAX_SIZE``: 2-3x faster than the FFT there) or ``"fft"`` (zero-padded
-        #: FFTs). Both give the same spots within 1e-6 of the brightest (tests/test_fast_paths).
-        self.transform = "mft" if mm <= MFT_MAX_SIZE else "fft"
-        # DFT of m samples onto the M bins of the padded FFT: (m, M), applied from the right
-        self._dft_t = np.exp(-2j * np.pi * np.outer(np.arange(m), np.arange(mm)) / mm).astype(
-            np.complex64
-        )
+        #: Spot transform: ``"mft"`` (two matrix products per frame) or ``"fft"`` (zero-padded
+        #: FFTs), whichever :func:`~dspgd.optics.fourier.plan_transform` finds cheaper (the MFT
+        #: up to ``M = 16`` at ``padding = 2``). Both give the same spots within 1e-6 of the
+        #: brightest (tests/test_fast_paths.py).
+        self.transform = plan_transform(m, mm, mm, mm).method
+        self._mft_op = MatrixFourierTransform.padded_fft_bins(m, mm)
         r = np.arange(m)
         ramp = np.exp(1j * np.pi * (mm - 1) / mm * np.add.outer(r, r)) / m**2
         self._block_ramp = ramp.astype(np.complex64)
@@ -323,17 +324,13 @@ class ShackHartmann:
 
     def _spots(self, phase_blocks: np.ndarray, amp_blocks: np.ndarray) -> np.ndarray:
         """Noiseless spot images ``(B, n_valid, L, L)`` float32 from gathered blocks."""
-        field = np.empty(phase_blocks.shape, dtype=np.complex64)
-        np.cos(phase_blocks, out=field.real)
-        np.sin(phase_blocks, out=field.imag)
-        field *= amp_blocks
-        mm, w = self.fft_size, self.workers
+        field = pupil_field(phase_blocks, amp_blocks)
         if self.transform == "mft":
-            f = self._mft(field)
+            with single_thread_blas():  # one small product per frame: bound by memory
+                f = self._mft_op.forward(field)
         else:
             # rows first on the m non-zero rows only, then columns: padded rows cost nothing
-            f = scipy.fft.fft(field, n=mm, axis=-1, workers=w, overwrite_x=True)
-            f = scipy.fft.fft(f, n=mm, axis=-2, workers=w, overwrite_x=True)
+            f = fft2_padded(field, self.fft_size, self.workers, "scipy")
         img = np.square(f.real)
         img += np.square(f.imag)
         b = self.binning
@@ -341,25 +338,6 @@ class ShackHartmann:
             s = img.shape[:-2] + (self.pixels_per_lenslet, b, self.pixels_per_lenslet, b)
             img = img.reshape(s).sum(axis=(-3, -1))
         return img
-
-    def _mft(self, field: np.ndarray) -> np.ndarray:
-        """Padded DFT of subaperture fields ``(..., n_valid, m, m)`` by two matrix products:
-        ``(..., n_valid, M, M)`` complex64, the same bins as the FFT path.
-
-        One fixed-shape product per frame (leading index), so a frame's spots do not depend
-        on how many frames are computed together; BLAS on one thread (small products)."""
-        m, mm = self.sub_pixels, self.fft_size
-        lead = field.shape[:-3]
-        src = field.reshape((-1,) + field.shape[-3:])
-        nv = src.shape[1]
-        out = np.empty(src.shape[:2] + (mm, mm), dtype=np.complex64)
-        wt = self._dft_t
-        with single_thread_blas():
-            for i in range(src.shape[0]):
-                g = src[i].reshape(-1, m) @ wt  # (nv m, M): rows r, x bins
-                g = g.reshape(nv, m, mm).transpose(0, 2, 1).reshape(-1, m)  # (nv M, m)
-                out[i] = (g @ wt).reshape(nv, mm, mm).transpose(0, 2, 1)  # (nv, ky, kx)
-        return out.reshape(lead + out.shape[1:])
 
     def _read(self, img: np.ndarray, rng: BatchRNG | int | None, noise: bool) -> np.ndarray:
         """Apply the detector to ``(R, ..., n_valid, L, L)`` images (axis 0 = realizations)."""
