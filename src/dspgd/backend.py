@@ -117,6 +117,16 @@ def fftfreq(n: int, d: float = 1.0):
     return scipy.fft.fftfreq(n, d=d)
 
 
+def fftshift(x, axes=None):
+    """Zero frequency to the centre (``numpy.fft.fftshift``)."""
+    return xp.fft.fftshift(x, axes=axes)
+
+
+def ifftshift(x, axes=None):
+    """Inverse of :func:`fftshift` (``numpy.fft.ifftshift``)."""
+    return xp.fft.ifftshift(x, axes=axes)
+
+
 # --- FFTW: fixed-shape block plans from shared wisdom ---------------------------------------
 
 

@@ -77,7 +77,13 @@ class DeformableMirror:
         self.separable = influence is None
         if self.separable:
             d = (pupil.coords[:, None] - self.actuator_coords[None, :]) / self.pitch
-            self._g = (self.coupling ** (d**2)).astype(np.float32)  # (P, N)
+            g = (self.coupling ** (d**2)).astype(np.float32)  # (P, N)
+            # truncate the Gaussian's tails below tiny / eps (~1e-31) to zero: so small a
+            # value changes no float32 sum, but it (and its product with any command above
+            # eps) would be or make a subnormal float, ~100x slower on some CPUs (issue #13)
+            f32 = np.finfo(np.float32)
+            g[g < f32.tiny / f32.eps] = 0.0
+            self._g = g
             self._dense = None
         else:
             influence = np.asarray(influence, dtype=np.float32)

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dspgd._validation import check_choice, check_int, check_real
+from dspgd.backend import fftshift, ifftshift
 from dspgd.optics.fourier import (
     CHUNK_IMAGES,
     MatrixFourierTransform,
@@ -71,10 +72,10 @@ class FarField:
         self.coords = k
         # coordinate grids for centred PSFs and for PSFs in FFT order (axis at [0, 0])
         self._grids = {}
-        for centred, kk in ((True, k), (False, np.fft.ifftshift(k))):
+        for centred, kk in ((True, k), (False, ifftshift(k))):
             fx, fy = np.meshgrid(kk, kk, indexing="xy")
             self._grids[centred] = (fx, fy, (fx**2 + fy**2).astype(np.float32))
-        self._coords_fft = np.fft.ifftshift(k)  # coordinates of the FFT-order pixels
+        self._coords_fft = ifftshift(k)  # coordinates of the FFT-order pixels
         self._refine: dict[int, tuple[np.ndarray, MatrixFourierTransform]] = {}
         # amplitude scaled so that |FFT|^2 is directly in units of the diffraction-limited peak
         self._amp_scaled = (self.amplitude / self._amp_sum).astype(np.float32)
@@ -91,7 +92,7 @@ class FarField:
         which the metrics use to skip the shift."""
         amp = self._amp_scaled if amplitude is None else amplitude / np.float32(self._amp_sum)
         f = fft2_padded(pupil_field(phase, amp), self.size, self.workers)
-        return np.fft.fftshift(f, axes=(-2, -1)) if centred else f
+        return fftshift(f, axes=(-2, -1)) if centred else f
 
     def psf(
         self, phase: np.ndarray, amplitude: np.ndarray | None = None, centred: bool = True

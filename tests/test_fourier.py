@@ -1,0 +1,139 @@
+"""The Fourier seam (dspgd.optics.fourier) and the backend shim (dspgd.backend), against
+float64 DFTs computed independently, with stated tolerances."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from dspgd import backend
+from dspgd.optics import fourier
+
+SRC = Path(__file__).parents[1] / "src" / "dspgd"
+
+
+def _fields(shape, seed=0):
+    rng = np.random.default_rng(seed)
+    return (rng.normal(size=shape) + 1j * rng.normal(size=shape)).astype(np.complex64)
+
+
+def _has_pyfftw() -> bool:
+    try:
+        import pyfftw  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def _backends():
+    return ["scipy", "pyfftw"] if _has_pyfftw() else ["scipy"]
+
+
+def test_dft_matrix_is_the_padded_dft_and_exact_at_multiples_of_the_period():
+    w = fourier.dft_matrix(6, 16)
+    x = _fields((6,)).astype(np.complex128)
+    np.testing.assert_allclose(w @ x, np.fft.fft(x, n=16), rtol=0, atol=1e-6 * np.abs(x).sum())
+    # k x = 0 mod Q gives exactly 1 (the phase is reduced in integers, no sin(2 pi) residue)
+    w = fourier.dft_matrix(16, 8)
+    k, xx = np.meshgrid(np.arange(8), np.arange(16), indexing="ij")
+    assert np.all(w[(k * xx) % 8 == 0] == 1)
+
+
+@pytest.mark.parametrize("shape", [(3, 12, 12), (2, 5, 12, 12)])
+def test_mft_forward_matches_the_float64_padded_fft_on_selected_bins(shape):
+    x = _fields(shape)
+    rows, cols = np.array([0, 1, -1, 5]), np.array([2, -3, 0])
+    op = fourier.MatrixFourierTransform.padded_fft_bins(12, 24, rows, cols)
+    full = np.fft.fft2(x.astype(np.complex128), s=(24, 24))
+    ref = full[..., rows % 24, :][..., cols % 24]
+    out = op.forward(x)
+    assert out.shape == shape[:-2] + (4, 3) and out.dtype == np.complex64
+    assert np.abs(out - ref).max() <= 1e-6 * np.abs(full).max()
+    # a frame alone gives the same bits as inside the batch
+    np.testing.assert_array_equal(op.forward(x[1:2])[0], out[1])
+
+
+def test_mft_adjoint_is_the_adjoint_and_the_cache_returns_one_object():
+    op = fourier.MatrixFourierTransform.padded_fft_bins(10, 20, np.arange(-3, 4), np.arange(5))
+    assert (
+        fourier.MatrixFourierTransform.padded_fft_bins(10, 20, np.arange(-3, 4), np.arange(5)) is op
+    )
+    x, y = _fields((1, 10, 10), 1), _fields((1, 7, 5), 2)
+    lhs = np.vdot(op.forward(x).astype(np.complex128), y)
+    rhs = np.vdot(x.astype(np.complex128), op.adjoint(y))
+    assert abs(lhs - rhs) <= 1e-5 * abs(lhs)
+
+
+def test_inverse_of_the_padded_fft_crops_back_to_the_field():
+    x = _fields((2, 16, 16))
+    back = fourier.ifft2_cropped(fourier.fft2_padded(x, 32, backend="scipy"), 16)
+    assert np.abs(back - x).max() <= 1e-6 * np.abs(x).max()
+
+
+@pytest.mark.parametrize("name", _backends())
+def test_padded_peak_intensity_is_the_maximum_of_the_padded_fft(name):
+    x = _fields((5, 32, 32))
+    f = fourier.fft2_padded(x, 64, backend=name)
+    ref = np.fft.fft2(x.astype(np.complex128), s=(64, 64))
+    assert np.abs(f - ref).max() <= 1e-6 * np.abs(ref).max()
+    peak = fourier.padded_peak_intensity(x, 64, backend_name=name)
+    np.testing.assert_array_equal(peak, np.abs(f).reshape(5, -1).max(axis=-1).astype(float) ** 2)
+    # batch invariance across the fixed FFTW blocks: alone, first, last of an odd stack
+    for i in (0, 4):
+        np.testing.assert_array_equal(fourier.fft2_padded(x[i : i + 1], 64, backend=name)[0], f[i])
+
+
+def test_planner_chooses_by_cost():
+    # Shack-Hartmann spots at padding 2: MFT up to M = 16 (measured 2-3x faster), FFT beyond
+    for m, method in ((2, "mft"), (4, "mft"), (8, "mft"), (16, "fft"), (32, "fft")):
+        assert fourier.plan_transform(m, 2 * m, 2 * m, 2 * m).method == method, m
+    # PDI at P = 128, Q = 256: a pinhole of a few focal pixels by MFT, the whole plane by FFT
+    small = fourier.plan_transform(128, 256, 5, 5)
+    assert small.method == "mft" and small.mft_cost < 0.2 * small.fft_cost
+    assert fourier.plan_transform(128, 256, 256, 256).method == "fft"
+
+
+def test_physics_modules_reach_fft_libraries_only_through_the_seam():
+    pattern = re.compile(r"^\s*(import|from)\s+(scipy\.fft|scipy\s+import\s+fft|numpy\.fft|pyfftw)")
+    for path in [SRC / "optics" / "far_field.py", *sorted((SRC / "sensors").glob("*.py"))]:
+        text = path.read_text()
+        assert not any(pattern.match(line) for line in text.splitlines()), path
+        assert "np.fft." not in text and "scipy.fft." not in text, path
+
+
+def test_backend_is_chosen_in_one_place(monkeypatch):
+    assert backend.array_namespace(np.ones(2)) is np
+    monkeypatch.setenv("DSPGD_FFT_BACKEND", "scipy")
+    assert fourier.fft_backend() == "scipy"
+    monkeypatch.delenv("DSPGD_FFT_BACKEND")
+    assert backend.fft_backend() == ("pyfftw" if _has_pyfftw() else "scipy") or (
+        backend.DEFAULT_FFT_BACKEND == "scipy"
+    )
+
+
+_CHILD = """
+import hashlib, sys, numpy as np
+from dspgd.optics import fourier
+rng = np.random.default_rng(7)
+x = (rng.normal(size=(3, 64, 64)) + 1j * rng.normal(size=(3, 64, 64))).astype(np.complex64)
+print(hashlib.sha256(fourier.fft2_padded(x, 128, backend="pyfftw").tobytes()).hexdigest())
+"""
+
+
+@pytest.mark.skipif(not _has_pyfftw(), reason="pyfftw not installed")
+def test_fftw_plans_from_wisdom_give_the_same_bits_in_every_process(tmp_path):
+    path = os.pathsep.join([str(SRC.parent), os.environ.get("PYTHONPATH", "")])
+    env = dict(os.environ, DSPGD_FFTW_WISDOM=str(tmp_path / "wisdom"), PYTHONPATH=path)
+    runs = [
+        subprocess.run([sys.executable, "-c", _CHILD], env=env, capture_output=True, text=True,
+                       timeout=120, check=True).stdout.strip()
+        for _ in range(3)
+    ]  # fmt: skip
+    assert (tmp_path / "wisdom").stat().st_size > 0
+    assert len(set(runs)) == 1 and len(runs[0]) == 64
