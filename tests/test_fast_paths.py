@@ -84,15 +84,12 @@ def test_backend_choice(monkeypatch):
 
 
 def test_large_stacks_go_through_in_chunks_with_the_same_bits(setup, monkeypatch):
-    import dspgd.optics.far_field as far_field
-
     pupil, screens = setup
     ff = FarField(pupil, padding=2)
     stack = np.concatenate([screens * s for s in (0.5, 1.0, 1.5)])  # 9 images
     whole_fft = fourier.fft2_padded(fourier.pupil_field(stack, pupil.mask), 128, backend="scipy")
     whole_strehl = ff.strehl_from_phase(stack)
     monkeypatch.setattr(fourier, "CHUNK_IMAGES", 2)
-    monkeypatch.setattr(far_field, "CHUNK_IMAGES", 2)
     chunked = fourier.fft2_padded(fourier.pupil_field(stack, pupil.mask), 128, backend="scipy")
     np.testing.assert_array_equal(chunked, whole_fft)
     np.testing.assert_array_equal(ff.strehl_from_phase(stack), whole_strehl)

@@ -89,6 +89,21 @@ def test_padded_peak_intensity_is_the_maximum_of_the_padded_fft(name):
         np.testing.assert_array_equal(fourier.fft2_padded(x[i : i + 1], 64, backend=name)[0], f[i])
 
 
+@pytest.mark.parametrize("name", _backends())
+def test_fused_peak_from_phase_equals_the_peak_of_the_field_bit_for_bit(name):
+    rng = np.random.default_rng(3)
+    phase = rng.normal(size=(2, 3, 32, 32)).astype(np.float32)
+    amp = (rng.random((32, 32)) > 0.2).astype(np.float32)
+    fused = fourier.padded_peak_from_phase(phase, amp, 64, backend_name=name)
+    assert fused.shape == (2, 3) and fused.dtype == np.float64
+    field = fourier.pupil_field(phase, amp)
+    np.testing.assert_array_equal(
+        fused, fourier.padded_peak_intensity(field, 64, backend_name=name)
+    )
+    ref = np.abs(np.fft.fft2(amp * np.exp(1j * phase.astype(np.float64)), s=(64, 64))) ** 2
+    np.testing.assert_allclose(fused, ref.max(axis=(-2, -1)), rtol=1e-6)
+
+
 def test_planner_chooses_by_cost():
     # Shack-Hartmann spots at padding 2: MFT up to M = 16 (measured 2-3x faster), FFT beyond
     for m, method in ((2, "mft"), (4, "mft"), (8, "mft"), (16, "fft"), (32, "fft")):

@@ -191,46 +191,63 @@ def _plan_with_wisdom(build):
 class FFTWBlockPlan:
     """Pruned zero-padded 2-D FFT of ``block`` images ``(P, P)`` -> ``(Q, Q)`` with FFTW.
 
-    One aligned ``(block, Q, Q)`` complex64 buffer and two in-place plans on it: the ``P``
-    non-zero rows of every image along x, then all the columns along y. A stack of any
-    length goes through in blocks of this fixed shape (the last block padded with zeros),
-    so an image sees the same plan and the same arithmetic whatever the stack's length:
-    results are batch-invariant (measured: an image gives the same bits at every position of
-    a block, tests/test_fourier.py). Plans come from the machine's wisdom
-    (:func:`_plan_with_wisdom`), so they are the same in every process.
+    Three aligned ``(block, Q, Q)`` complex64 buffers and two out-of-place plans: the ``P``
+    non-zero rows of every image along x (``input -> middle``), then all the columns along y
+    (``middle -> output``). The zero padding is written once: nothing ever writes the
+    input's columns ``P:`` or the middle's rows ``P:`` (out-of-place c2c plans preserve
+    their input), so a block costs no zeroing pass. A stack of any length goes through in
+    blocks of this fixed shape, so an image sees the same plan and the same arithmetic
+    whatever the stack's length: results are batch-invariant (measured: an image gives the
+    same bits at every position of a block, and alone, tests/test_fourier.py). Plans come
+    from the machine's wisdom (:func:`_plan_with_wisdom`), so they are the same in every
+    process.
     """
 
     def __init__(self, p: int, q: int, block: int, threads: int = 1) -> None:
         import pyfftw
 
         self.p, self.q, self.block = p, q, block
-        self.buffer = pyfftw.zeros_aligned((block, q, q), dtype=numpy.complex64)
-        buf = self.buffer
+        shape = (block, q, q)
+        self.input = pyfftw.zeros_aligned(shape, dtype=numpy.complex64)
+        self._middle = pyfftw.zeros_aligned(shape, dtype=numpy.complex64)
+        self.output = pyfftw.zeros_aligned(shape, dtype=numpy.complex64)
+        src, mid, out = self.input, self._middle, self.output
 
         def build(flags):
-            rows = pyfftw.FFTW(buf[:, :p], buf[:, :p], axes=(-1,), threads=threads, flags=flags)
-            cols = pyfftw.FFTW(buf, buf, axes=(-2,), threads=threads, flags=flags)
+            rows = pyfftw.FFTW(src[:, :p], mid[:, :p], axes=(-1,), threads=threads, flags=flags)
+            cols = pyfftw.FFTW(mid, out, axes=(-2,), threads=threads, flags=flags)
             return rows, cols
 
         self._rows, self._cols = _plan_with_wisdom(build)
+        src[:] = 0  # planning with FFTW_MEASURE scribbles on the buffers
+        mid[:] = 0
+
+    def images(self, k: int) -> numpy.ndarray:
+        """The writable ``(k, P, P)`` image slots of the input buffer (``k <= block``)."""
+        return self.input[:k, : self.p, : self.p]
 
     def execute(self) -> numpy.ndarray:
-        """Transform the buffer in place (its first ``P`` rows and columns hold the images,
-        the rest zeros) and return it."""
+        """Transform the images in the input slots; return the ``(block, Q, Q)`` output
+        buffer (slots beyond those written hold stale values)."""
         self._rows.execute()
         self._cols.execute()
-        return self.buffer
+        return self.output
 
 
-_FFTW_PLANS: dict[tuple[int, int, int, int], FFTWBlockPlan] = {}
+_FFTW_PLANS: dict[tuple[int, int, int, int], FFTWBlockPlan | None] = {}
 
 
-def fftw_block_plan(p: int, q: int, block: int, threads: int | None = None) -> FFTWBlockPlan:
-    """The cached :class:`FFTWBlockPlan` for ``(P, Q, block, threads)`` (built once per process)."""
+def fftw_block_plan(p: int, q: int, block: int, threads: int | None = None):
+    """The cached :class:`FFTWBlockPlan` for ``(P, Q, block, threads)`` (built once per
+    process), or None when the wisdom file cannot be read and written (the caller then uses
+    scipy.fft: plans measured in one process only would not be bit-reproducible)."""
     t = fftw_threads() if threads is None else threads
     key = (p, q, block, t)
     if key not in _FFTW_PLANS:
-        _FFTW_PLANS[key] = FFTWBlockPlan(p, q, block, t)
+        try:
+            _FFTW_PLANS[key] = FFTWBlockPlan(p, q, block, t)
+        except OSError:
+            _FFTW_PLANS[key] = None
     return _FFTW_PLANS[key]
 
 

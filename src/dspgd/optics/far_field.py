@@ -35,10 +35,9 @@ import numpy as np
 from dspgd._validation import check_choice, check_int, check_real
 from dspgd.backend import fftshift, ifftshift
 from dspgd.optics.fourier import (
-    CHUNK_IMAGES,
     MatrixFourierTransform,
     fft2_padded,
-    padded_peak_intensity,
+    padded_peak_from_phase,
     pupil_field,
 )
 from dspgd.optics.pupil import Pupil
@@ -158,7 +157,7 @@ class FarField:
         rx = np.exp(-2j * np.pi * self._coords_fft[ix][:, None] * xn).astype(np.complex64)
         field *= ry[:, :, None]
         field *= rx[:, None, :]
-        local = steps.forward(field)  # (B, S, S)
+        local = steps.forward(field, first="y")  # (B, S, S)
         peak = (local.real.astype(np.float64) ** 2 + local.imag.astype(np.float64) ** 2).max(
             axis=(-2, -1)
         )
@@ -186,20 +185,11 @@ class FarField:
 
         Equals ``strehl(psf(phase))`` within 1e-6 relative (tests/test_fast_paths.py): the
         maximum of ``|F|`` (one ``hypot`` pass over the focal field, complex64) squared, instead
-        of forming the whole PSF and then its maximum. Stacks larger than
-        :data:`~dspgd.optics.fourier.CHUNK_IMAGES` images go through in chunks (a WFC
-        calibration measures 162 frames of 50 realizations at once), so memory stays bounded."""
-        phase = np.asarray(phase)
-        lead = phase.shape[:-2]
-        stack = phase.reshape((-1,) + phase.shape[-2:])
-        peak = np.empty(stack.shape[0])
-        # chunks: the fields of a large stack are never all in memory at once
-        for start in range(0, stack.shape[0], CHUNK_IMAGES):
-            field = pupil_field(stack[start : start + CHUNK_IMAGES], self._amp_scaled)
-            peak[start : start + CHUNK_IMAGES] = padded_peak_intensity(
-                field, self.size, self.workers
-            )
-        return peak.reshape(lead)
+        of forming the whole PSF and then its maximum
+        (:func:`~dspgd.optics.fourier.padded_peak_from_phase`: on FFTW the field is written
+        straight into the plan's buffer). Large stacks (a WFC calibration measures 162 frames
+        of 50 realizations at once) go through in blocks or chunks, so memory stays bounded."""
+        return padded_peak_from_phase(phase, self._amp_scaled, self.size, self.workers)
 
     def axis_value(self, psf: np.ndarray, centred: bool = True) -> np.ndarray:
         """PSF value on the optical axis, ``(...)`` (equals :meth:`on_axis_strehl`)."""

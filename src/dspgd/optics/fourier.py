@@ -84,7 +84,9 @@ def fft2_padded(
     name = backend or backend_name or fft_backend()
     field = xp.asarray(field)
     if name == "pyfftw" and _fftw_usable(field, size):
-        return _fftw_padded(field, size)
+        out = _fftw_padded(field, size)
+        if out is not None:
+            return out
     w = default_workers() if workers is None else workers
     src = field.reshape((-1,) + field.shape[-2:])
     if src.shape[0] <= CHUNK_IMAGES:
@@ -101,28 +103,17 @@ def _scipy_padded(field: np.ndarray, size: int, workers: int) -> np.ndarray:
     return backend.fft(f, n=size, axis=-2, workers=workers, overwrite_x=True)
 
 
-def _fftw_blocks(field: np.ndarray, q: int):
-    """Yield ``(start, stop, transformed block buffer)`` over a ``(n, P, P)`` stack, one fixed
-    :data:`FFTW_BLOCK`-image FFTW block at a time (the last block zero-padded)."""
-    n, p = field.shape[0], field.shape[-1]
-    plan = backend.fftw_block_plan(p, q, FFTW_BLOCK)
-    buf = plan.buffer
-    for start in range(0, n, FFTW_BLOCK):
-        stop = min(start + FFTW_BLOCK, n)
-        buf[:, :, p:] = 0
-        buf[:, p:, :p] = 0
-        buf[: stop - start, :p, :p] = field[start:stop]
-        if stop - start < FFTW_BLOCK:
-            buf[stop - start :, :p, :p] = 0
-        yield start, stop, plan.execute()
-
-
-def _fftw_padded(field: np.ndarray, q: int) -> np.ndarray:
+def _fftw_padded(field: np.ndarray, q: int) -> np.ndarray | None:
     p = field.shape[-1]
+    plan = backend.fftw_block_plan(p, q, FFTW_BLOCK)
+    if plan is None:
+        return None
     src = field.reshape((-1, p, p))
     out = xp.empty((src.shape[0], q, q), dtype=np.complex64)
-    for start, stop, buf in _fftw_blocks(src, q):
-        out[start:stop] = buf[: stop - start]
+    for start in range(0, src.shape[0], FFTW_BLOCK):
+        k = min(FFTW_BLOCK, src.shape[0] - start)
+        plan.images(k)[...] = src[start : start + k]
+        out[start : start + k] = plan.execute()[:k]
     return out.reshape(field.shape[:-2] + (q, q))
 
 
@@ -131,23 +122,73 @@ def padded_peak_intensity(
 ) -> np.ndarray:
     """``max |F|^2`` over the ``size x size`` zero-padded FFT ``F`` of each field
     ``(..., P, P)``: shape ``(...)`` float64 (the maximum of ``|F|``, complex64, squared).
-
-    The focal fields are never all in memory: the scipy path goes through
-    :data:`CHUNK_IMAGES` images at a time, the FFTW path reads each block's maximum straight
-    from its buffer. Bit-identical to ``abs(fft2_padded(field)).max() ** 2``."""
-    name = backend_name or fft_backend()
+    Bit-identical to ``abs(fft2_padded(field)).max() ** 2``; see
+    :func:`padded_peak_from_phase` for the fused path from phases."""
     field = xp.asarray(field)
-    lead = field.shape[:-2]
+    lead, p = field.shape[:-2], field.shape[-1]
     stack = field.reshape((-1,) + field.shape[-2:])
-    peak = xp.empty(stack.shape[0])
-    if name == "pyfftw" and _fftw_usable(stack, size):
-        for start, stop, buf in _fftw_blocks(stack, size):
-            peak[start:stop] = xp.abs(buf[: stop - start]).reshape(stop - start, -1).max(axis=-1)
-    else:
+
+    def fill(images, start, k):
+        images[...] = stack[start : start + k]
+
+    usable = _fftw_usable(stack, size)
+    peak = _fftw_peaks(stack.shape[0], p, size, fill, backend_name) if usable else None
+    if peak is None:
+        peak = xp.empty(stack.shape[0])
         for start in range(0, stack.shape[0], CHUNK_IMAGES):
             f = fft2_padded(stack[start : start + CHUNK_IMAGES], size, workers, "scipy")
             peak[start : start + CHUNK_IMAGES] = xp.abs(f).reshape(len(f), -1).max(axis=-1)
     return xp.square(peak).reshape(lead)
+
+
+def padded_peak_from_phase(
+    phase: np.ndarray,
+    amplitude: np.ndarray,
+    size: int,
+    workers: int | None = None,
+    backend_name: str | None = None,
+) -> np.ndarray:
+    """``max |F|^2`` of the ``size x size`` padded FFT of ``amplitude * exp(i phase)``, for
+    phases ``(..., P, P)`` (amplitude ``(P, P)``): ``(...)`` float64.
+
+    The same numbers as ``padded_peak_intensity(pupil_field(phase, amplitude), size)``, bit
+    for bit, in fewer passes: on the FFTW backend the field is written straight into the
+    plan's aligned input buffer, block by block, and the maximum read from its output
+    buffer, so no ``(..., P, P)`` field nor ``(..., Q, Q)`` spectrum is ever allocated."""
+    ph = xp.asarray(phase, dtype=np.float32)
+    lead, p = ph.shape[:-2], ph.shape[-1]
+    stack = ph.reshape((-1,) + ph.shape[-2:])
+
+    def fill(images, start, k):
+        xp.cos(stack[start : start + k], out=images.real)
+        xp.sin(stack[start : start + k], out=images.imag)
+        images *= amplitude
+
+    square = ph.shape[-2] == p and xp.ndim(amplitude) <= 2
+    peak = _fftw_peaks(stack.shape[0], p, size, fill, backend_name) if square else None
+    if peak is None:
+        peak = xp.empty(stack.shape[0])
+        for start in range(0, stack.shape[0], CHUNK_IMAGES):
+            field = pupil_field(stack[start : start + CHUNK_IMAGES], amplitude)
+            f = fft2_padded(field, size, workers, "scipy")
+            peak[start : start + CHUNK_IMAGES] = xp.abs(f).reshape(len(f), -1).max(axis=-1)
+    return xp.square(peak).reshape(lead)
+
+
+def _fftw_peaks(n: int, p: int, q: int, fill, backend_name: str | None) -> np.ndarray | None:
+    """``max |F|`` of ``n`` images through FFTW blocks, ``fill(slots, start, k)`` writing
+    images ``start .. start + k`` into the input slots; None when FFTW is not in use."""
+    if (backend_name or fft_backend()) != "pyfftw" or p > q:
+        return None
+    plan = backend.fftw_block_plan(p, q, FFTW_BLOCK)
+    if plan is None:
+        return None
+    peak = xp.empty(n)
+    for start in range(0, n, FFTW_BLOCK):
+        k = min(FFTW_BLOCK, n - start)
+        fill(plan.images(k), start, k)
+        peak[start : start + k] = xp.abs(plan.execute()[:k]).reshape(k, -1).max(axis=-1)
+    return peak
 
 
 def ifft2_cropped(f: np.ndarray, p: int, workers: int | None = None) -> np.ndarray:
@@ -225,12 +266,17 @@ class MatrixFourierTransform:
             _MFT_CACHE[key] = cls(wy, wx)
         return _MFT_CACHE[key]
 
-    def forward(self, x: np.ndarray) -> np.ndarray:
-        """``Wy X Wx^T`` of frames ``(F, Py, Px)`` or ``(F, n, Py, Px)``: ``(F, [n,] Sy, Sx)``."""
+    def forward(self, x: np.ndarray, first: str = "x") -> np.ndarray:
+        """``Wy X Wx^T`` of frames ``(F, Py, Px)`` or ``(F, n, Py, Px)``: ``(F, [n,] Sy, Sx)``.
+
+        ``first``: the axis contracted first for single-image frames, ``"x"`` (default) or
+        ``"y"``; the two orders round differently (~1e-7 relative), so a caller keeps one."""
         py, px = self.input_shape
         sy, sx = self.output_shape
         x = xp.asarray(x, dtype=np.complex64)
         if x.ndim == 3:
+            if first == "y":
+                return xp.matmul(xp.matmul(self.wy, x), self._wx_t)
             return xp.matmul(self.wy, xp.matmul(x, self._wx_t))
         f, n = x.shape[0], x.shape[1]
         t = xp.matmul(x.reshape(f, n * py, px), self._wx_t)  # (F, n Py, Sx): x bins
