@@ -1,8 +1,12 @@
 """dspgd against HCIPy, OOPAO and plain numpy on the standard workloads, in one process.
 
-Run: ``python benchmarks/run.py`` (``pip install -e ".[bench]"`` first for the peers; a peer
+Run: ``python benchmarks/run.py`` (``pip install -e ".[peers]"`` first for the peers; a peer
 that is not installed is skipped with a printed line). ``--quick`` for a short smoke run.
 Writes ``benchmarks/results/peers.json`` and ``peers.md`` (the table in the README).
+``--check`` then compares the run's ratios (dspgd over each peer, FFT floor over dspgd; never
+absolute times) with the committed ``benchmarks/baseline.json`` and exits 1 when one has
+dropped by more than 30 % (``--save-baseline`` writes that file from the run). Not part of the
+test suite: the machines are shared and noisy.
 
 Workloads (P = 128, D = 0.8 m, one Kolmogorov screen with D/r0 = 6, seed 1):
 
@@ -28,16 +32,17 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import sys
 import time
+import tracemalloc
 from pathlib import Path
 
 import numpy as np
 import scipy.fft
 
 sys.path.insert(0, str(Path(__file__).parent))
-# the fastest FFT dspgd has: FFTW when installed (opt-in in the package, where the default,
-# scipy.fft, is bit-reproducible across processes; docs/benchmarks.md)
+# the package default (FFTW when installed, plans from wisdom; docs/benchmarks.md)
 os.environ.setdefault("DSPGD_FFT_BACKEND", "auto")
 
 from _timing import machine  # noqa: E402
@@ -46,6 +51,10 @@ from peers import dspgd_impl, hcipy_impl, numpy_impl, oopao_impl  # noqa: E402
 from dspgd.optics.fourier import fft_backend  # noqa: E402
 from dspgd.optics.pupil import Pupil  # noqa: E402
 from dspgd.optics.turbulence import kolmogorov_screens  # noqa: E402
+
+BASELINE = Path(__file__).parent / "baseline.json"
+#: --check fails when a ratio falls below this fraction of the baseline's
+CHECK_FLOOR = 0.7
 
 PEERS = {"dspgd": dspgd_impl, "numpy": numpy_impl, "hcipy": hcipy_impl, "oopao": oopao_impl}
 GAMMA, TAU = 64.0, 0.1
@@ -64,6 +73,22 @@ def _interleaved(impls: dict, chunk: int, rounds: int, warmup: int) -> dict[str,
                 fn()
             times[k].append((time.perf_counter() - t0) / chunk)
     return {k: float(np.median(v)) for k, v in times.items()}
+
+
+def peak_array_mb(fn, calls: int = 2) -> float:
+    """Peak memory of the arrays ``fn()`` allocates (tracemalloc, which numpy reports to), MB."""
+    tracemalloc.start()
+    try:
+        for _ in range(calls):
+            fn()
+        return tracemalloc.get_traced_memory()[1] / 2**20
+    finally:
+        tracemalloc.stop()
+
+
+def peak_rss_mb() -> float:
+    """Peak resident memory of this process so far, MB (Linux: ru_maxrss in kB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
 def fft_floor(rounds: int) -> dict[str, float]:
@@ -103,6 +128,7 @@ def spgd_workload(screens, n, names, rounds, chunk, label, loop_batch=5) -> list
     start = {k: float(np.mean(lp.strehl())) for k, lp in loops.items()}
     t = _interleaved({k: lp.step for k, lp in loops.items()}, chunk, rounds, 3)
     end = {k: float(np.mean(lp.strehl())) for k, lp in loops.items()}
+    mem = peak_array_mb(loops["dspgd"].step)
     rows = []
     for k in loops:
         rate = batch[k] / t[k]
@@ -112,6 +138,7 @@ def spgd_workload(screens, n, names, rounds, chunk, label, loop_batch=5) -> list
             "strehl_start": start[k], "strehl_end": end[k],
             "start_matches": abs(start[k] - start["dspgd"]) <= 0.5 * start["dspgd"],
             "rises": end[k] > start[k],
+            "dspgd_peak_array_mb": mem if k == "dspgd" else None,
         })  # fmt: skip
     ref = rows[0]["realization_iterations_per_s"]
     for r in rows:
@@ -129,6 +156,7 @@ def dspgd_loops(screens, names_n, rounds, chunk) -> list[dict]:
             rows.append({
                 "workload": method.upper(), "N": n, "implementation": "dspgd", "B": b,
                 "ms_per_iteration": t * 1e3, "realization_iterations_per_s": b / t,
+                "dspgd_peak_array_mb": peak_array_mb(lp.step),
                 "strehl_start": s0, "strehl_end": float(np.mean(lp.strehl())),
             })  # fmt: skip
     return rows
@@ -151,8 +179,9 @@ def markdown(res: dict) -> str:
         f"numpy {m['numpy']}, dspgd FFT backend {m['fft_backend']} "
         f"(`python benchmarks/run.py`).",
         "",
-        "| workload | N | B | dspgd it/s | numpy | HCIPy | OOPAO | Strehl start -> end (dspgd) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| workload | N | B | dspgd it/s | numpy | HCIPy | OOPAO | Strehl start -> end (dspgd) "
+        "| dspgd MB |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     spgd = [r for r in res["spgd"]]
     keys = sorted({(r["workload"], r["N"]) for r in spgd}, key=lambda k: (k[0], k[1]))
@@ -170,12 +199,13 @@ def markdown(res: dict) -> str:
         lines.append(
             f"| {wl} | {n} | {d['B']} | {d['realization_iterations_per_s']:.0f} | "
             f"{cell('numpy')} | {cell('hcipy')} | {cell('oopao')} | "
-            f"{d['strehl_start']:.3f} -> {d['strehl_end']:.3f} |"
+            f"{d['strehl_start']:.3f} -> {d['strehl_end']:.3f} | {d['dspgd_peak_array_mb']:.0f} |"
         )
     for r in res["dspgd_loops"]:
         lines.append(
             f"| {r['workload']} | {r['N']} | {r['B']} | {r['realization_iterations_per_s']:.0f} "
-            f"| - | - | - | {r['strehl_start']:.3f} -> {r['strehl_end']:.3f} |"
+            f"| - | - | - | {r['strehl_start']:.3f} -> {r['strehl_end']:.3f} "
+            f"| {r['dspgd_peak_array_mb']:.0f} |"
         )
     sh = {r["implementation"]: r for r in res["sh"]}
     cells = [
@@ -185,14 +215,17 @@ def markdown(res: dict) -> str:
     lines.append(
         f"| SH-32 (readings/s) | 32 | 1 | {sh['dspgd']['readings_per_s']:.0f} | "
         + " | ".join(cells)
-        + " | - |"
+        + " | - | - |"
     )
     fl = res["fft_floor"]
     best = min(fl, key=fl.get)
     lines += [
         "",
         "Rates are realization-iterations per second; in brackets dspgd's rate over the "
-        "peer's. (!) marks a failed start/rise check.",
+        "peer's. (!) marks a failed start/rise check. dspgd MB: peak memory of the arrays "
+        f"one dspgd iteration allocates (tracemalloc); peak resident memory of the whole "
+        f"benchmark process, all peers included: {res['peak_rss_mb']:.0f} MB. "
+        f"Load average at the start / end: {res['load'][0]} / {res['load'][1]}.",
         f"FFT floor (two 256 x 256 complex64 FFTs, one SPGD iteration): {fl[best] * 1e3:.3f} ms "
         f"({best}); " + ", ".join(f"{k} {v * 1e3:.3f} ms" for k, v in fl.items()) + ".",
     ]
@@ -210,6 +243,12 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quick", action="store_true", help="one N, few rounds (smoke test)")
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--out", default=str(Path(__file__).parent / "results"))
+    ap.add_argument(
+        "--check",
+        action="store_true",
+        help=f"compare the ratios with {BASELINE.name}; exit 1 on a drop > 30 %%",
+    )
+    ap.add_argument("--save-baseline", action="store_true", help=f"write {BASELINE.name}")
     args = ap.parse_args(argv)
     rounds = 2 if args.quick else args.rounds
     ns = (8,) if args.quick else (8, 16, 32)
@@ -217,6 +256,7 @@ def main(argv: list[str] | None = None) -> None:
     screens = kolmogorov_screens(pupil, 6.0, batch=50, seed=1).astype(np.float32)
     names = _available(["dspgd", "numpy", "hcipy", "oopao"])
     res = {"machine": machine() | {"date": time.strftime("%Y-%m-%d"), "fft_backend": fft_backend()}}
+    load0 = " ".join(f"{x:.1f}" for x in os.getloadavg())
     res["fft_floor"] = fft_floor(rounds)
     res["spgd"] = []
     for n in ns:
@@ -234,6 +274,9 @@ def main(argv: list[str] | None = None) -> None:
     )
     print("SH-32 ...", flush=True)
     res["sh"] = sh_workload(screens[0], names, rounds)
+    res["peak_rss_mb"] = peak_rss_mb()
+    res["load"] = [load0, " ".join(f"{x:.1f}" for x in os.getloadavg())]
+    res["ratios"] = ratios(res)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "peers.json").write_text(json.dumps(res, indent=2))
@@ -241,6 +284,42 @@ def main(argv: list[str] | None = None) -> None:
     (out / "peers.md").write_text(md)
     print(md)
     print(f"written {out / 'peers.json'} and {out / 'peers.md'}")
+    if args.save_baseline:
+        BASELINE.write_text(json.dumps(res, indent=2))
+        print(f"written {BASELINE}")
+    if args.check:
+        failures = check(res["ratios"], json.loads(BASELINE.read_text())["ratios"])
+        for line in failures:
+            print(line)
+        print(f"--check: {len(failures)} ratio(s) dropped by more than 30 % against {BASELINE}")
+        if failures:
+            sys.exit(1)
+
+
+def ratios(res: dict) -> dict[str, float]:
+    """The run's machine-independent numbers: dspgd's rate over each peer's, per workload,
+    and the FFT floor's time over dspgd's time per iteration (higher is better for all)."""
+    out = {}
+    for r in res["spgd"]:
+        if r["implementation"] != "dspgd":
+            out[f"{r['workload']} N={r['N']} vs {r['implementation']}"] = r["dspgd_speedup"]
+    for r in res["sh"]:
+        if r["implementation"] != "dspgd":
+            out[f"SH-32 vs {r['implementation']}"] = r["dspgd_speedup"]
+    floor = min(res["fft_floor"].values())
+    for r in res["spgd"]:
+        if r["implementation"] == "dspgd" and r["B"] == 1:
+            out[f"FFT floor / SPGD-128 N={r['N']}"] = floor * 1e3 / r["ms_per_iteration"]
+    return out
+
+
+def check(new: dict[str, float], base: dict[str, float]) -> list[str]:
+    """Lines naming every ratio of ``base`` that ``new`` has below 70 % of its value."""
+    return [
+        f"{k}: {new[k]:.2f} against {v:.2f} in the baseline ({new[k] / v - 1:+.0%})"
+        for k, v in base.items()
+        if k in new and new[k] < CHECK_FLOOR * v
+    ]
 
 
 if __name__ == "__main__":

@@ -104,6 +104,17 @@ def test_fused_peak_from_phase_equals_the_peak_of_the_field_bit_for_bit(name):
     np.testing.assert_allclose(fused, ref.max(axis=(-2, -1)), rtol=1e-6)
 
 
+@pytest.mark.parametrize("name", _backends())
+def test_intensity_argmax_is_the_brightest_focal_pixel(name):
+    rng = np.random.default_rng(5)
+    x = fourier.pupil_field(rng.normal(size=(5, 32, 32)).astype(np.float32), np.float32(1.0))
+    x[2] = np.exp(2j * np.pi * 3 * np.arange(32) / 64).astype(np.complex64)  # a tilt: bin 3
+    idx = fourier.padded_intensity_argmax(x, 64, backend_name=name)
+    f = fourier.fft2_padded(x, 64, backend=name)
+    np.testing.assert_array_equal(idx, (np.abs(f) ** 2).reshape(5, -1).argmax(axis=-1))
+    assert np.unravel_index(idx[2], (64, 64)) == (0, 3)
+
+
 def test_planner_chooses_by_cost():
     # Shack-Hartmann spots at padding 2: MFT up to M = 16 (measured 2-3x faster), FFT beyond
     for m, method in ((2, "mft"), (4, "mft"), (8, "mft"), (16, "fft"), (32, "fft")):
@@ -127,9 +138,12 @@ def test_backend_is_chosen_in_one_place(monkeypatch):
     monkeypatch.setenv("DSPGD_FFT_BACKEND", "scipy")
     assert fourier.fft_backend() == "scipy"
     monkeypatch.delenv("DSPGD_FFT_BACKEND")
-    assert backend.fft_backend() == ("pyfftw" if _has_pyfftw() else "scipy") or (
-        backend.DEFAULT_FFT_BACKEND == "scipy"
-    )
+    # the default is the fastest library installed: FFTW when pyfftw is there
+    assert backend.DEFAULT_FFT_BACKEND == "auto"
+    assert backend.fft_backend() == ("pyfftw" if _has_pyfftw() else "scipy")
+    monkeypatch.setenv("DSPGD_FFT_BACKEND", "cuda")
+    with pytest.raises(ValueError, match="DSPGD_FFT_BACKEND='cuda'"):
+        backend.fft_backend()
 
 
 _CHILD = """

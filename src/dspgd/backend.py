@@ -14,14 +14,14 @@ the Shack-Hartmann and the PDI) takes its array namespace and its FFTs from here
 
     ``"scipy"``
         scipy.fft (pocketfft). Plans cached per shape; bit-reproducible from process to
-        process.
+        process; about 2-3x slower than FFTW at 256 x 256 (docs/benchmarks.md).
     ``"pyfftw"``
         FFTW through pyfftw, on fixed-shape blocks of images (:class:`FFTWBlockPlan`), with
         plans measured once per machine and kept as FFTW *wisdom* in a file
         (:func:`wisdom_path`): every later process (and every Dask worker) plans from the
         same wisdom, so it gets the same plan and the same bits.
-    ``"auto"``
-        ``"pyfftw"`` when it is installed, else ``"scipy"``.
+    ``"auto"`` (default)
+        ``"pyfftw"`` when it is installed (a core dependency), else ``"scipy"``.
 
 BLAS threads are set here too (:class:`single_thread_blas`).
 """
@@ -42,7 +42,7 @@ xp = numpy
 BACKENDS = ("auto", "scipy", "pyfftw")
 
 #: FFT backend when ``DSPGD_FFT_BACKEND`` is not set.
-DEFAULT_FFT_BACKEND = "scipy"
+DEFAULT_FFT_BACKEND = "auto"
 
 
 def array_namespace(*arrays) -> object:

@@ -37,6 +37,7 @@ from dspgd.backend import fftshift, ifftshift
 from dspgd.optics.fourier import (
     MatrixFourierTransform,
     fft2_padded,
+    padded_intensity_argmax,
     padded_peak_from_phase,
     pupil_field,
 )
@@ -147,10 +148,7 @@ class FarField:
         lead = ph.shape[:-2]
         p, q = self.pupil.n_pix, self.size
         field = pupil_field(ph.reshape((-1, p, p)), amp)  # |FFT|^2 is the PSF
-        f = fft2_padded(field, q, self.workers)
-        psf = np.square(f.real)
-        psf += np.square(f.imag)
-        iy, ix = np.divmod(psf.reshape(len(field), -1).argmax(axis=-1), q)
+        iy, ix = np.divmod(padded_intensity_argmax(field, q, self.workers), q)
         xn, steps = self._refine_grid(refine)
         # move the coarse peak to zero frequency, then one fixed MFT around it
         ry = np.exp(-2j * np.pi * self._coords_fft[iy][:, None] * xn).astype(np.complex64)

@@ -137,7 +137,7 @@ def padded_peak_intensity(
         peak = xp.empty(stack.shape[0])
         for start in range(0, stack.shape[0], CHUNK_IMAGES):
             f = fft2_padded(stack[start : start + CHUNK_IMAGES], size, workers, "scipy")
-            peak[start : start + CHUNK_IMAGES] = xp.abs(f).reshape(len(f), -1).max(axis=-1)
+            peak[start : start + CHUNK_IMAGES] = _abs_max(f)
     return xp.square(peak).reshape(lead)
 
 
@@ -171,24 +171,67 @@ def padded_peak_from_phase(
         for start in range(0, stack.shape[0], CHUNK_IMAGES):
             field = pupil_field(stack[start : start + CHUNK_IMAGES], amplitude)
             f = fft2_padded(field, size, workers, "scipy")
-            peak[start : start + CHUNK_IMAGES] = xp.abs(f).reshape(len(f), -1).max(axis=-1)
+            peak[start : start + CHUNK_IMAGES] = _abs_max(f)
     return xp.square(peak).reshape(lead)
 
 
+def padded_intensity_argmax(
+    field: np.ndarray, size: int, workers: int | None = None, backend_name: str | None = None
+) -> np.ndarray:
+    """Flat index (``iy * size + ix``) of the maximum of ``|F|^2`` over the ``size x size``
+    zero-padded FFT of each field ``(..., P, P)``: ``(...)`` int64 (first maximum on ties).
+
+    The same index as ``argmax(|fft2_padded(field)|^2)`` (the intensity formed the same way,
+    ``re^2 + im^2`` in complex64's precision), without keeping the spectra: FFTW blocks, or
+    :data:`CHUNK_IMAGES` images at a time on scipy."""
+    field = xp.asarray(field)
+    lead, p = field.shape[:-2], field.shape[-1]
+    stack = field.reshape((-1,) + field.shape[-2:])
+
+    def fill(images, start, k):
+        images[...] = stack[start : start + k]
+
+    def argmax(f):
+        psf = xp.square(f.real)
+        psf += xp.square(f.imag)
+        return psf.reshape(len(f), -1).argmax(axis=-1)
+
+    usable = _fftw_usable(stack, size)
+    idx = _fftw_map(stack.shape[0], p, size, fill, argmax, backend_name) if usable else None
+    if idx is None:
+        idx = xp.empty(stack.shape[0], dtype=np.int64)
+        for start in range(0, stack.shape[0], CHUNK_IMAGES):
+            f = fft2_padded(stack[start : start + CHUNK_IMAGES], size, workers, "scipy")
+            idx[start : start + CHUNK_IMAGES] = argmax(f)
+    return idx.reshape(lead)
+
+
+def _abs_max(f: np.ndarray) -> np.ndarray:
+    return xp.abs(f).reshape(len(f), -1).max(axis=-1)
+
+
 def _fftw_peaks(n: int, p: int, q: int, fill, backend_name: str | None) -> np.ndarray | None:
-    """``max |F|`` of ``n`` images through FFTW blocks, ``fill(slots, start, k)`` writing
-    images ``start .. start + k`` into the input slots; None when FFTW is not in use."""
+    return _fftw_map(n, p, q, fill, _abs_max, backend_name)
+
+
+def _fftw_map(n: int, p: int, q: int, fill, reduce, backend_name: str | None):
+    """``reduce(spectra)`` over ``n`` images through FFTW blocks, ``fill(slots, start, k)``
+    writing images ``start .. start + k`` into the plan's input slots: ``(n,)``; None when
+    FFTW is not in use (scipy backend, or no wisdom file)."""
     if (backend_name or fft_backend()) != "pyfftw" or p > q:
         return None
     plan = backend.fftw_block_plan(p, q, FFTW_BLOCK)
     if plan is None:
         return None
-    peak = xp.empty(n)
+    out = None
     for start in range(0, n, FFTW_BLOCK):
         k = min(FFTW_BLOCK, n - start)
         fill(plan.images(k), start, k)
-        peak[start : start + k] = xp.abs(plan.execute()[:k]).reshape(k, -1).max(axis=-1)
-    return peak
+        r = reduce(plan.execute()[:k])
+        if out is None:
+            out = xp.empty(n, dtype=r.dtype)
+        out[start : start + k] = r
+    return out
 
 
 def ifft2_cropped(f: np.ndarray, p: int, workers: int | None = None) -> np.ndarray:
