@@ -138,8 +138,10 @@ def test_backend_is_chosen_in_one_place(monkeypatch):
     monkeypatch.setenv("DSPGD_FFT_BACKEND", "scipy")
     assert fourier.fft_backend() == "scipy"
     monkeypatch.delenv("DSPGD_FFT_BACKEND")
-    # the default is the fastest library installed: FFTW when pyfftw is there
-    assert backend.DEFAULT_FFT_BACKEND == "auto"
+    # the default stays scipy.fft, which made the stored paper reference
+    assert backend.DEFAULT_FFT_BACKEND == "scipy"
+    assert backend.fft_backend() == "scipy"
+    monkeypatch.setenv("DSPGD_FFT_BACKEND", "auto")
     assert backend.fft_backend() == ("pyfftw" if _has_pyfftw() else "scipy")
     monkeypatch.setenv("DSPGD_FFT_BACKEND", "cuda")
     with pytest.raises(ValueError, match="DSPGD_FFT_BACKEND='cuda'"):

@@ -12,16 +12,18 @@ the Shack-Hartmann and the PDI) takes its array namespace and its FFTs from here
 :func:`fft_backend`
     Which library does the zero-padded 2-D FFTs of the far field (``DSPGD_FFT_BACKEND``):
 
-    ``"scipy"``
+    ``"scipy"`` (default)
         scipy.fft (pocketfft). Plans cached per shape; bit-reproducible from process to
-        process; about 2-3x slower than FFTW at 256 x 256 (docs/benchmarks.md).
+        process; about 2x slower than FFTW at 256 x 256 (docs/benchmarks.md). It stays the
+        default because the stored paper reference was made with it: FFTW's other rounding
+        (~1e-7) is amplified by the SPGD loops to up to 1e-2 in Strehl over 30 iterations.
     ``"pyfftw"``
         FFTW through pyfftw, on fixed-shape blocks of images (:class:`FFTWBlockPlan`), with
         plans measured once per machine and kept as FFTW *wisdom* in a file
         (:func:`wisdom_path`): every later process (and every Dask worker) plans from the
         same wisdom, so it gets the same plan and the same bits.
-    ``"auto"`` (default)
-        ``"pyfftw"`` when it is installed (a core dependency), else ``"scipy"``.
+    ``"auto"``
+        ``"pyfftw"`` when it is installed, else ``"scipy"``.
 
 BLAS threads are set here too (:class:`single_thread_blas`).
 """
@@ -42,7 +44,7 @@ xp = numpy
 BACKENDS = ("auto", "scipy", "pyfftw")
 
 #: FFT backend when ``DSPGD_FFT_BACKEND`` is not set.
-DEFAULT_FFT_BACKEND = "auto"
+DEFAULT_FFT_BACKEND = "scipy"
 
 
 def array_namespace(*arrays) -> object:
