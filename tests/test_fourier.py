@@ -82,7 +82,7 @@ def test_padded_peak_intensity_is_the_maximum_of_the_padded_fft(name):
     f = fourier.fft2_padded(x, 64, backend=name)
     ref = np.fft.fft2(x.astype(np.complex128), s=(64, 64))
     assert np.abs(f - ref).max() <= 1e-6 * np.abs(ref).max()
-    peak = fourier.padded_peak_intensity(x, 64, backend_name=name)
+    peak = fourier.padded_peak_intensity(x, 64, backend=name)
     np.testing.assert_array_equal(peak, np.abs(f).reshape(5, -1).max(axis=-1).astype(float) ** 2)
     # batch invariance across the fixed FFTW blocks: alone, first, last of an odd stack
     for i in (0, 4):
@@ -94,12 +94,10 @@ def test_fused_peak_from_phase_equals_the_peak_of_the_field_bit_for_bit(name):
     rng = np.random.default_rng(3)
     phase = rng.normal(size=(2, 3, 32, 32)).astype(np.float32)
     amp = (rng.random((32, 32)) > 0.2).astype(np.float32)
-    fused = fourier.padded_peak_from_phase(phase, amp, 64, backend_name=name)
+    fused = fourier.padded_peak_from_phase(phase, amp, 64, backend=name)
     assert fused.shape == (2, 3) and fused.dtype == np.float64
     field = fourier.pupil_field(phase, amp)
-    np.testing.assert_array_equal(
-        fused, fourier.padded_peak_intensity(field, 64, backend_name=name)
-    )
+    np.testing.assert_array_equal(fused, fourier.padded_peak_intensity(field, 64, backend=name))
     ref = np.abs(np.fft.fft2(amp * np.exp(1j * phase.astype(np.float64)), s=(64, 64))) ** 2
     np.testing.assert_allclose(fused, ref.max(axis=(-2, -1)), rtol=1e-6)
 
@@ -109,7 +107,7 @@ def test_intensity_argmax_is_the_brightest_focal_pixel(name):
     rng = np.random.default_rng(5)
     x = fourier.pupil_field(rng.normal(size=(5, 32, 32)).astype(np.float32), np.float32(1.0))
     x[2] = np.exp(2j * np.pi * 3 * np.arange(32) / 64).astype(np.complex64)  # a tilt: bin 3
-    idx = fourier.padded_intensity_argmax(x, 64, backend_name=name)
+    idx = fourier.padded_intensity_argmax(x, 64, backend=name)
     f = fourier.fft2_padded(x, 64, backend=name)
     np.testing.assert_array_equal(idx, (np.abs(f) ** 2).reshape(5, -1).argmax(axis=-1))
     assert np.unravel_index(idx[2], (64, 64)) == (0, 3)

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dspgd import backend
+from dspgd import backend as _be
 from dspgd.backend import (  # noqa: F401 - re-exported: the seam's public names
     BACKENDS,
     default_workers,
@@ -40,7 +40,7 @@ from dspgd.backend import (  # noqa: F401 - re-exported: the seam's public names
     single_thread_blas,
 )
 
-xp = backend.xp
+xp = _be.xp
 
 #: Images per scipy.fft call in :func:`fft2_padded`: larger stacks (e.g. the 2 x 81 pokes of
 #: 50 realizations of a WFC calibration, 8100 images) are transformed in chunks, so the
@@ -72,16 +72,15 @@ def _fftw_usable(field: np.ndarray, size: int) -> bool:
 
 
 def fft2_padded(
-    field: np.ndarray, size: int, workers: int | None = None, backend_name: str | None = None,
-    *, backend: str | None = None,
-) -> np.ndarray:  # fmt: skip
+    field: np.ndarray, size: int, workers: int | None = None, backend: str | None = None
+) -> np.ndarray:
     """2-D FFT of ``field`` (``(..., P, P)``) zero-padded to ``size x size`` over the last axes.
 
     Pruned (non-zero rows first, then columns); the zero frequency stays at index ``[0, 0]``
     (no shift). ``backend``: ``"scipy"`` or ``"pyfftw"`` (default
     :func:`~dspgd.backend.fft_backend`). complex64 in, complex64 out (complex128 stays
     complex128 on the scipy backend)."""
-    name = backend or backend_name or fft_backend()
+    name = backend or fft_backend()
     field = xp.asarray(field)
     if name == "pyfftw" and _fftw_usable(field, size):
         out = _fftw_padded(field, size)
@@ -99,13 +98,13 @@ def fft2_padded(
 
 
 def _scipy_padded(field: np.ndarray, size: int, workers: int) -> np.ndarray:
-    f = backend.fft(field, n=size, axis=-1, workers=workers)  # (..., P, Q): non-zero rows
-    return backend.fft(f, n=size, axis=-2, workers=workers, overwrite_x=True)
+    f = _be.fft(field, n=size, axis=-1, workers=workers)  # (..., P, Q): non-zero rows
+    return _be.fft(f, n=size, axis=-2, workers=workers, overwrite_x=True)
 
 
 def _fftw_padded(field: np.ndarray, q: int) -> np.ndarray | None:
     p = field.shape[-1]
-    plan = backend.fftw_block_plan(p, q, FFTW_BLOCK)
+    plan = _be.fftw_block_plan(p, q, FFTW_BLOCK)
     if plan is None:
         return None
     src = field.reshape((-1, p, p))
@@ -118,7 +117,7 @@ def _fftw_padded(field: np.ndarray, q: int) -> np.ndarray | None:
 
 
 def padded_peak_intensity(
-    field: np.ndarray, size: int, workers: int | None = None, backend_name: str | None = None
+    field: np.ndarray, size: int, workers: int | None = None, backend: str | None = None
 ) -> np.ndarray:
     """``max |F|^2`` over the ``size x size`` zero-padded FFT ``F`` of each field
     ``(..., P, P)``: shape ``(...)`` float64 (the maximum of ``|F|``, complex64, squared).
@@ -132,7 +131,7 @@ def padded_peak_intensity(
         images[...] = stack[start : start + k]
 
     usable = _fftw_usable(stack, size)
-    peak = _fftw_peaks(stack.shape[0], p, size, fill, backend_name) if usable else None
+    peak = _fftw_peaks(stack.shape[0], p, size, fill, backend) if usable else None
     if peak is None:
         peak = xp.empty(stack.shape[0])
         for start in range(0, stack.shape[0], CHUNK_IMAGES):
@@ -146,7 +145,7 @@ def padded_peak_from_phase(
     amplitude: np.ndarray,
     size: int,
     workers: int | None = None,
-    backend_name: str | None = None,
+    backend: str | None = None,
 ) -> np.ndarray:
     """``max |F|^2`` of the ``size x size`` padded FFT of ``amplitude * exp(i phase)``, for
     phases ``(..., P, P)`` (amplitude ``(P, P)``): ``(...)`` float64.
@@ -165,7 +164,7 @@ def padded_peak_from_phase(
         images *= amplitude
 
     square = ph.shape[-2] == p and xp.ndim(amplitude) <= 2
-    peak = _fftw_peaks(stack.shape[0], p, size, fill, backend_name) if square else None
+    peak = _fftw_peaks(stack.shape[0], p, size, fill, backend) if square else None
     if peak is None:
         peak = xp.empty(stack.shape[0])
         for start in range(0, stack.shape[0], CHUNK_IMAGES):
@@ -176,7 +175,7 @@ def padded_peak_from_phase(
 
 
 def padded_intensity_argmax(
-    field: np.ndarray, size: int, workers: int | None = None, backend_name: str | None = None
+    field: np.ndarray, size: int, workers: int | None = None, backend: str | None = None
 ) -> np.ndarray:
     """Flat index (``iy * size + ix``) of the maximum of ``|F|^2`` over the ``size x size``
     zero-padded FFT of each field ``(..., P, P)``: ``(...)`` int64 (first maximum on ties).
@@ -197,7 +196,7 @@ def padded_intensity_argmax(
         return psf.reshape(len(f), -1).argmax(axis=-1)
 
     usable = _fftw_usable(stack, size)
-    idx = _fftw_map(stack.shape[0], p, size, fill, argmax, backend_name) if usable else None
+    idx = _fftw_map(stack.shape[0], p, size, fill, argmax, backend) if usable else None
     if idx is None:
         idx = xp.empty(stack.shape[0], dtype=np.int64)
         for start in range(0, stack.shape[0], CHUNK_IMAGES):
@@ -210,17 +209,17 @@ def _abs_max(f: np.ndarray) -> np.ndarray:
     return xp.abs(f).reshape(len(f), -1).max(axis=-1)
 
 
-def _fftw_peaks(n: int, p: int, q: int, fill, backend_name: str | None) -> np.ndarray | None:
-    return _fftw_map(n, p, q, fill, _abs_max, backend_name)
+def _fftw_peaks(n: int, p: int, q: int, fill, backend: str | None) -> np.ndarray | None:
+    return _fftw_map(n, p, q, fill, _abs_max, backend)
 
 
-def _fftw_map(n: int, p: int, q: int, fill, reduce, backend_name: str | None):
+def _fftw_map(n: int, p: int, q: int, fill, reduce, backend: str | None):
     """``reduce(spectra)`` over ``n`` images through FFTW blocks, ``fill(slots, start, k)``
     writing images ``start .. start + k`` into the plan's input slots: ``(n,)``; None when
     FFTW is not in use (scipy backend, or no wisdom file)."""
-    if (backend_name or fft_backend()) != "pyfftw" or p > q:
+    if (backend or fft_backend()) != "pyfftw" or p > q:
         return None
-    plan = backend.fftw_block_plan(p, q, FFTW_BLOCK)
+    plan = _be.fftw_block_plan(p, q, FFTW_BLOCK)
     if plan is None:
         return None
     out = None
@@ -240,8 +239,8 @@ def ifft2_cropped(f: np.ndarray, p: int, workers: int | None = None) -> np.ndarr
     column transforms run first and only the ``p`` kept rows go through the row transforms.
     ``f`` is overwritten."""
     w = default_workers() if workers is None else workers
-    u = backend.ifft(f, axis=-2, workers=w, overwrite_x=True)[..., :p, :]  # (..., p, Q)
-    return backend.ifft(u, axis=-1, workers=w, overwrite_x=True)[..., :p]
+    u = _be.ifft(f, axis=-2, workers=w, overwrite_x=True)[..., :p, :]  # (..., p, Q)
+    return _be.ifft(u, axis=-1, workers=w, overwrite_x=True)[..., :p]
 
 
 # --- matrix Fourier transform ---------------------------------------------------------------
