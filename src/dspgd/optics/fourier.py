@@ -196,7 +196,7 @@ def padded_intensity_argmax(
         return psf.reshape(len(f), -1).argmax(axis=-1)
 
     usable = _fftw_usable(stack, size)
-    idx = _fftw_map(stack.shape[0], p, size, fill, argmax, backend) if usable else None
+    idx = _fftw_map(stack.shape[0], p, size, fill, argmax, backend, np.int64) if usable else None
     if idx is None:
         idx = xp.empty(stack.shape[0], dtype=np.int64)
         for start in range(0, stack.shape[0], CHUNK_IMAGES):
@@ -210,26 +210,23 @@ def _abs_max(f: np.ndarray) -> np.ndarray:
 
 
 def _fftw_peaks(n: int, p: int, q: int, fill, backend: str | None) -> np.ndarray | None:
-    return _fftw_map(n, p, q, fill, _abs_max, backend)
+    return _fftw_map(n, p, q, fill, _abs_max, backend, np.float64)
 
 
-def _fftw_map(n: int, p: int, q: int, fill, reduce, backend: str | None):
+def _fftw_map(n: int, p: int, q: int, fill, reduce, backend: str | None, dtype=np.int64):
     """``reduce(spectra)`` over ``n`` images through FFTW blocks, ``fill(slots, start, k)``
-    writing images ``start .. start + k`` into the plan's input slots: ``(n,)``; None when
-    FFTW is not in use (scipy backend, or no wisdom file)."""
+    writing images ``start .. start + k`` into the plan's input slots: ``(n,)`` of ``dtype``;
+    None when FFTW is not in use (scipy backend, or no wisdom file)."""
     if (backend or fft_backend()) != "pyfftw" or p > q:
         return None
     plan = _be.fftw_block_plan(p, q, FFTW_BLOCK)
     if plan is None:
         return None
-    out = None
+    out = xp.empty(n, dtype=dtype)
     for start in range(0, n, FFTW_BLOCK):
         k = min(FFTW_BLOCK, n - start)
         fill(plan.images(k), start, k)
-        r = reduce(plan.execute()[:k])
-        if out is None:
-            out = xp.empty(n, dtype=r.dtype)
-        out[start : start + k] = r
+        out[start : start + k] = reduce(plan.execute()[:k])
     return out
 
 
