@@ -166,7 +166,7 @@ class PointDiffractionInterferometer:
     method:
         ``"fft"`` (zero-padded batched FFTs), ``"mft"`` (the same DFT evaluated only on the
         focal pixels the pinhole transmits, by two small matrix products -- identical result,
-        much faster for a small pinhole) or ``"auto"`` (default: ``"mft"`` when the pinhole
+        much faster for a small pinhole) or ``"auto"`` (default: ``"mft"`` when
         the cost model of :func:`~dspgd.optics.fourier.plan_transform` finds it cheaper: a
         pinhole up to ~``0.3 Q`` focal pixels across at ``Q = 2 P``; measured at ``P = 128``,
         ``Q = 256``, ``B = 50``: 1.3 ms against 18 ms for the default pinhole).
