@@ -153,11 +153,13 @@ def dspgd_loops(screens, names_n, rounds, chunk) -> list[dict]:
             lp = dspgd_impl.dspgd(method, screens[:b], n)
             s0 = float(np.mean(lp.strehl()))
             t = _interleaved({"dspgd": lp.step}, chunk, rounds, 3)["dspgd"]
+            s1 = float(np.mean(lp.strehl()))
+            mem = peak_array_mb(lp.step)  # after the end value: it runs two more iterations
             rows.append({
                 "workload": method.upper(), "N": n, "implementation": "dspgd", "B": b,
                 "ms_per_iteration": t * 1e3, "realization_iterations_per_s": b / t,
-                "dspgd_peak_array_mb": peak_array_mb(lp.step),
-                "strehl_start": s0, "strehl_end": float(np.mean(lp.strehl())),
+                "dspgd_peak_array_mb": mem,
+                "strehl_start": s0, "strehl_end": s1,
             })  # fmt: skip
     return rows
 
