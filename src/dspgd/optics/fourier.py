@@ -321,7 +321,7 @@ class MatrixFourierTransform:
         t = xp.matmul(x.reshape(f, n * py, px), self._wx_t)  # (F, n Py, Sx): x bins
         t = t.reshape(f, n, py, sx).transpose(0, 1, 3, 2).reshape(f, n * sx, py)
         out = xp.matmul(t, self._wy_t)  # (F, n Sx, Sy)
-        return out.reshape(f, n, sx, sy).transpose(0, 1, 3, 2)
+        return xp.ascontiguousarray(out.reshape(f, n, sx, sy).transpose(0, 1, 3, 2))
 
     def adjoint(self, f: np.ndarray) -> np.ndarray:
         """``Wy^H F conj(Wx)`` of single-image frames ``(F, Sy, Sx)``: ``(F, Py, Px)``
