@@ -33,7 +33,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from dspgd._validation import check_choice, check_int, check_real
-from dspgd.optics.fourier import CHUNK_IMAGES, fft2_padded, pupil_field
+from dspgd.backend import fftshift, ifftshift
+from dspgd.optics.fourier import (
+    MatrixFourierTransform,
+    fft2_padded,
+    padded_intensity_argmax,
+    padded_peak_from_phase,
+    pupil_field,
+)
 from dspgd.optics.pupil import Pupil
 
 
@@ -65,11 +72,11 @@ class FarField:
         self.coords = k
         # coordinate grids for centred PSFs and for PSFs in FFT order (axis at [0, 0])
         self._grids = {}
-        for centred, kk in ((True, k), (False, np.fft.ifftshift(k))):
+        for centred, kk in ((True, k), (False, ifftshift(k))):
             fx, fy = np.meshgrid(kk, kk, indexing="xy")
             self._grids[centred] = (fx, fy, (fx**2 + fy**2).astype(np.float32))
-        self._coords_fft = np.fft.ifftshift(k)  # coordinates of the FFT-order pixels
-        self._refine: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._coords_fft = ifftshift(k)  # coordinates of the FFT-order pixels
+        self._refine: dict[int, tuple[np.ndarray, MatrixFourierTransform]] = {}
         # amplitude scaled so that |FFT|^2 is directly in units of the diffraction-limited peak
         self._amp_scaled = (self.amplitude / self._amp_sum).astype(np.float32)
         self._sharpness_dl: float | None = None
@@ -85,7 +92,7 @@ class FarField:
         which the metrics use to skip the shift."""
         amp = self._amp_scaled if amplitude is None else amplitude / np.float32(self._amp_sum)
         f = fft2_padded(pupil_field(phase, amp), self.size, self.workers)
-        return np.fft.fftshift(f, axes=(-2, -1)) if centred else f
+        return fftshift(f, axes=(-2, -1)) if centred else f
 
     def psf(
         self, phase: np.ndarray, amplitude: np.ndarray | None = None, centred: bool = True
@@ -141,31 +148,28 @@ class FarField:
         lead = ph.shape[:-2]
         p, q = self.pupil.n_pix, self.size
         field = pupil_field(ph.reshape((-1, p, p)), amp)  # |FFT|^2 is the PSF
-        f = fft2_padded(field, q, self.workers)
-        psf = np.square(f.real)
-        psf += np.square(f.imag)
-        iy, ix = np.divmod(psf.reshape(len(field), -1).argmax(axis=-1), q)
+        iy, ix = np.divmod(padded_intensity_argmax(field, q, self.workers), q)
         xn, steps = self._refine_grid(refine)
         # move the coarse peak to zero frequency, then one fixed MFT around it
         ry = np.exp(-2j * np.pi * self._coords_fft[iy][:, None] * xn).astype(np.complex64)
         rx = np.exp(-2j * np.pi * self._coords_fft[ix][:, None] * xn).astype(np.complex64)
         field *= ry[:, :, None]
         field *= rx[:, None, :]
-        local = np.matmul(np.matmul(steps, field), steps.T)  # (B, S, S)
+        local = steps.forward(field, first="y")  # (B, S, S)
         peak = (local.real.astype(np.float64) ** 2 + local.imag.astype(np.float64) ** 2).max(
             axis=(-2, -1)
         )
         return peak.reshape(lead)
 
-    def _refine_grid(self, refine: int) -> tuple[np.ndarray, np.ndarray]:
-        """Pupil coordinate (units of D) ``(P,)`` and the MFT matrix ``(S, P)`` of the refine
-        grid of :meth:`peak_strehl`, cached per ``refine``."""
+    def _refine_grid(self, refine: int) -> tuple[np.ndarray, MatrixFourierTransform]:
+        """Pupil coordinate (units of D) ``(P,)`` and the matrix Fourier transform onto the
+        ``(S, S)`` refine grid of :meth:`peak_strehl`, cached per ``refine``."""
         if refine not in self._refine:
             p = self.pupil.n_pix
             xn = (np.arange(p) - (p - 1) / 2) / p
             steps = np.arange(-refine, refine + 1) / (refine * self.padding)  # lambda/D
             w = np.exp(-2j * np.pi * steps[:, None] * xn).astype(np.complex64)
-            self._refine[refine] = (xn, w)
+            self._refine[refine] = (xn, MatrixFourierTransform(w, w))
         return self._refine[refine]
 
     # --- metrics on a PSF (..., Q, Q) as returned by psf() ---
@@ -179,18 +183,11 @@ class FarField:
 
         Equals ``strehl(psf(phase))`` within 1e-6 relative (tests/test_fast_paths.py): the
         maximum of ``|F|`` (one ``hypot`` pass over the focal field, complex64) squared, instead
-        of forming the whole PSF and then its maximum. Stacks larger than
-        :data:`~dspgd.optics.fourier.CHUNK_IMAGES` images go through in chunks (a WFC
-        calibration measures 162 frames of 50 realizations at once), so memory stays bounded."""
-        phase = np.asarray(phase)
-        lead = phase.shape[:-2]
-        stack = phase.reshape((-1,) + phase.shape[-2:])
-        peak = np.empty(stack.shape[0])
-        # chunks: the focal fields of a large stack are never all in memory at once
-        for start in range(0, stack.shape[0], CHUNK_IMAGES):
-            f = self.field(stack[start : start + CHUNK_IMAGES], centred=False)
-            peak[start : start + CHUNK_IMAGES] = np.abs(f).reshape(len(f), -1).max(axis=-1)
-        return np.square(peak).reshape(lead)
+        of forming the whole PSF and then its maximum
+        (:func:`~dspgd.optics.fourier.padded_peak_from_phase`: on FFTW the field is written
+        straight into the plan's buffer). Large stacks (a WFC calibration measures 162 frames
+        of 50 realizations at once) go through in blocks or chunks, so memory stays bounded."""
+        return padded_peak_from_phase(phase, self._amp_scaled, self.size, self.workers)
 
     def axis_value(self, psf: np.ndarray, centred: bool = True) -> np.ndarray:
         """PSF value on the optical axis, ``(...)`` (equals :meth:`on_axis_strehl`)."""

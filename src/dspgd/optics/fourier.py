@@ -1,98 +1,74 @@
-"""FFT helpers shared by the far field and the sensors (single precision kept).
+"""The Fourier seam: every transform of a field in dspgd goes through this module.
 
-Backends (:func:`fft_backend`, environment variable ``DSPGD_FFT_BACKEND``):
+The far field (:mod:`dspgd.optics.far_field`), the Shack-Hartmann
+(:mod:`dspgd.sensors.shack_hartmann`) and the PDI (:mod:`dspgd.sensors.point_diffraction`)
+use only these functions; the array and FFT libraries come from :mod:`dspgd.backend`.
 
-``"scipy"`` (default)
-    scipy.fft (pocketfft). It keeps complex64 in single precision and caches its plans, so a
-    repeated transform of the same shape costs one FFT; results are bit-reproducible from
-    run to run and process to process (what seeded studies and Dask sweeps rely on).
-``"pyfftw"``
-    FFTW through pyfftw (optional, ``pip install dspgd[bench]``): plans measured once per
-    shape (``FFTW_MEASURE``) and applied one realization at a time, so a realization's result
-    does not depend on the batch it is in. FFTW picks its plan by timing it, so the last bits
-    of a result may differ from one process to the next (~1e-7 relative; measured: 1 run in 4
-    gave other bits), which is why it is opt-in. About 2x faster per transform than scipy.fft
-    on this project's machine (docs/benchmarks.md).
-``"auto"``
-    ``"pyfftw"`` when it is installed, else ``"scipy"``.
+* :func:`pupil_field` -- the complex field ``A exp(i phi)`` (complex64), built one way.
+* :func:`fft2_padded` -- 2-D FFT of a field zero-padded to ``Q x Q``, zero frequency at
+  ``[0, 0]``. *Pruned*: the ``P`` non-zero rows are transformed first (``P`` row FFTs
+  instead of ``Q``), then all the columns, 3/4 of the work of a full 2-D FFT at ``Q = 2P``.
+  The same DFT as ``scipy.fft.fft2(field, s=(Q, Q))`` up to rounding (~1e-7 relative).
+* :func:`ifft2_cropped` -- the inverse, cropped back to the ``P x P`` pupil grid.
+* :func:`padded_peak_intensity` -- ``max |FFT|^2`` of padded fields without keeping the
+  focal fields (the Strehl metric's path).
+* :class:`MatrixFourierTransform` -- a separable DFT ``F = Wy X Wx^T`` onto chosen output
+  samples by two matrix products, its matrices built once and cached (as prysm's
+  ``fttools.MDFT`` and hcipy's ``MatrixFourierTransform``).
+* :func:`plan_transform` -- the planner: FFT or MFT, whichever costs less (as hcipy's
+  ``make_fourier_transform``).
 
-``workers`` follows scipy's convention (threads per call); the default comes from
-:func:`default_workers`. FFTW plans use :func:`fftw_threads` (1 unless
-``DSPGD_FFTW_THREADS`` is set).
-
-Zero-padded 2-D transforms (:func:`fft2_padded`) are *pruned*: the ``P`` non-zero rows of the
-``Q x Q`` padded field are transformed first (``P`` row FFTs instead of ``Q``), then all the
-columns, 3/4 of the work of a full 2-D FFT at ``Q = 2P``. The result is the same DFT (it
-differs from ``scipy.fft.fft2(field, s=(Q, Q))`` only by rounding, ~1e-7 relative).
-
-All array code here takes and returns NumPy arrays; :mod:`dspgd.optics.far_field` and the
-sensors reach the transforms only through this module, which is the seam where a GPU array
-library would plug in (docs/design.md, "Array backend").
+Backends of :func:`fft2_padded` (:func:`~dspgd.backend.fft_backend`, ``DSPGD_FFT_BACKEND``):
+``"scipy"`` (pocketfft) or ``"pyfftw"`` (FFTW, fixed-shape blocks of :data:`FFTW_BLOCK`
+images, plans from the machine's wisdom; :class:`~dspgd.backend.FFTWBlockPlan`). Both keep a
+realization's bits independent of the batch it is in.
 """
 
 from __future__ import annotations
 
-import os
+import math
+from dataclasses import dataclass
 
 import numpy as np
-import scipy.fft
 
-BACKENDS = ("auto", "scipy", "pyfftw")
+from dspgd import backend as _be
+from dspgd.backend import (  # noqa: F401 - re-exported: the seam's public names
+    BACKENDS,
+    default_workers,
+    fft_backend,
+    fftw_threads,
+    single_thread_blas,
+)
 
+xp = _be.xp
 
-def default_workers() -> int:
-    """Threads per FFT call: ``DSPGD_FFT_WORKERS`` if set, else the number of usable cores."""
-    env = os.environ.get("DSPGD_FFT_WORKERS")
-    if env:
-        return max(1, int(env))
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - non-Linux
-        return max(1, os.cpu_count() or 1)
+#: Images per scipy.fft call in :func:`fft2_padded`: larger stacks (e.g. the 2 x 81 pokes of
+#: 50 realizations of a WFC calibration, 8100 images) are transformed in chunks, so the
+#: temporaries stay at ~34 MB instead of gigabytes. Each image is transformed on its own, so
+#: the result does not depend on the chunking.
+CHUNK_IMAGES = 64
 
-
-def _pyfftw_available() -> bool:
-    try:
-        import pyfftw  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-def fft_backend() -> str:
-    """The FFT backend in use: ``"scipy"`` or ``"pyfftw"`` (see the module notes).
-
-    Read from ``DSPGD_FFT_BACKEND`` (``auto``, ``scipy`` or ``pyfftw``) at every call, so a
-    test or a benchmark can switch it; ``pyfftw`` asked for but not installed raises."""
-    name = os.environ.get("DSPGD_FFT_BACKEND", "scipy").strip().lower() or "scipy"
-    if name not in BACKENDS:
-        raise ValueError(f"DSPGD_FFT_BACKEND={name!r}: expected one of {', '.join(BACKENDS)}")
-    if name == "auto":
-        return "pyfftw" if _pyfftw_available() else "scipy"
-    if name == "pyfftw" and not _pyfftw_available():
-        raise ImportError("DSPGD_FFT_BACKEND=pyfftw but pyfftw is not installed")
-    return name
-
-
-def fftw_threads() -> int:
-    """Threads per FFTW plan: ``DSPGD_FFTW_THREADS`` if set, else 1.
-
-    Not :func:`default_workers`: FFTW's threads wait for each other at every pass, and when
-    other processes share the cores a 2-thread 256 x 256 transform was measured ~80x slower
-    than a 1-thread one (0.1 ms -> 8-17 ms on the project's 2-core machine under load),
-    while scipy's workers degrade gracefully."""
-    env = os.environ.get("DSPGD_FFTW_THREADS")
-    return max(1, int(env)) if env else 1
+#: Images per FFTW block (:class:`~dspgd.backend.FFTWBlockPlan`): fixed, so that every image
+#: sees the same plan whatever the stack's length (the two frames of one SPGD iteration).
+FFTW_BLOCK = 2
 
 
 def pupil_field(phase: np.ndarray, amplitude: np.ndarray) -> np.ndarray:
-    """Complex field ``A exp(i phase)`` as complex64, shape of ``phase`` (``(..., P, P)``)."""
-    ph = np.asarray(phase, dtype=np.float32)
-    field = np.empty(ph.shape, dtype=np.complex64)
-    np.cos(ph, out=field.real)
-    np.sin(ph, out=field.imag)
+    """Complex field ``A exp(i phase)`` as complex64, shape of ``phase`` broadcast with
+    ``amplitude`` (``(..., P, P)``; both real, radians and field amplitude)."""
+    ph = xp.asarray(phase, dtype=np.float32)
+    field = xp.empty(xp.broadcast_shapes(ph.shape, xp.shape(amplitude)), dtype=np.complex64)
+    xp.cos(ph, out=field.real)
+    xp.sin(ph, out=field.imag)
     field *= amplitude
     return field
+
+
+# --- FFTs -----------------------------------------------------------------------------------
+
+
+def _fftw_usable(field: np.ndarray, size: int) -> bool:
+    return field.dtype == np.complex64 and field.shape[-2] == field.shape[-1] <= size
 
 
 def fft2_padded(
@@ -101,113 +77,299 @@ def fft2_padded(
     """2-D FFT of ``field`` (``(..., P, P)``) zero-padded to ``size x size`` over the last axes.
 
     Pruned (non-zero rows first, then columns); the zero frequency stays at index ``[0, 0]``
-    (no shift). ``backend``: ``"scipy"`` or ``"pyfftw"`` (default :func:`fft_backend`).
-    complex64 in, complex64 out (complex128 stays complex128 on the scipy backend)."""
+    (no shift). ``backend``: ``"scipy"`` or ``"pyfftw"`` (default
+    :func:`~dspgd.backend.fft_backend`). complex64 in, complex64 out (complex128 stays
+    complex128 on the scipy backend)."""
+    name = backend or fft_backend()
+    field = xp.asarray(field)
+    if name == "pyfftw" and _fftw_usable(field, size):
+        out = _fftw_padded(field, size)
+        if out is not None:
+            return out
     w = default_workers() if workers is None else workers
-    backend = fft_backend() if backend is None else backend
-    field = np.asarray(field)
-    p = field.shape[-1]
-    if backend == "pyfftw" and field.dtype == np.complex64 and field.shape[-2] == p <= size:
-        return _fftw_padded(field, size, fftw_threads())
     src = field.reshape((-1,) + field.shape[-2:])
     if src.shape[0] <= CHUNK_IMAGES:
         return _scipy_padded(field, size, w)
-    out = np.empty((src.shape[0], size, size), dtype=np.result_type(field.dtype, np.complex64))
+    out = xp.empty((src.shape[0], size, size), dtype=np.result_type(field.dtype, np.complex64))
     for start in range(0, src.shape[0], CHUNK_IMAGES):
         stop = start + CHUNK_IMAGES
         out[start:stop] = _scipy_padded(src[start:stop], size, w)
     return out.reshape(field.shape[:-2] + (size, size))
 
 
-#: Images per scipy.fft call in :func:`fft2_padded`: larger stacks (e.g. the 2 x 81 pokes of
-#: 50 realizations of a WFC calibration, 8100 images) are transformed in chunks, so the
-#: temporaries stay at ~34 MB instead of gigabytes. Each image is transformed on its own, so
-#: the result does not depend on the chunking.
-CHUNK_IMAGES = 64
-
-
 def _scipy_padded(field: np.ndarray, size: int, workers: int) -> np.ndarray:
-    f = scipy.fft.fft(field, n=size, axis=-1, workers=workers)  # (..., P, Q): non-zero rows
-    return scipy.fft.fft(f, n=size, axis=-2, workers=workers, overwrite_x=True)
+    f = _be.fft(field, n=size, axis=-1, workers=workers)  # (..., P, Q): non-zero rows
+    return _be.fft(f, n=size, axis=-2, workers=workers, overwrite_x=True)
 
 
-# --- pyfftw backend -------------------------------------------------------------------------
-
-_FFTW_PLANS: dict[tuple[int, int, int], tuple] = {}
-
-
-def _fftw_plans(p: int, q: int, workers: int) -> tuple:
-    """In-place FFTW plans on one ``(Q, Q)`` complex64 buffer: the first ``P`` rows along x,
-    then all columns along y. Built once per ``(P, Q, workers)`` in this process."""
-    key = (p, q, workers)
-    if key not in _FFTW_PLANS:
-        import pyfftw
-
-        buf = pyfftw.empty_aligned((q, q), dtype=np.complex64)
-        flags = ("FFTW_MEASURE",)
-        rows = pyfftw.FFTW(buf[:p], buf[:p], axes=(-1,), threads=workers, flags=flags)
-        cols = pyfftw.FFTW(buf, buf, axes=(-2,), threads=workers, flags=flags)
-        _FFTW_PLANS[key] = (buf, rows, cols)
-    return _FFTW_PLANS[key]
-
-
-def _fftw_padded(field: np.ndarray, q: int, workers: int) -> np.ndarray:
-    """The pruned padded FFT with FFTW, one realization at a time through fixed plans."""
-    import pyfftw
-
+def _fftw_padded(field: np.ndarray, q: int) -> np.ndarray | None:
     p = field.shape[-1]
-    lead = field.shape[:-2]
+    plan = _be.fftw_block_plan(p, q, FFTW_BLOCK)
+    if plan is None:
+        return None
     src = field.reshape((-1, p, p))
-    _, rows, cols = _fftw_plans(p, q, workers)
-    out = pyfftw.zeros_aligned((src.shape[0], q, q), dtype=np.complex64)
-    for i in range(src.shape[0]):
-        o = out[i]
-        o[:p, :p] = src[i]
-        rows.update_arrays(o[:p], o[:p])
-        rows.execute()
-        cols.update_arrays(o, o)
-        cols.execute()
-    return out.reshape(lead + (q, q))
+    out = xp.empty((src.shape[0], q, q), dtype=np.complex64)
+    for start in range(0, src.shape[0], FFTW_BLOCK):
+        k = min(FFTW_BLOCK, src.shape[0] - start)
+        plan.images(k)[...] = src[start : start + k]
+        out[start : start + k] = plan.execute()[:k]
+    return out.reshape(field.shape[:-2] + (q, q))
 
 
-# --- BLAS threads ---------------------------------------------------------------------------
+def padded_peak_intensity(
+    field: np.ndarray, size: int, workers: int | None = None, backend: str | None = None
+) -> np.ndarray:
+    """``max |F|^2`` over the ``size x size`` zero-padded FFT ``F`` of each field
+    ``(..., P, P)``: shape ``(...)`` float64 (the maximum of ``|F|``, complex64, squared).
+    Bit-identical to ``abs(fft2_padded(field)).max() ** 2``; see
+    :func:`padded_peak_from_phase` for the fused path from phases."""
+    field = xp.asarray(field)
+    lead, p = field.shape[:-2], field.shape[-1]
+    stack = field.reshape((-1,) + field.shape[-2:])
 
-_BLAS: list | None = None
-_BLAS_DEPTH = [0]
+    def fill(images, start, k):
+        images[...] = stack[start : start + k]
+
+    usable = _fftw_usable(stack, size)
+    peak = _fftw_peaks(stack.shape[0], p, size, fill, backend) if usable else None
+    if peak is None:
+        peak = xp.empty(stack.shape[0])
+        for start in range(0, stack.shape[0], CHUNK_IMAGES):
+            f = fft2_padded(stack[start : start + CHUNK_IMAGES], size, workers, "scipy")
+            peak[start : start + CHUNK_IMAGES] = _abs_max(f)
+    return xp.square(peak).reshape(lead)
 
 
-def _blas_controllers() -> list:
-    global _BLAS
-    if _BLAS is None:
-        try:
-            from threadpoolctl import ThreadpoolController
-        except ImportError:
-            _BLAS = []
-        else:
-            _BLAS = [c for c in ThreadpoolController().lib_controllers if c.user_api == "blas"]
-    return _BLAS
+def padded_peak_from_phase(
+    phase: np.ndarray,
+    amplitude: np.ndarray,
+    size: int,
+    workers: int | None = None,
+    backend: str | None = None,
+) -> np.ndarray:
+    """``max |F|^2`` of the ``size x size`` padded FFT of ``amplitude * exp(i phase)``, for
+    phases ``(..., P, P)`` (amplitude ``(P, P)``): ``(...)`` float64.
+
+    The same numbers as ``padded_peak_intensity(pupil_field(phase, amplitude), size)``, bit
+    for bit, in fewer passes: on the FFTW backend the field is written straight into the
+    plan's aligned input buffer, block by block, and the maximum read from its output
+    buffer, so no ``(..., P, P)`` field nor ``(..., Q, Q)`` spectrum is ever allocated."""
+    ph = xp.asarray(phase, dtype=np.float32)
+    lead, p = ph.shape[:-2], ph.shape[-1]
+    stack = ph.reshape((-1,) + ph.shape[-2:])
+
+    def fill(images, start, k):
+        xp.cos(stack[start : start + k], out=images.real)
+        xp.sin(stack[start : start + k], out=images.imag)
+        images *= amplitude
+
+    square = ph.shape[-2] == p and xp.ndim(amplitude) <= 2
+    peak = _fftw_peaks(stack.shape[0], p, size, fill, backend) if square else None
+    if peak is None:
+        peak = xp.empty(stack.shape[0])
+        for start in range(0, stack.shape[0], CHUNK_IMAGES):
+            field = pupil_field(stack[start : start + CHUNK_IMAGES], amplitude)
+            f = fft2_padded(field, size, workers, "scipy")
+            peak[start : start + CHUNK_IMAGES] = _abs_max(f)
+    return xp.square(peak).reshape(lead)
 
 
-class single_thread_blas:  # noqa: N801 - used as a context manager, like contextlib's
-    """Context manager: BLAS runs on one thread inside (no-op without ``threadpoolctl``).
+def padded_intensity_argmax(
+    field: np.ndarray, size: int, workers: int | None = None, backend: str | None = None
+) -> np.ndarray:
+    """Flat index (``iy * size + ix``) of the maximum of ``|F|^2`` over the ``size x size``
+    zero-padded FFT of each field ``(..., P, P)``: ``(...)`` int64 (first maximum on ties).
 
-    The small stacked products of the mirror and the Shack-Hartmann matrix transform are
-    bound by memory, not arithmetic; OpenBLAS's threads add nothing there and, when other
-    processes load the cores, their spin-waiting makes such a product up to ~100x slower.
-    Nested uses set the threads once."""
+    The same index as ``argmax(|fft2_padded(field)|^2)`` (the intensity formed the same way,
+    ``re^2 + im^2`` in complex64's precision), without keeping the spectra: FFTW blocks, or
+    :data:`CHUNK_IMAGES` images at a time on scipy."""
+    field = xp.asarray(field)
+    lead, p = field.shape[:-2], field.shape[-1]
+    stack = field.reshape((-1,) + field.shape[-2:])
 
-    def __enter__(self) -> single_thread_blas:
-        if _BLAS_DEPTH[0] == 0:
-            self._saved = [(c, c.num_threads) for c in _blas_controllers()]
-            for c, n in self._saved:
-                if n != 1:
-                    c.set_num_threads(1)
-        _BLAS_DEPTH[0] += 1
-        return self
+    def fill(images, start, k):
+        images[...] = stack[start : start + k]
 
-    def __exit__(self, *exc) -> None:
-        _BLAS_DEPTH[0] -= 1
-        if _BLAS_DEPTH[0] == 0:
-            for c, n in self._saved:
-                if n != 1:
-                    c.set_num_threads(n)
+    def argmax(f):
+        psf = xp.square(f.real)
+        psf += xp.square(f.imag)
+        return psf.reshape(len(f), -1).argmax(axis=-1)
+
+    usable = _fftw_usable(stack, size)
+    idx = _fftw_map(stack.shape[0], p, size, fill, argmax, backend, np.int64) if usable else None
+    if idx is None:
+        idx = xp.empty(stack.shape[0], dtype=np.int64)
+        for start in range(0, stack.shape[0], CHUNK_IMAGES):
+            f = fft2_padded(stack[start : start + CHUNK_IMAGES], size, workers, "scipy")
+            idx[start : start + CHUNK_IMAGES] = argmax(f)
+    return idx.reshape(lead)
+
+
+def _abs_max(f: np.ndarray) -> np.ndarray:
+    return xp.abs(f).reshape(len(f), -1).max(axis=-1)
+
+
+def _fftw_peaks(n: int, p: int, q: int, fill, backend: str | None) -> np.ndarray | None:
+    return _fftw_map(n, p, q, fill, _abs_max, backend, np.float64)
+
+
+def _fftw_map(n: int, p: int, q: int, fill, reduce, backend: str | None, dtype=np.int64):
+    """``reduce(spectra)`` over ``n`` images through FFTW blocks, ``fill(slots, start, k)``
+    writing images ``start .. start + k`` into the plan's input slots: ``(n,)`` of ``dtype``;
+    None when FFTW is not in use (scipy backend, or no wisdom file)."""
+    if (backend or fft_backend()) != "pyfftw" or p > q:
+        return None
+    plan = _be.fftw_block_plan(p, q, FFTW_BLOCK)
+    if plan is None:
+        return None
+    out = xp.empty(n, dtype=dtype)
+    for start in range(0, n, FFTW_BLOCK):
+        k = min(FFTW_BLOCK, n - start)
+        fill(plan.images(k), start, k)
+        out[start : start + k] = reduce(plan.execute()[:k])
+    return out
+
+
+def ifft2_cropped(f: np.ndarray, p: int, workers: int | None = None) -> np.ndarray:
+    """Inverse 2-D FFT of ``(..., Q, Q)`` spectra, cropped to the first ``p x p`` samples
+    (the pupil grid of :func:`fft2_padded`): ``(..., p, p)``, ``1/Q^2`` normalised. The
+    column transforms run first and only the ``p`` kept rows go through the row transforms.
+    ``f`` is overwritten."""
+    w = default_workers() if workers is None else workers
+    u = _be.ifft(f, axis=-2, workers=w, overwrite_x=True)[..., :p, :]  # (..., p, Q)
+    return _be.ifft(u, axis=-1, workers=w, overwrite_x=True)[..., :p]
+
+
+# --- matrix Fourier transform ---------------------------------------------------------------
+
+
+def dft_matrix(
+    n_in: int, n_fft: int, bins: np.ndarray | None = None, scale: float = 1.0
+) -> np.ndarray:
+    """Rows of the ``n_fft``-point DFT matrix applied to ``n_in`` samples (zero-padded):
+    ``W[k, x] = scale * exp(-2 pi i (bins[k] x mod n_fft) / n_fft)``, ``(len(bins), n_in)``
+    complex64 (``bins`` default ``0 .. n_fft - 1``). The phase is reduced modulo ``n_fft``
+    in integers, so the matrix is exact to complex64 rounding."""
+    k = np.arange(n_fft) if bins is None else np.asarray(bins, dtype=np.int64)
+    x = np.arange(n_in)
+    return (scale * np.exp(-2j * np.pi * (np.outer(k, x) % n_fft) / n_fft)).astype(np.complex64)
+
+
+class MatrixFourierTransform:
+    """Separable discrete Fourier transform ``F = Wy X Wx^T`` by two matrix products.
+
+    Parameters
+    ----------
+    wy, wx:
+        The 1-D transform matrices along y and x, ``(Sy, Py)`` and ``(Sx, Px)``, complex64
+        (e.g. from :func:`dft_matrix`); stored once, with the transposes and conjugates the
+        products need.
+
+    The products run per *frame* (the first axis of the input; a frame holds one image
+    ``(Py, Px)`` or a stack ``(n, Py, Px)``), each frame one fixed-shape BLAS call, so a
+    frame's result does not depend on how many frames are transformed together (batch
+    invariance). :meth:`forward` contracts x first (``X Wx^T``, all the frame's rows at once),
+    then y: by ``Wy @`` for single images, by one product over the transposed stack for
+    stacks of small images (one call per frame instead of one per image). :meth:`adjoint`
+    runs the same steps in reverse order with the conjugate matrices.
+    """
+
+    def __init__(self, wy: np.ndarray, wx: np.ndarray) -> None:
+        self.wy = xp.ascontiguousarray(wy, dtype=np.complex64)
+        self.wx = xp.ascontiguousarray(wx, dtype=np.complex64)
+        self._wx_t = xp.ascontiguousarray(self.wx.T)  # (Px, Sx)
+        self._wy_t = xp.ascontiguousarray(self.wy.T)  # (Py, Sy)
+        self._wy_h = xp.ascontiguousarray(self.wy.conj().T)  # (Py, Sy)
+        self._wx_c = xp.ascontiguousarray(self.wx.conj())  # (Sx, Px)
+
+    @property
+    def input_shape(self) -> tuple[int, int]:
+        """``(Py, Px)``."""
+        return self.wy.shape[1], self.wx.shape[1]
+
+    @property
+    def output_shape(self) -> tuple[int, int]:
+        """``(Sy, Sx)``."""
+        return self.wy.shape[0], self.wx.shape[0]
+
+    @classmethod
+    def padded_fft_bins(
+        cls, n_in: int, n_fft: int, rows=None, cols=None, scale: float = 1.0
+    ) -> MatrixFourierTransform:
+        """The bins ``rows`` (y) x ``cols`` (x) of the ``n_fft x n_fft`` zero-padded FFT of an
+        ``n_in x n_in`` image (default all bins), times ``scale``; cached per arguments."""
+        key = (n_in, n_fft, _key(rows), _key(cols), float(scale))
+        if key not in _MFT_CACHE:
+            wy = dft_matrix(n_in, n_fft, rows, scale)
+            wx = wy if _key(rows) == _key(cols) else dft_matrix(n_in, n_fft, cols)
+            _MFT_CACHE[key] = cls(wy, wx)
+        return _MFT_CACHE[key]
+
+    def forward(self, x: np.ndarray, first: str = "x") -> np.ndarray:
+        """``Wy X Wx^T`` of frames ``(F, Py, Px)`` or ``(F, n, Py, Px)``: ``(F, [n,] Sy, Sx)``.
+
+        ``first``: the axis contracted first for single-image frames, ``"x"`` (default) or
+        ``"y"``; the two orders round differently (~1e-7 relative), so a caller keeps one."""
+        py, px = self.input_shape
+        sy, sx = self.output_shape
+        x = xp.asarray(x, dtype=np.complex64)
+        if x.ndim == 3:
+            if first == "y":
+                return xp.matmul(xp.matmul(self.wy, x), self._wx_t)
+            return xp.matmul(self.wy, xp.matmul(x, self._wx_t))
+        f, n = x.shape[0], x.shape[1]
+        t = xp.matmul(x.reshape(f, n * py, px), self._wx_t)  # (F, n Py, Sx): x bins
+        t = t.reshape(f, n, py, sx).transpose(0, 1, 3, 2).reshape(f, n * sx, py)
+        out = xp.matmul(t, self._wy_t)  # (F, n Sx, Sy)
+        return xp.ascontiguousarray(out.reshape(f, n, sx, sy).transpose(0, 1, 3, 2))
+
+    def adjoint(self, f: np.ndarray) -> np.ndarray:
+        """``Wy^H F conj(Wx)`` of single-image frames ``(F, Sy, Sx)``: ``(F, Py, Px)``
+        (the adjoint of :meth:`forward`; the inverse up to scale for a complete DFT)."""
+        return xp.matmul(xp.matmul(self._wy_h, f), self._wx_c)
+
+    def cost(self) -> float:
+        """Complex multiply-adds of one forward transform of one image (x first)."""
+        py, px = self.input_shape
+        sy, sx = self.output_shape
+        return float(py * px * sx + sy * py * sx)
+
+
+_MFT_CACHE: dict[tuple, MatrixFourierTransform] = {}
+
+
+def _key(bins) -> tuple | None:
+    return None if bins is None else tuple(int(b) for b in np.asarray(bins).ravel())
+
+
+# --- planner --------------------------------------------------------------------------------
+
+#: Speed of a BLAS complex multiply-add relative to one FFT "flop" (``5 N log2 N`` per
+#: length-``N`` transform), measured at the project's sizes: a Shack-Hartmann spot grid of
+#: ``M = 16`` is 2-3x faster by MFT (cost ratio 3.2), ``M = 32`` faster by FFT (ratio 5.1);
+#: the PDI's pinhole support is faster by MFT up to ~Q/4 across (ratio 3.2).
+MFT_EFFICIENCY = 4.0
+
+
+@dataclass(frozen=True)
+class TransformPlan:
+    """What :func:`plan_transform` chose: ``method`` (``"fft"`` or ``"mft"``) and the two
+    cost estimates (FFT flops, MFT multiply-adds scaled by :data:`MFT_EFFICIENCY`)."""
+
+    method: str
+    fft_cost: float
+    mft_cost: float
+
+
+def fft_cost(n_in: int, n_fft: int) -> float:
+    """Flops of the pruned zero-padded 2-D FFT of an ``n_in x n_in`` image to ``n_fft``:
+    ``n_in + n_fft`` transforms of length ``n_fft`` at ``5 N log2 N``."""
+    return 5.0 * n_fft * math.log2(max(n_fft, 2)) * (n_in + n_fft)
+
+
+def plan_transform(n_in: int, n_fft: int, n_rows: int, n_cols: int) -> TransformPlan:
+    """FFT or MFT for ``n_rows x n_cols`` bins of the ``n_fft``-point padded 2-D DFT of an
+    ``n_in x n_in`` image, whichever the cost model says is cheaper (ties go to the FFT)."""
+    fc = fft_cost(n_in, n_fft)
+    mc = 8.0 * (n_in * n_in * n_cols + n_rows * n_in * n_cols) / MFT_EFFICIENCY
+    return TransformPlan("mft" if mc < fc else "fft", fc, mc)
