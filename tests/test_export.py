@@ -52,8 +52,8 @@ def test_export_writes_one_fits_per_curve_with_the_config(results, tmp_path, cap
         h = hdul[0].header
         assert h["METHOD"] == "spgd" and h["CONFLAB"] == "8x8 R=0.1" and h["EXPERIM"] == "tiny"
         assert h["NREAL"] == 2 and h["NITER"] == 3
-        assert h["DSPGD MIRROR ACTUATORS"] == 8  # the configuration's setting applied
-        assert h["DSPGD NOISE R_NOISE"] == 0.1 and h["DSPGD PUPIL N_PIX"] == 32
+        assert h["DSPGD MIRROR N_ACTUATORS"] == 8  # the configuration's setting applied
+        assert h["DSPGD NOISE METRIC"] == 0.1 and h["DSPGD PUPIL N_PIX"] == 32
         text = "\n".join(hdul["CONFIG"].data["LINE"])
         assert parse_config(text) == parse_config(ds.attrs["config"])
         strehl = ds["strehl"].isel({ds["strehl"].dims[0]: 0, ds["strehl"].dims[1]: 1}).values

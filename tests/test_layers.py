@@ -40,7 +40,7 @@ def _dspgd_imports(folder: str) -> dict[str, set[str]]:
 
 #: What each physics folder may import from dspgd (the ground floor and itself).
 GROUND = ("dspgd._validation", "dspgd._linalg", "dspgd.random", "dspgd.geometry",
-          "dspgd.parameters")  # fmt: skip
+          "dspgd.parameters", "dspgd.backend")  # fmt: skip
 
 
 @pytest.mark.parametrize(
@@ -65,7 +65,7 @@ def test_the_walker_sees_imports():
 
 
 def test_ground_floor_imports_nothing_above():
-    for name in ("geometry.py", "parameters.py", "random.py", "_validation.py"):
+    for name in ("geometry.py", "parameters.py", "random.py", "_validation.py", "backend.py"):
         mods = {m for m in _imports(SRC / name) if m.startswith("dspgd")}
         assert mods <= {"dspgd._validation"}, (name, mods)
 

@@ -32,7 +32,9 @@ class Stream(IntEnum):
     ``SLOPES``                23   the slope sensor's detector (the WFC's Shack-Hartmann)
     ``LOOP``                  31   the controller's perturbations in ``run_loop`` and
                                    ``tune_gains`` (the same numbers for both)
-    ``DETECTOR``              41   a detector read with an integer seed
+    ``DETECTOR``              41   a detector read with an integer seed; the virtual
+                                   bench's focal-plane camera
+    ``WFS_CAMERA``            42   the virtual bench's wavefront-sensor camera
     ``CONTROLLER``            101  a controller started with an integer seed
     ========================  ===  ======================================================
     """
@@ -44,6 +46,7 @@ class Stream(IntEnum):
     SLOPES = 23
     LOOP = 31
     DETECTOR = 41
+    WFS_CAMERA = 42
     CONTROLLER = 101
 
 

@@ -44,7 +44,7 @@ from dspgd.optics.deformable_mirror import DeformableMirror
 from dspgd.optics.far_field import FarField
 from dspgd.optics.pupil import Pupil
 from dspgd.optics.turbulence import ZernikeAR1, zernike_screens
-from dspgd.random import BatchRNG
+from dspgd.random import BatchRNG, Stream
 from dspgd.sensors.detector import Detector
 from dspgd.sensors.point_diffraction import PointDiffractionInterferometer
 from dspgd.sensors.regions import block_regions
@@ -123,7 +123,7 @@ class VirtualOptics:
         self.n_actuators = self.mirror.n_commands
         seed, screen = v["seed"], v["screen"]
         if ab["kind"] == "zernike":
-            rng = BatchRNG(seed, [screen], stream=0)
+            rng = BatchRNG(seed, [screen], stream=Stream.SCREENS)
             phase, _ = zernike_screens(
                 pupil,
                 ab["d_over_r0"],
@@ -169,8 +169,8 @@ class VirtualOptics:
         self._t_apply = -np.inf
         self.frame = -1  # advanced to 0 by the first focal-camera trigger
         self._t_frame = -np.inf
-        self._cam_rng = BatchRNG(seed, [screen], stream=41)
-        self._wfs_rng = BatchRNG(seed, [screen], stream=42)
+        self._cam_rng = BatchRNG(seed, [screen], stream=Stream.DETECTOR)
+        self._wfs_rng = BatchRNG(seed, [screen], stream=Stream.WFS_CAMERA)
 
     # --- mirror ---
     def apply(self, pattern: np.ndarray) -> None:

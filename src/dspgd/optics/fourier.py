@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from dspgd import backend as _be
+import dspgd.backend as _be
 from dspgd.backend import (  # noqa: F401 - re-exported: the seam's public names
     BACKENDS,
     default_workers,
