@@ -29,7 +29,7 @@ from dspgd.bench.images import (
 from dspgd.bench.plant import BenchPlant, PDILocal, ShackHartmannLocal
 from dspgd.bench.runlog import RunLog, save_fits
 from dspgd.bench.safety import CommandUnits, Watchdog, load_vector
-from dspgd.random import BatchRNG
+from dspgd.random import BatchRNG, Stream
 
 LOG_NAME = "run.nc"
 #: A progress line every this many iterations.
@@ -306,7 +306,7 @@ def run(
     last_good = initial if initial is not None else np.zeros(plant.n_commands)
     status = 0
     try:
-        rng = BatchRNG(cfg["bench"]["seed"], [done], stream=101)
+        rng = BatchRNG(cfg["bench"]["seed"], [done], stream=Stream.CONTROLLER)
         controller.start(plant, rng, initial=initial)
         for i in range(done, total):
             t0 = time.time()
