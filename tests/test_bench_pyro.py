@@ -356,3 +356,118 @@ def test_killing_the_server_mid_run_then_resume(tmp_path):
         assert step < 0.5 * np.abs(last).max(), step  # from the last commands, not from flat
     finally:
         server.stop()
+
+
+def test_sigint_aborts_to_flat_with_the_last_logged_commands(pdi_server, tmp_path):
+    """Ctrl-C on ``dspgd bench run``: the loop stops at the end of the iteration in flight,
+    one line says so, the mirror goes flat on the server, the last logged commands are saved
+    as the last good ones, every finished iteration is in the log, exit status 130."""
+    import netCDF4
+
+    path = tmp_path / "bench.toml"
+    path.write_text(bench_toml(pdi_server, "spgd", 64, "none"))
+    out = tmp_path / "out"
+    client = subprocess.Popen(
+        [sys.executable, "-m", "dspgd", "bench", "run", str(path), "--iterations", "100000"]
+        + ["-o", str(out)],
+        env=ENV,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 120
+        seen = []
+        for line in client.stdout:  # progress lines: interrupt once 30 iterations are logged
+            seen.append(line)
+            if line.startswith("iteration 30/") or time.monotonic() > deadline:
+                break
+        assert client.poll() is None and seen[-1].startswith("iteration 30/"), seen
+        assert np.any(pdi_server.truth("commands") != 0)  # the loop is moving the mirror
+        client.send_signal(signal.SIGINT)
+        t_sig = time.monotonic()
+        stdout, stderr = client.communicate(timeout=30)
+        t_exit = time.monotonic() - t_sig
+    finally:
+        if client.poll() is None:
+            client.kill()
+            client.wait(timeout=10)
+    print(f"SIGINT: client exited after {t_exit:.2f} s")
+    assert client.returncode == 130, stdout + stderr
+    assert t_exit < 10, t_exit
+    lines = [x for x in (stdout + stderr).splitlines() if "stopped" in x]
+    assert len(lines) == 1, stdout + stderr
+    assert "interrupted (SIGINT)" in lines[0] and "mirror flat" in lines[0], lines
+    assert "Traceback" not in stderr, stderr
+    assert np.all(pdi_server.truth("commands") == 0)  # flat on the server
+    with netCDF4.Dataset(out / "run.nc") as ds:
+        n = ds.dimensions["iteration"].size
+        np.testing.assert_array_equal(ds["iteration"][:], np.arange(n))
+        last = np.asarray(ds["commands"][n - 1])
+        assert np.all(np.isfinite(np.asarray(ds["commands"][:])))
+    assert n >= 30, n
+    np.testing.assert_array_equal(np.load(out / "last_good.npy"), last)
+    from astropy.io import fits
+
+    with fits.open(out / "last_good.fits") as h:
+        np.testing.assert_allclose(h[0].data, last)
+    assert not (out / "final.npy").exists()
+
+
+@pytest.fixture(scope="module")
+def sh_bench(tmp_path_factory):
+    """A Fried 9 x 9 mirror behind 8 x 8 lenslets, calibrated once (grid and membership)."""
+    folder = tmp_path_factory.mktemp("sh")
+    server = Server(folder, VIRTUAL_SH)
+    try:
+        path = folder / "bench.toml"
+        path.write_text(bench_toml(server, "dspgd4", 81, "shack-hartmann"))
+        r = dspgd("bench", "calibrate", path, timeout=200)
+        assert r.returncode == 0, r.stderr
+        yield server, path
+    finally:
+        server.stop()
+
+
+def _closed_loop(server, path, method, iterations, out):
+    dspgd("bench", "flat", path, timeout=60)
+    s0 = server.truth("true_strehl")
+    t0 = time.monotonic()
+    r = dspgd(
+        "bench",
+        "run",
+        path,
+        "--method",
+        method,
+        "--iterations",
+        iterations,
+        "-o",
+        out,
+        timeout=400,
+    )
+    elapsed = time.monotonic() - t0
+    assert r.returncode == 0, r.stdout + r.stderr
+    s1 = server.truth("true_strehl")
+    print(
+        f"{method} over Pyro: true Strehl {s0:.3f} -> {s1:.3f} in {iterations} iterations, "
+        f"{elapsed:.1f} s"
+    )
+    return s0, s1
+
+
+def test_wfc_on_the_shack_hartmann_bench_conjugates_to_0p8(sh_bench, tmp_path):
+    """WFC measures its interaction matrix by pokes at start (2 n frames) on the calibrated
+    lenslet grid, then integrates. Measured: 0.240 -> 0.884 in 20 iterations (0.902 after 5,
+    then the fitting and aliasing floor of a 9 x 9 mirror); the threshold leaves 0.08."""
+    server, path = sh_bench
+    s0, s1 = _closed_loop(server, path, "wfc", 20, tmp_path / "out")
+    assert 0.15 < s0 < 0.35 and s1 > 0.8, (s0, s1)
+
+
+@pytest.mark.slow
+def test_dspgd4_on_the_shack_hartmann_bench_raises_true_strehl_above_0p9(sh_bench, tmp_path):
+    """DSPGD4 on the Fried 9 x 9 mirror. Measured: 0.240 -> 0.934 after 50 iterations, 0.977
+    after 100; the threshold at 100 leaves 0.077."""
+    server, path = sh_bench
+    s0, s1 = _closed_loop(server, path, "dspgd4", 100, tmp_path / "out")
+    assert 0.15 < s0 < 0.35 and s1 > 0.9, (s0, s1)

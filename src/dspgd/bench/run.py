@@ -9,6 +9,8 @@ mirror still answers) and saves the last good commands (``last_good.npy`` and FI
 
 from __future__ import annotations
 
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -305,10 +307,12 @@ def run(
     )
     last_good = initial if initial is not None else np.zeros(plant.n_commands)
     status = 0
+    restore = _DeferSigint()
     try:
         rng = BatchRNG(cfg["bench"]["seed"], [done], stream=Stream.CONTROLLER)
         controller.start(plant, rng, initial=initial)
         for i in range(done, total):
+            restore.check()
             t0 = time.time()
             info = controller.step(plant)
             u = controller.commands[0]
@@ -332,6 +336,7 @@ def run(
                     + ("" if truth is None else f", true Strehl {truth:.3f}"),
                     flush=True,
                 )
+        restore.check()
         if not dry_run:
             plant.apply(last_good)  # leave the correction on the mirror
         stats = plant.statistics()
@@ -349,10 +354,42 @@ def run(
     except Exception as exc:  # noqa: BLE001 - any fault: flat and stop
         status = _abort(plant, f"{type(exc).__name__}: {exc}", echo, out)
     finally:
+        restore()
         log.close()
         save_commands(out, "last_good" if status else "final", plant, last_good, header)
         bench.close()
     return status
+
+
+class _DeferSigint:
+    """SIGINT sets a flag that :meth:`check` turns into ``KeyboardInterrupt`` between iterations.
+
+    A ``KeyboardInterrupt`` raised inside a Pyro call would leave that proxy with an unread
+    reply (the flat command then fails on a sequence error) and could cut a log record or the
+    last good commands apart. An iteration takes milliseconds (a silent device at most
+    ``frame_timeout``), so the loop still stops at once. A second SIGINT interrupts at once.
+    Calling the object restores the previous handler."""
+
+    def __init__(self) -> None:
+        self.flag = False
+        self.installed = threading.current_thread() is threading.main_thread()
+        if self.installed:
+            self.previous = signal.signal(signal.SIGINT, self._handle)
+            if self.previous is None:  # set outside Python: Ctrl-C as usual afterwards
+                self.previous = signal.default_int_handler
+
+    def _handle(self, signum, frame) -> None:
+        self.flag = True
+        signal.signal(signal.SIGINT, self.previous)
+
+    def check(self) -> None:
+        if self.flag:
+            raise KeyboardInterrupt
+
+    def __call__(self) -> None:
+        if self.installed:
+            signal.signal(signal.SIGINT, self.previous)
+            self.installed = False
 
 
 def _abort(plant: BenchPlant, why: str, echo, out: Path, lost: str | None = None) -> int:
