@@ -261,7 +261,8 @@ def test_dspgd2_sh_with_the_grid_found_on_the_camera(tmp_path):
     the camera image (with a dark border), the membership of subapertures on actuators by
     pokes; it matches the simulation's on every actuator with a valid neighbour subaperture."""
     from dspgd.bench.calibration import Calibration
-    from dspgd.methods import System, _shack_hartmann
+    from dspgd.methods import System
+    from dspgd.methods.parts import shack_hartmann
     from dspgd.simulation import SubapertureRadius
 
     server = Server(tmp_path, VIRTUAL_SH)
@@ -272,7 +273,7 @@ def test_dspgd2_sh_with_the_grid_found_on_the_camera(tmp_path):
         assert r.returncode == 0, r.stderr
         cal = Calibration.load(tmp_path / "calibration.npz")
         assert cal.grid["origin"] == [6, 6] and cal.grid["pixels"] == 32
-        sim = SubapertureRadius(_shack_hartmann(System(), 8), 9, "rss", "fried")
+        sim = SubapertureRadius(shack_hartmann(System(), 8), 9, "rss", "fried")
         np.testing.assert_array_equal(np.asarray(cal.grid["valid"]), sim.sh.valid)
         has = sim._membership.sum(axis=1) > 0
         agree = np.all(cal.membership[has] == sim._membership[has], axis=1)
