@@ -30,6 +30,8 @@ nav:
   - User guide:
       - Experiments and results: experiments.md
       - Parameter studies: sweeps.md
+      - The lab bench: bench.md
+      - Reliability: reliability.md
       - Methods: methods.md
       - Physics: physics.md
       - Design: design.md

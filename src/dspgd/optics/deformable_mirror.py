@@ -61,10 +61,6 @@ class DeformableMirror:
         Actuators across the grid, ``N`` (the paper uses 8, 16, 32).
     coupling:
         Inter-actuator coupling ``c`` of the Gaussian influence function, in (0, 1).
-
-    ``n_actuators``, ``coupling`` and ``stroke`` take their defaults and limits from
-    :class:`MirrorParameters`; the default pitch ``D / N`` must span at least 2 pupil pixels
-    (``N <= P / 2``, :func:`dspgd.geometry.max_actuators`).
     pitch:
         Actuator pitch in metres (default ``D / N``).
     stroke:
@@ -73,6 +69,12 @@ class DeformableMirror:
     influence:
         Optional general influence functions, shape ``(N*N, P, P)`` (rad per unit command);
         replaces the Gaussian model and is applied as a dense product.
+
+    Notes
+    -----
+    ``n_actuators``, ``coupling`` and ``stroke`` take their defaults and limits from
+    :class:`MirrorParameters`; the default pitch ``D / N`` must span at least 2 pupil pixels
+    (``N <= P / 2``, :func:`dspgd.geometry.max_actuators`).
     """
 
     def __init__(
