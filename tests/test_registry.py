@@ -98,11 +98,11 @@ def test_third_party_method_runs_through_dspgd_run(tmp_path):
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     with xr.open_dataset(out / "toy.nc") as ds:
-        assert list(ds.method.values) == ["toy-spgd", "spgd"]
-        toy = ds.sel(method="toy-spgd")
+        assert list(ds["method_name"].values) == ["toy-spgd", "spgd"]
+        toy = ds.sel(method_name="toy-spgd")
         assert np.all(np.isfinite(toy.strehl.values))
         # one-sided SPGD: two frames per iteration (J(u + du) and J(u)), as the spec says
-        assert np.all(np.diff(ds.frames.sel(method="toy-spgd").values, axis=-1) == 2)
+        assert np.all(np.diff(ds.frames.sel(method_name="toy-spgd").values, axis=-1) == 2)
     # a bad gain of the plug-in is refused by its own GainSpec, in one line, exit 2
     config.write_text(config.read_text().replace("gamma = 32.0", "gamma = -1.0"))
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
