@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import xarray as xr
+from conftest import REDUCED
 
 import dspgd.experiments.runner as runner
-from dspgd.cli import main
 from dspgd.experiments import load_config, open_results, parse_config, run_experiment, run_point
 from dspgd.experiments.figures import plot_experiment
 from dspgd.experiments.registry import builtin_names, builtin_path
@@ -32,23 +32,22 @@ set = { "noise.metric" = 0.1 }
 
 
 @pytest.fixture(scope="module")
-def paper_out(tmp_path_factory):
-    """Every built-in experiment, reduced (2 screens, 3 iterations), through the CLI."""
-    out = tmp_path_factory.mktemp("paper")
-    code = main(["paper", "all", "-o", str(out), "--screens", "2", "--iterations", "3", "-q"])
-    assert code == 0
-    return out
+def paper_out(paper_reduced):
+    """Every built-in experiment, reduced (3 screens, 30 iterations), through the CLI."""
+    return paper_reduced
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", builtin_names())
 def test_reduced_experiment_outputs(paper_out, name):
-    cfg = load_config(builtin_path(name), SMALL)
+    cfg = load_config(builtin_path(name), REDUCED)
     ds = open_results(paper_out / f"{name}.nc")
     assert (paper_out / f"{name}.png").stat().st_size > 10_000
     n_conf = len(cfg["configuration"])
     assert ds["strehl"].dims == ("method_name", "configuration", "realization", "iteration")
-    assert ds["strehl"].shape == (len(cfg["experiment"]["methods"]), n_conf, 2, 4)
+    shape = (len(cfg["experiment"]["methods"]), n_conf, REDUCED["realizations"],
+             REDUCED["iterations"] + 1)  # fmt: skip
+    assert ds["strehl"].shape == shape
     assert list(ds["method_name"].values) == cfg["experiment"]["methods"]
     assert list(ds.configuration.values) == [c["label"] for c in cfg["configuration"]]
     assert ds.attrs["seed"] == 1 and ds.attrs["dspgd_version"]

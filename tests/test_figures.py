@@ -14,7 +14,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from dspgd.cli import main  # noqa: E402
 from dspgd.experiments import figures  # noqa: E402
 from dspgd.experiments.figures import PAPER_NAMES, plot_experiment  # noqa: E402
 from dspgd.experiments.io import load_config, open_results  # noqa: E402
@@ -116,11 +115,9 @@ def test_residual_maps_share_one_robust_scale_in_metres(tiny):
 
 
 @pytest.fixture(scope="module")
-def paper_tiny(tmp_path_factory):
-    out = tmp_path_factory.mktemp("paper-figs")
-    argv = ["paper", "all", "-o", str(out), "--screens", "2", "--iterations", "2", "-q"]
-    assert main([*argv, "--no-progress"]) == 0
-    return out
+def paper_tiny(paper_reduced):
+    """Every built-in experiment's results and figure (the session's reduced paper run)."""
+    return paper_reduced
 
 
 @pytest.mark.slow

@@ -37,8 +37,17 @@ def test_paper_initial_strehl(screens):
     np.testing.assert_allclose(SYSTEM.pupil.rms(screens), 1.2, rtol=1e-5)
 
 
+#: The paper's methods (the methods beyond it have their own test in test_methods_beyond.py).
+PAPER_METHODS = ("spgd", "sspgd", "dspgd1", "dspgd2-pdi", "dspgd2-sh", "dspgd3", "dspgd4",
+                 "m-dspgd1", "m-dspgd2", "wfc")  # fmt: skip
+
+
+def test_paper_methods_come_first_in_the_registry():
+    assert tuple(METHODS[: len(PAPER_METHODS)]) == PAPER_METHODS
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", PAPER_METHODS)
 def test_every_method_raises_mean_strehl(method, screens):
     system = SYSTEM.with_(n_actuators=16, channels=8) if method[:2] == "m-" else SYSTEM
     h = run(method, screens, system)

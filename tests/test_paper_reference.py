@@ -17,8 +17,6 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from dspgd.cli import main
-
 REF = Path(__file__).parent / "data" / "paper_reference"
 sys.path.insert(0, str(Path(__file__).parents[1] / "scripts"))
 from make_paper_reference import flatten  # noqa: E402
@@ -31,23 +29,14 @@ STREHL_LIKE = ("strehl", "strehl_on_axis", "fitting_limit")
 STRICT = ("frames",)
 
 
-@pytest.fixture(scope="module")
-def reduced_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("paper-reference")
-    code = main(["paper", "all", "-o", str(out), "--screens", "3", "--iterations", "30", "-q",
-                 "-j", "2", "--no-progress"])  # fmt: skip
-    assert code == 0
-    return out
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(p.stem for p in REF.glob("*.nc")))
-def test_paper_experiment_reproduces_reference(reduced_run, name):
+def test_paper_experiment_reproduces_reference(paper_reduced, name):
     with xr.open_dataset(REF / f"{name}.nc") as ref:
         ref = ref.load()
     from dspgd.experiments.io import open_results
 
-    with open_results(reduced_run / f"{name}.nc") as ds:
+    with open_results(paper_reduced / f"{name}.nc") as ds:
         new = flatten(ds.load())
     assert list(new["point"].values) == list(ref["point"].values)
     for q in ref.data_vars:

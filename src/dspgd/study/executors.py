@@ -232,7 +232,7 @@ class OnDask:
             futures[f.key] = (f, task)
         done = set()
         try:
-            for f in as_completed([f for f, _ in futures.values()]):
+            for f in as_completed([f for f, _ in futures.values()], loop=self.client.loop):
                 task = futures[f.key][1]
                 if f.status == "finished":
                     outcome = Outcome(task, result=f.result())
