@@ -16,10 +16,10 @@ import os
 import numpy as np
 import pytest
 import tomli_w
-import tomllib
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from dspgd._compat import tomllib
 from dspgd.cli import main
 from dspgd.experiments import open_results
 from dspgd.experiments.schema import settable_keys

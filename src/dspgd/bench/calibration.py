@@ -166,7 +166,7 @@ def measure(plant, raw_local, poke: float, threshold: float, metadata: dict) -> 
         metadata,
         poke=poke,
         threshold=threshold,
-        date=datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        date=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
     )
     if cents[0] is None:  # PDI
         j = np.asarray(values)  # (2n + 1, L)

@@ -55,7 +55,7 @@ class RunLog:
         ds.createVariable("frames", "i4", ("iteration",))
         ds.createVariable("clipped", "i8", ("iteration",))
         ds.createVariable("true_strehl", "f8", ("iteration",))
-        ds.created = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+        ds.created = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
         ds.config = json.dumps(attrs.get("config", {}), default=str)
         for key, value in attrs.items():
             if key != "config":

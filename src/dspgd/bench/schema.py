@@ -12,8 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import tomllib
-
+from dspgd._compat import tomllib
 from dspgd.bench.errors import ConfigError
 
 REQUIRED = object()
