@@ -90,7 +90,33 @@ def mode_weights(mode_variances: np.ndarray, weighting: str = "variance") -> np.
     return w / np.max(w)
 
 
-class ModalSPGD(Controller):
+class ModalController(Controller):
+    """A controller whose state is the modal coefficients ``a`` ``(B, M_modes)`` of a modal
+    matrix ``(n_commands, M_modes)`` (``self.modal_matrix``, ``self.n_modes``); commands are
+    ``modal_matrix @ a``. Shared by :class:`ModalSPGD` and
+    :class:`~dspgd.control.modal_sensorless.ModalSensorless`."""
+
+    modal_matrix: np.ndarray
+    n_modes: int
+    _a: np.ndarray | None = None
+
+    @property
+    def coefficients(self) -> np.ndarray:
+        """Current modal coefficients ``a``, shape ``(B, M_modes)`` (a copy)."""
+        self._state()
+        return self._a.copy()
+
+    def _setup(self, plant: Plant) -> None:
+        if self.modal_matrix.shape[0] != self.n_commands:
+            raise ValueError(
+                f"modal_matrix has shape {self.modal_matrix.shape}: expected "
+                f"({self.n_commands}, n_modes) for a plant with n_commands={self.n_commands}"
+            )
+        self._sense = metric_sense(plant)
+        self._a = np.zeros((self.batch, self.n_modes))
+
+
+class ModalSPGD(ModalController):
     """SSPGD: two-sided SPGD on modal coefficients, ``u = M a`` (Eq. 7-8).
 
     Parameters
@@ -137,21 +163,6 @@ class ModalSPGD(Controller):
         self._modes_to_commands = np.ascontiguousarray(self.modal_matrix.T)  # (M_modes, n)
         self.update_weights = np.ones(self.n_modes)
         self._a: np.ndarray | None = None
-
-    @property
-    def coefficients(self) -> np.ndarray:
-        """Current modal coefficients ``a``, shape ``(B, M_modes)`` (a copy)."""
-        self._state()
-        return self._a.copy()
-
-    def _setup(self, plant: Plant) -> None:
-        if self.modal_matrix.shape[0] != self.n_commands:
-            raise ValueError(
-                f"modal_matrix has shape {self.modal_matrix.shape}: expected "
-                f"({self.n_commands}, n_modes) for a plant with n_commands={self.n_commands}"
-            )
-        self._sense = metric_sense(plant)
-        self._a = np.zeros((self.batch, self.n_modes))
 
     def step(self, plant: Plant) -> StepInfo:
         self._check_plant(plant)

@@ -47,15 +47,13 @@ import numpy as np
 
 from dspgd._validation import check_choice, check_real
 from dspgd.control.base import (
-    Controller,
     StepInfo,
     as_weights,
     check_gain,
     measure,
-    metric_sense,
     rowwise_matmul,
 )
-from dspgd.control.modal import _modal_matrix
+from dspgd.control.modal import ModalController, _modal_matrix
 from dspgd.plant import Plant
 
 #: Accepted values of ``ModalSensorless(scheme=...)``.
@@ -73,7 +71,7 @@ def bias_pattern(n_modes: int, bias: float, scheme: str) -> np.ndarray:
     return np.concatenate(rows)
 
 
-class ModalSensorless(Controller):
+class ModalSensorless(ModalController):
     """Booth-style modal sensorless correction: biased frames and a fit per mode.
 
     Parameters
@@ -150,21 +148,6 @@ class ModalSensorless(Controller):
         self._modes_to_commands = np.ascontiguousarray(self.modal_matrix.T)  # (M_modes, n)
         self._bias_commands = rowwise_matmul(self.pattern, self._modes_to_commands)  # (K, n)
         self._a: np.ndarray | None = None
-
-    @property
-    def coefficients(self) -> np.ndarray:
-        """Current modal coefficients ``a``, shape ``(B, M_modes)`` (a copy)."""
-        self._state()
-        return self._a.copy()
-
-    def _setup(self, plant: Plant) -> None:
-        if self.modal_matrix.shape[0] != self.n_commands:
-            raise ValueError(
-                f"modal_matrix has shape {self.modal_matrix.shape}: expected "
-                f"({self.n_commands}, n_modes) for a plant with n_commands={self.n_commands}"
-            )
-        self._sense = metric_sense(plant)
-        self._a = np.zeros((self.batch, self.n_modes))
 
     def estimate(self, metric: np.ndarray) -> np.ndarray:
         """Fitted corrections ``c`` ``(B, M_modes)`` from one sweep's metrics ``(B, K)``
