@@ -59,23 +59,19 @@ import numpy as np
 from dspgd._validation import check_int, check_real
 from dspgd.random import BatchRNG, Stream
 
-#: ``units`` and ``long_name`` of the recorded quantities (CF conventions; "1" = dimensionless)
-_HISTORY_ATTRS = {
-    "strehl": {"long_name": "Strehl ratio (true, image peak)", "units": "1"},
-    "strehl_on_axis": {"long_name": "Strehl ratio on axis (exact)", "units": "1"},
+#: ``units`` and ``long_name`` of what :class:`History` holds beyond the recorded quantities
+#: of :data:`dspgd.study.quantities.TABLE` (which names the others, once for every store)
+_EXTRA_ATTRS = {
     "strehl_peak": {"long_name": "Strehl ratio at the sampled PSF maximum (J4)", "units": "1"},
-    "metric": {"long_name": "global metric seen by the controller", "units": "1"},
-    "residual_rms": {"long_name": "residual wavefront RMS, piston removed", "units": "rad"},
-    "eta": {"long_name": "correlation eta_E of perturbation and residual (Eq. 15b)", "units": "1"},
-    "eta_step": {"long_name": "correlation of the step and the negative residual", "units": "1"},
-    "frames": {"long_name": "sensor frames consumed, calibration included", "units": "1"},
     "final_commands": {"long_name": "mirror commands after the last iteration", "units": "rad"},
-    "diverged": {"long_name": "realization flagged as diverged", "units": "1"},
-    "divergence_iteration": {
-        "long_name": "iteration of the divergence flag (-1: healthy)",
-        "units": "1",
-    },
 }
+
+
+def _attrs(name: str) -> dict[str, str]:
+    """CF ``units`` and ``long_name`` of the History field ``name`` (empty if unknown)."""
+    from dspgd.study.quantities import BY_NAME
+
+    return dict(BY_NAME[name].attrs) if name in BY_NAME else dict(_EXTRA_ATTRS.get(name, {}))
 
 
 @dataclass
@@ -155,7 +151,7 @@ class History:
                 dims = ("realization",) + tuple(f"{f.name}_{k}" for k in range(1, a.ndim))
             if a.dtype == bool:
                 a = a.astype(np.int8)  # NetCDF has no boolean type
-            data[f.name] = xr.Variable(dims, a, attrs=dict(_HISTORY_ATTRS.get(f.name, {})))
+            data[f.name] = xr.Variable(dims, a, attrs=_attrs(f.name))
         coords = {
             "realization": ("realization", np.arange(b), {"long_name": "realization index"}),
             "iteration": (
@@ -248,7 +244,7 @@ class History:
                 t, lo, hi, color=line.get_color(), alpha=0.15, lw=0,
                 label=f"10-90 % of {b} realizations{few}",
             )  # fmt: skip
-        meta = _HISTORY_ATTRS.get(quantity, {})
+        meta = _attrs(quantity)
         unit = meta.get("units", "1")
         ax.set_xlabel("sensor frames" if x == "frames" else "iteration")
         ax.set_ylabel(meta.get("long_name", quantity) + ("" if unit == "1" else f" ({unit})"))
