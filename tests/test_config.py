@@ -6,7 +6,7 @@ import pytest
 
 from dspgd.cli import main
 from dspgd.experiments import ConfigError, config_to_toml, parse_config
-from dspgd.experiments.registry import builtin_names, builtin_path, select
+from dspgd.experiments.registry import builtin_names, builtin_path, paper_names, select
 
 BASE = """
 [experiment]
@@ -107,7 +107,7 @@ def test_nested_and_dotted_sets_agree():
 def test_builtin_selection():
     assert select("11") == ["fig11a", "fig11b"]
     assert select("fig4") == ["fig4"] and select("4") == ["fig4"] and select("11a") == ["fig11a"]
-    assert select("all") == builtin_names() and builtin_names()[0] == "fig4"
+    assert select("all") == paper_names() and paper_names()[0] == "fig4"
     with pytest.raises(ConfigError, match="figure = '5'"):
         select("5")
 

@@ -10,7 +10,7 @@ from conftest import REDUCED
 import dspgd.experiments.runner as runner
 from dspgd.experiments import load_config, open_results, parse_config, run_experiment, run_point
 from dspgd.experiments.figures import plot_experiment
-from dspgd.experiments.registry import builtin_names, builtin_path
+from dspgd.experiments.registry import builtin_path, paper_names
 from dspgd.experiments.report import View, write_report
 
 SMALL = {"realizations": 2, "iterations": 3}
@@ -38,7 +38,7 @@ def paper_out(paper_reduced):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", builtin_names())
+@pytest.mark.parametrize("name", paper_names())
 def test_reduced_experiment_outputs(paper_out, name):
     cfg = load_config(builtin_path(name), REDUCED)
     ds = open_results(paper_out / f"{name}.nc")
@@ -61,7 +61,7 @@ def test_reduced_experiment_outputs(paper_out, name):
 @pytest.mark.slow
 def test_report_has_every_figure(paper_out):
     text = (paper_out / "REPORT.md").read_text()
-    for name in builtin_names():
+    for name in paper_names():
         assert f"(`{name}`)" in text
     assert text.count("**holds**") + text.count("**does not hold**") + text.count("**partly**") > 20
     assert "Bandwidth estimate" in text and "| wfc |" in text

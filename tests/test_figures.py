@@ -17,7 +17,7 @@ import pytest  # noqa: E402
 from dspgd.experiments import figures  # noqa: E402
 from dspgd.experiments.figures import PAPER_NAMES, plot_experiment  # noqa: E402
 from dspgd.experiments.io import load_config, open_results  # noqa: E402
-from dspgd.experiments.registry import builtin_names, builtin_path  # noqa: E402
+from dspgd.experiments.registry import builtin_path, paper_names  # noqa: E402
 from dspgd.experiments.runner import run_experiment  # noqa: E402
 
 TINY = """
@@ -121,7 +121,7 @@ def paper_tiny(paper_reduced):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", builtin_names())
+@pytest.mark.parametrize("name", paper_names())
 def test_every_builtin_figure_renders_unclipped(paper_tiny, tmp_path, name):
     ds = open_results(paper_tiny / f"{name}.nc")
     assert_not_clipped(paper_tiny / f"{name}.png")  # the one the CLI wrote

@@ -26,6 +26,12 @@ def builtin_names() -> list[str]:
     return sorted((p.stem for p in config_dir().glob("*.toml")), key=figure_order)
 
 
+def paper_names() -> list[str]:
+    """The paper's experiments (``fig*``), in figure order: what ``dspgd paper all`` runs.
+    The other built-in experiments (studies beyond the paper) run by name."""
+    return [n for n in builtin_names() if figure_order(n)[0] == 0]
+
+
 def builtin_path(name: str) -> Path:
     """Path of the built-in config ``name``."""
     if name not in builtin_names():
@@ -34,11 +40,14 @@ def builtin_path(name: str) -> Path:
 
 
 def select(figure: str) -> list[str]:
-    """Experiments for a ``dspgd paper`` argument: ``all``, a name (``fig11a``) or a figure
-    number (``11`` gives ``fig11a`` and ``fig11b``, ``4`` or ``fig4`` gives ``fig4``)."""
-    names = builtin_names()
+    """Experiments for a ``dspgd paper`` argument: ``all`` (the paper's figures, not the
+    studies beyond it), a name (``fig11a``, or a study such as ``beyond``) or a figure number
+    (``11`` gives ``fig11a`` and ``fig11b``, ``4`` or ``fig4`` gives ``fig4``)."""
     if figure == "all":
-        return names
+        return paper_names()
+    if figure in builtin_names():
+        return [figure]
+    names = paper_names()
     key = figure.lower().removeprefix("fig").removeprefix(".")
     exact = [n for n in names if n == f"fig{key}"]
     if exact:
@@ -47,7 +56,9 @@ def select(figure: str) -> list[str]:
     if not found:
         figs = sorted({n[3:] for n in names}, key=figure_order)
         raise ConfigError(
-            f"figure = {figure!r}: not a built-in experiment (allowed: all, {', '.join(figs)})"
+            f"figure = {figure!r}: not a built-in experiment (allowed: all, {', '.join(figs)}"
+            + "".join(f", {n}" for n in builtin_names() if n not in names)
+            + ")"
         )
     return found
 
