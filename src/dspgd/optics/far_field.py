@@ -49,12 +49,22 @@ class FarField:
 
     Parameters
     ----------
-    pupil:
-        The pupil grid and aperture.
-    padding:
-        Zero-padding factor ``q`` (integer >= 1; 2 gives Nyquist sampling of the PSF).
-    workers:
+    pupil : Pupil
+        The pupil grid (``P x P`` pixels) and aperture.
+    padding : int, default 2
+        Zero-padding factor ``q`` (integer >= 1; 2 gives Nyquist sampling of the PSF). The
+        focal plane is ``Q x Q`` pixels, ``Q = q P``, each ``1 / q`` lambda/D wide.
+    workers : int or None, optional
         FFT threads (None: all usable cores).
+
+    Attributes
+    ----------
+    size : int
+        ``Q``, the side of the focal plane in pixels.
+    coords : numpy.ndarray, shape (Q,), float64
+        Focal-plane coordinates in lambda/D, the optical axis at index ``Q // 2``.
+    peak_norm : float
+        Peak of ``|FFT|^2`` of the unaberrated field, ``(sum A)^2``.
     """
 
     def __init__(self, pupil: Pupil, padding: int = 2, workers: int | None = None) -> None:
@@ -85,11 +95,25 @@ class FarField:
     def field(
         self, phase: np.ndarray, amplitude: np.ndarray | None = None, centred: bool = True
     ) -> np.ndarray:
-        """Focal-plane complex field, ``(..., Q, Q)`` complex64, scaled so that its squared
-        modulus is the PSF in units of the diffraction-limited peak (for the pupil's own
-        amplitude; a custom ``amplitude`` is scaled by the pupil's ``sum A``). ``centred``:
-        optical axis at ``(Q/2, Q/2)``; False leaves the FFT order (axis at ``[0, 0]``),
-        which the metrics use to skip the shift."""
+        """Focal-plane complex field, scaled so that its squared modulus is the PSF in units
+        of the diffraction-limited peak.
+
+        Parameters
+        ----------
+        phase : numpy.ndarray, shape (..., P, P), float32
+            Pupil phase in rad; any leading axes (e.g. the batch axis ``B``).
+        amplitude : numpy.ndarray, shape (P, P) or (..., P, P), optional
+            Pupil amplitude; None uses the pupil's own. A custom amplitude is scaled by the
+            pupil's ``sum A``.
+        centred : bool, default True
+            Optical axis at ``(Q/2, Q/2)``; False leaves the FFT order (axis at ``[0, 0]``),
+            which the metrics use to skip the shift.
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., Q, Q), complex64
+            The focal-plane field.
+        """
         amp = self._amp_scaled if amplitude is None else amplitude / np.float32(self._amp_sum)
         f = fft2_padded(pupil_field(phase, amp), self.size, self.workers)
         return fftshift(f, axes=(-2, -1)) if centred else f
@@ -97,9 +121,22 @@ class FarField:
     def psf(
         self, phase: np.ndarray, amplitude: np.ndarray | None = None, centred: bool = True
     ) -> np.ndarray:
-        """PSF normalised to the diffraction-limited peak, ``(..., Q, Q)`` float32.
+        """PSF normalised to the diffraction-limited peak (its maximum is the Strehl ratio).
 
-        ``phase`` has shape ``(..., P, P)`` in radians; ``centred`` as in :meth:`field`."""
+        Parameters
+        ----------
+        phase : numpy.ndarray, shape (..., P, P), float32
+            Pupil phase in rad; any leading axes (e.g. the batch axis ``B``).
+        amplitude : numpy.ndarray, shape (P, P) or (..., P, P), optional
+            Pupil amplitude; None uses the pupil's own (see :meth:`field`).
+        centred : bool, default True
+            Optical axis at ``(Q/2, Q/2)``; False leaves the FFT order (see :meth:`field`).
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., Q, Q), float32
+            The PSF in units of the diffraction-limited peak.
+        """
         f = self.field(phase, amplitude, centred)
         out = np.square(f.real)
         out += np.square(f.imag)
@@ -107,23 +144,36 @@ class FarField:
 
     @property
     def diffraction_limited_psf(self) -> np.ndarray:
-        """The unaberrated PSF, ``(Q, Q)``, peak 1."""
+        """numpy.ndarray, shape (Q, Q), float32: the unaberrated, centred PSF, peak 1."""
         if self._dl_psf is None:
             self._dl_psf = self.psf(np.zeros(self.amplitude.shape, np.float32))
         return self._dl_psf
 
     @property
     def sharpness_reference(self) -> float:
-        """``sum I_dl^2`` of the diffraction-limited PSF (normalises J2)."""
+        """float: ``sum I_dl^2`` of the diffraction-limited PSF (normalises J2)."""
         if self._sharpness_dl is None:
             self._sharpness_dl = float(np.sum(self.diffraction_limited_psf.astype(np.float64) ** 2))
         return self._sharpness_dl
 
     def on_axis_strehl(self, phase: np.ndarray, amplitude: np.ndarray | None = None) -> np.ndarray:
-        """Exact on-axis Strehl ``|sum A e^{i phi}|^2 / (sum A)^2``, shape ``(...)`` float64.
+        """Exact on-axis Strehl ``|sum A e^{i phi}|^2 / (sum A)^2`` (no FFT).
 
         The field is formed in single precision and summed in double precision (1e-7
-        relative)."""
+        relative).
+
+        Parameters
+        ----------
+        phase : numpy.ndarray, shape (..., P, P)
+            Pupil phase in rad; any leading axes (e.g. the batch axis ``B``).
+        amplitude : numpy.ndarray, shape (P, P), optional
+            Pupil amplitude; None uses the pupil's own.
+
+        Returns
+        -------
+        numpy.ndarray, shape (...), float64
+            On-axis intensity over its diffraction-limited value.
+        """
         amp = self.amplitude if amplitude is None else amplitude
         mask = self.pupil.mask
         a = np.broadcast_to(amp, np.shape(phase)[-2:])[mask]
@@ -141,7 +191,22 @@ class FarField:
         apart, and the maximum taken. With the default (``refine=16`` at ``q=2``) the result
         is below the continuous peak by at most ~0.2 % (Airy core curvature over half a
         step). Unlike the on-axis value it is unchanged by a tilt and by 2 pi steps in the
-        phase, as the paper's J4."""
+        phase, as the paper's J4.
+
+        Parameters
+        ----------
+        phase : numpy.ndarray, shape (..., P, P)
+            Pupil phase in rad; any leading axes (e.g. the batch axis ``B``).
+        amplitude : numpy.ndarray, shape (P, P), optional
+            Pupil amplitude; None uses the pupil's own.
+        refine : int, default 16
+            Refine steps per PSF pixel either side of the coarse peak (>= 1).
+
+        Returns
+        -------
+        numpy.ndarray, shape (...), float64
+            Strehl ratio at the refined peak.
+        """
         refine = check_int("refine", refine, minimum=1)
         amp = self._amp_scaled if amplitude is None else amplitude / np.float32(self._amp_sum)
         ph = np.asarray(phase, dtype=np.float32)
@@ -175,7 +240,18 @@ class FarField:
     # --- metrics on a PSF (..., Q, Q) as returned by psf() ---
 
     def strehl(self, psf: np.ndarray) -> np.ndarray:
-        """J4: PSF maximum (already normalised to the diffraction-limited peak), ``(...)``."""
+        """J4: PSF maximum (already normalised to the diffraction-limited peak).
+
+        Parameters
+        ----------
+        psf : numpy.ndarray, shape (..., Q, Q)
+            PSFs as returned by :meth:`psf` (either layout).
+
+        Returns
+        -------
+        numpy.ndarray, shape (...), float64
+            The Strehl ratio (sampled on the padded grid).
+        """
         return psf.max(axis=(-2, -1)).astype(np.float64)
 
     def strehl_from_phase(self, phase: np.ndarray) -> np.ndarray:
@@ -186,25 +262,73 @@ class FarField:
         of forming the whole PSF and then its maximum
         (:func:`~dspgd.optics.fourier.padded_peak_from_phase`: on FFTW the field is written
         straight into the plan's buffer). Large stacks (a WFC calibration measures 162 frames
-        of 50 realizations at once) go through in blocks or chunks, so memory stays bounded."""
+        of 50 realizations at once) go through in blocks or chunks, so memory stays bounded.
+
+        Parameters
+        ----------
+        phase : numpy.ndarray, shape (..., P, P)
+            Pupil phase in rad; any leading axes (e.g. the batch axis ``B``).
+
+        Returns
+        -------
+        numpy.ndarray, shape (...), float64
+            The Strehl ratio (PSF maximum on the padded grid).
+        """
         return padded_peak_from_phase(phase, self._amp_scaled, self.size, self.workers)
 
     def axis_value(self, psf: np.ndarray, centred: bool = True) -> np.ndarray:
-        """PSF value on the optical axis, ``(...)`` (equals :meth:`on_axis_strehl`)."""
+        """PSF value on the optical axis (equals :meth:`on_axis_strehl`).
+
+        Parameters
+        ----------
+        psf : numpy.ndarray, shape (..., Q, Q)
+            PSFs as returned by :meth:`psf`.
+        centred : bool, default True
+            The PSF layout: axis at ``(Q/2, Q/2)``, or at ``[0, 0]`` (FFT order) when False.
+
+        Returns
+        -------
+        numpy.ndarray, shape (...), float64
+            Intensity on axis, in units of the diffraction-limited peak.
+        """
         c = self.size // 2 if centred else 0
         return psf[..., c, c].astype(np.float64)
 
     def sharpness(self, psf: np.ndarray) -> np.ndarray:
-        """J2: ``sum I^2`` normalised to 1 at the diffraction limit, ``(...)``."""
+        """J2: ``sum I^2`` normalised to 1 at the diffraction limit.
+
+        Parameters
+        ----------
+        psf : numpy.ndarray, shape (..., Q, Q)
+            PSFs as returned by :meth:`psf` (either layout).
+
+        Returns
+        -------
+        numpy.ndarray, shape (...), float64
+            The sharpness, 1 for the diffraction-limited PSF.
+        """
         p = psf.astype(np.float64)
         return np.einsum("...ij,...ij->...", p, p) / self.sharpness_reference
 
     def power_in_bucket(
         self, psf: np.ndarray, radius: float = 1.22, centred: bool = True
     ) -> np.ndarray:
-        """J3: fraction of the total power within ``radius`` (lambda/D) of the optical axis.
+        """J3: fraction of the total power within ``radius`` of the optical axis.
 
-        ``centred``: the PSF layout (see :meth:`psf`)."""
+        Parameters
+        ----------
+        psf : numpy.ndarray, shape (..., Q, Q)
+            PSFs as returned by :meth:`psf`.
+        radius : float, default 1.22
+            Bucket radius in lambda/D (> 0; 1.22 is the first Airy zero).
+        centred : bool, default True
+            The PSF layout (see :meth:`psf`).
+
+        Returns
+        -------
+        numpy.ndarray, shape (...), float64
+            Power in the bucket over the total power, in [0, 1].
+        """
         check_real("radius", radius, minimum=0.0, inclusive=False)
         inside = (self._grids[centred][2] <= radius**2).astype(np.float32)
         p = psf.astype(np.float64)
@@ -219,7 +343,22 @@ class FarField:
         ``power=1`` is the paper's Eq. 2 as printed (mean radius). ``centred``: the PSF layout
         (in FFT order the coordinates wrap at Q/2, which is the same labelling of the field).
         Computed over the whole field of view (``P`` lambda/D wide): the Airy wings make it
-        grow with the field of view, as for any camera frame."""
+        grow with the field of view, as for any camera frame.
+
+        Parameters
+        ----------
+        psf : numpy.ndarray, shape (..., Q, Q)
+            PSFs as returned by :meth:`psf`.
+        power : {1, 2}, default 2
+            Exponent of the radius.
+        centred : bool, default True
+            The PSF layout (see :meth:`psf`).
+
+        Returns
+        -------
+        numpy.ndarray, shape (...), float64
+            The intensity-weighted mean of ``r**power``, in (lambda/D)**power.
+        """
         check_choice("power", power, (1, 2))
         p = psf.astype(np.float64)
         tot = p.sum(axis=(-2, -1))
@@ -240,7 +379,17 @@ class Metric:
     """A far-field performance metric and its sense.
 
     ``evaluate(farfield, phase, **options)`` computes the metric for phases ``(..., P, P)``
-    (the PSF, when one is needed, in FFT order to skip the centring shift)."""
+    (the PSF, when one is needed, in FFT order to skip the centring shift).
+
+    Attributes
+    ----------
+    name : str
+        The metric's name (a key of ``METRICS``).
+    maximize : bool
+        True if larger is better (J2, J3, J4), False for J1.
+    needs_psf : bool
+        True if the metric is computed on the PSF rather than on the phase.
+    """
 
     name: str
     maximize: bool
@@ -250,7 +399,23 @@ class Metric:
     #: (same values as ``_fn`` on the PSF within a stated float tolerance).
     _from_phase: Callable[..., np.ndarray] | None = None
 
-    def evaluate(self, farfield: FarField, phase: np.ndarray, **options) -> np.ndarray:
+    def evaluate(self, farfield: FarField, phase: np.ndarray, **options: object) -> np.ndarray:
+        """Compute the metric for pupil phases.
+
+        Parameters
+        ----------
+        farfield : FarField
+            The propagator (pupil, padding) that forms the PSF.
+        phase : numpy.ndarray, shape (..., P, P)
+            Pupil phase in rad; any leading axes (e.g. the batch axis ``B``).
+        **options
+            Keyword options of the metric (``radius`` for J3, ``power`` for J1).
+
+        Returns
+        -------
+        numpy.ndarray, shape (...), float64
+            The metric values.
+        """
         if self._from_phase is not None:
             return self._from_phase(farfield, phase, **options)
         if not self.needs_psf:
@@ -289,11 +454,41 @@ METRICS: dict[str, Metric] = _metric_table()
 
 
 def get_metric(name: str) -> Metric:
-    """Look up a metric by name or alias (``J1`` .. ``J4``)."""
+    """Look up a metric by name or alias (``J1`` .. ``J4``).
+
+    Parameters
+    ----------
+    name : str
+        A key of ``METRICS``.
+
+    Returns
+    -------
+    Metric
+        The metric and its sense.
+    """
     check_choice("metric", name, tuple(METRICS))
     return METRICS[name]
 
 
-def evaluate_metric(farfield: FarField, name: str, phase: np.ndarray, **options) -> np.ndarray:
-    """Evaluate metric ``name`` for ``phase`` (``(..., P, P)``), computing a PSF only if needed."""
+def evaluate_metric(
+    farfield: FarField, name: str, phase: np.ndarray, **options: object
+) -> np.ndarray:
+    """Evaluate a metric for pupil phases, computing a PSF only if needed.
+
+    Parameters
+    ----------
+    farfield : FarField
+        The propagator.
+    name : str
+        Metric name or alias (a key of ``METRICS``).
+    phase : numpy.ndarray, shape (..., P, P)
+        Pupil phase in rad; any leading axes (e.g. the batch axis ``B``).
+    **options
+        Keyword options of the metric (``radius`` for J3, ``power`` for J1).
+
+    Returns
+    -------
+    numpy.ndarray, shape (...), float64
+        The metric values.
+    """
     return get_metric(name).evaluate(farfield, phase, **options)
