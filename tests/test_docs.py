@@ -44,3 +44,85 @@ def test_readme_links_the_site_and_shows_the_build_command():
     assert "mkdocs build --strict" in readme
     for page in ("docs/tutorials/first_loop.py", "docs/api.md", "docs/index.md"):
         assert page in readme and (ROOT / page).exists()
+
+
+# --- numpydoc: every documented parameter carries a type -------------------------------------
+
+_TYPED_SECTIONS = ("Parameters", "Other Parameters", "Attributes")
+
+
+def _public_objects():
+    """Yield ``(qualified name, object)`` for every public function, class, method and property
+    defined in the ``dspgd`` package (private modules and names, starting with ``_``, skipped)."""
+    import importlib
+    import inspect
+    import pkgutil
+
+    import dspgd
+
+    for info in pkgutil.walk_packages(dspgd.__path__, "dspgd."):
+        if any(part.startswith("_") for part in info.name.split(".")[1:]):
+            continue
+        try:
+            module = importlib.import_module(info.name)
+        except ImportError as exc:  # an optional extra that is not installed
+            if (exc.name or "").split(".")[0] == "dspgd":
+                raise
+            continue
+        for name, obj in vars(module).items():
+            if name.startswith("_") or getattr(obj, "__module__", None) != module.__name__:
+                continue
+            if inspect.isfunction(obj):
+                yield f"{info.name}.{name}", obj
+            elif inspect.isclass(obj):
+                yield f"{info.name}.{name}", obj
+                for attr, member in vars(obj).items():
+                    if attr.startswith("_"):
+                        continue
+                    if isinstance(member, property):
+                        member = member.fget
+                    member = getattr(member, "__func__", member)  # static/class methods
+                    if inspect.isfunction(member):
+                        yield f"{info.name}.{name}.{attr}", member
+
+
+def test_numpydoc_parameters_have_types():
+    """numpydoc's own parser reads every public docstring; a Parameters, Other Parameters or
+    Attributes entry written ``name:`` (or a prose line that fell into the section) has no type,
+    and the API reference would render none. A Returns entry ``name:`` (the type missing) is
+    caught too."""
+    import inspect
+    import warnings
+
+    from numpydoc.docscrape import NumpyDocString
+
+    missing = []
+    checked = 0
+    for qualname, obj in _public_objects():
+        doc = inspect.cleandoc(obj.__doc__) if obj.__doc__ else ""
+        if not doc:
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # unknown prose section titles are not our concern
+            parsed = NumpyDocString(doc)
+        checked += 1
+        for section in _TYPED_SECTIONS:
+            for entry in parsed[section]:
+                if not entry.type.strip() or entry.name.rstrip().endswith(":"):
+                    missing.append(f"{qualname}: {section} {entry.name!r}")
+        for section in ("Returns", "Yields"):
+            for entry in parsed[section]:
+                if entry.type.rstrip().endswith(":"):
+                    missing.append(f"{qualname}: {section} {entry.type!r} has no type")
+    assert checked > 100  # the walk found the package
+    assert not missing, "numpydoc entries without ' : type':\n" + "\n".join(missing)
+
+
+def test_numpydoc_check_catches_an_untyped_parameter():
+    """The check above can fail: the same parser finds the type of ``a : int`` and none for the
+    old ``b:`` form."""
+    from numpydoc.docscrape import NumpyDocString
+
+    params = NumpyDocString("Summary.\n\nParameters\n----------\na : int\n    A.\nb:\n    B.\n")
+    types = {p.name: p.type for p in params["Parameters"]}
+    assert types == {"a": "int", "b:": ""}
