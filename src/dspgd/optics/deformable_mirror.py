@@ -55,20 +55,31 @@ class DeformableMirror:
 
     Parameters
     ----------
-    pupil:
-        Pupil grid.
-    n_actuators:
-        Actuators across the grid, ``N`` (the paper uses 8, 16, 32).
-    coupling:
+    pupil : Pupil
+        Pupil grid (``P x P`` pixels).
+    n_actuators : int, default 8
+        Actuators across the grid, ``N`` (>= 2; the paper uses 8, 16, 32).
+    coupling : float, default 0.15
         Inter-actuator coupling ``c`` of the Gaussian influence function, in (0, 1).
-    pitch:
-        Actuator pitch in metres (default ``D / N``).
-    stroke:
-        Optional stroke limit (rad of phase, per actuator): commands are clipped to
-        ``[-stroke, stroke]`` and the number of clipped actuators is reported.
-    influence:
-        Optional general influence functions, shape ``(N*N, P, P)`` (rad per unit command);
-        replaces the Gaussian model and is applied as a dense product.
+    pitch : float, optional
+        Actuator pitch in m (> 0, at least 2 pupil pixels; default ``D / N``).
+    stroke : float, optional
+        Stroke limit in rad of phase, per actuator (> 0): commands are clipped to
+        ``[-stroke, stroke]`` and the number of clipped actuators is reported. None:
+        unlimited.
+    influence : numpy.ndarray, shape (N*N, P, P), optional
+        General influence functions (rad per unit command); replaces the Gaussian model and
+        is applied as a dense product.
+
+    Attributes
+    ----------
+    pitch : float
+        Actuator pitch in m.
+    actuator_coords : numpy.ndarray, shape (N,), float64
+        Actuator centre coordinates along one axis, in m.
+    separable : bool
+        True for the Gaussian model (two small matrix products), False for a dense
+        ``influence``.
 
     Notes
     -----
@@ -136,17 +147,31 @@ class DeformableMirror:
 
     @property
     def n_commands(self) -> int:
-        """Length of the command vector, ``N*N``."""
+        """int: length of the command vector, ``N*N``."""
         return self.n_actuators**2
 
     @property
     def actuator_xy(self) -> np.ndarray:
-        """Actuator positions (m), shape ``(N*N, 2)`` as ``(x, y)``, row-major."""
+        """numpy.ndarray, shape (N*N, 2), float64: actuator positions ``(x, y)`` in m,
+        row-major."""
         y, x = np.meshgrid(self.actuator_coords, self.actuator_coords, indexing="ij")
         return np.stack([x.ravel(), y.ravel()], axis=1)
 
     def clip(self, commands: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Apply the stroke limit. Returns ``(clipped commands, number clipped per vector)``."""
+        """Apply the stroke limit.
+
+        Parameters
+        ----------
+        commands : numpy.ndarray, shape (..., N*N)
+            Actuator commands (rad of phase per actuator); any leading axes (e.g. ``B``).
+
+        Returns
+        -------
+        clipped : numpy.ndarray, shape (..., N*N), float32
+            The commands clipped to ``[-stroke, stroke]`` (unchanged without a stroke limit).
+        n_clipped : numpy.ndarray, shape (...), int64
+            Number of clipped actuators per command vector.
+        """
         c = np.asarray(commands, dtype=np.float32)
         if self.stroke is None:
             return c, np.zeros(c.shape[:-1], dtype=np.int64)
@@ -154,9 +179,20 @@ class DeformableMirror:
         return np.clip(c, -self.stroke, self.stroke), over.sum(axis=-1)
 
     def phase(self, commands: np.ndarray) -> np.ndarray:
-        """Mirror phase (rad) for commands ``(..., N*N)``: ``(..., P, P)`` float32.
+        """Mirror phase for a batch of commands.
 
-        The stroke limit, if any, is applied first (use :meth:`clip` to see what it did)."""
+        The stroke limit, if any, is applied first (use :meth:`clip` to see what it did).
+
+        Parameters
+        ----------
+        commands : numpy.ndarray, shape (..., N*N)
+            Actuator commands (rad of phase per actuator); any leading axes (e.g. ``B``).
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., P, P), float32
+            Mirror phase in rad.
+        """
         c, _ = self.clip(commands)
         n, p = self.n_actuators, self.pupil.n_pix
         if c.shape[-1] != n * n:
@@ -167,12 +203,19 @@ class DeformableMirror:
         return rowwise_matmul(c, self._dense.T).reshape(c.shape[:-1] + (p, p))
 
     def influence_functions(self) -> np.ndarray:
-        """Influence functions on the whole grid, shape ``(N*N, P, P)`` float32."""
+        """Influence functions on the whole grid.
+
+        Returns
+        -------
+        numpy.ndarray, shape (N*N, P, P), float32
+            Phase (rad) of a unit command on each actuator.
+        """
         return self.phase(np.eye(self.n_commands, dtype=np.float32))
 
     @property
     def influence_matrix(self) -> np.ndarray:
-        """Influence functions on the aperture pixels, ``(n_valid, N*N)`` float64 (for fits)."""
+        """numpy.ndarray, shape (n_valid, N*N), float64: influence functions on the
+        ``n_valid`` aperture pixels (rad per unit command; for fits)."""
         if self._influence_matrix is None:
             ifs = self.influence_functions()
             self._influence_matrix = ifs[:, self.pupil.mask].T.astype(np.float64)
@@ -182,7 +225,18 @@ class DeformableMirror:
         """Least-squares projector from aperture phase to commands, ``(N*N, n_valid)``.
 
         Truncated SVD: singular values below ``rcond`` times the largest are discarded (the
-        corner actuators outside the aperture are otherwise nearly unconstrained)."""
+        corner actuators outside the aperture are otherwise nearly unconstrained).
+
+        Parameters
+        ----------
+        rcond : float, default 1e-3
+            Relative singular-value cut-off, in [0, 1].
+
+        Returns
+        -------
+        numpy.ndarray, shape (N*N, n_valid), float64
+            Commands per rad of phase on each aperture pixel (cached per ``rcond``).
+        """
         rcond = check_real("rcond", rcond, minimum=0.0, maximum=1.0)
         if rcond not in self._fitting:
             self._fitting[rcond] = np.linalg.pinv(self.influence_matrix, rcond=rcond)
@@ -191,7 +245,20 @@ class DeformableMirror:
     def fit(self, phase: np.ndarray, rcond: float = 1e-3) -> np.ndarray:
         """Least-squares commands reproducing ``phase`` (``(..., P, P)``): ``(..., N*N)``.
 
-        Piston is fitted like any other component; remove it from ``phase`` first if needed."""
+        Piston is fitted like any other component; remove it from ``phase`` first if needed.
+
+        Parameters
+        ----------
+        phase : numpy.ndarray, shape (..., P, P)
+            Target phase in rad; any leading axes (e.g. ``B``). Only aperture pixels count.
+        rcond : float, default 1e-3
+            Relative singular-value cut-off of :meth:`fitting_matrix`, in [0, 1].
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., N*N), float32
+            The least-squares commands.
+        """
         v = np.asarray(phase)[..., self.pupil.mask].astype(np.float64)
         return (v @ self.fitting_matrix(rcond).T).astype(np.float32)
 
@@ -199,14 +266,38 @@ class DeformableMirror:
         """Commands for unit coefficient of each mode of ``basis``: ``(N*N, n_modes)`` float64.
 
         Column ``k`` is the least-squares (truncated-SVD, threshold ``rcond``) command vector
-        whose mirror phase best matches ``Z_k`` over the aperture; ``commands = M @ a``."""
+        whose mirror phase best matches ``Z_k`` over the aperture; ``commands = M @ a``.
+
+        Parameters
+        ----------
+        basis : ZernikeBasis
+            Modes sampled on the mirror's pupil.
+        rcond : float, default 1e-3
+            Relative singular-value cut-off of :meth:`fitting_matrix`, in [0, 1].
+
+        Returns
+        -------
+        numpy.ndarray, shape (N*N, n_modes), float64
+            The modal command matrix ``M`` (commands per rad RMS of mode coefficient).
+        """
         if basis.pupil is not self.pupil and basis.pupil != self.pupil:
             raise ValueError("basis is sampled on a different pupil than the mirror")
         return self.fitting_matrix(rcond) @ basis.matrix
 
     def group_matrix(self, k: int) -> np.ndarray:
         """0/1 matrix ``(N*N, (N/k)**2)`` that drives each ``k x k`` block of actuators with one
-        command (paper §3.2, Eq. 26): ``commands = G @ group_commands``."""
+        command (paper §3.2, Eq. 26): ``commands = G @ group_commands``.
+
+        Parameters
+        ----------
+        k : int
+            Block size (>= 1, dividing ``N``).
+
+        Returns
+        -------
+        numpy.ndarray, shape (N*N, (N/k)**2), float64
+            The grouping matrix (see :func:`dspgd.geometry.group_matrix`).
+        """
         k = check_int("k", k, minimum=1)
         if self.n_actuators % k:
             raise ValueError(f"k={k}: must divide n_actuators={self.n_actuators}")
