@@ -44,22 +44,22 @@ DETECTOR_STREAM = int(Stream.DETECTOR)
 class Detector:
     """A camera (or photodiode array) with shot noise, read noise, full well and ADC.
 
+    With every option off, :meth:`read` returns its input unchanged (as float32).
+
     Parameters
     ----------
-    photons:
-        Expected photo-electrons per frame, summed over the frame's pixels (see ``read``'s
-        ``frame_ndim``). ``None``: no exposure scaling and no photon noise.
-    read_noise:
-        Gaussian read noise, electrons RMS per pixel (0: none). With ``photons=None`` it is in
-        the input's units.
-    bit_depth:
+    photons : float, optional
+        Expected photo-electrons per frame (> 0), summed over the frame's pixels (see
+        ``read``'s ``frame_ndim``). ``None``: no exposure scaling and no photon noise.
+    read_noise : float, default 0.0
+        Gaussian read noise, electrons RMS per pixel (>= 0; 0: none). With ``photons=None``
+        it is in the input's units.
+    bit_depth : int, optional
         ADC resolution in bits (1..32); ``None``: no quantisation. Requires ``full_scale``.
-    full_scale:
-        Electrons at saturation, mapped to the top code ``2**bit_depth - 1``. Without
+    full_scale : float, optional
+        Electrons at saturation (> 0), mapped to the top code ``2**bit_depth - 1``. Without
         ``bit_depth`` it is a pure full-well clip. ``None``: no clipping (read noise may then
         give negative values).
-
-    With every option off, :meth:`read` returns its input unchanged (as float32).
     """
 
     photons: float | None = None
@@ -91,24 +91,25 @@ class Detector:
 
     @property
     def levels(self) -> int | None:
-        """Number of ADC codes ``2**bit_depth`` (None without quantisation)."""
+        """int or None: number of ADC codes ``2**bit_depth`` (None without quantisation)."""
         return None if self.bit_depth is None else 2**self.bit_depth
 
     @property
     def gain(self) -> float | None:
-        """Conversion gain in electrons per ADU, ``full_scale / (2**bit_depth - 1)``."""
+        """float or None: conversion gain in electrons per ADU,
+        ``full_scale / (2**bit_depth - 1)`` (None without quantisation)."""
         if self.bit_depth is None:
             return None
         return self.full_scale / (2**self.bit_depth - 1)
 
     @property
     def has_noise(self) -> bool:
-        """Whether :meth:`read` draws random numbers (photon or read noise)."""
+        """bool: whether :meth:`read` draws random numbers (photon or read noise)."""
         return self.photons is not None or self.read_noise > 0.0
 
     @property
     def is_ideal(self) -> bool:
-        """True when :meth:`read` is the identity (every stage off)."""
+        """bool: True when :meth:`read` is the identity (every stage off)."""
         return self.photons is None and self.read_noise == 0.0 and self.full_scale is None
 
     # --- reading ---------------------------------------------------------------------------
@@ -165,22 +166,23 @@ class Detector:
 
         Parameters
         ----------
-        intensity:
-            Non-negative image, shape ``(B, ..., *frame)``; axis 0 is the realization axis.
-        rng:
+        intensity : numpy.ndarray, shape (B, ..., *frame)
+            Non-negative image; axis 0 is the realization axis.
+        rng : BatchRNG or int or None, optional
             A :class:`BatchRNG` with ``B`` realizations, or an int seed (realizations
             ``0..B-1`` on :data:`DETECTOR_STREAM`). Required when the detector is noisy.
-        frame_ndim:
+        frame_ndim : int, optional
             Number of trailing axes that form one frame (the set of pixels that shares
             ``photons``). ``None``: every axis after the batch axis. Axes between the batch
             axis and the frame are successive frames of the same realization.
-        reference_total:
+        reference_total : float, optional
             Fixed exposure: the intensity sum of a frame that holds exactly ``photons``
             photo-electrons (None: every frame is normalised to ``photons``).
 
         Returns
         -------
-        Counts in electrons (see the module notes), float32, shape of ``intensity``.
+        numpy.ndarray, shape of ``intensity``, float32
+            Counts in electrons (see the module notes).
         """
         x = np.asarray(intensity)
         self._frame_axes(x, frame_ndim)
@@ -212,7 +214,22 @@ class Detector:
     ) -> np.ndarray:
         """The deterministic part of :meth:`read`: exposure scaling, saturation, quantisation.
 
-        No random draws (used for calibration frames). Same shapes and units as :meth:`read`."""
+        No random draws (used for calibration frames). Same shapes and units as :meth:`read`.
+
+        Parameters
+        ----------
+        intensity : numpy.ndarray, shape (B, ..., *frame)
+            Non-negative image; axis 0 is the realization axis.
+        frame_ndim : int, optional
+            Trailing axes that form one frame (see :meth:`read`).
+        reference_total : float, optional
+            Fixed exposure (see :meth:`read`).
+
+        Returns
+        -------
+        numpy.ndarray, shape of ``intensity``, float32
+            Expected counts in electrons, saturated and quantised.
+        """
         x = np.asarray(intensity)
         self._frame_axes(x, frame_ndim)
         e = self._expose(x, frame_ndim, reference_total) if self.photons is not None else x
