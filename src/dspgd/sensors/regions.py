@@ -32,30 +32,29 @@ _REDUCE = ("mean", "sum")
 class Regions:
     """A batched pixel -> region reduction on the ``P x P`` pupil grid.
 
+    Build the usual layouts with :func:`block_regions`.
+
     Parameters
     ----------
-    matrix:
-        Sparse weights, shape ``(n_regions, P * P)``: ``out[r] = sum_p matrix[r, p] * image[p]``
-        with pixels flattened row-major (``p = y * P + x``). Stored as float32 CSR.
-    n_pix:
-        Grid size ``P``.
-    count:
-        Pixels contributing to each region, shape ``(n_regions,)`` (default: the number of
-        stored nonzeros of each row).
-    fraction:
-        Illuminated fraction of each region in [0, 1], shape ``(n_regions,)`` (default: 1 where
-        ``count > 0``, else 0).
-    grid:
+    matrix : scipy.sparse matrix or array, shape (n_regions, P*P)
+        Sparse weights: ``out[r] = sum_p matrix[r, p] * image[p]`` with pixels flattened
+        row-major (``p = y * P + x``). Stored as float32 CSR.
+    n_pix : int
+        Grid size ``P`` (pixels, >= 1).
+    count : numpy.ndarray, shape (n_regions,), optional
+        Pixels contributing to each region (default: the number of stored nonzeros of each
+        row).
+    fraction : numpy.ndarray, shape (n_regions,), optional
+        Illuminated fraction of each region in [0, 1] (default: 1 where ``count > 0``, else 0).
+    grid : tuple of (int, int), optional
         ``(rows, cols)`` of the region layout when it is a regular grid (None otherwise).
-    reduce:
-        ``"mean"`` or ``"sum"``: what the weights compute (informational; set by the builder).
-
-    Build the usual layouts with :func:`block_regions`.
+    reduce : {"mean", "sum"}, default "mean"
+        What the weights compute (informational; set by the builder).
     """
 
     def __init__(
         self,
-        matrix,
+        matrix: sparse.spmatrix | sparse.sparray,
         n_pix: int,
         count: np.ndarray | None = None,
         fraction: np.ndarray | None = None,
@@ -90,12 +89,13 @@ class Regions:
 
     @property
     def n_regions(self) -> int:
-        """Number of regions (rows of :attr:`matrix`)."""
+        """int: number of regions (rows of :attr:`matrix`)."""
         return self.matrix.shape[0]
 
     @property
     def valid(self) -> np.ndarray:
-        """Boolean, shape ``(n_regions,)``: regions with at least one contributing pixel.
+        """numpy.ndarray, shape (n_regions,), bool: regions with at least one contributing
+        pixel.
 
         An empty region (a corner block entirely outside the aperture) always returns 0."""
         return self.count > 0
@@ -108,6 +108,16 @@ class Regions:
         kernel streams each pixel's ``B`` values contiguously; the transposed copy it needs
         costs ~1 ms for ``B = 50`` at ``P = 128``, the product itself ~0.1 ms.
         float32 input gives float32, float64 gives float64, anything else float64.
+
+        Parameters
+        ----------
+        values : numpy.ndarray, shape (..., P, P)
+            Pixel values (e.g. ``(B, P, P)`` images); any leading axes.
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., n_regions), float32 or float64
+            One value per region.
         """
         values = np.asarray(values)
         check_shape("values", values, (self.n_pix, self.n_pix))
@@ -140,11 +150,11 @@ def block_regions(pupil: Pupil, n: int, reduce: str = "mean") -> Regions:
 
     Parameters
     ----------
-    pupil:
+    pupil : Pupil
         The sampling grid (``P = pupil.n_pix``); only pixels inside ``pupil.mask`` count.
-    n:
-        Blocks across the grid; ``P % n == 0`` is required.
-    reduce:
+    n : int
+        Blocks across the grid (>= 1); ``P % n == 0`` is required.
+    reduce : {"mean", "sum"}, default "mean"
         ``"mean"`` (weights ``1 / count``: the average over the block's in-aperture pixels)
         or ``"sum"`` (weights 1).
 
