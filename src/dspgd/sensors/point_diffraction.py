@@ -80,15 +80,15 @@ class PDIReading:
 
     Attributes
     ----------
-    intensity:
-        Mean interferogram intensity of each region, shape ``(B, n_regions)``, float32, in units
-        of the incident intensity (detector counts when a detector is set): the local metrics
-        ``j_n`` (maximal for a flat wavefront). None without regions.
-    total:
-        Mean interferogram intensity over the aperture, shape ``(B,)``, float32 (same units).
-    interferogram:
-        The image ``I`` (after the detector when one is set), shape ``(B, P, P)``, float32;
-        None unless asked for (``return_image=True``) or when there are no regions.
+    intensity : numpy.ndarray, shape (B, n_regions), float32, or None
+        Mean interferogram intensity of each region, in units of the incident intensity
+        (detector counts when a detector is set): the local metrics ``j_n`` (maximal for a
+        flat wavefront). None without regions.
+    total : numpy.ndarray, shape (B,), float32
+        Mean interferogram intensity over the aperture (same units).
+    interferogram : numpy.ndarray, shape (B, P, P), float32, or None
+        The image ``I`` (after the detector when one is set); None unless asked for
+        (``return_image=True``) or when there are no regions.
     """
 
     intensity: np.ndarray | None
@@ -101,17 +101,18 @@ def pinhole_transmission(n_fft: int, pixel: float, diameter: float) -> np.ndarra
 
     Parameters
     ----------
-    n_fft:
-        Focal grid size ``Q``.
-    pixel:
-        Focal pixel size in ``lambda / D`` (``P / Q``).
-    diameter:
-        Pinhole diameter in ``lambda / D``.
+    n_fft : int
+        Focal grid size ``Q`` (pixels).
+    pixel : float
+        Focal pixel size in lambda/D (``P / Q``).
+    diameter : float
+        Pinhole diameter in lambda/D.
 
     Returns
     -------
-    float32, shape ``(Q, Q)``, in unshifted FFT order (zero frequency at ``[0, 0]``, index
-    ``k`` at ``fftfreq(Q) * Q * pixel`` lambda/D), values in [0, 1].
+    numpy.ndarray, shape (Q, Q), float32
+        Transmission in [0, 1], in unshifted FFT order (zero frequency at ``[0, 0]``, index
+        ``k`` at ``fftfreq(Q) * Q * pixel`` lambda/D).
     """
     q = n_fft
     r = diameter / 2
@@ -136,56 +137,58 @@ class PointDiffractionInterferometer:
 
     Parameters
     ----------
-    pupil:
+    pupil : Pupil
         The pupil grid (``P = pupil.n_pix``).
-    pinhole_diameter:
+    pinhole_diameter : float, default 1.0
         Pinhole diameter in units of ``lambda / D`` (> 0; default 1.0, inside the Airy core so
         that the reference is a clean, nearly spherical wave). The focal pixel is
         ``lambda / (padding D)``; the pinhole edge is area-weighted on it.
-    padding:
+    padding : float, default 2
         Zero-padding factor ``q >= 1`` of the focusing FFT: ``Q = round(q P)`` focal samples.
-    transmission:
+    transmission : float or "matched", default "matched"
         Amplitude transmission ``t`` of the plate for the aberrated beam, in [0, 1], or
         ``"matched"`` (default): ``t = g mean|E_ref,flat| / mean A`` over the aperture, so that
         for a flat wavefront the two beams have equal mean amplitude -- the fringe visibility is
         then ~1, the best contrast, which is how lab PDIs choose the plate density.
-    reference_gain:
+    reference_gain : float or "matched", default 1.0
         Factor ``g >= 0`` on the reference wave (default 1, the pinhole passes its light
         unattenuated), or ``"matched"``: ``g = t mean A / mean|E_ref,flat|`` for a given ``t``
         (not both ``"matched"``). ``1 - t`` gives the physical plate (see the module docstring).
-    regions:
+    regions : Regions, optional
         A :class:`~dspgd.sensors.regions.Regions` on the same grid: the reading then carries
         the per-region mean intensity. None (default): the image only.
-    detector:
+    detector : Detector, optional
         Any object with ``read(image, rng) -> counts`` (e.g. ``dspgd.sensors.detector.Detector``),
         applied to the ``(B, P, P)`` interferogram before region averaging (for more leading
         axes it is called with ``frame_ndim=2``). None: noiseless. Note that a ``Detector``
         with ``photons`` set rescales every frame to that many electrons, which removes the
         drop of the total PDI intensity with aberration; the per-region values then only carry
         the relative distribution of the light.
-    method:
+    method : {"auto", "fft", "mft"}, default "auto"
         ``"fft"`` (zero-padded batched FFTs), ``"mft"`` (the same DFT evaluated only on the
         focal pixels the pinhole transmits, by two small matrix products -- identical result,
         much faster for a small pinhole) or ``"auto"`` (default: ``"mft"`` when
         the cost model of :func:`~dspgd.optics.fourier.plan_transform` finds it cheaper: a
         pinhole up to ~``0.3 Q`` focal pixels across at ``Q = 2 P``; measured at ``P = 128``,
         ``Q = 256``, ``B = 50``: 1.3 ms against 18 ms for the default pinhole).
-    workers:
-        FFT threads (default -1: all cores).
+    workers : int, default -1
+        FFT threads (-1: all cores).
 
     Attributes
     ----------
-    n_fft:
+    n_fft : int
         Focal grid size ``Q``.
-    focal_pixel:
-        Focal pixel size in ``lambda / D`` (``P / Q``).
-    pinhole:
-        Pinhole transmission on the focal grid, float32 ``(Q, Q)``, unshifted FFT order.
-    reference_flat:
-        Reference wave for the flat wavefront and pupil amplitude, complex64 ``(P, P)``
-        (before the gain ``g``).
-    transmission, reference_gain:
-        The resolved ``t`` and ``g`` (floats).
+    focal_pixel : float
+        Focal pixel size in lambda/D (``P / Q``).
+    pinhole : numpy.ndarray, shape (Q, Q), float32
+        Pinhole transmission on the focal grid, unshifted FFT order.
+    reference_flat : numpy.ndarray, shape (P, P), complex64
+        Reference wave for the flat wavefront and pupil amplitude (before the gain ``g``).
+    transmission, reference_gain : float
+        The resolved ``t`` and ``g``.
+    flat_total : float
+        Sum of the noiseless flat-wavefront interferogram over the grid (the detector's
+        exposure reference).
     """
 
     def __init__(
@@ -293,10 +296,20 @@ class PointDiffractionInterferometer:
 
     # ------------------------------------------------------------------ fields
     def field(self, phase: np.ndarray, amplitude: np.ndarray | None = None) -> np.ndarray:
-        """Pupil field ``E = A exp(i phase)`` (zero outside the aperture), complex64.
+        """Pupil field ``E = A exp(i phase)`` (zero outside the aperture).
 
-        ``phase`` in radians, shape ``(..., P, P)``; ``amplitude`` shape ``(P, P)`` or
-        broadcastable to ``phase`` (default: the pupil amplitude)."""
+        Parameters
+        ----------
+        phase : numpy.ndarray, shape (..., P, P)
+            Pupil phase in rad; any leading axes (e.g. ``B``).
+        amplitude : numpy.ndarray, shape (P, P) or broadcastable to ``phase``, optional
+            Pupil amplitude (default: the pupil's).
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., P, P), complex64
+            The pupil field.
+        """
         p = self.pupil.n_pix
         phase = np.asarray(phase)
         check_shape("phase", phase, (p, p))
@@ -319,7 +332,18 @@ class PointDiffractionInterferometer:
         """Reference wave ``E_ref`` (before the gain ``g``) of pupil fields ``(..., P, P)``.
 
         ``F^-1[pinhole * F[field]]`` with zero padding to ``Q``, cropped to the pupil grid and
-        restricted to the aperture; complex64, same shape."""
+        restricted to the aperture.
+
+        Parameters
+        ----------
+        field : numpy.ndarray, shape (..., P, P), complex
+            Pupil fields (see :meth:`field`); any leading axes.
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., P, P), complex64
+            The reference wave, zero outside the aperture.
+        """
         p, q = self.pupil.n_pix, self.n_fft
         e = np.asarray(field, dtype=np.complex64)
         check_shape("field", e, (p, p))
@@ -337,8 +361,20 @@ class PointDiffractionInterferometer:
         return ref.reshape(*lead, p, p)
 
     def interferogram(self, phase: np.ndarray, amplitude: np.ndarray | None = None) -> np.ndarray:
-        """Noiseless interferogram ``I = |t E + g E_ref|^2``, float32 ``(..., P, P)``, in units
-        of the incident intensity. ``phase`` (rad) and ``amplitude`` as in :meth:`field`."""
+        """Noiseless interferogram ``I = |t E + g E_ref|^2``.
+
+        Parameters
+        ----------
+        phase : numpy.ndarray, shape (..., P, P)
+            Pupil phase in rad; any leading axes (e.g. ``B``).
+        amplitude : numpy.ndarray, shape (P, P) or broadcastable to ``phase``, optional
+            Pupil amplitude (default: the pupil's).
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., P, P), float32
+            The interferogram, in units of the incident intensity.
+        """
         e = self.field(phase, amplitude)
         z = self.reference_wave(e)
         if self.reference_gain != 1.0:
@@ -360,16 +396,16 @@ class PointDiffractionInterferometer:
 
         Parameters
         ----------
-        phase:
-            Pupil phase in radians, shape ``(B, P, P)`` (any leading axes).
-        amplitude:
-            Pupil amplitude, ``(P, P)`` or broadcastable to ``phase``; default the pupil's.
-        rng:
+        phase : numpy.ndarray, shape (B, P, P)
+            Pupil phase in rad (any leading axes).
+        amplitude : numpy.ndarray, shape (P, P) or broadcastable to ``phase``, optional
+            Pupil amplitude; default the pupil's.
+        rng : BatchRNG or int or None, optional
             Passed unchanged to ``detector.read(image, rng)`` (``int`` seed or
             :class:`~dspgd.random.BatchRNG`); unused without a detector.
-        return_image:
+        return_image : bool, default False
             Also return the ``(B, P, P)`` image (always returned when there are no regions).
-        noise:
+        noise : bool, default True
             False: only the detector's deterministic response (exposure, clipping,
             quantisation), no random draws (for calibration frames).
 
