@@ -94,18 +94,17 @@ class ShackHartmannReading:
 
     Attributes
     ----------
-    centroids:
-        ``(..., 2, n_valid)`` float32, detector pixels, relative to the flat reference
-        (row 0: x, row 1: y).
-    slopes:
-        ``(..., 2, n_valid)`` float32, mean phase gradient in rad/m (gain-calibrated).
-    sr:
-        ``(..., n_valid)`` float32, ``hypot`` of the centroids (detector pixels), Eq. 18.
-    j2:
-        ``(..., n_valid)`` float32 normalised spot sharpness; None for the geometric model.
-    spots:
-        ``(..., n_valid, L, L)`` float32 detector images (electrons or normalised intensity)
-        when ``return_spots=True`` in the diffractive model, else None.
+    centroids : numpy.ndarray, shape (..., 2, n_valid), float32
+        Centroids in detector pixels, relative to the flat reference (row 0: x, row 1: y).
+    slopes : numpy.ndarray, shape (..., 2, n_valid), float32
+        Mean phase gradient in rad/m (gain-calibrated).
+    sr : numpy.ndarray, shape (..., n_valid), float32
+        ``hypot`` of the centroids (detector pixels), Eq. 18.
+    j2 : numpy.ndarray, shape (..., n_valid), float32, or None
+        Normalised spot sharpness; None for the geometric model.
+    spots : numpy.ndarray, shape (..., n_valid, L, L), float32, or None
+        Detector images (electrons or normalised intensity) when ``return_spots=True`` in
+        the diffractive model, else None.
     """
 
     centroids: np.ndarray
@@ -120,32 +119,51 @@ class ShackHartmann:
 
     Parameters
     ----------
-    pupil:
+    pupil : Pupil
         The pupil grid; subapertures are ``P / n_lenslets`` pixels wide.
-    n_lenslets:
+    n_lenslets : int
         Lenslets across the pupil, ``n`` (must divide ``P``, with at least 2 pixels per
         subaperture).
-    model:
+    model : {"diffractive", "geometric"}, default "diffractive"
         ``"diffractive"`` (FFT spots, centre of gravity) or ``"geometric"`` (mean gradient).
-    padding:
+    padding : int, default 2
         Zero-padding factor of each subaperture field (integer >= 1; spot bins are
         ``lambda f / (padding d)``).
-    threshold:
+    threshold : float, default 0.0
         Centre-of-gravity threshold as a fraction of each spot's maximum, in ``[0, 1)``;
         pixels below it are set to zero. 0 disables it.
-    min_illumination:
+    min_illumination : float, default 0.5
         Minimum fraction of a subaperture's pixels inside the aperture for it to be used,
         in ``(0, 1]``.
-    detector:
-        Optional :class:`Detector` reading the spot images (diffractive model only). Its frame
-        is the set of all valid spot images: ``photons`` is the expected total over them.
-    pixels_per_lenslet:
+    detector : Detector, optional
+        A :class:`Detector` reading the spot images (diffractive model only). Its frame is
+        the set of all valid spot images: ``photons`` is the expected total over them.
+    pixels_per_lenslet : int, optional
         Detector pixels across each spot image, ``L``; must divide ``M = padding * P / n``
         (binning by ``M / L``). Default ``M`` (no binning).
-    calibrate_gain:
+    calibrate_gain : bool, default True
         Measure and divide out the centroid gain in :meth:`calibrate` (diffractive model).
-    workers:
+    workers : int, optional
         FFT threads (None: all usable cores).
+
+    Attributes
+    ----------
+    valid : numpy.ndarray, shape (n*n,), bool
+        Valid subapertures (row-major index ``row * n + col``).
+    valid_indices : numpy.ndarray, shape (n_valid,), int
+        Indices of the valid subapertures.
+    illumination : numpy.ndarray, shape (n*n,), float64
+        Illuminated fraction of every subaperture.
+    subaperture_width : float
+        Subaperture width ``d`` in m.
+    slope_per_pixel : float
+        rad/m of mean phase gradient per detector pixel of spot shift (nominal).
+    reference : numpy.ndarray, shape (2, n_valid), float32
+        Flat-wavefront reference centroids in detector pixels (see :meth:`calibrate`).
+    centroid_gain : numpy.ndarray, shape (2, n_valid), float32
+        Measured over nominal centroid shift (ones unless ``calibrate_gain``).
+    j2_flat : numpy.ndarray, shape (n_valid,), float32, or None
+        Flat-wavefront J2 of each subaperture (None for the geometric model).
     """
 
     def __init__(
@@ -274,19 +292,30 @@ class ShackHartmann:
 
     @property
     def n_valid(self) -> int:
-        """Number of valid subapertures."""
+        """int: number of valid subapertures."""
         return int(self.valid.sum())
 
     @property
     def n_subapertures(self) -> int:
-        """All subapertures, ``n * n``."""
+        """int: all subapertures, ``n * n``."""
         return self.n_lenslets**2
 
     def subaperture_centres(self, valid_only: bool = True) -> np.ndarray:
-        """Subaperture centres ``(x, y)`` in metres, shape ``(n_valid, 2)`` (or ``(n*n, 2)``).
+        """Subaperture centres ``(x, y)`` in m.
 
         Centre of subaperture ``(i, j)``: ``((j + 1/2) d - D/2, (i + 1/2) d - D/2)``, the centre
-        of actuator ``i * N + j`` of a matched mirror."""
+        of actuator ``i * N + j`` of a matched mirror.
+
+        Parameters
+        ----------
+        valid_only : bool, default True
+            Only the valid subapertures; False gives all ``n * n``.
+
+        Returns
+        -------
+        numpy.ndarray, shape (n_valid, 2) or (n*n, 2), float64
+            ``(x, y)`` of each subaperture centre, in m.
+        """
         n, d = self.n_lenslets, self.subaperture_width
         c = (np.arange(n) + 0.5) * d - self.pupil.diameter / 2
         yy, xx = np.meshgrid(c, c, indexing="ij")
@@ -396,7 +425,11 @@ class ShackHartmann:
         on ideal spot images with the threshold: an optical property, measured without the
         detector, whose quantisation would hide so small a shift in faint subapertures).
         Called by the constructor; call it again after changing ``threshold`` or ``detector``.
-        Returns the reference, ``(2, n_valid)`` float32 detector pixels.
+
+        Returns
+        -------
+        numpy.ndarray, shape (2, n_valid), float32
+            The reference centroids in detector pixels (also stored as ``reference``).
         """
         p = self.pupil.n_pix
         ref, _ = self._raw_centroids_noiseless(self._flat_zero)
@@ -443,25 +476,25 @@ class ShackHartmann:
 
         Parameters
         ----------
-        phase:
-            Pupil phase in radians, shape ``(..., P, P)``.
-        amplitude:
-            Field amplitude on the grid, ``(P, P)`` or ``(..., P, P)``, replacing
-            ``pupil.amplitude`` (include the aperture). Default: the pupil transmission.
-            The valid set is fixed by ``pupil.mask``.
-        rng:
+        phase : numpy.ndarray, shape (..., P, P)
+            Pupil phase in rad (e.g. ``(B, P, P)``).
+        amplitude : numpy.ndarray, shape (P, P) or (..., P, P), optional
+            Field amplitude on the grid, replacing ``pupil.amplitude`` (include the
+            aperture). Default: the pupil transmission. The valid set is fixed by
+            ``pupil.mask``.
+        rng : BatchRNG or int or None, optional
             Detector noise source (a :class:`BatchRNG` over the first leading axis, or a seed);
             required when the detector is noisy.
-        return_spots:
+        return_spots : bool, default False
             Also return the detector spot images (diffractive model).
-        noise:
+        noise : bool, default True
             False: the detector's deterministic response only (exposure, saturation,
             quantisation), no random draws and no ``rng`` needed (noiseless reference frames).
 
         Returns
         -------
-        :class:`ShackHartmannReading` with arrays of shape ``(..., 2, n_valid)`` /
-        ``(..., n_valid)``.
+        ShackHartmannReading
+            Arrays of shape ``(..., 2, n_valid)`` / ``(..., n_valid)``.
         """
         p = self.pupil.n_pix
         check_shape("phase", phase, (p, p))
@@ -516,8 +549,18 @@ class ShackHartmann:
         )
 
     def mosaic(self, spots: np.ndarray) -> np.ndarray:
-        """Tile spot images ``(..., n_valid, L, L)`` into the full detector frame
-        ``(..., n L, n L)`` (invalid subapertures dark), row = y, for display."""
+        """Tile spot images into the full detector frame, for display.
+
+        Parameters
+        ----------
+        spots : numpy.ndarray, shape (..., n_valid, L, L)
+            Spot images, as in :attr:`ShackHartmannReading.spots`.
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., n L, n L)
+            The detector frame (invalid subapertures dark), row = y; dtype of ``spots``.
+        """
         spots = np.asarray(spots)
         n, ll = self.n_lenslets, self.pixels_per_lenslet
         check_shape("spots", spots, (self.n_valid, ll, ll))
