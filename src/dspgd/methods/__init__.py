@@ -32,6 +32,8 @@ PSF); see ``docs/methods.md``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from dspgd.aberrations import AberrationSource
@@ -113,9 +115,23 @@ def _divisors(n: int) -> list[int]:
 
 
 def violations(method: str, system: System) -> list[Violation]:
-    """The cross-field rules that ``system`` breaks for ``method``: the sensor rules of the
-    sensors the spec needs (channels divide the pupil grid; a lenslet spans >= 2 x 2
-    pixels), then the spec's own rules. Keys are the config's dotted keys."""
+    """The cross-field rules that ``system`` breaks for ``method``.
+
+    First the sensor rules of the sensors the spec needs (channels divide the pupil grid; a
+    lenslet spans >= 2 x 2 pixels), then the spec's own rules.
+
+    Parameters
+    ----------
+    method : str
+        A registered method name (see :func:`method_names`).
+    system : System
+        The system spec (pupil, mirror, sensor, metric, noise sections).
+
+    Returns
+    -------
+    list of Violation
+        The broken rules (empty: none); keys are the config's dotted keys.
+    """
     spec = get_method(method)
     sensors = spec.sensors(system)
     p, c = system.n_pix, system.channels
@@ -152,16 +168,55 @@ def build_plant(
     aberration: AberrationSource,
     system: System,
     seed: int = 0,
-    realizations=None,
+    realizations: Sequence[int] | None = None,
 ) -> SimulatedPlant:
-    """The simulated plant that ``method`` needs (sensor, mirror, command mapping)."""
+    """The simulated plant that ``method`` needs (sensor, mirror, command mapping).
+
+    Parameters
+    ----------
+    method : str
+        A registered method name (see :func:`method_names`).
+    aberration : AberrationSource
+        Incident phase source with ``B`` realizations (:mod:`dspgd.aberrations`).
+    system : System
+        The system spec (pupil, mirror, sensor, metric, noise sections).
+    seed : int, default 0
+        Seed of the plant's noise streams.
+    realizations : sequence of int, optional
+        Realization ids of the ``B`` batch rows (default ``0 .. B-1``); the streams of row
+        ``b`` derive from ``(seed, realizations[b])``.
+
+    Returns
+    -------
+    SimulatedPlant
+        The plant, at frame 0.
+    """
     spec = get_method(method)
     _check(method, system)
     return spec.plant(aberration, system, seed, realizations)
 
 
-def build_controller(method: str, plant: SimulatedPlant, system: System, **gains) -> Controller:
-    """The controller of ``method``, its spec's default gains updated by ``gains``."""
+def build_controller(
+    method: str, plant: SimulatedPlant, system: System, **gains: float
+) -> Controller:
+    """The controller of ``method``, its spec's default gains updated by ``gains``.
+
+    Parameters
+    ----------
+    method : str
+        A registered method name (see :func:`method_names`).
+    plant : SimulatedPlant
+        The plant built for ``method`` (:func:`build_plant`).
+    system : System
+        The system spec (pupil, mirror, sensor, metric, noise sections).
+    **gains : float
+        Gains of the method (names and limits from its :class:`GainSpec` list).
+
+    Returns
+    -------
+    Controller
+        The controller, not yet started.
+    """
     spec = get_method(method)
     return spec.controller(plant, system, spec.check_gains(gains))
 
@@ -171,11 +226,35 @@ def build(
     aberration: AberrationSource,
     system: System | None = None,
     seed: int = 0,
-    realizations=None,
-    **gains,
+    realizations: Sequence[int] | None = None,
+    **gains: float,
 ) -> tuple[SimulatedPlant, Controller]:
     """``(plant, controller)`` for ``method`` on ``aberration``; see the module docstring.
-    The gains are checked before the plant is built."""
+
+    The gains are checked before the plant is built.
+
+    Parameters
+    ----------
+    method : str
+        A registered method name (see :func:`method_names`), e.g. ``"dspgd2-pdi"``.
+    aberration : AberrationSource
+        Incident phase source with ``B`` realizations (:mod:`dspgd.aberrations`).
+    system : System, optional
+        The system spec; None: ``System()``, the paper's static setup.
+    seed : int, default 0
+        Seed of the plant's noise streams.
+    realizations : sequence of int, optional
+        Realization ids of the ``B`` batch rows (default ``0 .. B-1``).
+    **gains : float
+        Gains of the method (e.g. ``gamma``, ``tau``); unset ones take the spec's defaults.
+
+    Returns
+    -------
+    plant : SimulatedPlant
+        The plant, at frame 0.
+    controller : Controller
+        The controller, ready for :func:`dspgd.loop.run_loop`.
+    """
     system = System() if system is None else system
     spec = get_method(method)
     checked = spec.check_gains(gains)
@@ -184,7 +263,20 @@ def build(
 
 
 def fitting_limit(aberration_phase: np.ndarray, dm: DeformableMirror) -> np.ndarray:
-    """Strehl ``(B,)`` after the least-squares mirror fit of a static phase ``(B, P, P)``:
-    the best any controller can reach with this mirror (the fitting limit)."""
+    """Strehl after the least-squares mirror fit of a static phase: the best any controller
+    can reach with this mirror (the fitting limit).
+
+    Parameters
+    ----------
+    aberration_phase : numpy.ndarray, shape (B, P, P)
+        Static incident phase in rad.
+    dm : DeformableMirror
+        The mirror that corrects it.
+
+    Returns
+    -------
+    numpy.ndarray, shape (B,), float64
+        Peak Strehl ratio of the fitting residual (:meth:`FarField.peak_strehl`).
+    """
     residual = aberration_phase - dm.phase(dm.fit(aberration_phase))
     return FarField(dm.pupil).peak_strehl(residual)
