@@ -26,8 +26,29 @@ ENTRY_POINT_GROUP = "dspgd.methods"
 
 @dataclass(frozen=True)
 class GainSpec:
-    """One gain of a method: name, default, limits (exclusive unless said), units, help;
-    ``kind`` ``"float"`` (default) or ``"int"`` (a count, e.g. iterations)."""
+    """One gain of a method: name, default, limits (exclusive unless said), units, help.
+
+    Attributes
+    ----------
+    name : str
+        The gain's name (a keyword of the controller, e.g. ``"gamma"``).
+    default : float
+        Default value.
+    minimum : float, default 0.0
+        Lower limit (exclusive unless ``exclusive_min`` is False).
+    maximum : float, optional
+        Upper limit (inclusive unless ``exclusive_max``); None: unbounded.
+    exclusive_min : bool, default True
+        The lower limit itself is not allowed.
+    exclusive_max : bool, default False
+        The upper limit itself is not allowed.
+    units : str, default ""
+        Units of the gain (e.g. ``"rad"``), for the config docs.
+    help : str, default ""
+        One line: what the gain does.
+    kind : {"float", "int"}, default "float"
+        ``"int"`` for a count (e.g. iterations).
+    """
 
     name: str
     default: float
@@ -45,19 +66,42 @@ class GainSpec:
 
     @property
     def limits(self) -> Limits:
-        """The gain as a config parameter (a float, or an int for ``kind="int"``)."""
+        """Limits: the gain as a config parameter (a float, or an int for ``kind="int"``)."""
         return Limits(
             self.kind, self.minimum, self.maximum, self.exclusive_min, self.exclusive_max,
             units=self.units, help=self.help,
         )  # fmt: skip
 
     def check(self, label: str, value: Any) -> float:
-        """``value`` checked against the limits, errors naming ``label``."""
+        """``value`` checked against the limits.
+
+        Parameters
+        ----------
+        label : str
+            The name the one-line error gives (e.g. the config key).
+        value : Any
+            The value to check.
+
+        Returns
+        -------
+        float
+            The checked value (an int for ``kind="int"``).
+        """
         return self.limits.check(label, value)
 
 
 class Violation(NamedTuple):
-    """A broken cross-field rule: the dotted config key at fault, its value, the rule."""
+    """A broken cross-field rule.
+
+    Attributes
+    ----------
+    key : str
+        The dotted config key at fault (``"sensor.channels"``).
+    value : Any
+        Its value.
+    rule : str
+        The rule it breaks, as a phrase (``"must divide pupil.n_pix = 128 ..."``).
+    """
 
     key: str
     value: Any
@@ -70,26 +114,26 @@ class MethodSpec:
 
     Attributes
     ----------
-    name:
+    name : str
         Registry and config name (``"dspgd2-pdi"``).
-    label:
+    label : str
         The paper's name, for legends (``"DSPGD2-PDI"``).
-    reference:
+    reference : str
         Where the paper defines it (``"§2.3, Eq. 19"``).
-    summary:
+    summary : str
         One line: what it is.
-    gains:
+    gains : tuple of GainSpec
         Its gains, in the controller's order.
-    plant:
+    plant : callable
         ``plant(aberration, system, seed, realizations) -> SimulatedPlant``.
-    controller:
+    controller : callable
         ``controller(plant, system, gains: dict) -> Controller``; ``gains`` complete.
-    sensors:
+    sensors : callable
         ``sensors(system) -> tuple`` of the wavefront sensors it needs besides the far-field
         detector: ``"pdi"`` and/or ``"sh"`` (a function, since some depend on the system).
-    rules:
+    rules : tuple of callable
         Cross-field rules, each ``rule(system) -> Violation | None``.
-    frames_per_iteration:
+    frames_per_iteration : int or callable, default 2
         Sensor frames one iteration costs, all measured in one call (the memory estimate
         reads it): an int, or ``frames_per_iteration(system) -> int`` where it depends on the
         system (e.g. ``2 M + 1`` for M modes); :meth:`frames` evaluates it.
@@ -115,19 +159,50 @@ class MethodSpec:
 
     @property
     def gain_names(self) -> tuple[str, ...]:
+        """tuple of str: the gains' names, in the controller's order."""
         return tuple(g.name for g in self.gains)
 
     @property
     def default_gains(self) -> dict[str, float]:
+        """dict of str to float: ``{gain: default}`` (a fresh dict each time)."""
         return {g.name: g.default for g in self.gains}
 
     def gain(self, name: str) -> GainSpec:
-        """The :class:`GainSpec` ``name``; ``KeyError`` if the method has no such gain."""
+        """The :class:`GainSpec` of one gain.
+
+        Parameters
+        ----------
+        name : str
+            The gain's name.
+
+        Returns
+        -------
+        GainSpec
+            Its spec.
+
+        Raises
+        ------
+        KeyError
+            If the method has no such gain.
+        """
         return self._gain_index[name]
 
     def check_gains(self, gains: Mapping[str, Any], prefix: str = "") -> dict[str, float]:
-        """Complete, checked gains: the defaults updated by ``gains`` (one-line errors whose
-        key is ``prefix + name``)."""
+        """Complete, checked gains: the defaults updated by ``gains``.
+
+        Parameters
+        ----------
+        gains : mapping of str to Any
+            Gains to set; unknown names and values out of their limits raise a one-line
+            ``ValueError`` whose key is ``prefix + name``.
+        prefix : str, default ""
+            Prefix of the key in error messages (e.g. ``"gains."``).
+
+        Returns
+        -------
+        dict of str to float
+            Every gain of the method, checked.
+        """
         unknown = sorted(set(gains) - set(self.gain_names))
         if unknown:
             raise ValueError(
@@ -140,12 +215,34 @@ class MethodSpec:
         return out
 
     def frames(self, system: Any) -> int:
-        """Sensor frames one iteration costs on ``system``."""
+        """Sensor frames one iteration costs.
+
+        Parameters
+        ----------
+        system : System
+            The system spec (some methods' frame count depends on it).
+
+        Returns
+        -------
+        int
+            Frames per iteration.
+        """
         k = self.frames_per_iteration
         return int(k(system) if callable(k) else k)
 
     def violations(self, system: Any) -> list[Violation]:
-        """The cross-field rules ``system`` breaks (empty: none)."""
+        """The cross-field rules ``system`` breaks.
+
+        Parameters
+        ----------
+        system : System
+            The system spec.
+
+        Returns
+        -------
+        list of Violation
+            The broken rules (empty: none).
+        """
         return [v for rule in self.rules if (v := rule(system)) is not None]
 
 
@@ -154,7 +251,20 @@ _entry_points_loaded = False
 
 
 def register(spec: MethodSpec, *, replace: bool = False) -> MethodSpec:
-    """Add ``spec`` to the registry (a name already taken raises unless ``replace``)."""
+    """Add a method to the registry.
+
+    Parameters
+    ----------
+    spec : MethodSpec
+        The method.
+    replace : bool, default False
+        Replace a spec already registered under the same name (otherwise ``ValueError``).
+
+    Returns
+    -------
+    MethodSpec
+        ``spec`` itself.
+    """
     if not isinstance(spec, MethodSpec):
         raise TypeError(f"spec={spec!r}: expected a MethodSpec")
     if spec.name in _REGISTRY and not replace and _REGISTRY[spec.name] is not spec:
@@ -185,13 +295,31 @@ def _load_entry_points() -> None:
 
 
 def method_names() -> tuple[str, ...]:
-    """Every registered method: the paper's in the paper's order, then plug-ins."""
+    """Every registered method: the paper's in the paper's order, then plug-ins.
+
+    Returns
+    -------
+    tuple of str
+        The method names.
+    """
     _load_entry_points()
     return tuple(_REGISTRY)
 
 
 def get_method(name: str) -> MethodSpec:
-    """The spec of ``name``; one-line ``ValueError`` naming the allowed methods."""
+    """The spec of a registered method.
+
+    Parameters
+    ----------
+    name : str
+        The method's name; anything else raises a one-line ``ValueError`` naming the
+        allowed methods.
+
+    Returns
+    -------
+    MethodSpec
+        Its spec.
+    """
     _load_entry_points()
     if not isinstance(name, str) or name not in _REGISTRY:
         raise ValueError(f"method={name!r}: must be one of {', '.join(repr(m) for m in _REGISTRY)}")
