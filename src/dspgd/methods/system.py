@@ -93,7 +93,7 @@ class SensorParameters:
 
     @property
     def detector(self) -> Detector | None:
-        """The sensor's detector, or None for a noiseless one."""
+        """Detector or None: the sensor's detector, or None for a noiseless one."""
         if self.photons is None and self.read_noise == 0:
             return None
         return Detector(photons=self.photons, read_noise=self.read_noise)
@@ -123,7 +123,8 @@ class MetricParameters:
 
     @property
     def options(self) -> dict[str, float]:
-        """Keyword options of the metric function."""
+        """dict of str to float: keyword options of the metric function (``radius`` for
+        J3)."""
         return {"radius": self.radius} if self.name in _BUCKET_METRICS else {}
 
 
@@ -184,11 +185,23 @@ class System:
 
     Attributes
     ----------
-    pupil, mirror, sensor, metric, noise, modal, wfc:
-        The sections (:data:`SECTIONS`).
-    frame_rate:
-        Sensor frame rate (Hz); the config's ``experiment.frame_rate``.
-    diagnostic_modes:
+    pupil : Pupil
+        The pupil grid (``[pupil]``).
+    mirror : MirrorParameters
+        The deformable mirror (``[mirror]``).
+    sensor : SensorParameters
+        The wavefront sensors (``[sensor]``).
+    metric : MetricParameters
+        The global far-field metric (``[metric]``).
+    noise : NoiseModel
+        Measurement and command noise (``[noise]``).
+    modal : ModalParameters
+        The Zernike modes of the modal methods (``[modal]``).
+    wfc : WFCParameters
+        The WFC baseline's mirror layout (``[wfc]``).
+    frame_rate : float, default 1000.0
+        Sensor frame rate in Hz; the config's ``experiment.frame_rate``.
+    diagnostic_modes : int, default 20
         Zernike modes (from tip) of the eta_E diagnostics.
     """
 
@@ -226,24 +239,37 @@ class System:
 
     @property
     def n_pix(self) -> int:
-        """Pupil grid samples across (``pupil.n_pix``)."""
+        """int: pupil grid samples across, ``P`` (``pupil.n_pix``)."""
         return self.pupil.n_pix
 
     @property
     def n_actuators(self) -> int:
-        """Mirror actuators across, N (``mirror.n_actuators``)."""
+        """int: mirror actuators across, N (``mirror.n_actuators``)."""
         return self.mirror.n_actuators
 
     @property
     def channels(self) -> int:
-        """Sensor channels across: ``sensor.channels``, or N when matched."""
+        """int: sensor channels across: ``sensor.channels``, or N when matched."""
         c = self.sensor.channels
         return self.mirror.n_actuators if c is None else c
 
     def with_(self, changes: dict[str, Any] | None = None, /, **fields_: Any) -> System:
-        """A copy with some fields changed: dotted keys (``{"sensor.channels": 8}``), whole
-        sections (``noise=NoiseModel(0.1)``), top-level fields (``frame_rate=500.0``) or a
-        section field by its name when no other section has it (``n_actuators=16``)."""
+        """A copy with some fields changed.
+
+        Parameters
+        ----------
+        changes : dict of str to Any, optional
+            Dotted keys (``{"sensor.channels": 8}``).
+        **fields_ : Any
+            Whole sections (``noise=NoiseModel(0.1)``), top-level fields
+            (``frame_rate=500.0``) or a section field by its name when no other section has
+            it (``n_actuators=16``).
+
+        Returns
+        -------
+        System
+            The new system (checked like any other); ``TypeError`` for an unknown field.
+        """
         dotted = dict(changes or {})
         top = {}
         index = _field_index()
@@ -283,5 +309,11 @@ def _field_index() -> dict[str, str]:
 
 
 def system_parameters() -> dict[str, dict]:
-    """``{section: {field: Limits}}`` of every section (the config schema's source)."""
+    """The limits of every field of every section (the config schema's source).
+
+    Returns
+    -------
+    dict of str to dict
+        ``{section: {field: Limits}}``.
+    """
     return {section: limits_of(cls) for section, cls in SECTIONS.items()}
