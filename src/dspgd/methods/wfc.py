@@ -11,6 +11,7 @@ import numpy as np
 from dspgd.control import WFC
 from dspgd.methods.parts import fried_mirror, mirror, shack_hartmann, simulated_plant
 from dspgd.methods.registry import GainSpec, MethodSpec
+from dspgd.simulation import SimulatedPlant
 
 #: The reconstructor's SVD threshold has one default: :class:`~dspgd.control.WFC`'s own.
 RCOND = inspect.signature(WFC).parameters["rcond"].default
@@ -51,24 +52,30 @@ SPECS = (
 )
 
 
-def wfc_map_priors(plant, screens: np.ndarray) -> tuple[np.ndarray, float]:
+def wfc_map_priors(plant: SimulatedPlant, screens: np.ndarray) -> tuple[np.ndarray, float]:
     """The two covariances of the WFC's MAP reconstructor, from turbulence draws.
 
     Parameters
     ----------
-    plant:
+    plant : SimulatedPlant
         The WFC plant (``dspgd.methods.build_plant("wfc", ...)``): its mirror and its
         Shack-Hartmann are used, no frame is spent.
-    screens:
-        Phase screens ``(K, P, P)`` rad with the statistics of the turbulence to correct
-        (draws of the model with their own seed, never the screens of the run).
+    screens : numpy.ndarray, shape (K, P, P)
+        Phase screens in rad with the statistics of the turbulence to correct (draws of the
+        model with their own seed, never the screens of the run).
 
     Returns
     -------
-    ``(command_covariance, noise_variance)``: the covariance ``(n, n)`` of the least-squares
-    mirror fit of the screens (command units^2), and the mean square of the noiseless slopes of
-    the fitting residual (the aliasing the mirror cannot correct but the sensor sees, slope
-    units^2). Add the detector's slope-noise variance to the second for a noisy sensor.
+    command_covariance : numpy.ndarray, shape (n, n), float64
+        Covariance of the least-squares mirror fit of the screens (command units^2, i.e.
+        rad^2 of phase per actuator).
+    noise_variance : float
+        Mean square of the noiseless slopes of the fitting residual (the aliasing the mirror
+        cannot correct but the sensor sees), in (rad/m)^2. Add the detector's slope-noise
+        variance for a noisy sensor.
+
+    Notes
+    -----
     Pass them to ``WFC(reconstructor="map", command_covariance=..., noise_variance=...)``.
     """
     dm = plant.mirror
