@@ -29,7 +29,22 @@ ZHANG_2023 = "Zhang et al., Photonics 10, 102 (2023)"
 
 
 def coefficient(name: str, default: float, help: str) -> GainSpec:
-    """A decay coefficient in [0, 1)."""
+    """A decay coefficient in [0, 1).
+
+    Parameters
+    ----------
+    name : str
+        The gain's name (e.g. ``"beta"``).
+    default : float
+        Its default.
+    help : str
+        One line for the config docs.
+
+    Returns
+    -------
+    GainSpec
+        The gain.
+    """
     return GainSpec(name, default, 0.0, 1.0, exclusive_min=False, exclusive_max=True, help=help)
 
 
