@@ -76,7 +76,39 @@ def _attrs(name: str) -> dict[str, str]:
 
 @dataclass
 class History:
-    """Recorded run: arrays of shape ``(B, iterations + 1)`` (``frames``: ``(iterations + 1,)``)."""
+    """Recorded run of :func:`run_loop`: one column per iteration, index 0 the state before
+    the first iteration (see the module docstring for what each quantity is).
+
+    Attributes
+    ----------
+    strehl : numpy.ndarray, shape (B, iterations + 1), float64
+        True Strehl ratio at the image peak of the corrected, noiseless wavefront.
+    strehl_on_axis : numpy.ndarray, shape (B, iterations + 1), float64
+        Exact on-axis Strehl ratio, tilt included.
+    metric : numpy.ndarray, shape (B, iterations + 1), float64
+        The global metric the controller saw (NaN at index 0).
+    residual_rms : numpy.ndarray, shape (B, iterations + 1), float64
+        RMS residual phase in rad, piston removed.
+    eta : numpy.ndarray, shape (B, iterations + 1), float64
+        Correlation eta_E (Eq. 15b) of the perturbation and the residual (NaN where none).
+    eta_step : numpy.ndarray, shape (B, iterations + 1), float64
+        Correlation of the step taken and the negative residual.
+    frames : numpy.ndarray, shape (iterations + 1,), int64
+        Sensor frames consumed since the start, calibration included.
+    strehl_peak : numpy.ndarray, shape (B, iterations + 1), float64, or None
+        PSF-maximum Strehl (J4 on the sampled PSF), if asked for.
+    final_commands : numpy.ndarray, shape (B, n_commands), float64, or None
+        The commands after the last iteration (rad), held where a realization diverged.
+    diverged : numpy.ndarray, shape (B,), bool
+        Realizations flagged as diverged or collapsed.
+    divergence_iteration : numpy.ndarray, shape (B,), int64
+        First flagged iteration of each realization, -1 where healthy.
+    attrs : dict
+        Run metadata (``controller``, ``seed``, ``divergence_window``, ``divergence_drop``).
+
+    A plant without ``evaluate`` (a bench) leaves NaN in the honest quantities (``strehl``,
+    ``strehl_on_axis``, ``residual_rms``, ``eta``, ``eta_step``).
+    """
 
     strehl: np.ndarray
     strehl_on_axis: np.ndarray
@@ -100,10 +132,18 @@ class History:
 
     @property
     def iterations(self) -> int:
+        """int: number of iterations recorded (``frames`` has one entry more)."""
         return self.frames.shape[0] - 1
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """The per-iteration arrays by name (``strehl_peak`` only if recorded)."""
+        """The per-iteration arrays by name.
+
+        Returns
+        -------
+        dict of str to numpy.ndarray
+            ``strehl``, ``strehl_on_axis``, ``metric``, ``residual_rms``, ``eta``,
+            ``eta_step`` (and ``strehl_peak`` if recorded), each ``(B, iterations + 1)``.
+        """
         out = {
             "strehl": self.strehl,
             "strehl_on_axis": self.strehl_on_axis,
@@ -260,9 +300,9 @@ class LoopInterrupted(RuntimeError):
 
     Attributes
     ----------
-    history:
-        :class:`History` of iterations ``0 .. iteration`` (arrays ``(B, iteration + 1)``).
-    iteration:
+    history : History
+        The iterations ``0 .. iteration`` (arrays ``(B, iteration + 1)``).
+    iteration : int
         Number of iterations completed before the failure.
     """
 
@@ -295,8 +335,18 @@ class _HeldRows:
 
 
 def correlation(b: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """Normalised correlation ``sum(b a) / (|b| |a|)`` over the last axis (Eq. 15b); 0 where a
-    norm vanishes."""
+    """Normalised correlation ``sum(b a) / (|b| |a|)`` over the last axis (Eq. 15b).
+
+    Parameters
+    ----------
+    b, a : numpy.ndarray, shape (..., n)
+        The two vectors (e.g. ``(B, n_modes)`` Zernike coefficients).
+
+    Returns
+    -------
+    numpy.ndarray, shape (...)
+        The correlation in [-1, 1]; 0 where a norm vanishes.
+    """
     num = np.sum(a * b, axis=-1)
     den = np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1)
     return np.divide(num, den, out=np.zeros_like(num), where=den > 0)
@@ -316,23 +366,34 @@ def run_loop(
 
     Parameters
     ----------
-    plant:
-        A :class:`dspgd.plant.Plant` (``reset()`` is called first).
-    controller:
+    plant : Plant
+        A :class:`dspgd.plant.Plant` with ``B`` realizations (``reset()`` is called first).
+    controller : Controller
         A :class:`dspgd.control.base.Controller`.
-    seed:
+    iterations : int
+        Number of iterations (>= 0).
+    seed : int, default 0
         Seed of the controller's perturbations; realization ``i`` (``plant.realizations[i]``
         if the plant has them) draws from its own stream, so a batch reproduces the same
         realizations run one by one.
-    peak_strehl:
+    peak_strehl : bool, default False
         Also record the PSF-maximum Strehl (one extra PSF per iteration).
-    callback:
-        Called as ``callback(iteration, record)`` after each iteration (progress, logging).
-    divergence_window, divergence_drop:
+    callback : callable, optional
+        Called as ``callback(iteration, record)`` after each iteration (progress, logging);
+        ``record`` holds ``strehl`` and ``metric`` (``(B,)``) and ``frames`` (int).
+    divergence_window : int, default 10
+        Iterations of the collapse test (>= 0; 0 = off), see ``divergence_drop``.
+    divergence_drop : float, default 0.2
         The collapse test of the module docstring: flagged when the last
         ``divergence_window`` (>= 0; 0 = off) or more iterations all have the seen metric
         worse than the first seen one by more than ``divergence_drop`` (>= 0) times its
         magnitude.
+
+    Returns
+    -------
+    History
+        Arrays of shape ``(B, iterations + 1)``, index 0 the state before the first
+        iteration.
 
     Raises
     ------
