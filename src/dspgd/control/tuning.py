@@ -33,19 +33,19 @@ class TuningResult:
 
     Attributes
     ----------
-    gamma, tau:
-        The best pair.
-    score:
+    gamma, tau : float
+        The best pair (``tau`` in the controller's perturbation units, rad for SPGD).
+    score : float
         Its score (metric units).
-    scores:
-        Score of every pair, shape ``(len(gammas), len(taus))``; NaN where the run diverged
-        (non-finite metric).
-    gammas, taus:
-        The grid, shapes ``(len(gammas),)`` and ``(len(taus),)``.
-    curves:
-        Metric seen per iteration, averaged over realizations, shape
-        ``(len(gammas), len(taus), iterations)``.
-    maximize:
+    scores : numpy.ndarray, shape (len(gammas), len(taus)), float64
+        Score of every pair; NaN where the run diverged (non-finite metric).
+    gammas : numpy.ndarray, shape (len(gammas),)
+        The grid of ``gamma``.
+    taus : numpy.ndarray, shape (len(taus),)
+        The grid of ``tau``.
+    curves : numpy.ndarray, shape (len(gammas), len(taus), iterations), float64
+        Metric seen per iteration, averaged over realizations.
+    maximize : bool
         Whether a higher score is better (``plant.metric_maximize``).
     """
 
@@ -79,29 +79,37 @@ def tune_gains(
 
     Parameters
     ----------
-    make_plant:
-        Returns the plant to tune on (``B`` realizations, the "few realizations" of the
-        search); called once per grid point and ``reset()`` before each run, so every pair
-        starts from the same aberration.
-    make_controller:
+    make_plant : callable
+        ``() -> Plant``: returns the plant to tune on (``B`` realizations, the "few
+        realizations" of the search); called once per grid point and ``reset()`` before
+        each run, so every pair starts from the same aberration.
+    make_controller : callable
         ``(gamma, tau) -> Controller``; map the two numbers onto whatever the controller
         calls them (e.g. ``lambda g, t: WFC(gain=g, poke=t)``).
-    gammas, taus:
-        Grid values, each > 0.
-    iterations:
+    gammas : sequence of float
+        Grid values of the gradient gain, each > 0.
+    taus : sequence of float
+        Grid values of the perturbation amplitude, each > 0.
+    iterations : int
         Iterations per run (>= 1).
-    seed:
+    seed : int, default 0
         Seed of the controllers' perturbations (realizations ``plant.realizations``, or
         ``0 .. B-1``, on sub-stream :attr:`dspgd.random.Stream.LOOP`, as in
         :func:`dspgd.loop.run_loop`); the same for every grid point.
-    score:
-        ``"final"`` (default): mean over realizations of the metric seen at the last
+    score : {"final", "mean"}, default "final"
+        ``"final"``: mean over realizations of the metric seen at the last
         iteration; ``"mean"``: mean over all iterations and realizations (rewards speed).
 
     Returns
     -------
-    :class:`TuningResult`. The best pair maximises the score when ``plant.metric_maximize``
-    (default True), else minimises it; diverged runs (non-finite metric) never win.
+    TuningResult
+        The best pair maximises the score when ``plant.metric_maximize`` (default True),
+        else minimises it; diverged runs (non-finite metric) never win.
+
+    Raises
+    ------
+    RuntimeError
+        If every pair diverged.
     """
     gammas = _grid("gammas", gammas)
     taus = _grid("taus", taus)
