@@ -7,25 +7,61 @@ An aberration source gives the incident phase of ``B`` realizations at integer s
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from typing import Protocol
 
 import numpy as np
 
 from dspgd._validation import check_finite, finite_outside
+from dspgd.optics.pupil import Pupil
 from dspgd.optics.zernike import ZernikeBasis
 from dspgd.random import BatchRNG, Stream
 
 
 class AberrationSource(Protocol):
+    """What the simulated plant needs of an aberration: ``batch``, ``reset()``, ``phase()``.
+
+    Attributes
+    ----------
+    batch : int
+        Number of realizations ``B``.
+    """
+
     batch: int
 
-    def reset(self) -> None: ...
+    def reset(self) -> None:
+        """Back to frame 0 (the same realizations again)."""
+        ...
 
-    def phase(self, frames: np.ndarray) -> np.ndarray: ...
+    def phase(self, frames: np.ndarray) -> np.ndarray:
+        """Incident phase at sensor frames.
+
+        Parameters
+        ----------
+        frames : numpy.ndarray, shape (K,), int
+            Sensor frame indices, non-decreasing across calls (a scalar is one frame).
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, K, P, P), float32
+            Phase in rad of every realization at every frame.
+        """
+        ...
 
 
 class StaticAberration:
-    """A frozen phase (the paper's static screens): the same ``(B, P, P)`` at every frame."""
+    """A frozen phase (the paper's static screens): the same ``(B, P, P)`` at every frame.
+
+    Parameters
+    ----------
+    phase : numpy.ndarray, shape (B, P, P)
+        Real phase in rad (stored as float32).
+
+    Attributes
+    ----------
+    batch : int
+        Number of realizations ``B``.
+    """
 
     def __init__(self, phase: np.ndarray) -> None:
         raw = np.asarray(phase)
@@ -36,10 +72,17 @@ class StaticAberration:
             raise ValueError(f"phase has shape {self._phase.shape}: expected (B, P, P)")
         self.batch = self._phase.shape[0]
 
-    def on_pupil(self, pupil) -> None:
-        """Check the screens against the plant's pupil (called by the plant): shape
-        ``(B, P, P)``; a NaN or infinity outside the aperture is zeroed by rule (no result
-        depends on those pixels), one inside is refused, naming its index."""
+    def on_pupil(self, pupil: Pupil) -> None:
+        """Check the screens against the plant's pupil (called by the plant).
+
+        The shape must be ``(B, P, P)``; a NaN or infinity outside the aperture is zeroed by
+        rule (no result depends on those pixels), one inside is refused, naming its index.
+
+        Parameters
+        ----------
+        pupil : Pupil
+            The plant's pupil grid (``P = pupil.n_pix``).
+        """
         p = pupil.n_pix
         if self._phase.shape[1:] != (p, p):
             raise ValueError(
@@ -50,9 +93,21 @@ class StaticAberration:
         check_finite("phase", self._phase)
 
     def reset(self) -> None:
-        pass
+        """Back to frame 0 (a no-op for a source without state)."""
 
     def phase(self, frames: np.ndarray) -> np.ndarray:
+        """Incident phase at sensor frames.
+
+        Parameters
+        ----------
+        frames : numpy.ndarray, shape (K,), int
+            Sensor frame indices, non-decreasing across calls (a scalar is one frame).
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, K, P, P), float32
+            Phase in rad (a read-only broadcast view) of every realization at every frame.
+        """
         k = len(np.atleast_1d(frames))
         return np.broadcast_to(self._phase[:, None], (self.batch, k) + self._phase.shape[1:])
 
@@ -62,16 +117,21 @@ class ModalProcess:
 
     Parameters
     ----------
-    model:
+    model : ZernikeAR1
         Object with ``initial(batch, rng) -> (B, M)`` and ``step(coeffs, rng) -> (B, M)``
         (see :class:`dspgd.optics.turbulence.ZernikeAR1`).
-    basis:
+    basis : ZernikeBasis
         Zernike basis of the ``M`` modes, turning coefficients into phase.
-    seed, realizations:
-        The process noise of realization ``i`` comes from its own stream.
+    seed : int
+        Seed of the process noise.
+    realizations : sequence of int
+        Realization ids; the process noise of realization ``i`` comes from its own stream
+        (``B = len(realizations)``).
     """
 
-    def __init__(self, model, basis: ZernikeBasis, seed: int, realizations) -> None:
+    def __init__(
+        self, model: object, basis: ZernikeBasis, seed: int, realizations: Sequence[int]
+    ) -> None:
         self.model = model
         self.basis = basis
         self.seed = seed
@@ -80,6 +140,7 @@ class ModalProcess:
         self.reset()
 
     def reset(self) -> None:
+        """Back to frame 0: re-seeds the process and draws the initial coefficients again."""
         self._rng = BatchRNG(self.seed, self.realizations, stream=Stream.AR1)
         self._coeffs = self.model.initial(self.batch, self._rng)
         self._frame = 0
@@ -92,7 +153,18 @@ class ModalProcess:
             self._frame += 1
 
     def coefficients(self, frames: np.ndarray) -> np.ndarray:
-        """Modal coefficients at ``frames``: ``(B, K, M)``."""
+        """Modal coefficients at sensor frames.
+
+        Parameters
+        ----------
+        frames : numpy.ndarray, shape (K,), int
+            Sensor frame indices, non-decreasing across calls.
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, K, M)
+            Coefficients in rad RMS (Noll-normalised modes).
+        """
         out = []
         for f in np.atleast_1d(frames):
             self._advance_to(int(f))
@@ -100,18 +172,50 @@ class ModalProcess:
         return np.stack(out, axis=1)
 
     def phase(self, frames: np.ndarray) -> np.ndarray:
+        """Incident phase at sensor frames.
+
+        Parameters
+        ----------
+        frames : numpy.ndarray, shape (K,), int
+            Sensor frame indices, non-decreasing across calls (a scalar is one frame).
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, K, P, P), float32
+            Phase in rad of every realization at every frame.
+        """
         return self.basis.phase(self.coefficients(frames))
 
 
 class FrameFunction:
-    """Phase given by a function of the frame index ``fn(frame) -> (B, P, P)`` (frozen flow)."""
+    """Phase given by a function of the frame index (frozen flow).
 
-    def __init__(self, fn, batch: int) -> None:
+    Parameters
+    ----------
+    fn : callable
+        ``fn(frame) -> (B, P, P)`` phase in rad for an int frame index.
+    batch : int
+        Number of realizations ``B`` that ``fn`` returns.
+    """
+
+    def __init__(self, fn: Callable[[int], np.ndarray], batch: int) -> None:
         self.fn = fn
         self.batch = batch
 
     def reset(self) -> None:
-        pass
+        """Back to frame 0 (a no-op for a source without state)."""
 
     def phase(self, frames: np.ndarray) -> np.ndarray:
+        """Incident phase at sensor frames.
+
+        Parameters
+        ----------
+        frames : numpy.ndarray, shape (K,), int
+            Sensor frame indices, non-decreasing across calls (a scalar is one frame).
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, K, P, P)
+            Phase in rad of every realization at every frame.
+        """
         return np.stack([self.fn(int(f)) for f in np.atleast_1d(frames)], axis=1)
