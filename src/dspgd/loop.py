@@ -79,6 +79,9 @@ class History:
     """Recorded run of :func:`run_loop`: one column per iteration, index 0 the state before
     the first iteration (see the module docstring for what each quantity is).
 
+    A plant without ``evaluate`` (a bench) leaves NaN in the honest quantities (``strehl``,
+    ``strehl_on_axis``, ``residual_rms``, ``eta``, ``eta_step``).
+
     Attributes
     ----------
     strehl : numpy.ndarray, shape (B, iterations + 1), float64
@@ -105,9 +108,6 @@ class History:
         First flagged iteration of each realization, -1 where healthy.
     attrs : dict
         Run metadata (``controller``, ``seed``, ``divergence_window``, ``divergence_drop``).
-
-    A plant without ``evaluate`` (a bench) leaves NaN in the honest quantities (``strehl``,
-    ``strehl_on_axis``, ``residual_rms``, ``eta``, ``eta_step``).
     """
 
     strehl: np.ndarray
