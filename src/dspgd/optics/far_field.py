@@ -408,7 +408,7 @@ class Metric:
             The propagator (pupil, padding) that forms the PSF.
         phase : numpy.ndarray, shape (..., P, P)
             Pupil phase in rad; any leading axes (e.g. the batch axis ``B``).
-        **options
+        **options : int or float
             Keyword options of the metric (``radius`` for J3, ``power`` for J1).
 
         Returns
@@ -483,7 +483,7 @@ def evaluate_metric(
         Metric name or alias (a key of ``METRICS``).
     phase : numpy.ndarray, shape (..., P, P)
         Pupil phase in rad; any leading axes (e.g. the batch axis ``B``).
-    **options
+    **options : int or float
         Keyword options of the metric (``radius`` for J3, ``power`` for J1).
 
     Returns
