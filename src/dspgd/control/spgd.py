@@ -40,15 +40,15 @@ class SPGD(Controller):
 
     Parameters
     ----------
-    gamma:
+    gamma : float
         Update gain (> 0), in command units per (metric unit * command unit).
-    tau:
+    tau : float
         Perturbation amplitude (> 0), command units (Bernoulli ``+-tau``, Gaussian std).
-    perturbation:
+    perturbation : {"bernoulli", "gaussian"}, default "bernoulli"
         ``"bernoulli"`` (default) or ``"gaussian"``.
-    scheme:
+    scheme : {"two-sided", "one-sided"}, default "two-sided"
         ``"two-sided"`` (default, Eq. 30b) or ``"one-sided"``.
-    reference:
+    reference : {"current", "previous"}, default "current"
         One-sided reference: ``"current"`` (default; ``J(u)`` measured in the same
         iteration) or ``"previous"`` (Eq. 30a: the previous iteration's perturbed frame).
         Only allowed with ``scheme="one-sided"``.
