@@ -102,13 +102,13 @@ class MomentumSPGD(_AcceleratedSPGD):
 
     Parameters
     ----------
-    gamma:
+    gamma : float
         Gain (> 0), command units per (metric unit * command unit), as in SPGD.
-    tau:
+    tau : float
         Perturbation amplitude (> 0), command units.
-    beta:
+    beta : float, default 0.5
         Momentum coefficient in [0, 1) (default 0.5); 0 is basic two-sided SPGD.
-    perturbation:
+    perturbation : {"bernoulli", "gaussian"}, default "bernoulli"
         ``"bernoulli"`` (default) or ``"gaussian"``.
     """
 
@@ -134,16 +134,16 @@ class AdamSPGD(_AcceleratedSPGD):
 
     Parameters
     ----------
-    gamma:
+    gamma : float
         Step size (> 0), command units: each channel moves by about ``gamma`` per iteration.
-    tau:
+    tau : float
         Perturbation amplitude (> 0), command units.
-    beta1, beta2:
+    beta1, beta2 : float
         Decay of the first and second moments, each in [0, 1) (defaults 0.9, 0.999).
-    eps:
+    eps : float, default 1e-8
         Regulariser of the denominator (>= 0), in units of ``g`` (metric * command units);
         default 1e-8. A channel whose denominator is 0 does not move.
-    perturbation:
+    perturbation : {"bernoulli", "gaussian"}, default "bernoulli"
         ``"bernoulli"`` (default) or ``"gaussian"``.
     """
 
@@ -225,15 +225,15 @@ class CoolMomentumSPGD(_AcceleratedSPGD):
 
     Parameters
     ----------
-    gamma:
+    gamma : float
         Gain (> 0), as in SPGD (the step reaches ``gamma / 2`` of SPGD's once cooled).
-    tau:
+    tau : float
         Perturbation amplitude (> 0), command units.
-    rho0:
+    rho0 : float, default 0.9
         Initial momentum coefficient in [0, 1) (default 0.9).
-    cooling_iterations:
+    cooling_iterations : int, default 100
         ``S`` (>= 1): iterations after which the momentum is 0 (default 100).
-    perturbation:
+    perturbation : {"bernoulli", "gaussian"}, default "bernoulli"
         ``"bernoulli"`` (default) or ``"gaussian"``.
     """
 
