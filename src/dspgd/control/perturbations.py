@@ -43,21 +43,22 @@ def draw_perturbation(
 
     Parameters
     ----------
-    rng:
+    rng : BatchRNG
         Per-realization generators (``B`` rows).
-    size:
+    size : int
         Number of perturbed channels (actuators, modes or actuator groups).
-    tau:
+    tau : float
         Amplitude (Bernoulli) or standard deviation (Gaussian), in the channel's units, > 0.
-    kind:
+    kind : {"bernoulli", "gaussian"}, default "bernoulli"
         One of :data:`PERTURBATION_KINDS`.
-    scale:
+    scale : numpy.ndarray, shape (size,), optional
         Optional per-channel factor, shape ``(size,)`` (e.g. the modal weights ``rho_u`` of
         Eq. 8): channel ``i`` gets amplitude ``tau * scale[i]``.
 
     Returns
     -------
-    ndarray, shape ``(B, size)``.
+    numpy.ndarray, shape (B, size)
+        The perturbation ``du`` of each realization (channel units).
     """
     check_int("size", size, minimum=1)
     tau = check_real("tau", tau, minimum=0.0, inclusive=False)
