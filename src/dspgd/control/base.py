@@ -61,15 +61,15 @@ class StepInfo:
 
     Attributes
     ----------
-    metric:
+    metric : numpy.ndarray, shape (B,)
         Global metric the controller saw this iteration, shape ``(B,)``: the mean of ``J+``
         and ``J-`` for a two-sided perturbation, ``J(u)`` for a one-sided one measured
         against the current commands, ``J(u + du)`` for the one-sided ``"previous"``
         reference (Eq. 30a), ``J(u)`` for the wavefront-conjugation baseline.
-    perturbation:
+    perturbation : numpy.ndarray, shape (B, n_commands), or None
         Command-space perturbation ``du`` applied this iteration, shape ``(B, n_commands)``
         (None for controllers that do not perturb, e.g. WFC).
-    frames:
+    frames : int
         Sensor frames consumed this iteration.
     """
 
@@ -135,17 +135,20 @@ class Controller(ABC):
 
         Parameters
         ----------
-        plant:
+        plant : Plant
             The system to correct; only its attributes and ``measure`` are used. Its optional
             ``command_range`` and ``max_step`` set the limits of the integrator state.
-        rng:
+        rng : int or BatchRNG
             Per-realization generators with ``plant.batch`` rows, or an integer seed (then
             realizations ``0 .. B-1`` on sub-stream :data:`CONTROLLER_STREAM`).
-        initial:
+        initial : numpy.ndarray, shape (B, n_commands) or (n_commands,), optional
             Warm start: initial commands ``(B, n_commands)`` or ``(n_commands,)`` (broadcast
             to every realization), clipped into ``command_range``; default zeros.
 
-        Raises ``ValueError``/``TypeError`` when the plant lacks what the method needs.
+        Raises
+        ------
+        ValueError, TypeError
+            When the plant lacks what the method needs.
         """
         self.batch = check_int("plant.batch", getattr(plant, "batch", None), minimum=1)
         self.n_commands = check_int("plant.n_commands", getattr(plant, "n_commands", None), 1)
