@@ -79,22 +79,22 @@ def _registration(controller: Controller, plant: Plant, override, size: int) -> 
 class DecoupledSPGD(Controller):
     """DSPGD2 / DSPGD3: SPGD with local metrics, one ``dj`` per command (Eq. 19).
 
-    Parameters
-    ----------
-    gamma:
-        Update gain (> 0), command units per (local-metric unit * command unit).
-    tau:
-        Perturbation amplitude (> 0), command units.
-    perturbation:
-        ``"bernoulli"`` (default) or ``"gaussian"``.
-    registration:
-        Optional ``(L, n_commands)`` matrix overriding ``plant.local_to_command``.
-    name:
-        Label (``"DSPGD2"`` by default; see :func:`dspgd2_pdi`, :func:`dspgd2_sh`,
-        :func:`dspgd3`).
-
     The plant must have local metrics (``local_size`` not None); its ``local_maximize`` gives
     the sense of the update.
+
+    Parameters
+    ----------
+    gamma : float
+        Update gain (> 0), command units per (local-metric unit * command unit).
+    tau : float
+        Perturbation amplitude (> 0), command units.
+    perturbation : {"bernoulli", "gaussian"}, default "bernoulli"
+        ``"bernoulli"`` (default) or ``"gaussian"``.
+    registration : numpy.ndarray, shape (L, n_commands), optional
+        Optional ``(L, n_commands)`` matrix overriding ``plant.local_to_command``.
+    name : str, default "DSPGD2"
+        Label (``"DSPGD2"`` by default; see :func:`dspgd2_pdi`, :func:`dspgd2_sh`,
+        :func:`dspgd3`).
     """
 
     frames_per_iteration = 2
@@ -155,11 +155,19 @@ class MixedDSPGD(DecoupledSPGD):
 
     Parameters
     ----------
-    gamma, tau, perturbation, registration:
-        As :class:`DecoupledSPGD`.
-    eta:
+    gamma : float
+        Update gain (> 0), as :class:`DecoupledSPGD`.
+    tau : float
+        Perturbation amplitude (> 0), command units.
+    eta : float
         Relative weight of the global term (>= 0; the paper suggests < 1). ``eta = 0`` is
         DSPGD2.
+    perturbation : {"bernoulli", "gaussian"}, default "bernoulli"
+        As :class:`DecoupledSPGD`.
+    registration : numpy.ndarray, shape (L, n_commands), optional
+        As :class:`DecoupledSPGD`.
+    name : str, default "DSPGD4"
+        Label.
     """
 
     def __init__(
@@ -179,18 +187,63 @@ class MixedDSPGD(DecoupledSPGD):
         return local + (self._sense * self.eta * self.gamma) * d_global[:, None] * du
 
 
-def dspgd2_pdi(gamma: float, tau: float, **kwargs) -> DecoupledSPGD:
-    """DSPGD2 on point-diffraction-interferometer intensities (maximised): Eq. 19."""
+def dspgd2_pdi(gamma: float, tau: float, **kwargs: object) -> DecoupledSPGD:
+    """DSPGD2 on point-diffraction-interferometer intensities (maximised): Eq. 19.
+
+    Parameters
+    ----------
+    gamma : float
+        Update gain (> 0).
+    tau : float
+        Perturbation amplitude (> 0), command units.
+    **kwargs : object
+        Further arguments of :class:`DecoupledSPGD` (``perturbation``, ``registration``).
+
+    Returns
+    -------
+    DecoupledSPGD
+        The controller, named ``"DSPGD2-PDI"``.
+    """
     return DecoupledSPGD(gamma, tau, name="DSPGD2-PDI", **kwargs)
 
 
-def dspgd2_sh(gamma: float, tau: float, **kwargs) -> DecoupledSPGD:
-    """DSPGD2 on Shack-Hartmann spot displacements ``S_r`` (Eq. 18, minimised): Eq. 19."""
+def dspgd2_sh(gamma: float, tau: float, **kwargs: object) -> DecoupledSPGD:
+    """DSPGD2 on Shack-Hartmann spot displacements ``S_r`` (Eq. 18, minimised): Eq. 19.
+
+    Parameters
+    ----------
+    gamma : float
+        Update gain (> 0).
+    tau : float
+        Perturbation amplitude (> 0), command units.
+    **kwargs : object
+        Further arguments of :class:`DecoupledSPGD` (``perturbation``, ``registration``).
+
+    Returns
+    -------
+    DecoupledSPGD
+        The controller, named ``"DSPGD2-SH"``.
+    """
     return DecoupledSPGD(gamma, tau, name="DSPGD2-SH", **kwargs)
 
 
-def dspgd3(gamma: float, tau: float, **kwargs) -> DecoupledSPGD:
-    """DSPGD3: the Eq. 19 law on per-subaperture ``J2`` (Eq. 3, maximised)."""
+def dspgd3(gamma: float, tau: float, **kwargs: object) -> DecoupledSPGD:
+    """DSPGD3: the Eq. 19 law on per-subaperture ``J2`` (Eq. 3, maximised).
+
+    Parameters
+    ----------
+    gamma : float
+        Update gain (> 0).
+    tau : float
+        Perturbation amplitude (> 0), command units.
+    **kwargs : object
+        Further arguments of :class:`DecoupledSPGD` (``perturbation``, ``registration``).
+
+    Returns
+    -------
+    DecoupledSPGD
+        The controller, named ``"DSPGD3"``.
+    """
     return DecoupledSPGD(gamma, tau, name="DSPGD3", **kwargs)
 
 
@@ -228,13 +281,13 @@ class MismatchedDSPGD1(Controller):
 
     Parameters
     ----------
-    gamma:
+    gamma : float
         Update gain (> 0): ``gamma1`` of Eq. 27.
-    tau:
+    tau : float
         Group perturbation amplitude (> 0), command units.
-    perturbation:
+    perturbation : {"bernoulli", "gaussian"}, default "bernoulli"
         ``"bernoulli"`` (default) or ``"gaussian"``.
-    groups:
+    groups : numpy.ndarray, shape (L, n), optional
         Optional ``(L, n)`` 0/1 matrix overriding ``plant.local_to_command``.
     """
 
@@ -304,12 +357,19 @@ class MismatchedDSPGD2(MismatchedDSPGD1):
 
     Parameters
     ----------
-    gamma1, tau1:
-        Gain and amplitude of the group term (> 0).
-    gamma2, tau2:
-        Gain and amplitude of the per-actuator term (> 0; ``tau2`` defaults to ``tau1``).
-    perturbation, groups:
+    gamma1 : float
+        Gain of the group term (> 0).
+    tau1 : float
+        Amplitude of the group perturbation (> 0), command units.
+    gamma2 : float
+        Gain of the per-actuator term (> 0).
+    tau2 : float, optional
+        Amplitude of the per-actuator perturbation (> 0), command units; defaults to
+        ``tau1``.
+    perturbation : {"bernoulli", "gaussian"}, default "bernoulli"
         As :class:`MismatchedDSPGD1` (one kind for both perturbations).
+    groups : numpy.ndarray, shape (L, n), optional
+        As :class:`MismatchedDSPGD1`.
     """
 
     name = "M-DSPGD2"
