@@ -66,19 +66,20 @@ def mode_weights(mode_variances: np.ndarray, weighting: str = "variance") -> np.
 
     Parameters
     ----------
-    mode_variances:
+    mode_variances : numpy.ndarray, shape (M_modes,)
         Variance of each controlled modal coefficient, shape ``(M_modes,)``, rad^2 (any common
         unit: only ratios matter), all > 0; e.g. ``dspgd.optics.zernike.noll_variances``.
-    weighting:
+    weighting : {"variance", "rms", "perturbation"}, default "variance"
         ``"variance"`` (default; the paper's Table 1 ``rho_j^2``): ``jr ∝ variance``;
         ``"rms"`` and ``"perturbation"``: ``jr ∝ sqrt(variance)`` (for ``"perturbation"``
         these are the perturbation amplitudes ``rho_j``, not update weights).
 
     Returns
     -------
-    ndarray ``(M_modes,)`` normalised so that ``max(jr) = 1``: the largest mode gets exactly
-    the SSPGD gain ``gamma`` and the others a fraction of it, so a ``gamma`` tuned for SSPGD
-    stays meaningful (the paper does not say how ``jr`` is scaled).
+    numpy.ndarray, shape (M_modes,)
+        ``jr`` normalised so that ``max(jr) = 1``: the largest mode gets exactly the SSPGD
+        gain ``gamma`` and the others a fraction of it, so a ``gamma`` tuned for SSPGD stays
+        meaningful (the paper does not say how ``jr`` is scaled).
     """
     check_choice("weighting", weighting, WEIGHTINGS)
     if np.ndim(mode_variances) != 1:
@@ -121,22 +122,22 @@ class ModalSPGD(ModalController):
 
     Parameters
     ----------
-    modal_matrix:
+    modal_matrix : numpy.ndarray, shape (n_commands, M_modes)
         ``M``, shape ``(n_commands, M_modes)``: column ``i`` is the command vector of a unit
         coefficient of mode ``i`` (e.g. a Zernike mode in rad RMS -> actuator commands).
-    gamma:
+    gamma : float
         Update gain (> 0).
-    tau:
+    tau : float
         Perturbation amplitude of every modal coefficient (> 0), coefficient units.
-    perturbation_weights:
+    perturbation_weights : numpy.ndarray, shape (M_modes,), optional
         ``rho_u`` of Eq. 8, shape ``(M_modes,)``, entries >= 0: mode ``i`` is perturbed with
         amplitude ``tau * rho_u[i]`` (default: all 1).
-    perturbation:
+    perturbation : {"bernoulli", "gaussian"}, default "bernoulli"
         ``"bernoulli"`` (default) or ``"gaussian"``.
 
     Attributes
     ----------
-    coefficients:
+    coefficients : numpy.ndarray, shape (B, M_modes), float64
         Current modal coefficients ``a``, shape ``(B, M_modes)``.
     """
 
@@ -191,18 +192,26 @@ class SoftDecoupledSPGD(ModalSPGD):
 
     Parameters
     ----------
-    modal_matrix, gamma, tau, perturbation_weights, perturbation:
+    modal_matrix : numpy.ndarray, shape (n_commands, M_modes)
         As :class:`ModalSPGD`.
-    mode_variances:
+    gamma : float
+        Update gain (> 0).
+    tau : float
+        Perturbation amplitude of every modal coefficient (> 0), coefficient units.
+    mode_variances : numpy.ndarray, shape (M_modes,), optional
         Kolmogorov variances of the controlled modes, shape ``(M_modes,)``, all > 0 (the
         caller computes them, e.g. ``dspgd.optics.zernike.noll_variances(M_modes, first=2)``).
-    weighting:
+    weighting : {"variance", "rms", "perturbation"}, default "variance"
         ``"variance"`` (default; ``jr = rho_j^2`` as in the paper's Table 1), ``"rms"``
         (``jr = rho_j``) or ``"perturbation"`` (``jr = 1``, perturbation amplitudes
         ``tau rho_j / max(rho)``; needs ``mode_variances`` and no ``perturbation_weights``).
         Ignored with ``weights``.
-    weights:
+    weights : numpy.ndarray, shape (M_modes,), optional
         Explicit ``jr``, shape ``(M_modes,)``, entries >= 0.
+    perturbation_weights : numpy.ndarray, shape (M_modes,), optional
+        As :class:`ModalSPGD`.
+    perturbation : {"bernoulli", "gaussian"}, default "bernoulli"
+        As :class:`ModalSPGD`.
     """
 
     name = "DSPGD1"
