@@ -76,34 +76,34 @@ class ModalSensorless(ModalController):
 
     Parameters
     ----------
-    modal_matrix:
+    modal_matrix : numpy.ndarray, shape (n_commands, M_modes)
         ``M``, shape ``(n_commands, M_modes)``: column ``i`` is the command vector of a unit
         coefficient of mode ``i``.
-    bias:
+    bias : float
         Bias amplitude ``b`` (> 0), coefficient units (rad RMS for Zernike modes). The
         parabola's error grows with ``b^2`` times the quartic term of ``J`` and its noise
         amplification falls with ``b``: Booth uses ``b`` about 1 rad for the Strehl ratio.
-    scheme:
+    scheme : {"2n+1", "n+1"}, default "2n+1"
         ``"2n+1"`` (default; curvature fitted per mode) or ``"n+1"`` (known ``curvature``).
-    fit:
+    fit : {"gaussian", "quadratic"}, default "gaussian"
         ``"quadratic"`` (parabola on ``J``) or ``"gaussian"`` (default; parabola on ``ln J``,
         needs ``s J > 0``; a frame with ``s J <= 0`` makes the mode take the clipped step).
-    curvature:
+    curvature : float or numpy.ndarray, shape (M_modes,), optional
         ``kappa``: scalar or ``(M_modes,)``, > 0, in transformed-metric units per coefficient
         unit squared (``"n+1"`` only; default 1, the Marechal value for ``ln`` of the Strehl
         ratio of orthonormal modes in rad RMS).
-    gain:
+    gain : float, default 1.0
         Fraction of the fitted correction applied per sweep, in (0, 2] (default 1).
-    max_step:
+    max_step : float, optional
         Largest correction of one mode per sweep (> 0; default ``2 * bias``); stored as
         :attr:`modal_max_step` (``max_step`` is the plant's per-command limit, as for every
         controller).
 
     Attributes
     ----------
-    coefficients:
+    coefficients : numpy.ndarray, shape (B, M_modes), float64
         Current modal coefficients ``a``, shape ``(B, M_modes)``.
-    frames_per_iteration:
+    frames_per_iteration : int
         ``2 M_modes + 1`` or ``M_modes + 1``.
     """
 
