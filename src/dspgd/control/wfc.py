@@ -67,17 +67,18 @@ def map_reconstructor(
 
     Parameters
     ----------
-    interaction:
+    interaction : numpy.ndarray, shape (B, 2S, n)
         ``D``, shape ``(B, 2S, n)`` (slopes per command unit).
-    command_covariance:
+    command_covariance : numpy.ndarray, shape (n, n) or None
         ``C_u``, ``(n, n)``, symmetric positive semi-definite; None for the identity.
-    noise_variance:
+    noise_variance : float or numpy.ndarray, shape (2S,)
         Diagonal of ``C_n``: scalar or ``(2S,)``, > 0.
 
     Returns
     -------
-    ndarray ``(B, n, 2S)``. ``D C_u D^T + C_n`` is symmetric positive definite (``C_n > 0``),
-    so the solve is well posed whatever the rank of ``D``.
+    numpy.ndarray, shape (B, n, 2S)
+        The reconstructors ``R``. ``D C_u D^T + C_n`` is symmetric positive definite
+        (``C_n > 0``), so the solve is well posed whatever the rank of ``D``.
     """
     d = np.asarray(interaction, dtype=np.float64)
     n_s, n = d.shape[1:]
@@ -99,32 +100,32 @@ class WFC(Controller):
 
     Parameters
     ----------
-    gain:
+    gain : float
         Integrator gain ``g``, in (0, 2) (stable for an exact reconstructor; 1 = deadbeat).
-    poke:
+    poke : float
         Calibration poke amplitude (> 0), command units.
-    rcond:
-        Relative singular-value threshold of the truncated pseudo-inverse, in [0, 1)
-        (default 1e-2); ``reconstructor="tsvd"`` only.
-    reconstructor:
+    rcond : float, default 1e-3
+        Relative singular-value threshold of the truncated pseudo-inverse, in [0, 1);
+        ``reconstructor="tsvd"`` only.
+    reconstructor : {"tsvd", "map"}, default "tsvd"
         ``"tsvd"`` (default) or ``"map"`` (module docstring).
-    command_covariance:
+    command_covariance : numpy.ndarray, shape (n_commands, n_commands), optional
         ``"map"``: prior covariance ``C_u`` of the commands, ``(n_commands, n_commands)``
         (of the modal coefficients, ``(M_modes, M_modes)``, with ``modal_matrix``),
         symmetric positive semi-definite, command units^2; default the identity.
-    noise_variance:
+    noise_variance : float or numpy.ndarray, shape (2S,), optional
         ``"map"``: slope-error variance, scalar or ``(2S,)`` (x then y), > 0, slope units^2.
-    modal_matrix:
+    modal_matrix : numpy.ndarray, shape (n_commands, M_modes), optional
         Optional ``M`` (``(n_commands, M_modes)``) for a modal reconstructor ``M pinv(D M)``.
 
-    Attributes (after ``start``)
-    ----------------------------
-    interaction_matrix:
-        ``D``, shape ``(B, 2S, n_commands)``, slope units per command unit.
-    reconstructor:
-        ``R``, shape ``(B, n_commands, 2S)``.
-    calibration_frames:
-        ``2 n_commands``.
+    Attributes
+    ----------
+    interaction_matrix : numpy.ndarray, shape (B, 2S, n_commands)
+        ``D`` (after ``start``), slope units per command unit.
+    reconstructor : numpy.ndarray, shape (B, n_commands, 2S)
+        ``R`` (after ``start``).
+    calibration_frames : int
+        ``2 n_commands`` (after ``start``).
     """
 
     name = "WFC"
