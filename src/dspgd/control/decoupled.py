@@ -41,6 +41,8 @@ Update laws (``s_local`` from ``plant.local_maximize``, ``s`` from ``plant.metri
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from dspgd.control.base import (
@@ -187,7 +189,7 @@ class MixedDSPGD(DecoupledSPGD):
         return local + (self._sense * self.eta * self.gamma) * d_global[:, None] * du
 
 
-def dspgd2_pdi(gamma: float, tau: float, **kwargs: object) -> DecoupledSPGD:
+def dspgd2_pdi(gamma: float, tau: float, **kwargs: Any) -> DecoupledSPGD:
     """DSPGD2 on point-diffraction-interferometer intensities (maximised): Eq. 19.
 
     Parameters
@@ -196,7 +198,7 @@ def dspgd2_pdi(gamma: float, tau: float, **kwargs: object) -> DecoupledSPGD:
         Update gain (> 0).
     tau : float
         Perturbation amplitude (> 0), command units.
-    **kwargs : object
+    **kwargs : Any
         Further arguments of :class:`DecoupledSPGD` (``perturbation``, ``registration``).
 
     Returns
@@ -207,7 +209,7 @@ def dspgd2_pdi(gamma: float, tau: float, **kwargs: object) -> DecoupledSPGD:
     return DecoupledSPGD(gamma, tau, name="DSPGD2-PDI", **kwargs)
 
 
-def dspgd2_sh(gamma: float, tau: float, **kwargs: object) -> DecoupledSPGD:
+def dspgd2_sh(gamma: float, tau: float, **kwargs: Any) -> DecoupledSPGD:
     """DSPGD2 on Shack-Hartmann spot displacements ``S_r`` (Eq. 18, minimised): Eq. 19.
 
     Parameters
@@ -216,7 +218,7 @@ def dspgd2_sh(gamma: float, tau: float, **kwargs: object) -> DecoupledSPGD:
         Update gain (> 0).
     tau : float
         Perturbation amplitude (> 0), command units.
-    **kwargs : object
+    **kwargs : Any
         Further arguments of :class:`DecoupledSPGD` (``perturbation``, ``registration``).
 
     Returns
@@ -227,7 +229,7 @@ def dspgd2_sh(gamma: float, tau: float, **kwargs: object) -> DecoupledSPGD:
     return DecoupledSPGD(gamma, tau, name="DSPGD2-SH", **kwargs)
 
 
-def dspgd3(gamma: float, tau: float, **kwargs: object) -> DecoupledSPGD:
+def dspgd3(gamma: float, tau: float, **kwargs: Any) -> DecoupledSPGD:
     """DSPGD3: the Eq. 19 law on per-subaperture ``J2`` (Eq. 3, maximised).
 
     Parameters
@@ -236,7 +238,7 @@ def dspgd3(gamma: float, tau: float, **kwargs: object) -> DecoupledSPGD:
         Update gain (> 0).
     tau : float
         Perturbation amplitude (> 0), command units.
-    **kwargs : object
+    **kwargs : Any
         Further arguments of :class:`DecoupledSPGD` (``perturbation``, ``registration``).
 
     Returns
