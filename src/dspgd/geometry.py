@@ -39,16 +39,16 @@ def group_matrix(n_fine: int, k: int, sparse_output: bool = False) -> np.ndarray
 
     Parameters
     ----------
-    n_fine:
+    n_fine : int
         Fine grid size (``n_fine x n_fine`` actuators).
-    k:
+    k : int
         Group size: each coarse cell is a ``k x k`` block of fine cells; ``n_fine % k == 0``.
-    sparse_output:
+    sparse_output : bool, default False
         Return a scipy CSR matrix instead of a dense array.
 
     Returns
     -------
-    G : float64, shape ``(n_fine**2, (n_fine // k)**2)``
+    G : numpy.ndarray or scipy.sparse.csr_matrix, shape (n_fine**2, (n_fine // k)**2), float64
         ``G[n, m] = 1`` when fine cell ``n = i * n_fine + j`` lies in coarse cell
         ``m = (i // k) * (n_fine // k) + j // k`` (both row-major, row = y), else 0. A coarse
         command vector ``v`` drives the fine actuators as ``u = G @ v``; each row has exactly
@@ -90,9 +90,9 @@ def overlap_weights(n_fine: int, n_coarse: int, normalize: str = "columns") -> n
 
     Parameters
     ----------
-    n_fine, n_coarse:
+    n_fine, n_coarse : int
         Cells across each grid.
-    normalize:
+    normalize : {"columns", "rows"}, default "columns"
         ``"columns"`` (default): ``a_nk = area(n & k) / area(k)``, so each column sums to 1 and
         the coarse metric ``J_k = sum_n a_nk j_n`` (``J = a.T @ j``) is the area-weighted average
         of the fine metrics ``j_n`` over coarse cell ``k``. Rows then sum to
@@ -104,7 +104,8 @@ def overlap_weights(n_fine: int, n_coarse: int, normalize: str = "columns") -> n
 
     Returns
     -------
-    float64, shape ``(n_fine**2, n_coarse**2)``.
+    numpy.ndarray, shape (n_fine**2, n_coarse**2), float64
+        The weights ``a_nk``.
     """
     n_fine = check_int("n_fine", n_fine, minimum=1)
     n_coarse = check_int("n_coarse", n_coarse, minimum=1)
