@@ -58,18 +58,18 @@ def realization_seed(seed: int, realization: int, *stream: int) -> np.random.See
 class BatchRNG:
     """Independent generators for a batch of realizations.
 
-    Parameters
-    ----------
-    seed:
-        Master seed of the run.
-    realizations:
-        Realization indices in the batch (default ``range(batch)``), or an int ``B``.
-    stream:
-        Sub-stream id, so that different consumers (screens, perturbations, noise) of the same
-        realization never share numbers.
-
     Every draw returns an array of shape ``(B, *shape)`` whose row ``b`` comes from the
     generator of realization ``realizations[b]``.
+
+    Parameters
+    ----------
+    seed : int
+        Master seed of the run.
+    realizations : int or sequence of int
+        Realization indices in the batch (default ``range(batch)``), or an int ``B``.
+    stream : int, default 0
+        Sub-stream id, so that different consumers (screens, perturbations, noise) of the same
+        realization never share numbers.
     """
 
     def __init__(self, seed: int, realizations: int | Sequence[int], stream: int = 0) -> None:
