@@ -260,11 +260,12 @@ class MatrixFourierTransform:
 
     Parameters
     ----------
-    wy, wx:
-        The 1-D transform matrices along y and x, ``(Sy, Py)`` and ``(Sx, Px)``, complex64
-        (e.g. from :func:`dft_matrix`); stored once, with the transposes and conjugates the
-        products need.
+    wy, wx : numpy.ndarray, shapes (Sy, Py) and (Sx, Px), complex64
+        The 1-D transform matrices along y and x (e.g. from :func:`dft_matrix`); stored
+        once, with the transposes and conjugates the products need.
 
+    Notes
+    -----
     The products run per *frame* (the first axis of the input; a frame holds one image
     ``(Py, Px)`` or a stack ``(n, Py, Px)``), each frame one fixed-shape BLAS call, so a
     frame's result does not depend on how many frames are transformed together (batch
