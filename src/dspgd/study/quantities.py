@@ -20,21 +20,21 @@ class Quantity:
 
     Parameters
     ----------
-    name:
+    name : str
         Variable name in every store.
-    dims:
+    dims : tuple of str
         Dims of one task's result: ``("realization", "iteration")``, ``("realization",)``,
         ``("iteration",)`` or ``("map_realization", "y", "x")``.
-    units:
+    units : str
         CF units string (``"1"``: dimensionless).
-    long_name:
+    long_name : str
         CF long name.
-    source:
+    source : {"history", "point"}, default "history"
         ``"history"``: read from the :class:`~dspgd.loop.History` attribute of the same name;
         ``"point"``: computed by :func:`dspgd.study.compute.run_point`.
-    dtype:
+    dtype : str, default "float64"
         Stored dtype (``float64``, ``float32``, ``int64`` or ``bool``).
-    swept:
+    swept : bool, default True
         Stored in a sweep's Zarr store too (the residual maps are not).
     """
 
@@ -48,12 +48,14 @@ class Quantity:
 
     @property
     def fill(self):
-        """Value of a not yet written element in a store."""
+        """float or bool or int: value of a not yet written element in a store (NaN, False
+        or 0 by dtype)."""
         kind = np.dtype(self.dtype).kind
         return np.nan if kind == "f" else (False if kind == "b" else 0)
 
     @property
     def attrs(self) -> dict[str, str]:
+        """dict of str to str: the CF ``units`` and ``long_name`` of the variable."""
         return {"units": self.units, "long_name": self.long_name}
 
 
