@@ -48,29 +48,34 @@ def run_sweep(
 
     Parameters
     ----------
-    sweep:
+    sweep : Sweep
         The checked study (:func:`dspgd.sweep.config.load_sweep`).
-    path:
+    path : str or pathlib.Path
         Zarr store (a folder); created on the first run, resumed after. A second writer is
         refused (one line) while this one holds ``<path>.lock``.
-    scheduler:
+    scheduler : str or distributed.Client, default "local"
         ``"local"``: an embedded ``LocalCluster`` of ``workers`` processes (default: one per
         core); ``"none"``: every task in this process; an address (``tcp://host:8786``): that
         Dask scheduler; or a ``distributed.Client`` to use as it is.
-    progress:
+    workers : int, optional
+        Processes of the embedded ``LocalCluster`` (default: one per core).
+    progress : bool, optional
         A progress bar over tasks (None: only when stderr is a terminal).
-    log:
+    log : callable, optional
         Receives one-line messages (bad chunks, failures, summary).
-    on_written:
+    on_written : callable, optional
         Called after each task is written (its ``done`` flag set).
-    task_fn:
+    task_fn : callable, optional
         The function run per task, ``(method, config, realizations) -> Dataset`` (default
         :func:`dspgd.sweep.task.run_task`).
-    connect_timeout:
+    connect_timeout : float, default 20.0
         Seconds to reach a scheduler address (handshake included).
 
-    Returns a :class:`~dspgd.study.engine.StudyRun`; failed tasks are in ``failed`` and stay
-    missing in the store.
+    Returns
+    -------
+    StudyRun
+        The :class:`~dspgd.study.engine.StudyRun`; failed tasks are in ``failed`` and stay
+        missing in the store.
     """
     log = log or (lambda msg: None)
     task_fn = task_fn or task_module.run_task
