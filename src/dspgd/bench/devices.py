@@ -80,9 +80,9 @@ class MicroscopeMirror:
 
     Parameters
     ----------
-    device:
+    device : microscope.abc.DeformableMirror or microscope.clients.Client
         ``microscope.abc.DeformableMirror`` or a ``microscope.clients.Client`` of one.
-    name:
+    name : str, default "mirror"
         Role and address used in error messages.
     """
 
@@ -120,16 +120,16 @@ class _LocalReceiver:
 
 
 class MicroscopeCamera:
-    """A python-microscope camera (local object or :func:`connect_camera` client); one frame
+    """A python-microscope camera (local object or :func:`connect` client); one frame
     per software trigger, pushed to a receiver (see the module docstring).
 
     Parameters
     ----------
-    device:
-        ``microscope.abc.Camera`` or the ``DataClient`` of :func:`connect_camera`.
-    name:
+    device : microscope.abc.Camera or microscope.clients.DataClient
+        ``microscope.abc.Camera`` or the ``DataClient`` of :func:`connect` (``data=True``).
+    name : str, default "camera"
         Role and address used in error messages.
-    timeout:
+    timeout : float, default 5.0
         Seconds to wait for a frame after its trigger.
     """
 
