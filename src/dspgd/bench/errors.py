@@ -12,9 +12,9 @@ class DeviceLost(BenchError):
 
     Parameters
     ----------
-    device:
+    device : str
         The role and address of the device, e.g. ``"mirror PYRO:mirror@127.0.0.1:8000"``.
-    cause:
+    cause : BaseException or str
         What the transport said.
     """
 
