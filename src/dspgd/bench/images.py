@@ -33,11 +33,11 @@ class ImagePipeline:
 
     Parameters
     ----------
-    roi:
+    roi : tuple of int, optional
         ``(y0, x0, height, width)`` in sensor pixels, or None for the whole frame.
-    background:
+    background : numpy.ndarray, shape (H, W), optional
         Dark/background frame of the full sensor (or of the ROI), subtracted first; None: 0.
-    saturation:
+    saturation : float, optional
         Raw level (camera counts) at or above which a pixel is saturated; None: no check.
     """
 
@@ -84,19 +84,21 @@ class FocalMetric:
 
     Attributes
     ----------
-    name:
+    name : str
         ``strehl`` (J4), ``sharpness`` (J2), ``power_in_bucket`` (J3), ``mean_square_radius``
         (J1), or the aliases.
-    strehl_reference:
+    strehl_reference : float
         Peak over total flux of the diffraction-limited image on this camera (J4 is
         ``(max / sum) / strehl_reference``, i.e. normalised to 1 at the diffraction limit).
-    sharpness_reference:
+    sharpness_reference : float
         ``sum I^2 / (sum I)^2`` of the diffraction-limited image (J2 normalised to 1 there).
-    pixel_scale:
+    pixel_scale : float
         Camera pixel in lambda/D (J1 in (lambda/D)^2, J3's radius in lambda/D).
-    bucket_radius:
-        J3 bucket radius (lambda/D), centred on the optical axis ``axis`` (pixel, default the
-        ROI centre).
+    bucket_radius : float
+        J3 bucket radius (lambda/D), centred on the optical axis ``axis``.
+    axis : tuple of (float, float), optional
+        ``(y, x)`` of the optical axis in pixels of the processed image (default the ROI
+        centre).
     """
 
     name: str = "strehl"
@@ -211,15 +213,15 @@ class LensletGrid:
 
     Attributes
     ----------
-    n_lenslets:
+    n_lenslets : int
         Lenslets across.
-    pixels:
+    pixels : int
         Camera pixels across one lenslet cell, ``L``.
-    origin:
+    origin : tuple of (int, int)
         ``(y0, x0)``: top-left pixel of cell (0, 0) in the processed (ROI) image.
-    pitch:
+    pitch : tuple of (float, float)
         The fitted pitch ``(py, px)`` in pixels (before rounding to ``L``).
-    valid:
+    valid : numpy.ndarray, shape (n*n,), bool
         ``(n*n,)`` bool: cells with at least ``min_illumination`` of the brightest cell's flux.
     """
 
@@ -280,14 +282,14 @@ class ShackHartmannImage:
 
     Parameters
     ----------
-    grid:
+    grid : LensletGrid
         The registered :class:`LensletGrid`.
-    threshold:
+    threshold : float, default 0.0
         Centre-of-gravity threshold, a fraction of each spot's maximum in [0, 1).
-    reference:
+    reference : numpy.ndarray, shape (2, n_valid), optional
         Reference centroids ``(2, n_valid)`` (pixels) from a flat measurement; default 0 (the
         cell centres, where a flat wavefront puts the spots of an aligned sensor).
-    j2_reference:
+    j2_reference : numpy.ndarray, shape (n_valid,), optional
         Per-subaperture ``J2`` of the reference frame ``(n_valid,)``; ``j2`` is divided by it.
     """
 
