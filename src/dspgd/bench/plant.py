@@ -45,11 +45,11 @@ class ShackHartmannLocal:
 
     Parameters
     ----------
-    sh:
+    sh : ShackHartmannImage
         The :class:`ShackHartmannImage` (registered grid, threshold, reference).
-    kind:
+    kind : {"sr", "j2"}, default "sr"
         ``"sr"`` (Eq. 18, minimised) or ``"j2"`` (maximised).
-    membership:
+    membership : numpy.ndarray, shape (n_actuators, n_valid), optional
         Optional ``(n_actuators, n_valid)`` 0/1 matrix from the calibration: actuator ``c``
         gets the root sum of squares of the ``S_r`` (or the sum of the ``J2``) of the
         subapertures it moves (the simulation's ``"rss"`` reduction, Eq. 29). None: one
@@ -83,29 +83,32 @@ class BenchPlant:
 
     Parameters
     ----------
-    mirror:
+    mirror : MicroscopeMirror
         Device with ``name``, ``n_actuators``, ``apply(pattern)`` (:mod:`dspgd.bench.devices`).
-    camera:
+    camera : MicroscopeCamera
         Focal-plane camera (``name``, ``grab() -> (image, timestamp)``): the global metric.
-    units:
+    units : CommandUnits
         :class:`CommandUnits` of the mirror (gain, flat offset, range, stroke).
-    metric:
+    metric : FocalMetric, optional
         :class:`FocalMetric` computed on the processed focal-plane frame.
-    camera_pipeline:
+    camera_pipeline : ImagePipeline, optional
         :class:`ImagePipeline` (ROI, background, saturation) of the focal-plane camera.
-    wfs, wfs_pipeline, local:
-        Optional wavefront-sensor camera, its pipeline and its local-metric adapter
-        (:class:`PDILocal` or :class:`ShackHartmannLocal`).
-    local_to_command:
+    wfs : MicroscopeCamera, optional
+        Wavefront-sensor camera (``name``, ``grab() -> (image, timestamp)``).
+    wfs_pipeline : ImagePipeline, optional
+        Its :class:`ImagePipeline`.
+    local : PDILocal or ShackHartmannLocal, optional
+        Its local-metric adapter (:class:`PDILocal` or :class:`ShackHartmannLocal`).
+    local_to_command : numpy.ndarray, shape (local_size, n_commands), optional
         Registration ``(local_size, n_commands)`` from the calibration (None: identity).
-    settle_time:
+    settle_time : float, default 0.0
         Seconds between applying a pattern and triggering the cameras.
-    max_step:
+    max_step : float, optional
         Largest change of a command per controller iteration (rad), passed to the
         controllers as ``plant.max_step``; None: unlimited.
-    watchdog:
+    watchdog : Watchdog, optional
         :class:`Watchdog` (stale / frozen / saturated frames).
-    dry_run:
+    dry_run : bool, default False
         Exercise the devices without closing the loop: every frame applies the flat pattern,
         triggers and grabs the cameras and computes the metrics; the controller's commands are
         checked and clipped but never sent.
