@@ -50,15 +50,15 @@ class CommandUnits:
 
     Parameters
     ----------
-    n:
+    n : int
         Actuators.
-    gain:
+    gain : float or numpy.ndarray, shape (n,), default 1.0
         Device units per radian, scalar or ``(n,)``, nonzero.
-    offset:
+    offset : float or numpy.ndarray, shape (n,), default 0.0
         Flat pattern (device units), scalar or ``(n,)``: the pattern for ``u = 0``.
-    device_range:
+    device_range : tuple of (float, float), default (0.0, 1.0)
         ``(lo, hi)`` device units the device accepts.
-    stroke:
+    stroke : float, optional
         Optional further limit ``|u| <= stroke`` (rad).
     """
 
