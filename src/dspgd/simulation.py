@@ -89,6 +89,7 @@ class NoiseModel:
 
     @property
     def active(self) -> bool:
+        """bool: whether any noise is set."""
         return bool(self.metric or self.command or self.metric_std or self.command_std)
 
 
@@ -97,31 +98,33 @@ class SimulatedPlant:
 
     Parameters
     ----------
-    aberration:
+    aberration : AberrationSource
         Incident phase source with ``batch`` realizations (:mod:`dspgd.aberrations`).
-    mirror:
+    mirror : DeformableMirror
         The deformable mirror.
-    metric:
+    metric : str, default "strehl"
         Global far-field metric the controller sees (name in ``METRICS``; default the
         Strehl ratio J4 from a ``padding``-times zero-padded PSF).
-    metric_options:
+    metric_options : dict, optional
         Keyword options of the metric (e.g. ``{"radius": 1.22}`` for the power in bucket).
-    local:
+    local : PDIIntensity or SubapertureRadius or SubapertureSharpness, optional
         Local-metric adapter or None.
-    slopes:
+    slopes : ShackHartmann, optional
         A Shack-Hartmann whose slopes are returned (for the WFC baseline), or None.
-    command_matrix:
+    command_matrix : numpy.ndarray, shape (N*N, n_commands), optional
         ``(N*N, n_commands)`` map from controller commands to actuator commands (e.g. the
         mirror's :meth:`~DeformableMirror.group_matrix`); default identity.
-    noise:
+    noise : NoiseModel, optional
         Measurement and command noise.
-    frame_rate:
+    frame_rate : float, default 1000.0
         Sensor frame rate (Hz); the plant clock counts frames.
-    seed, realizations:
-        Noise streams of realization ``i`` are derived from ``(seed, i)``.
-    padding:
+    seed : int, default 0
+        Seed of the noise streams; those of realization ``i`` are derived from ``(seed, i)``.
+    realizations : sequence of int, optional
+        Realization ids of the ``B`` batch rows (default ``0 .. B-1``).
+    padding : int, default 2
         PSF zero-padding factor for the far-field metric.
-    diagnostic_modes:
+    diagnostic_modes : int, default 20
         Number of Zernike modes (from tip, j = 2) in which the residual is decomposed by
         :meth:`evaluate` (for the correlation coefficient eta_E, Eq. 15b).
     """
@@ -205,7 +208,7 @@ class SimulatedPlant:
 
     @property
     def time(self) -> float:
-        """Time since reset (s)."""
+        """float: time since reset, in s (frames over ``frame_rate``)."""
         return self.frame / self.frame_rate
 
     def _actuator_commands(self, commands: np.ndarray) -> np.ndarray:
@@ -215,8 +218,20 @@ class SimulatedPlant:
         return c
 
     def residual_phase(self, commands: np.ndarray, frames: np.ndarray) -> np.ndarray:
-        """Residual phase for commands ``(B, K, n_commands)`` at ``frames`` ``(K,)``:
-        ``(B, K, P, P)``, noiseless."""
+        """Noiseless residual phase (incident plus mirror) for a sequence of commands.
+
+        Parameters
+        ----------
+        commands : numpy.ndarray, shape (B, K, n_commands)
+            Controller commands (rad), one vector per frame.
+        frames : numpy.ndarray, shape (K,), int
+            Sensor frames of the aberration.
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, K, P, P), float32
+            Residual phase in rad.
+        """
         return self.aberration.phase(frames) + self.mirror.phase(self._actuator_commands(commands))
 
     def _calibrate_noise(self) -> None:
@@ -249,11 +264,22 @@ class SimulatedPlant:
         return self._metric.evaluate(self.farfield, phase, **self.metric_options)
 
     def measure(self, commands: np.ndarray) -> Reading:
-        """Apply ``K`` command vectors ``(B, K, n_commands)``, one frame each; see
-        :mod:`dspgd.plant`.
+        """Apply ``K`` command vectors, one frame each; see :mod:`dspgd.plant`.
 
         The small matrix products of a frame (mirror, sensors) run with BLAS on one thread
-        (:class:`~dspgd.optics.fourier.single_thread_blas`); FFTs keep their workers."""
+        (:class:`~dspgd.optics.fourier.single_thread_blas`); FFTs keep their workers.
+
+        Parameters
+        ----------
+        commands : numpy.ndarray, shape (B, K, n_commands)
+            Real controller commands (rad).
+
+        Returns
+        -------
+        Reading
+            ``metric`` ``(B, K)``, ``local`` ``(B, K, local_size)`` or None, ``slopes``
+            ``(B, K, 2, n_valid)`` (rad/m) or None; float64.
+        """
         with single_thread_blas():
             return self._measure(commands)
 
@@ -299,18 +325,30 @@ class SimulatedPlant:
     # --- honest diagnostics (not available to controllers; cost no frame) ---
 
     def evaluate(self, commands: np.ndarray, peak_strehl: bool = False) -> dict[str, np.ndarray]:
-        """True state for commands ``(B, n_commands)`` at the last measured frame.
+        """True state for commands at the last measured frame (costs no frame).
+
+        Parameters
+        ----------
+        commands : numpy.ndarray, shape (B, n_commands)
+            Controller commands (rad).
+        peak_strehl : bool, default False
+            Also compute ``strehl_peak`` (one PSF per realization).
 
         Returns
+        -------
+        dict of str to numpy.ndarray
+            Arrays of shape ``(B,)`` unless said, float64:
 
-        * ``strehl``: the Strehl ratio of the noiseless residual wavefront at the image peak
-          (the paper's J4, peak over diffraction-limited peak), free of PSF sampling error
-          (:meth:`FarField.peak_strehl`): a tilt only moves the image;
-        * ``strehl_on_axis``: the exact on-axis Strehl, tilt included (what a fixed pinhole
-          or fibre receives);
-        * ``residual_rms`` (rad, piston removed), ``residual_modes`` ``(B, M)`` (Zernike
-          coefficients from tip, rad);
-        * if asked, ``strehl_peak``: the maximum of the sampled PSF (J4 as a camera sees it)."""
+            * ``strehl``: the Strehl ratio of the noiseless residual wavefront at the image
+              peak (the paper's J4, peak over diffraction-limited peak), free of PSF
+              sampling error (:meth:`FarField.peak_strehl`): a tilt only moves the image;
+            * ``strehl_on_axis``: the exact on-axis Strehl, tilt included (what a fixed
+              pinhole or fibre receives);
+            * ``residual_rms`` (rad, piston removed), ``residual_modes`` ``(B, M)``
+              (Zernike coefficients from tip, rad);
+            * if asked, ``strehl_peak``: the maximum of the sampled PSF (J4 as a camera
+              sees it).
+        """
         c = np.asarray(commands, dtype=np.float32)[:, None]
         phase = self.residual_phase(c, np.array([self._last_frame]))[:, 0]
         out = {
@@ -324,6 +362,17 @@ class SimulatedPlant:
         return out
 
     def command_modes(self, commands: np.ndarray) -> np.ndarray:
-        """Zernike coefficients ``(B, M)`` of the mirror phase of commands ``(B, n_commands)``."""
+        """Zernike coefficients of the mirror phase of commands (modes from tip).
+
+        Parameters
+        ----------
+        commands : numpy.ndarray, shape (B, n_commands)
+            Controller commands (rad).
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, M), float64
+            Coefficients in rad RMS, ``M = diagnostic_modes``.
+        """
         ph = self.mirror.phase(self._actuator_commands(commands))
         return self.diagnostic_basis.coefficients(ph).astype(np.float64)
