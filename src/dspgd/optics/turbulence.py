@@ -32,6 +32,7 @@ from __future__ import annotations
 import math
 from fractions import Fraction
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 import scipy.fft
@@ -82,6 +83,11 @@ def phase_psd(f: np.ndarray, r0: float, outer_scale: float | None = None) -> np.
         Fried parameter in metres.
     outer_scale : float, optional
         Von Karman outer scale ``L0`` in metres, or ``None`` for Kolmogorov.
+
+    Returns
+    -------
+    numpy.ndarray, shape of ``f``, float64
+        ``Phi(f)`` in rad^2 m^2.
     """
     r0 = check_real("r0", r0, minimum=0.0, inclusive=False)
     f2 = np.asarray(f, dtype=np.float64) ** 2
@@ -94,7 +100,18 @@ def phase_psd(f: np.ndarray, r0: float, outer_scale: float | None = None) -> np.
 def kolmogorov_structure_function(r: np.ndarray, r0: float) -> np.ndarray:
     """Kolmogorov phase structure function ``D(r) = 6.8839 (r / r0)^(5/3)`` in rad^2.
 
-    ``r`` (metres, any shape) is the separation, ``r0`` the Fried parameter in metres."""
+    Parameters
+    ----------
+    r : numpy.ndarray
+        Separation in metres (any shape).
+    r0 : float
+        Fried parameter in metres (> 0).
+
+    Returns
+    -------
+    numpy.ndarray, shape of ``r``, float64
+        ``D(r)`` in rad^2.
+    """
     r0 = check_real("r0", r0, minimum=0.0, inclusive=False)
     return KOLMOGOROV_STRUCTURE_CONSTANT * (np.asarray(r, dtype=np.float64) / r0) ** (5 / 3)
 
@@ -338,7 +355,8 @@ def kolmogorov_screens(
 
     Returns
     -------
-    Float32 array ``(B, P, P)`` in radians over the full square (not masked).
+    numpy.ndarray, shape (B, P, P), float32
+        Phase in rad over the full square (not masked).
 
     Notes
     -----
@@ -393,9 +411,31 @@ def von_karman_screens(
     outer_scale: float,
     batch: int = 1,
     seed: int | BatchRNG = 0,
-    **kwargs,
+    **kwargs: Any,
 ) -> np.ndarray:
-    """:func:`kolmogorov_screens` with a finite outer scale ``outer_scale`` (m, required)."""
+    """:func:`kolmogorov_screens` with a finite outer scale ``outer_scale`` (m, required).
+
+    Parameters
+    ----------
+    pupil : Pupil
+        The grid.
+    d_over_r0 : float
+        ``D / r0`` (> 0) at the simulation wavelength.
+    outer_scale : float
+        Von Karman outer scale ``L0`` in metres (> 0).
+    batch : int, default 1
+        Number of realizations ``B``.
+    seed : int or BatchRNG, default 0
+        Master seed or a :class:`BatchRNG` with ``B`` rows.
+    **kwargs : Any
+        Further arguments of :func:`kolmogorov_screens` (``subharmonics``,
+        ``screen_pixels``, ``remove_piston``, ``remove_tiptilt``).
+
+    Returns
+    -------
+    numpy.ndarray, shape (B, P, P), float32
+        Phase in rad over the full square (not masked).
+    """
     if outer_scale is None:
         raise ValueError("outer_scale=None: von_karman_screens needs a finite outer scale > 0")
     return kolmogorov_screens(
@@ -591,34 +631,62 @@ class ZernikeAR1:
 
     @property
     def n_modes(self) -> int:
-        """Number of modes (``J - 1``)."""
+        """int: number of modes (``J - 1``)."""
         return self.noll_indices.size
 
     @property
     def correlation(self) -> np.ndarray:
-        """Lag-1 (one frame) autocorrelation ``a_i`` of each mode, shape ``(n_modes,)``."""
+        """numpy.ndarray, shape (n_modes,), float64: lag-1 (one frame) autocorrelation
+        ``a_i`` of each mode."""
         return self._a.copy()
 
     @property
     def covariance(self) -> np.ndarray:
-        """Stationary covariance ``C_phi`` (rad^2), shape ``(n_modes, n_modes)``."""
+        """numpy.ndarray, shape (n_modes, n_modes), float64: stationary covariance
+        ``C_phi`` (rad^2)."""
         return self._cov.copy()
 
     @property
     def noise_covariance(self) -> np.ndarray:
-        """Driving-noise covariance ``C_w = C_phi - A C_phi A^T`` (rad^2)."""
+        """numpy.ndarray, shape (n_modes, n_modes), float64: driving-noise covariance
+        ``C_w = C_phi - A C_phi A^T`` (rad^2)."""
         return self._noise_cov.copy()
 
     def initial(self, batch: int = 1, seed: int | BatchRNG = 0) -> np.ndarray:
-        """Coefficients drawn from the stationary distribution ``N(0, C_phi)``:
-        ``(B, n_modes)`` float64 rad. ``seed`` is an int (stream 0) or a ``BatchRNG``."""
+        """Coefficients drawn from the stationary distribution ``N(0, C_phi)``.
+
+        Parameters
+        ----------
+        batch : int, default 1
+            Number of realizations ``B`` (>= 1).
+        seed : int or BatchRNG, default 0
+            An int seed (stream 0) or a :class:`BatchRNG` with ``B`` rows.
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, n_modes), float64
+            Coefficients in rad RMS.
+        """
         batch = check_int("batch", batch, minimum=1)
         rng = _as_rng(seed, batch)
         return _lower_mix(rng.standard_normal((self.n_modes,)), self._chol_cov)
 
     def step(self, coefficients: np.ndarray, rng: BatchRNG) -> np.ndarray:
-        """One frame: ``A c + w`` for ``coefficients`` ``(B, n_modes)``; ``rng`` must be a
-        ``BatchRNG`` with ``B`` rows (an int seed would repeat the same noise every frame)."""
+        """One frame: ``A c + w``.
+
+        Parameters
+        ----------
+        coefficients : numpy.ndarray, shape (B, n_modes)
+            Coefficients ``c`` at the current frame (rad RMS).
+        rng : BatchRNG
+            Generators with ``B`` rows (an int seed would repeat the same noise every frame,
+            so it is refused).
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, n_modes), float64
+            Coefficients at the next frame.
+        """
         c = np.asarray(coefficients, dtype=np.float64)
         if c.ndim != 2 or c.shape[1] != self.n_modes:
             raise ValueError(f"coefficients has shape {c.shape}: expected (B, {self.n_modes})")
@@ -633,7 +701,22 @@ class ZernikeAR1:
 
         Identical to ``c = initial(B, rng)`` followed by ``n_frames - 1`` calls of
         ``step(c, rng)`` on the same ``rng`` (the noise is drawn in one block per realization,
-        which yields the same numbers)."""
+        which yields the same numbers).
+
+        Parameters
+        ----------
+        n_frames : int
+            Number of frames (>= 1).
+        batch : int, default 1
+            Number of realizations ``B`` (>= 1).
+        seed : int or BatchRNG, default 0
+            An int seed (stream 0) or a :class:`BatchRNG` with ``B`` rows.
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, n_frames, n_modes), float64
+            Coefficients in rad RMS.
+        """
         n_frames = check_int("n_frames", n_frames, minimum=1)
         batch = check_int("batch", batch, minimum=1)
         rng = _as_rng(seed, batch)
@@ -646,13 +729,36 @@ class ZernikeAR1:
         return out
 
     def basis(self, pupil: Pupil) -> ZernikeBasis:
-        """``ZernikeBasis(pupil, n_modes, first=2)``: the modes of this model on ``pupil``."""
+        """The modes of this model on a pupil.
+
+        Parameters
+        ----------
+        pupil : Pupil
+            The grid; its diameter must be the model's.
+
+        Returns
+        -------
+        ZernikeBasis
+            ``ZernikeBasis(pupil, n_modes, first=2)``.
+        """
         self._check_pupil(pupil)
         return _zernike_basis(pupil, self.n_modes, 2)
 
     def phase(self, coefficients: np.ndarray, pupil: Pupil) -> np.ndarray:
-        """Phase (rad) of ``coefficients`` ``(..., n_modes)`` on ``pupil``: ``(..., P, P)``
-        float32, zero outside the aperture."""
+        """Phase of modal coefficients on a pupil.
+
+        Parameters
+        ----------
+        coefficients : numpy.ndarray, shape (..., n_modes)
+            Coefficients in rad RMS (e.g. ``(B, K, n_modes)`` from :meth:`run`).
+        pupil : Pupil
+            The grid; its diameter must be the model's.
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., P, P), float32
+            Phase in rad, zero outside the aperture.
+        """
         return self.basis(pupil).phase(coefficients)
 
     def _check_pupil(self, pupil: Pupil) -> None:
@@ -783,23 +889,44 @@ class FrozenFlow:
 
     @property
     def screen(self) -> np.ndarray:
-        """The strip ``S`` on its integer columns, ``(B, P, L)`` float32 rad (copy), in the
-        +x frame (before the flip/transpose of other directions)."""
+        """numpy.ndarray, shape (B, P, L), float32: the strip ``S`` on its integer columns,
+        in rad (a copy), in the +x frame (before the flip/transpose of other directions)."""
         return self._screen.copy()
 
     @property
     def pixels_per_frame(self) -> float:
-        """Screen displacement per frame in pixels, ``V / (frame_rate dx)``."""
+        """float: screen displacement per frame in pixels, ``V / (frame_rate dx)``."""
         return float(self._pixels_per_frame)
 
     def shift(self, frame: int) -> float:
-        """Displacement ``s_k`` in pixels at frame ``frame``."""
+        """Displacement ``s_k`` of the screen at a frame.
+
+        Parameters
+        ----------
+        frame : int
+            Frame index ``k`` (any integer).
+
+        Returns
+        -------
+        float
+            ``s_k`` in pixels.
+        """
         return float(check_int("frame", frame) * self._pixels_per_frame)
 
     def phase(self, frame: int) -> np.ndarray:
-        """Phase over the pupil at frame ``frame`` (any integer): ``(B, P, P)`` float32 rad,
-        over the full square (not masked); piston removed over the aperture if
-        ``remove_piston``."""
+        """Phase over the pupil at a frame.
+
+        Parameters
+        ----------
+        frame : int
+            Frame index ``k`` (any integer).
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, P, P), float32
+            Phase in rad over the full square (not masked); piston removed over the
+            aperture if ``remove_piston``.
+        """
         frame = check_int("frame", frame)
         s = frame * self._pixels_per_frame
         n = math.floor(s)
