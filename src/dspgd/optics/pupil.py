@@ -53,17 +53,18 @@ class Pupil:
 
     @property
     def pixel_scale(self) -> float:
-        """Pixel pitch in metres."""
+        """float: pixel pitch in metres, ``D / P``."""
         return self.diameter / self.n_pix
 
     @property
     def coords(self) -> np.ndarray:
-        """1-D pixel-centre coordinates in metres, shape ``(P,)``."""
+        """numpy.ndarray, shape (P,), float64: 1-D pixel-centre coordinates in metres."""
         return (np.arange(self.n_pix) - (self.n_pix - 1) / 2) * self.pixel_scale
 
     @property
     def xy(self) -> tuple[np.ndarray, np.ndarray]:
-        """``(x, y)`` coordinate maps in metres, each shape ``(P, P)``."""
+        """tuple of numpy.ndarray: ``(x, y)`` coordinate maps in metres, each ``(P, P)``
+        float64 (row = y)."""
         if "xy" not in self._cache:
             y, x = np.meshgrid(self.coords, self.coords, indexing="ij")
             self._cache["xy"] = (x, y)
@@ -71,13 +72,14 @@ class Pupil:
 
     @property
     def rho_theta(self) -> tuple[np.ndarray, np.ndarray]:
-        """Normalised radius ``r / (D/2)`` and azimuth (radians), each shape ``(P, P)``."""
+        """tuple of numpy.ndarray: normalised radius ``r / (D/2)`` and azimuth (rad), each
+        ``(P, P)`` float64."""
         x, y = self.xy
         return np.hypot(x, y) / (self.diameter / 2), np.arctan2(y, x)
 
     @property
     def mask(self) -> np.ndarray:
-        """Boolean aperture mask, shape ``(P, P)``."""
+        """numpy.ndarray, shape (P, P), bool: the aperture mask."""
         if "mask" not in self._cache:
             rho, _ = self.rho_theta
             self._cache["mask"] = (rho <= 1.0) & (rho >= self.obstruction)
@@ -85,20 +87,45 @@ class Pupil:
 
     @property
     def amplitude(self) -> np.ndarray:
-        """Aperture transmission (1 inside, 0 outside) as float32, shape ``(P, P)``."""
+        """numpy.ndarray, shape (P, P), float32: aperture transmission (1 inside, 0
+        outside)."""
         return self.mask.astype(np.float32)
 
     @property
     def n_valid(self) -> int:
-        """Number of pixels inside the aperture."""
+        """int: number of pixels inside the aperture."""
         return int(self.mask.sum())
 
     def aperture_mean(self, values: np.ndarray) -> np.ndarray:
-        """Mean of ``values`` (shape ``(..., P, P)``) over the aperture, shape ``(...)``."""
+        """Mean over the aperture.
+
+        Parameters
+        ----------
+        values : numpy.ndarray, shape (..., P, P)
+            Values on the grid; any leading axes (e.g. ``B``).
+
+        Returns
+        -------
+        numpy.ndarray, shape (...)
+            Mean over the aperture pixels.
+        """
         return values[..., self.mask].mean(axis=-1)
 
     def rms(self, phase: np.ndarray, remove_piston: bool = True) -> np.ndarray:
-        """RMS over the aperture of ``phase`` (shape ``(..., P, P)``), piston removed by default."""
+        """RMS of a phase over the aperture.
+
+        Parameters
+        ----------
+        phase : numpy.ndarray, shape (..., P, P)
+            Phase in rad; any leading axes (e.g. ``B``).
+        remove_piston : bool, default True
+            Subtract the aperture mean first.
+
+        Returns
+        -------
+        numpy.ndarray, shape (...), float64
+            RMS in rad.
+        """
         v = phase[..., self.mask].astype(np.float64)
         if remove_piston:
             v = v - v.mean(axis=-1, keepdims=True)
