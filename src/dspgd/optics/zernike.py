@@ -32,7 +32,20 @@ NOLL_1976_RESIDUALS = (
 
 
 def noll_to_nm(j: int) -> tuple[int, int]:
-    """Radial order ``n`` and signed azimuthal order ``m`` of Noll index ``j`` (``j >= 1``)."""
+    """Radial order ``n`` and signed azimuthal order ``m`` of a Noll index.
+
+    Parameters
+    ----------
+    j : int
+        Noll index (>= 1).
+
+    Returns
+    -------
+    n : int
+        Radial order.
+    m : int
+        Signed azimuthal order (> 0 cosine modes, < 0 sine modes).
+    """
     j = check_int("j", j, minimum=1)
     n = int((np.sqrt(8 * (j - 1) + 1) - 1) // 2)
     p = j - n * (n + 1) // 2  # position within radial order n, 1..n+1
@@ -44,7 +57,20 @@ def noll_to_nm(j: int) -> tuple[int, int]:
 
 
 def nm_to_noll(n: int, m: int) -> int:
-    """Inverse of :func:`noll_to_nm`."""
+    """Inverse of :func:`noll_to_nm`.
+
+    Parameters
+    ----------
+    n : int
+        Radial order (>= 0).
+    m : int
+        Signed azimuthal order (``|m| <= n``, ``n - |m|`` even).
+
+    Returns
+    -------
+    int
+        The Noll index ``j``.
+    """
     start = n * (n + 1) // 2 + 1
     for j in range(start, start + n + 1):
         if noll_to_nm(j) == (n, m):
@@ -53,13 +79,42 @@ def nm_to_noll(n: int, m: int) -> int:
 
 
 def radial_orders(n_modes: int, first: int = 1) -> np.ndarray:
-    """Radial order ``n`` of Noll modes ``first .. first + n_modes - 1``, shape ``(n_modes,)``."""
+    """Radial order ``n`` of Noll modes ``first .. first + n_modes - 1``.
+
+    Parameters
+    ----------
+    n_modes : int
+        Number of modes.
+    first : int, default 1
+        Noll index of the first mode.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_modes,), int
+        The radial orders.
+    """
     return np.array([noll_to_nm(j)[0] for j in range(first, first + n_modes)])
 
 
 def zernike(j: int, rho: np.ndarray, theta: np.ndarray) -> np.ndarray:
-    """Noll-normalised Zernike polynomial ``Z_j`` at polar coordinates (``rho`` in units of the
-    pupil radius). Values outside ``rho <= 1`` are returned as computed (mask them yourself)."""
+    """Noll-normalised Zernike polynomial ``Z_j`` at polar coordinates.
+
+    Values outside ``rho <= 1`` are returned as computed (mask them yourself).
+
+    Parameters
+    ----------
+    j : int
+        Noll index (>= 1).
+    rho : numpy.ndarray
+        Radius in units of the pupil radius (any shape).
+    theta : numpy.ndarray
+        Azimuth in rad (shape of ``rho``).
+
+    Returns
+    -------
+    numpy.ndarray, shape of ``rho``, float64
+        ``Z_j(rho, theta)`` (mean square 1 over the unit disc).
+    """
     n, m = noll_to_nm(j)
     ma = abs(m)
     radial = np.zeros_like(rho, dtype=np.float64)
@@ -113,10 +168,22 @@ class ZernikeBasis:
 
     @property
     def n_modes(self) -> int:
+        """int: number of modes."""
         return len(self.indices)
 
     def phase(self, coefficients: np.ndarray) -> np.ndarray:
-        """Phase (rad) from coefficients: ``(..., n_modes) -> (..., P, P)`` float32."""
+        """Phase from modal coefficients.
+
+        Parameters
+        ----------
+        coefficients : numpy.ndarray, shape (..., n_modes)
+            Coefficients in rad RMS; any leading axes (e.g. ``B``).
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., P, P), float32
+            Phase in rad, zero outside the aperture.
+        """
         c = np.asarray(coefficients, dtype=np.float32)
         if c.shape[-1] != self.n_modes:
             raise ValueError(f"coefficients has shape {c.shape}: expected (..., {self.n_modes})")
@@ -125,15 +192,37 @@ class ZernikeBasis:
         return out
 
     def coefficients(self, phase: np.ndarray) -> np.ndarray:
-        """Least-squares coefficients (rad RMS) of ``phase`` (``(..., P, P)``): ``(..., n_modes)``.
+        """Least-squares modal coefficients of a phase.
 
         Only aperture pixels are used; the fit is exact for a phase inside the span of the
-        sampled modes."""
+        sampled modes.
+
+        Parameters
+        ----------
+        phase : numpy.ndarray, shape (..., P, P)
+            Phase in rad; any leading axes (e.g. ``B``).
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., n_modes), float32
+            Coefficients in rad RMS.
+        """
         v = np.asarray(phase)[..., self.pupil.mask]
         return rowwise_matmul(v.astype(np.float32), self._projector32.T)
 
     def remove(self, phase: np.ndarray) -> np.ndarray:
-        """``phase`` minus its least-squares projection on these modes (outside = 0)."""
+        """A phase minus its least-squares projection on these modes.
+
+        Parameters
+        ----------
+        phase : numpy.ndarray, shape (..., P, P)
+            Phase in rad; any leading axes (e.g. ``B``).
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., P, P), float32
+            The residual in rad, zero outside the aperture.
+        """
         return np.where(self.pupil.mask, phase - self.phase(self.coefficients(phase)), 0.0).astype(
             np.float32
         )
@@ -188,8 +277,21 @@ def noll_covariance(n_modes: int, first: int = 2, d_over_r0: float | None = None
     """Kolmogorov covariance of Noll coefficients ``first .. first + n_modes - 1``.
 
     Noll (1976), Eq. 25 (also Wang & Markey 1978): nonzero only between modes of equal
-    ``|m|`` and equal parity. Returns ``(n_modes, n_modes)`` in rad^2, in units of
-    ``(D/r0)**(5/3)`` unless ``d_over_r0`` is given. Piston (``j = 1``) rows are zero.
+    ``|m|`` and equal parity.
+
+    Parameters
+    ----------
+    n_modes : int
+        Number of modes (>= 1).
+    first : int, default 2
+        Noll index of the first mode (>= 1; piston rows are zero).
+    d_over_r0 : float, optional
+        ``D / r0``; None gives the covariance in units of ``(D/r0)**(5/3)``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_modes, n_modes), float64
+        Covariance in rad^2 (in units of ``(D/r0)**(5/3)`` unless ``d_over_r0`` is given).
     """
     check_int("n_modes", n_modes, minimum=1)
     check_int("first", first, minimum=1)
@@ -200,7 +302,22 @@ def noll_covariance(n_modes: int, first: int = 2, d_over_r0: float | None = None
 
 
 def noll_variances(n_modes: int, first: int = 2, d_over_r0: float | None = None) -> np.ndarray:
-    """Diagonal of :func:`noll_covariance`: the variance of each coefficient (rad^2)."""
+    """Diagonal of :func:`noll_covariance`: the variance of each coefficient.
+
+    Parameters
+    ----------
+    n_modes : int
+        Number of modes (>= 1).
+    first : int, default 2
+        Noll index of the first mode (>= 1; piston rows are zero).
+    d_over_r0 : float, optional
+        ``D / r0``; None gives the covariance in units of ``(D/r0)**(5/3)``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_modes,), float64
+        Variances in rad^2 (in units of ``(D/r0)**(5/3)`` unless ``d_over_r0`` is given).
+    """
     return np.diag(noll_covariance(n_modes, first, d_over_r0)).copy()
 
 
@@ -215,7 +332,13 @@ def kolmogorov_piston_removed_variance() -> float:
     """Phase variance over the pupil with piston removed, in (D/r0)^(5/3) rad^2 (Noll's Delta_1).
 
     Summed over radial orders (n + 1 modes each) with an asymptotic integral tail;
-    Noll (1976) quotes 1.0299."""
+    Noll (1976) quotes 1.0299.
+
+    Returns
+    -------
+    float
+        The variance in units of (D/r0)^(5/3) rad^2.
+    """
     n_max = 20000
     n = np.arange(1, n_max + 1, dtype=np.float64)
     total = float(np.sum((n + 1) * _radial_order_variance(n)))
@@ -230,8 +353,21 @@ def noll_residual(n_corrected: int, d_over_r0: float | None = None) -> float:
     """Residual phase variance Delta_J after removing the first ``J = n_corrected`` Noll modes.
 
     ``noll_residual(1)`` is the piston-removed Kolmogorov variance (1.0299); the paper's
-    Table 1 ``A_N`` are ``noll_residual(2) .. noll_residual(10)``. In units of
-    ``(D/r0)**(5/3)`` rad^2 unless ``d_over_r0`` is given."""
+    Table 1 ``A_N`` are ``noll_residual(2) .. noll_residual(10)``.
+
+    Parameters
+    ----------
+    n_corrected : int
+        ``J``, the number of corrected Noll modes from piston (>= 1).
+    d_over_r0 : float, optional
+        ``D / r0``; None gives the result in units of ``(D/r0)**(5/3)``.
+
+    Returns
+    -------
+    float
+        Residual variance in rad^2 (in units of ``(D/r0)**(5/3)`` unless ``d_over_r0`` is
+        given).
+    """
     check_int("n_corrected", n_corrected, minimum=1)
     # variances of modes 2..J, summed per radial order (all modes of an order share it)
     removed = 0.0
