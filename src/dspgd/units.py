@@ -124,7 +124,18 @@ class Wavelength:
         return self.opd_to_phase(surface_to_opd(surface))
 
     def r0(self, r0_500nm: float) -> float:
-        """Fried parameter at this wavelength from ``r0`` at 500 nm (see :func:`scale_r0`)."""
+        """Fried parameter at this wavelength from ``r0`` at 500 nm (see :func:`scale_r0`).
+
+        Parameters
+        ----------
+        r0_500nm : float
+            Fried parameter in metres at 500 nm (> 0).
+
+        Returns
+        -------
+        float
+            ``r0`` in metres at this wavelength.
+        """
         return scale_r0(r0_500nm, self.metres)
 
     def d_over_r0(self, diameter: float, r0_500nm: float) -> float:
@@ -146,13 +157,35 @@ class Wavelength:
         return diameter / self.r0(r0_500nm)
 
 
-def opd_to_surface(opd):
-    """Mirror surface (m) for the OPD ``opd`` (m) in reflection at normal incidence: ``opd / 2``."""
+def opd_to_surface(opd: float | np.ndarray) -> np.ndarray:
+    """Mirror surface for an OPD in reflection at normal incidence: ``opd / 2``.
+
+    Parameters
+    ----------
+    opd : float or numpy.ndarray
+        Optical path difference in metres, any shape.
+
+    Returns
+    -------
+    numpy.ndarray
+        Surface deformation in metres, same shape (0-d for a scalar).
+    """
     return np.asarray(opd) / 2.0
 
 
-def surface_to_opd(surface):
-    """OPD (m) of the reflection off a surface deformation ``surface`` (m): ``2 surface``."""
+def surface_to_opd(surface: float | np.ndarray) -> np.ndarray:
+    """OPD of the reflection off a surface deformation: ``2 surface``.
+
+    Parameters
+    ----------
+    surface : float or numpy.ndarray
+        Surface deformation in metres, any shape.
+
+    Returns
+    -------
+    numpy.ndarray
+        Optical path difference in metres, same shape (0-d for a scalar).
+    """
     return np.asarray(surface) * 2.0
 
 
