@@ -54,8 +54,20 @@ FFTW_BLOCK = 2
 
 
 def pupil_field(phase: np.ndarray, amplitude: np.ndarray) -> np.ndarray:
-    """Complex field ``A exp(i phase)`` as complex64, shape of ``phase`` broadcast with
-    ``amplitude`` (``(..., P, P)``; both real, radians and field amplitude)."""
+    """Complex field ``A exp(i phase)``.
+
+    Parameters
+    ----------
+    phase : numpy.ndarray, shape (..., P, P)
+        Phase in rad.
+    amplitude : numpy.ndarray, shape broadcastable with ``phase``
+        Real field amplitude (e.g. the pupil's, ``(P, P)``).
+
+    Returns
+    -------
+    numpy.ndarray, shape of ``phase`` broadcast with ``amplitude``, complex64
+        The field.
+    """
     ph = xp.asarray(phase, dtype=np.float32)
     field = xp.empty(xp.broadcast_shapes(ph.shape, xp.shape(amplitude)), dtype=np.complex64)
     xp.cos(ph, out=field.real)
@@ -77,9 +89,25 @@ def fft2_padded(
     """2-D FFT of ``field`` (``(..., P, P)``) zero-padded to ``size x size`` over the last axes.
 
     Pruned (non-zero rows first, then columns); the zero frequency stays at index ``[0, 0]``
-    (no shift). ``backend``: ``"scipy"`` or ``"pyfftw"`` (default
-    :func:`~dspgd.backend.fft_backend`). complex64 in, complex64 out (complex128 stays
-    complex128 on the scipy backend)."""
+    (no shift). complex64 in, complex64 out (complex128 stays complex128 on the scipy
+    backend).
+
+    Parameters
+    ----------
+    field : numpy.ndarray, shape (..., P, P), complex64
+        Pupil fields; any leading axes (e.g. ``B``).
+    size : int
+        Side ``Q`` of the zero-padded FFT grid (>= P).
+    workers : int, optional
+        FFT threads (None: all usable cores).
+    backend : {"scipy", "pyfftw"}, optional
+        FFT backend (default :func:`~dspgd.backend.fft_backend`).
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., Q, Q), complex64
+        The spectra, zero frequency at ``[0, 0]``.
+    """
     name = backend or fft_backend()
     field = xp.asarray(field)
     if name == "pyfftw" and _fftw_usable(field, size):
@@ -122,7 +150,24 @@ def padded_peak_intensity(
     """``max |F|^2`` over the ``size x size`` zero-padded FFT ``F`` of each field
     ``(..., P, P)``: shape ``(...)`` float64 (the maximum of ``|F|``, complex64, squared).
     Bit-identical to ``abs(fft2_padded(field)).max() ** 2``; see
-    :func:`padded_peak_from_phase` for the fused path from phases."""
+    :func:`padded_peak_from_phase` for the fused path from phases.
+
+    Parameters
+    ----------
+    field : numpy.ndarray, shape (..., P, P), complex64
+        Pupil fields; any leading axes (e.g. ``B``).
+    size : int
+        Side ``Q`` of the zero-padded FFT grid (>= P).
+    workers : int, optional
+        FFT threads (None: all usable cores).
+    backend : {"scipy", "pyfftw"}, optional
+        FFT backend (default :func:`~dspgd.backend.fft_backend`).
+
+    Returns
+    -------
+    numpy.ndarray, shape (...), float64
+        The peak intensity of each spectrum.
+    """
     field = xp.asarray(field)
     lead, p = field.shape[:-2], field.shape[-1]
     stack = field.reshape((-1,) + field.shape[-2:])
@@ -153,7 +198,26 @@ def padded_peak_from_phase(
     The same numbers as ``padded_peak_intensity(pupil_field(phase, amplitude), size)``, bit
     for bit, in fewer passes: on the FFTW backend the field is written straight into the
     plan's aligned input buffer, block by block, and the maximum read from its output
-    buffer, so no ``(..., P, P)`` field nor ``(..., Q, Q)`` spectrum is ever allocated."""
+    buffer, so no ``(..., P, P)`` field nor ``(..., Q, Q)`` spectrum is ever allocated.
+
+    Parameters
+    ----------
+    phase : numpy.ndarray, shape (..., P, P)
+        Phase in rad; any leading axes (e.g. ``B``).
+    amplitude : numpy.ndarray, shape (P, P)
+        Real field amplitude.
+    size : int
+        Side ``Q`` of the zero-padded FFT grid (>= P).
+    workers : int, optional
+        FFT threads (None: all usable cores).
+    backend : {"scipy", "pyfftw"}, optional
+        FFT backend (default :func:`~dspgd.backend.fft_backend`).
+
+    Returns
+    -------
+    numpy.ndarray, shape (...), float64
+        The peak intensity of each spectrum.
+    """
     ph = xp.asarray(phase, dtype=np.float32)
     lead, p = ph.shape[:-2], ph.shape[-1]
     stack = ph.reshape((-1,) + ph.shape[-2:])
@@ -182,7 +246,24 @@ def padded_intensity_argmax(
 
     The same index as ``argmax(|fft2_padded(field)|^2)`` (the intensity formed the same way,
     ``re^2 + im^2`` in complex64's precision), without keeping the spectra: FFTW blocks, or
-    :data:`CHUNK_IMAGES` images at a time on scipy."""
+    :data:`CHUNK_IMAGES` images at a time on scipy.
+
+    Parameters
+    ----------
+    field : numpy.ndarray, shape (..., P, P), complex64
+        Pupil fields; any leading axes (e.g. ``B``).
+    size : int
+        Side ``Q`` of the zero-padded FFT grid (>= P).
+    workers : int, optional
+        FFT threads (None: all usable cores).
+    backend : {"scipy", "pyfftw"}, optional
+        FFT backend (default :func:`~dspgd.backend.fft_backend`).
+
+    Returns
+    -------
+    numpy.ndarray, shape (...), int64
+        Flat index ``iy * size + ix`` of each maximum (FFT order).
+    """
     field = xp.asarray(field)
     lead, p = field.shape[:-2], field.shape[-1]
     stack = field.reshape((-1,) + field.shape[-2:])
@@ -234,7 +315,22 @@ def ifft2_cropped(f: np.ndarray, p: int, workers: int | None = None) -> np.ndarr
     """Inverse 2-D FFT of ``(..., Q, Q)`` spectra, cropped to the first ``p x p`` samples
     (the pupil grid of :func:`fft2_padded`): ``(..., p, p)``, ``1/Q^2`` normalised. The
     column transforms run first and only the ``p`` kept rows go through the row transforms.
-    ``f`` is overwritten."""
+    ``f`` is overwritten.
+
+    Parameters
+    ----------
+    f : numpy.ndarray, shape (..., Q, Q), complex
+        Spectra in FFT order (overwritten).
+    p : int
+        Side of the kept pupil grid.
+    workers : int, optional
+        FFT threads (None: all usable cores).
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., p, p), complex
+        The cropped inverse transforms.
+    """
     w = default_workers() if workers is None else workers
     u = _be.ifft(f, axis=-2, workers=w, overwrite_x=True)[..., :p, :]  # (..., p, Q)
     return _be.ifft(u, axis=-1, workers=w, overwrite_x=True)[..., :p]
@@ -249,7 +345,24 @@ def dft_matrix(
     """Rows of the ``n_fft``-point DFT matrix applied to ``n_in`` samples (zero-padded):
     ``W[k, x] = scale * exp(-2 pi i (bins[k] x mod n_fft) / n_fft)``, ``(len(bins), n_in)``
     complex64 (``bins`` default ``0 .. n_fft - 1``). The phase is reduced modulo ``n_fft``
-    in integers, so the matrix is exact to complex64 rounding."""
+    in integers, so the matrix is exact to complex64 rounding.
+
+    Parameters
+    ----------
+    n_in : int
+        Input samples (before zero padding).
+    n_fft : int
+        DFT length.
+    bins : numpy.ndarray of int, optional
+        Frequency bins (rows) to keep (default all, ``0 .. n_fft - 1``).
+    scale : float, default 1.0
+        Factor on every entry.
+
+    Returns
+    -------
+    numpy.ndarray, shape (len(bins), n_in), complex64
+        The matrix ``W``.
+    """
     k = np.arange(n_fft) if bins is None else np.asarray(bins, dtype=np.int64)
     x = np.arange(n_in)
     return (scale * np.exp(-2j * np.pi * (np.outer(k, x) % n_fft) / n_fft)).astype(np.complex64)
@@ -285,20 +398,46 @@ class MatrixFourierTransform:
 
     @property
     def input_shape(self) -> tuple[int, int]:
-        """``(Py, Px)``."""
+        """tuple of (int, int): ``(Py, Px)``, the input image shape."""
         return self.wy.shape[1], self.wx.shape[1]
 
     @property
     def output_shape(self) -> tuple[int, int]:
-        """``(Sy, Sx)``."""
+        """tuple of (int, int): ``(Sy, Sx)``, the output shape."""
         return self.wy.shape[0], self.wx.shape[0]
 
     @classmethod
     def padded_fft_bins(
-        cls, n_in: int, n_fft: int, rows=None, cols=None, scale: float = 1.0
+        cls,
+        n_in: int,
+        n_fft: int,
+        rows: np.ndarray | None = None,
+        cols: np.ndarray | None = None,
+        scale: float = 1.0,
     ) -> MatrixFourierTransform:
         """The bins ``rows`` (y) x ``cols`` (x) of the ``n_fft x n_fft`` zero-padded FFT of an
-        ``n_in x n_in`` image (default all bins), times ``scale``; cached per arguments."""
+        ``n_in x n_in`` image, times ``scale``; cached per arguments.
+
+        Parameters
+        ----------
+        n_in : int
+            Image side (before zero padding).
+        n_fft : int
+            DFT length per axis.
+        rows : numpy.ndarray of int, optional
+            Frequency bins along y (default all).
+        cols : numpy.ndarray of int, optional
+            Frequency bins along x (default all).
+        scale : float, default 1.0
+            Factor on the y matrix ``Wy``. When ``rows`` and ``cols`` are the same bins,
+            ``Wx`` is the same matrix and carries it too (the transform is then scaled by
+            ``scale**2``); every caller in the package uses 1.
+
+        Returns
+        -------
+        MatrixFourierTransform
+            The transform (shared from the cache).
+        """
         key = (n_in, n_fft, _key(rows), _key(cols), float(scale))
         if key not in _MFT_CACHE:
             wy = dft_matrix(n_in, n_fft, rows, scale)
@@ -307,10 +446,21 @@ class MatrixFourierTransform:
         return _MFT_CACHE[key]
 
     def forward(self, x: np.ndarray, first: str = "x") -> np.ndarray:
-        """``Wy X Wx^T`` of frames ``(F, Py, Px)`` or ``(F, n, Py, Px)``: ``(F, [n,] Sy, Sx)``.
+        """``Wy X Wx^T`` of a stack of frames.
 
-        ``first``: the axis contracted first for single-image frames, ``"x"`` (default) or
-        ``"y"``; the two orders round differently (~1e-7 relative), so a caller keeps one."""
+        Parameters
+        ----------
+        x : numpy.ndarray, shape (F, Py, Px) or (F, n, Py, Px)
+            Frames of single images or of stacks of ``n`` images.
+        first : {"x", "y"}, default "x"
+            The axis contracted first for single-image frames; the two orders round
+            differently (~1e-7 relative), so a caller keeps one.
+
+        Returns
+        -------
+        numpy.ndarray, shape (F, Sy, Sx) or (F, n, Sy, Sx), complex64
+            The transforms.
+        """
         py, px = self.input_shape
         sy, sx = self.output_shape
         x = xp.asarray(x, dtype=np.complex64)
@@ -325,12 +475,29 @@ class MatrixFourierTransform:
         return xp.ascontiguousarray(out.reshape(f, n, sx, sy).transpose(0, 1, 3, 2))
 
     def adjoint(self, f: np.ndarray) -> np.ndarray:
-        """``Wy^H F conj(Wx)`` of single-image frames ``(F, Sy, Sx)``: ``(F, Py, Px)``
-        (the adjoint of :meth:`forward`; the inverse up to scale for a complete DFT)."""
+        """``Wy^H F conj(Wx)``: the adjoint of :meth:`forward` (the inverse up to scale for a
+        complete DFT).
+
+        Parameters
+        ----------
+        f : numpy.ndarray, shape (F, Sy, Sx)
+            Single-image frames of spectra.
+
+        Returns
+        -------
+        numpy.ndarray, shape (F, Py, Px), complex64
+            The adjoint transforms.
+        """
         return xp.matmul(xp.matmul(self._wy_h, f), self._wx_c)
 
     def cost(self) -> float:
-        """Complex multiply-adds of one forward transform of one image (x first)."""
+        """Complex multiply-adds of one forward transform of one image (x first).
+
+        Returns
+        -------
+        float
+            The operation count.
+        """
         py, px = self.input_shape
         sy, sx = self.output_shape
         return float(py * px * sx + sy * py * sx)
@@ -354,8 +521,17 @@ MFT_EFFICIENCY = 4.0
 
 @dataclass(frozen=True)
 class TransformPlan:
-    """What :func:`plan_transform` chose: ``method`` (``"fft"`` or ``"mft"``) and the two
-    cost estimates (FFT flops, MFT multiply-adds scaled by :data:`MFT_EFFICIENCY`)."""
+    """What :func:`plan_transform` chose.
+
+    Attributes
+    ----------
+    method : {"fft", "mft"}
+        The cheaper transform.
+    fft_cost : float
+        Estimated FFT flops.
+    mft_cost : float
+        Estimated MFT multiply-adds scaled by :data:`MFT_EFFICIENCY`.
+    """
 
     method: str
     fft_cost: float
@@ -364,13 +540,41 @@ class TransformPlan:
 
 def fft_cost(n_in: int, n_fft: int) -> float:
     """Flops of the pruned zero-padded 2-D FFT of an ``n_in x n_in`` image to ``n_fft``:
-    ``n_in + n_fft`` transforms of length ``n_fft`` at ``5 N log2 N``."""
+    ``n_in + n_fft`` transforms of length ``n_fft`` at ``5 N log2 N``.
+
+    Parameters
+    ----------
+    n_in : int
+        Image side.
+    n_fft : int
+        Padded FFT length.
+
+    Returns
+    -------
+    float
+        The flop count.
+    """
     return 5.0 * n_fft * math.log2(max(n_fft, 2)) * (n_in + n_fft)
 
 
 def plan_transform(n_in: int, n_fft: int, n_rows: int, n_cols: int) -> TransformPlan:
     """FFT or MFT for ``n_rows x n_cols`` bins of the ``n_fft``-point padded 2-D DFT of an
-    ``n_in x n_in`` image, whichever the cost model says is cheaper (ties go to the FFT)."""
+    ``n_in x n_in`` image, whichever the cost model says is cheaper (ties go to the FFT).
+
+    Parameters
+    ----------
+    n_in : int
+        Image side.
+    n_fft : int
+        Padded DFT length per axis.
+    n_rows, n_cols : int
+        Bins wanted along y and x.
+
+    Returns
+    -------
+    TransformPlan
+        The choice and both cost estimates.
+    """
     fc = fft_cost(n_in, n_fft)
     mc = 8.0 * (n_in * n_in * n_cols + n_rows * n_in * n_cols) / MFT_EFFICIENCY
     return TransformPlan("mft" if mc < fc else "fft", fc, mc)
