@@ -167,7 +167,13 @@ class Controller(ABC):
 
     def update_limits(self, plant: Plant) -> None:
         """Re-read ``plant.command_range`` / ``plant.max_step`` (after the range changed); the
-        commands are clipped into the new range."""
+        commands are clipped into the new range.
+
+        Parameters
+        ----------
+        plant : Plant
+            The plant the controller was started on.
+        """
         self._state()
         self.command_lo, self.command_hi = command_limits(plant, self.n_commands)
         step = getattr(plant, "max_step", None)
@@ -176,9 +182,15 @@ class Controller(ABC):
         self._u = u
 
     def warm_start(self, initial: np.ndarray) -> None:
-        """Set the commands to ``initial`` (``(B, n)`` or ``(n,)``), clipped into the range.
+        """Set the commands, clipped into the range.
 
-        Called by :meth:`start`; the step limit does not apply to this jump."""
+        Called by :meth:`start`; the step limit does not apply to this jump.
+
+        Parameters
+        ----------
+        initial : numpy.ndarray, shape (B, n_commands) or (n_commands,)
+            Commands in rad (a vector is broadcast to every realization).
+        """
         self._state()
         if getattr(self, "_a", None) is not None:
             raise ValueError(
@@ -194,12 +206,24 @@ class Controller(ABC):
 
     @property
     def commands(self) -> np.ndarray:
-        """Current unperturbed commands ``u``, shape ``(B, n_commands)`` (a copy)."""
+        """numpy.ndarray, shape (B, n_commands), float64: current unperturbed commands
+        ``u`` (a copy)."""
         return self._state().copy()
 
     @abstractmethod
     def step(self, plant: Plant) -> StepInfo:
-        """Run one iteration against ``plant`` and return what it saw."""
+        """Run one iteration against ``plant`` and return what it saw.
+
+        Parameters
+        ----------
+        plant : Plant
+            The plant the controller was started on.
+
+        Returns
+        -------
+        StepInfo
+            The metric seen, the perturbation applied and the frames consumed.
+        """
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(name={self.name!r})"
@@ -235,8 +259,20 @@ class Controller(ABC):
 
 # ---------------------------------------------------------------------- shared helpers
 def command_limits(plant: Plant, n_commands: int) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """``plant.command_range`` as two float64 arrays ``(n_commands,)`` (``lo < hi``), or
-    ``(None, None)`` when the plant has no range."""
+    """The plant's command range as two arrays.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant; its optional ``command_range`` is ``(lo, hi)``, scalars or arrays.
+    n_commands : int
+        Length of the command vector.
+
+    Returns
+    -------
+    lo, hi : numpy.ndarray, shape (n_commands,), float64, or None
+        The limits (``lo < hi``), or ``(None, None)`` when the plant has no range.
+    """
     rng = getattr(plant, "command_range", None)
     if rng is None:
         return None, None
@@ -255,29 +291,90 @@ def command_limits(plant: Plant, n_commands: int) -> tuple[np.ndarray | None, np
 
 
 def check_gain(name: str, value, allow_zero: bool = False) -> float:
-    """A gain: finite real ``> 0`` (``>= 0`` with ``allow_zero``)."""
+    """A gain: finite real ``> 0`` (``>= 0`` with ``allow_zero``).
+
+    Parameters
+    ----------
+    name : str
+        The name a one-line error gives.
+    value : float
+        The gain.
+    allow_zero : bool, default False
+        Allow 0.
+
+    Returns
+    -------
+    float
+        The checked gain.
+    """
     return check_real(name, value, minimum=0.0, inclusive=allow_zero)
 
 
 def sense(maximize: bool) -> float:
-    """``+1.0`` for a maximised metric, ``-1.0`` for a minimised one."""
+    """``+1.0`` for a maximised metric, ``-1.0`` for a minimised one.
+
+    Parameters
+    ----------
+    maximize : bool
+        Whether the metric is maximised.
+
+    Returns
+    -------
+    float
+        The sign.
+    """
     return 1.0 if bool(maximize) else -1.0
 
 
 def metric_sense(plant: Plant) -> float:
-    """Sense of the plant's global metric (``metric_maximize``; True when absent or None)."""
+    """Sense of the plant's global metric (``metric_maximize``; True when absent or None).
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant.
+
+    Returns
+    -------
+    float
+        ``+1.0`` (maximised) or ``-1.0`` (minimised).
+    """
     value = getattr(plant, "metric_maximize", None)
     return sense(True if value is None else value)
 
 
 def local_sense(plant: Plant) -> float:
-    """Sense of the plant's local metrics (``local_maximize``; True when absent or None)."""
+    """Sense of the plant's local metrics (``local_maximize``; True when absent or None).
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant.
+
+    Returns
+    -------
+    float
+        ``+1.0`` (maximised) or ``-1.0`` (minimised).
+    """
     value = getattr(plant, "local_maximize", None)
     return sense(True if value is None else value)
 
 
 def require_local(plant: Plant, method: str) -> int:
-    """``plant.local_size`` as an int; a clear error when the plant has no local metrics."""
+    """``plant.local_size`` as an int; a clear error when the plant has no local metrics.
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant.
+    method : str
+        The controller's name, for the message.
+
+    Returns
+    -------
+    int
+        The number of local metrics ``L``.
+    """
     size = getattr(plant, "local_size", None)
     if size is None:
         raise ValueError(
@@ -287,8 +384,23 @@ def require_local(plant: Plant, method: str) -> int:
     return check_int("plant.local_size", size, minimum=1)
 
 
-def as_matrix(name: str, value, shape: tuple[int, int]) -> np.ndarray:
-    """A finite float64 matrix of exactly ``shape`` (a calibration passed as a plain array)."""
+def as_matrix(name: str, value: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """A finite float64 matrix of exactly ``shape`` (a calibration passed as a plain array).
+
+    Parameters
+    ----------
+    name : str
+        The name a one-line error gives.
+    value : numpy.ndarray
+        The matrix (array-like).
+    shape : tuple of (int, int)
+        The required shape.
+
+    Returns
+    -------
+    numpy.ndarray, shape ``shape``, float64
+        A read-only copy.
+    """
     array = _finite_array(name, value, tuple(shape))
     array.setflags(write=False)
     return array
@@ -307,9 +419,26 @@ def _finite_array(name: str, value, shape: tuple[int, ...]) -> np.ndarray:
     return array
 
 
-def as_weights(name: str, value, size: int, positive: bool = False) -> np.ndarray:
+def as_weights(name: str, value: np.ndarray, size: int, positive: bool = False) -> np.ndarray:
     """A finite float64 vector of length ``size`` with entries ``>= 0`` (``> 0`` if positive),
-    not all zero."""
+    not all zero.
+
+    Parameters
+    ----------
+    name : str
+        The name a one-line error gives.
+    value : numpy.ndarray
+        The weights (array-like).
+    size : int
+        The required length.
+    positive : bool, default False
+        Require every entry ``> 0``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (size,), float64
+        A read-only copy.
+    """
     array = _finite_array(name, value, (size,))
     if positive and np.any(array <= 0):
         raise ValueError(f"{name}={array!r}: every entry must be > 0")
@@ -326,11 +455,31 @@ def measure(
     local: bool = False,
     slopes: bool = False,
 ) -> Reading:
-    """Call ``plant.measure(commands)`` (``commands`` of shape ``(B, K, n)``) and check it.
+    """Call ``plant.measure(commands)`` and check what it returns.
 
-    Returns a :class:`Reading` with float64 arrays: ``metric`` ``(B, K)``, ``local``
-    ``(B, K, L)`` (required when ``local``), ``slopes`` ``(B, K, 2, S)`` (required when
-    ``slopes``). Raises ``ValueError`` naming what the plant got wrong.
+    Parameters
+    ----------
+    plant : Plant
+        The plant.
+    commands : numpy.ndarray, shape (B, K, n)
+        ``K`` command vectors per realization (rad), one frame each.
+    method : str
+        The controller's name, for the messages.
+    local : bool, default False
+        Require local metrics.
+    slopes : bool, default False
+        Require slopes.
+
+    Returns
+    -------
+    Reading
+        float64 arrays: ``metric`` ``(B, K)``, ``local`` ``(B, K, L)`` (required when
+        ``local``), ``slopes`` ``(B, K, 2, S)`` (required when ``slopes``).
+
+    Raises
+    ------
+    ValueError
+        Naming what the plant got wrong.
     """
     batch, k = commands.shape[:2]
     reading = plant.measure(commands)
