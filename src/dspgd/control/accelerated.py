@@ -206,6 +206,20 @@ def cooling_schedule(rho0: float, cooling_iterations: int, iterations: int) -> n
     ``rho_n = max(0, 1 - (1 - rho0) / alpha^(n - 1))`` with ``alpha = (1 - rho0)^(1/S)``,
     ``S = cooling_iterations`` (Borysenko & Byshkin 2021): ``rho_1 = rho0``, ``rho_n = 0``
     for ``n > S``. With ``rho0 = 0`` every ``rho_n`` is 0.
+
+    Parameters
+    ----------
+    rho0 : float
+        Initial momentum coefficient in [0, 1).
+    cooling_iterations : int
+        ``S`` (>= 1).
+    iterations : int
+        Number of coefficients (>= 0).
+
+    Returns
+    -------
+    numpy.ndarray, shape (iterations,), float64
+        ``rho_1 .. rho_iterations``.
     """
     rho0 = _coefficient("rho0", rho0)
     s = check_int("cooling_iterations", cooling_iterations, minimum=1)

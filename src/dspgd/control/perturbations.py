@@ -23,12 +23,42 @@ PERTURBATION_KINDS = ("bernoulli", "gaussian")
 
 
 def bernoulli_perturbation(rng: BatchRNG, size: int, tau: float) -> np.ndarray:
-    """``+-tau`` with probability 1/2 each, shape ``(B, size)``, float64 (command units)."""
+    """``+-tau`` with probability 1/2 each.
+
+    Parameters
+    ----------
+    rng : BatchRNG
+        Per-realization generators (``B`` rows).
+    size : int
+        Number of perturbed channels.
+    tau : float
+        Amplitude (command units).
+
+    Returns
+    -------
+    numpy.ndarray, shape (B, size), float64
+        The perturbation.
+    """
     return rng.signs((size,)) * tau
 
 
 def gaussian_perturbation(rng: BatchRNG, size: int, tau: float) -> np.ndarray:
-    """Normal draws with standard deviation ``tau``, shape ``(B, size)``, float64."""
+    """Normal draws with standard deviation ``tau``.
+
+    Parameters
+    ----------
+    rng : BatchRNG
+        Per-realization generators (``B`` rows).
+    size : int
+        Number of perturbed channels.
+    tau : float
+        Standard deviation (command units).
+
+    Returns
+    -------
+    numpy.ndarray, shape (B, size), float64
+        The perturbation.
+    """
     return rng.standard_normal((size,)) * tau
 
 
