@@ -51,7 +51,22 @@ class Stream(IntEnum):
 
 
 def realization_seed(seed: int, realization: int, *stream: int) -> np.random.SeedSequence:
-    """Seed sequence of realization ``realization`` (and optional sub-stream) under ``seed``."""
+    """Seed sequence of one realization (and optional sub-stream) under a master seed.
+
+    Parameters
+    ----------
+    seed : int
+        Master seed of the run.
+    realization : int
+        Realization index.
+    *stream : int
+        Sub-stream ids (e.g. a :class:`Stream` member).
+
+    Returns
+    -------
+    numpy.random.SeedSequence
+        ``SeedSequence(seed, spawn_key=(realization, *stream))``.
+    """
     return np.random.SeedSequence(int(seed), spawn_key=(int(realization), *map(int, stream)))
 
 
@@ -66,7 +81,7 @@ class BatchRNG:
     seed : int
         Master seed of the run.
     realizations : int or sequence of int
-        Realization indices in the batch (default ``range(batch)``), or an int ``B``.
+        Realization indices in the batch, or an int ``B`` (then ``0 .. B-1``).
     stream : int, default 0
         Sub-stream id, so that different consumers (screens, perturbations, noise) of the same
         realization never share numbers.
@@ -85,28 +100,86 @@ class BatchRNG:
 
     @property
     def batch(self) -> int:
+        """int: number of realizations ``B``."""
         return len(self.generators)
 
     def standard_normal(self, shape: tuple[int, ...] = (), dtype=np.float64) -> np.ndarray:
-        """Standard normal draws, shape ``(B, *shape)``."""
+        """Standard normal draws.
+
+        Parameters
+        ----------
+        shape : tuple of int, default ()
+            Shape of one realization's draw.
+        dtype : numpy dtype, default numpy.float64
+            float64 or float32.
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, *shape)
+            Row ``b`` from realization ``realizations[b]``.
+        """
         return np.stack([g.standard_normal(shape, dtype=dtype) for g in self.generators])
 
     def random(self, shape: tuple[int, ...] = ()) -> np.ndarray:
-        """Uniform draws on [0, 1), shape ``(B, *shape)``."""
+        """Uniform draws on [0, 1).
+
+        Parameters
+        ----------
+        shape : tuple of int, default ()
+            Shape of one realization's draw.
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, *shape), float64
+            Row ``b`` from realization ``realizations[b]``.
+        """
         return np.stack([g.random(shape) for g in self.generators])
 
     def signs(self, shape: tuple[int, ...] = ()) -> np.ndarray:
-        """Bernoulli +-1 draws (float64), shape ``(B, *shape)``."""
+        """Bernoulli +-1 draws.
+
+        Parameters
+        ----------
+        shape : tuple of int, default ()
+            Shape of one realization's draw.
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, *shape), float64
+            Row ``b`` from realization ``realizations[b]``.
+        """
         return np.stack([g.integers(0, 2, size=shape) for g in self.generators]) * 2.0 - 1.0
 
     def poisson(self, lam: np.ndarray) -> np.ndarray:
-        """Poisson draws with mean ``lam`` (shape ``(B, ...)``), one generator per row."""
+        """Poisson draws, one generator per row.
+
+        Parameters
+        ----------
+        lam : numpy.ndarray, shape (B, ...)
+            Expected values (>= 0).
+
+        Returns
+        -------
+        numpy.ndarray, shape of ``lam``, int64
+            The draws.
+        """
         return np.stack([g.poisson(lam[b]) for b, g in enumerate(self.generators)])
 
     def repeat(self, k: int) -> BatchRNG:
         """A view with each realization's generator repeated ``k`` times in a row, for a call
         that handles ``B*K`` images (``K`` frames per realization, realization-major). Draws
-        advance the shared generators, so results stay independent of the batch layout."""
+        advance the shared generators, so results stay independent of the batch layout.
+
+        Parameters
+        ----------
+        k : int
+            Repetitions of each generator.
+
+        Returns
+        -------
+        BatchRNG
+            A view with ``B*k`` rows (``self`` when ``k == 1``).
+        """
         if k == 1:
             return self
         view = BatchRNG.__new__(BatchRNG)
@@ -117,7 +190,22 @@ class BatchRNG:
 
 
 def as_batch_rng(rng: int | BatchRNG | None, batch: int, stream: int = 0) -> BatchRNG:
-    """Accept a seed or an existing :class:`BatchRNG` (checked to have ``batch`` rows)."""
+    """Accept a seed or an existing :class:`BatchRNG` (checked to have ``batch`` rows).
+
+    Parameters
+    ----------
+    rng : int or BatchRNG or None
+        A master seed (None: 0) or generators with ``batch`` rows.
+    batch : int
+        Number of realizations ``B``.
+    stream : int, default 0
+        Sub-stream of a generator made from a seed.
+
+    Returns
+    -------
+    BatchRNG
+        ``rng`` itself, or ``BatchRNG(seed, batch, stream)``.
+    """
     if isinstance(rng, BatchRNG):
         if rng.batch != batch:
             raise ValueError(f"rng has {rng.batch} realizations: expected {batch}")
