@@ -28,7 +28,24 @@ __all__ = ["PDIIntensity", "SubapertureRadius", "SubapertureSharpness"]
 
 class PDIIntensity:
     """Local metrics from a point-diffraction interferometer: per-region fringe intensity
-    (DSPGD2-PDI, maximised). The PDI's regions are an ``n_sensor x n_sensor`` block split."""
+    (DSPGD2-PDI, maximised). The PDI's regions are an ``n_sensor x n_sensor`` block split.
+
+    Parameters
+    ----------
+    pdi : PointDiffractionInterferometer
+        The sensor, with ``n_sensor x n_sensor`` block regions.
+    n_sensor : int
+        Regions across the pupil.
+    n_mirror : int
+        Actuators across the mirror.
+
+    Attributes
+    ----------
+    size : int
+        Number of local metrics, ``n_sensor**2``.
+    registration : numpy.ndarray, shape (n_sensor**2, n_mirror**2), float64
+        Weights from the regions to the actuators (:func:`registration_matrix`).
+    """
 
     maximize = True
 
@@ -41,6 +58,22 @@ class PDIIntensity:
     def evaluate(
         self, phase: np.ndarray, rng: BatchRNG | None = None, noise: bool = True
     ) -> np.ndarray:
+        """The local metrics of pupil phases.
+
+        Parameters
+        ----------
+        phase : numpy.ndarray, shape (B, P, P)
+            Pupil phase in rad.
+        rng : BatchRNG, optional
+            Detector noise source (needed by a noisy detector).
+        noise : bool, default True
+            False: the detector's deterministic response only.
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, size), float32
+            Mean interferogram intensity of each region.
+        """
         return self.pdi.measure(phase, rng=rng, noise=noise).intensity
 
 
@@ -73,6 +106,23 @@ class _ShackHartmannLocal:
     def evaluate(
         self, phase: np.ndarray, rng: BatchRNG | None = None, noise: bool = True
     ) -> np.ndarray:
+        """The local metrics of pupil phases.
+
+        Parameters
+        ----------
+        phase : numpy.ndarray, shape (B, P, P)
+            Pupil phase in rad.
+        rng : BatchRNG, optional
+            Detector noise source (needed by a noisy detector).
+        noise : bool, default True
+            False: the detector's deterministic response only.
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, size), float32
+            ``S_r`` (detector pixels) or normalised ``J2``, per subaperture or combined per
+            actuator.
+        """
         values = self._values(self.sh.measure(phase, rng=rng, noise=noise))
         if self._membership is None:
             return values
@@ -92,7 +142,27 @@ class SubapertureRadius(_ShackHartmannLocal):
     ``"fried"`` (an (N+1) x (N+1) mirror with actuators on the subaperture corners). In the
     centred layout an actuator's symmetric bump adds no mean slope to its own subaperture, so
     its ``S_r`` does not respond to it at first order and DSPGD2-SH stalls; in the Fried
-    layout every actuator tilts the four subapertures around it (docs/methods.md)."""
+    layout every actuator tilts the four subapertures around it (docs/methods.md).
+
+    Parameters
+    ----------
+    sh : ShackHartmann
+        The sensor (``n x n`` lenslets, its valid subapertures report).
+    n_mirror : int
+        Actuators across the mirror.
+    reduction : {"rss", "weighted"}, default "rss"
+        How the subapertures of each actuator cell combine (see above).
+    geometry : {"centred", "fried"}, default "centred"
+        Registration of mirror and lenslets (:func:`registration_matrix`).
+
+    Attributes
+    ----------
+    size : int
+        Number of local metrics: ``n_mirror**2`` for ``"rss"``, the valid subapertures for
+        ``"weighted"``.
+    registration : numpy.ndarray, shape (size, n_mirror**2), float64
+        Weights from the local metrics to the actuators.
+    """
 
     maximize = False
 
@@ -105,7 +175,27 @@ class SubapertureRadius(_ShackHartmannLocal):
 
 class SubapertureSharpness(_ShackHartmannLocal):
     """Local metrics from a Shack-Hartmann: per-subaperture ``J2`` of the spot (DSPGD3,
-    maximised); with a finer sensor, summed over the subapertures of each actuator cell."""
+    maximised); with a finer sensor, summed over the subapertures of each actuator cell.
+
+    Parameters
+    ----------
+    sh : ShackHartmann
+        The sensor (``n x n`` lenslets, its valid subapertures report).
+    n_mirror : int
+        Actuators across the mirror.
+    reduction : {"rss", "weighted"}, default "rss"
+        How the subapertures of each actuator cell combine (see above).
+    geometry : {"centred", "fried"}, default "centred"
+        Registration of mirror and lenslets (:func:`registration_matrix`).
+
+    Attributes
+    ----------
+    size : int
+        Number of local metrics: ``n_mirror**2`` for ``"rss"``, the valid subapertures for
+        ``"weighted"``.
+    registration : numpy.ndarray, shape (size, n_mirror**2), float64
+        Weights from the local metrics to the actuators.
+    """
 
     maximize = True
 
