@@ -71,11 +71,34 @@ class Reading:
 
 @runtime_checkable
 class Plant(Protocol):
-    """What a controller may use. See the module docstring."""
+    """What a controller may use. See the module docstring.
+
+    Attributes
+    ----------
+    batch : int
+        Number of realizations ``B`` driven in parallel (1 for a bench).
+    n_commands : int
+        Length of the command vector.
+    """
 
     batch: int
     n_commands: int
 
-    def reset(self) -> None: ...
+    def reset(self) -> None:
+        """Back to frame 0 with the initial aberration."""
+        ...
 
-    def measure(self, commands: np.ndarray) -> Reading: ...
+    def measure(self, commands: np.ndarray) -> Reading:
+        """Apply ``K`` command vectors per realization, one frame each.
+
+        Parameters
+        ----------
+        commands : numpy.ndarray, shape (B, K, n_commands)
+            Commands in rad of mirror phase.
+
+        Returns
+        -------
+        Reading
+            The metrics (and slopes) of the ``K`` frames.
+        """
+        ...
