@@ -29,8 +29,18 @@ MIN_PIXELS_PER_PITCH = 2
 
 
 def max_actuators(n_pix: int) -> int:
-    """The most actuators across a mirror of pitch ``D / N`` on a ``P``-pixel pupil grid:
-    ``P // 2`` (:data:`MIN_PIXELS_PER_PITCH` pixels per pitch)."""
+    """The most actuators across a mirror of pitch ``D / N`` on a ``P``-pixel pupil grid.
+
+    Parameters
+    ----------
+    n_pix : int
+        Pupil grid size ``P`` (pixels).
+
+    Returns
+    -------
+    int
+        ``P // 2`` (:data:`MIN_PIXELS_PER_PITCH` pixels per pitch).
+    """
     return int(n_pix) // MIN_PIXELS_PER_PITCH
 
 
@@ -145,7 +155,22 @@ def registration_matrix(n_sensor: int, n_mirror: int, geometry: str = "centred")
 
     ``geometry="fried"``: ``n_mirror = N + 1`` actuators on the corners of an ``N x N`` cell
     grid (Fried geometry); each actuator's cell is centred on its corner, so with an
-    ``N x N`` sensor it averages the (up to) four subapertures around it."""
+    ``N x N`` sensor it averages the (up to) four subapertures around it.
+
+    Parameters
+    ----------
+    n_sensor : int
+        Sensor cells across (>= 1).
+    n_mirror : int
+        Actuators across (>= 1; >= 2 for ``"fried"``).
+    geometry : {"centred", "fried"}, default "centred"
+        The layout (see above).
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_sensor**2, n_mirror**2), float64
+        The registration; each column sums to 1.
+    """
     n_sensor = check_int("n_sensor", n_sensor, minimum=1)
     n_mirror = check_int("n_mirror", n_mirror, minimum=1)
     check_choice("geometry", geometry, ("centred", "fried"))
@@ -158,6 +183,17 @@ def registration_matrix(n_sensor: int, n_mirror: int, geometry: str = "centred")
 
 
 def normalize_columns(matrix: np.ndarray) -> np.ndarray:
-    """``matrix`` with each column divided by its sum (all-zero columns stay zero)."""
+    """``matrix`` with each column divided by its sum (all-zero columns stay zero).
+
+    Parameters
+    ----------
+    matrix : numpy.ndarray, shape (m, n)
+        Non-negative weights.
+
+    Returns
+    -------
+    numpy.ndarray, shape (m, n)
+        The column-normalised weights (dtype of ``matrix``).
+    """
     total = matrix.sum(axis=0, keepdims=True)
     return np.divide(matrix, total, out=np.zeros_like(matrix), where=total > 0)
