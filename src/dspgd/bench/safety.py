@@ -21,7 +21,25 @@ from dspgd.bench.errors import SafetyError
 def load_vector(path: str | Path, size: int, name: str) -> np.ndarray:
     """A float64 vector of ``size`` from ``.npy``, ``.fits`` (first HDU with data) or text.
 
-    Raises ``ValueError`` naming ``name``, the file and what was wrong."""
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The file (``.npy``, ``.fits``/``.fit``, ``.csv`` or whitespace-separated text).
+    size : int
+        Number of values it must hold.
+    name : str
+        The config key, for the message.
+
+    Returns
+    -------
+    numpy.ndarray, shape (size,), float64
+        The finite values, flattened.
+
+    Raises
+    ------
+    ValueError
+        Naming ``name``, the file and what was wrong.
+    """
     path = Path(path)
     if not path.is_file():
         raise ValueError(f"{name}={str(path)!r}: no such file")
@@ -60,6 +78,11 @@ class CommandUnits:
         ``(lo, hi)`` device units the device accepts.
     stroke : float, optional
         Optional further limit ``|u| <= stroke`` (rad).
+
+    Attributes
+    ----------
+    range : tuple of numpy.ndarray
+        ``(lo, hi)``: the range in rad, two ``(n,)`` float64 arrays.
     """
 
     def __init__(self, n: int, gain=1.0, offset=0.0, device_range=(0.0, 1.0), stroke=None):
@@ -82,16 +105,52 @@ class CommandUnits:
         self.range = (rlo, rhi)
 
     def clip(self, u: np.ndarray) -> tuple[np.ndarray, int]:
-        """Commands clipped into the range (rad), and how many were out of it."""
+        """Commands clipped into the range.
+
+        Parameters
+        ----------
+        u : numpy.ndarray, shape (n,)
+            Commands in rad.
+
+        Returns
+        -------
+        clipped : numpy.ndarray, shape (n,), float64
+            The commands inside the range.
+        n_clipped : int
+            How many were out of it.
+        """
         lo, hi = self.range
         c = np.clip(u, lo, hi)
         return c, int(np.count_nonzero(c != u))
 
     def to_device(self, u: np.ndarray) -> np.ndarray:
-        """Device pattern of radian commands (no clipping; see :meth:`clip`)."""
+        """Device pattern of radian commands (no clipping; see :meth:`clip`).
+
+        Parameters
+        ----------
+        u : numpy.ndarray, shape (n,)
+            Commands in rad.
+
+        Returns
+        -------
+        numpy.ndarray, shape (n,), float64
+            ``offset + gain * u`` in device units.
+        """
         return self.offset + self.gain * np.asarray(u, np.float64)
 
     def to_radians(self, pattern: np.ndarray) -> np.ndarray:
+        """Radian commands of a device pattern (the inverse of :meth:`to_device`).
+
+        Parameters
+        ----------
+        pattern : numpy.ndarray, shape (n,)
+            Pattern in device units.
+
+        Returns
+        -------
+        numpy.ndarray, shape (n,), float64
+            ``(pattern - offset) / gain`` in rad.
+        """
         return (np.asarray(pattern, np.float64) - self.offset) / self.gain
 
 
@@ -104,10 +163,29 @@ class Watchdog:
     identical frames for identical commands: ``check_frozen=False``), or when more than
     ``saturation_fraction`` of its ROI pixels are saturated. ``max_bad_frames`` bad frames in
     a row raise :class:`SafetyError`.
+
+    Parameters
+    ----------
+    max_bad_frames : int, default 3
+        Bad frames in a row that raise.
+    saturation_fraction : float, default 0.001
+        Largest fraction of saturated ROI pixels of a good frame.
+    check_frozen : bool, default True
+        Count a frame identical to the previous one as bad.
+
+    Attributes
+    ----------
+    bad_in_row : int
+        Bad frames in a row so far.
+    bad_total : int
+        Bad frames since construction.
     """
 
     def __init__(
-        self, max_bad_frames: int = 3, saturation_fraction: float = 0.001, check_frozen=True
+        self,
+        max_bad_frames: int = 3,
+        saturation_fraction: float = 0.001,
+        check_frozen: bool = True,
     ) -> None:
         self.max_bad_frames = int(max_bad_frames)
         self.check_frozen = bool(check_frozen)
@@ -117,7 +195,29 @@ class Watchdog:
         self.bad_total = 0
 
     def check(self, camera: str, image: np.ndarray, timestamp: float, saturated: float) -> bool:
-        """True when the frame is good; raises after too many bad frames in a row."""
+        """Check one frame.
+
+        Parameters
+        ----------
+        camera : str
+            The camera's name (frames are compared per camera).
+        image : numpy.ndarray
+            The frame.
+        timestamp : float
+            Its time stamp in s.
+        saturated : float
+            Fraction of its ROI pixels that are saturated.
+
+        Returns
+        -------
+        bool
+            True when the frame is good.
+
+        Raises
+        ------
+        SafetyError
+            After ``max_bad_frames`` bad frames in a row.
+        """
         why = None
         prev = self._last.get(camera)
         if prev is not None and timestamp <= prev[0]:
