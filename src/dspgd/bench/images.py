@@ -41,20 +41,50 @@ class ImagePipeline:
         Raw level (camera counts) at or above which a pixel is saturated; None: no check.
     """
 
-    def __init__(self, roi=None, background: np.ndarray | None = None, saturation=None):
+    def __init__(
+        self,
+        roi: tuple[int, int, int, int] | None = None,
+        background: np.ndarray | None = None,
+        saturation: float | None = None,
+    ):
         self.roi = None if roi is None else tuple(int(v) for v in roi)
         self.background = None if background is None else np.asarray(background, np.float32)
         self.saturation = None if saturation is None else float(saturation)
 
     def crop(self, image: np.ndarray) -> np.ndarray:
+        """The ROI of images.
+
+        Parameters
+        ----------
+        image : numpy.ndarray, shape (..., H, W)
+            Full sensor frames.
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., height, width)
+            A view of the ROI (the frame itself without a ROI).
+        """
         if self.roi is None:
             return image
         y0, x0, h, w = self.roi
         return image[..., y0 : y0 + h, x0 : x0 + w]
 
     def process(self, raw: np.ndarray) -> tuple[np.ndarray, float]:
-        """``(image, saturated fraction)``: the ROI minus background, float32, and the fraction
-        of ROI pixels at or above the saturation level in the raw frame."""
+        """Background-subtracted ROI of a raw frame, and its saturation.
+
+        Parameters
+        ----------
+        raw : numpy.ndarray, shape (..., H, W)
+            Raw camera frame(s), camera counts.
+
+        Returns
+        -------
+        image : numpy.ndarray, shape (..., height, width), float32
+            The ROI minus the background.
+        saturated : float
+            Fraction of ROI pixels at or above the saturation level in the raw frame (0
+            without a saturation level).
+        """
         raw = np.asarray(raw)
         cut = self.crop(raw)
         sat = 0.0 if self.saturation is None else float(np.mean(cut >= self.saturation))
@@ -118,6 +148,7 @@ class FocalMetric:
 
     @property
     def maximize(self) -> bool:
+        """bool: whether the metric is maximised (J2, J3, J4) or minimised (J1)."""
         return FOCAL_METRICS[self.name]
 
     def _coords(self, shape: tuple[int, int]):
@@ -131,7 +162,18 @@ class FocalMetric:
         return self._grid[1:]
 
     def evaluate(self, image: np.ndarray) -> np.ndarray:
-        """The metric of images ``(..., H, W)``: ``(...)`` float64."""
+        """The metric of processed focal-plane images.
+
+        Parameters
+        ----------
+        image : numpy.ndarray, shape (..., H, W)
+            Images after :class:`ImagePipeline`.
+
+        Returns
+        -------
+        numpy.ndarray, shape (...), float64
+            The metric values.
+        """
         p = np.asarray(image, dtype=np.float64)
         tot = p.sum(axis=(-2, -1))
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -148,8 +190,20 @@ class FocalMetric:
 
 
 def diffraction_references(psf: np.ndarray) -> tuple[float, float]:
-    """``(strehl_reference, sharpness_reference)`` of a diffraction-limited image ``(H, W)``
-    (for :class:`FocalMetric`): peak over total flux and ``sum I^2 / (sum I)^2``."""
+    """The normalisations of :class:`FocalMetric` from a diffraction-limited image.
+
+    Parameters
+    ----------
+    psf : numpy.ndarray, shape (H, W)
+        Diffraction-limited image on the camera.
+
+    Returns
+    -------
+    strehl_reference : float
+        Peak over total flux.
+    sharpness_reference : float
+        ``sum I^2 / (sum I)^2``.
+    """
     p = np.asarray(psf, dtype=np.float64)
     tot = p.sum()
     return float(p.max() / tot), float((p * p).sum() / tot**2)
@@ -159,10 +213,22 @@ def diffraction_references(psf: np.ndarray) -> tuple[float, float]:
 def centre_of_gravity(
     spots: np.ndarray, wx: np.ndarray, wy: np.ndarray, threshold: float = 0.0
 ) -> np.ndarray:
-    """Centres of gravity ``(..., 2, S)`` of spot images flattened to ``(..., S, L*L)``.
+    """Centres of gravity of spot images (the simulation's ``ShackHartmann._cog``).
 
-    ``wx``, ``wy`` ``(L*L,)``: pixel coordinates. ``threshold`` in [0, 1): pixels below that
-    fraction of each spot's maximum count as 0 (the simulation's ``ShackHartmann._cog``)."""
+    Parameters
+    ----------
+    spots : numpy.ndarray, shape (..., S, L*L), float32
+        Spot images, flattened.
+    wx, wy : numpy.ndarray, shape (L*L,), float32
+        Pixel coordinates along x and y.
+    threshold : float, default 0.0
+        In [0, 1): pixels below that fraction of each spot's maximum count as 0.
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., 2, S)
+        Centroids in pixels (row 0: x, row 1: y); 0 for a dark spot.
+    """
     flat = spots
     if threshold > 0.0:
         peak = flat.max(axis=-1, keepdims=True)
@@ -175,7 +241,18 @@ def centre_of_gravity(
 
 
 def spot_sharpness(spots: np.ndarray) -> np.ndarray:
-    """``sum I^2 / (sum I)^2`` per spot of ``(..., S, L*L)`` images: ``(..., S)``."""
+    """``sum I^2 / (sum I)^2`` per spot.
+
+    Parameters
+    ----------
+    spots : numpy.ndarray, shape (..., S, L*L)
+        Spot images, flattened.
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., S)
+        The sharpness (0 for a dark spot).
+    """
     s1 = np.einsum("...k->...", spots)
     s2 = np.einsum("...k,...k->...", spots, spots)
     den = np.square(s1)
@@ -241,7 +318,22 @@ class LensletGrid:
         rounded to whole pixels (the cells are cut by reshaping), which is refused when the
         rounding would misplace the last cell by half a pixel or more. A cell is valid when
         it holds at least ``min_illumination`` of the brightest cell's light (spot light is
-        proportional to the lit area of the lenslet)."""
+        proportional to the lit area of the lenslet).
+
+        Parameters
+        ----------
+        image : numpy.ndarray, shape (H, W)
+            A processed Shack-Hartmann frame.
+        n_lenslets : int
+            Lenslets across.
+        min_illumination : float, default 0.5
+            Fraction of the brightest cell's flux a valid cell holds.
+
+        Returns
+        -------
+        LensletGrid
+            The registered grid; one-line ``ValueError`` when it cannot be found.
+        """
         img = np.asarray(image, dtype=np.float64)
         n = int(n_lenslets)
         h, w = img.shape
@@ -266,7 +358,18 @@ class LensletGrid:
         return grid
 
     def cells(self, image: np.ndarray) -> np.ndarray:
-        """All ``n*n`` cells of images ``(..., H, W)``: ``(..., n*n, L*L)`` (row-major)."""
+        """All ``n*n`` cells of images.
+
+        Parameters
+        ----------
+        image : numpy.ndarray, shape (..., H, W)
+            Processed frames.
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., n*n, L*L)
+            The cells, row-major, each flattened.
+        """
         n, size = self.n_lenslets, self.pixels
         y0, x0 = self.origin
         crop = image[..., y0 : y0 + n * size, x0 : x0 + n * size]
@@ -294,7 +397,11 @@ class ShackHartmannImage:
     """
 
     def __init__(
-        self, grid: LensletGrid, threshold: float = 0.0, reference=None, j2_reference=None
+        self,
+        grid: LensletGrid,
+        threshold: float = 0.0,
+        reference: np.ndarray | None = None,
+        j2_reference: np.ndarray | None = None,
     ):
         self.grid = grid
         self.threshold = float(threshold)
@@ -318,7 +425,18 @@ class ShackHartmannImage:
         self.j2_reference = None if j2_reference is None else np.asarray(j2_reference, np.float32)
 
     def spots(self, image: np.ndarray) -> np.ndarray:
-        """Valid spot images ``(..., n_valid, L*L)`` float32 (one gather)."""
+        """Valid spot images (one gather).
+
+        Parameters
+        ----------
+        image : numpy.ndarray, shape (..., H, W)
+            Processed frames.
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., n_valid, L*L), float32
+            The spots of the valid cells.
+        """
         image = np.asarray(image, dtype=np.float32)
         shape = image.shape[-2:]
         if self._idx is None or self._shape != shape:
@@ -332,8 +450,19 @@ class ShackHartmannImage:
         return flat[..., self._idx]
 
     def measure(self, image: np.ndarray) -> dict[str, np.ndarray]:
-        """``centroids`` ``(..., 2, n_valid)`` (from the reference), ``sr`` ``(..., n_valid)``
-        (Eq. 18, pixels) and ``j2`` ``(..., n_valid)`` of images ``(..., H, W)``."""
+        """Shack-Hartmann metrics of processed frames.
+
+        Parameters
+        ----------
+        image : numpy.ndarray, shape (..., H, W)
+            Processed frames.
+
+        Returns
+        -------
+        dict of str to numpy.ndarray
+            ``centroids`` ``(..., 2, n_valid)`` (pixels, from the reference), ``sr``
+            ``(..., n_valid)`` (Eq. 18, pixels) and ``j2`` ``(..., n_valid)``.
+        """
         s = self.spots(image)
         cent = centre_of_gravity(s, self._wx, self._wy, self.threshold) - self.reference
         j2 = spot_sharpness(s)
@@ -345,7 +474,22 @@ class ShackHartmannImage:
 class PDIImage:
     """PDI region intensities from an interferogram: the ROI is the pupil's ``P x P`` grid,
     split into ``n x n`` blocks by :func:`dspgd.sensors.regions.block_regions` (mean intensity
-    over the aperture pixels of each block, the simulated PDI's own reduction)."""
+    over the aperture pixels of each block, the simulated PDI's own reduction).
+
+    Parameters
+    ----------
+    n_pix : int
+        ROI side ``P`` in pixels (the pupil grid).
+    channels : int
+        Blocks across (must divide ``P``).
+    obstruction : float, default 0.0
+        Central obstruction (fraction of the diameter).
+
+    Attributes
+    ----------
+    size : int
+        Number of regions, ``channels**2``.
+    """
 
     def __init__(self, n_pix: int, channels: int, obstruction: float = 0.0) -> None:
         self.pupil = Pupil(int(n_pix), 1.0, obstruction)
@@ -353,5 +497,16 @@ class PDIImage:
         self.size = self.regions.n_regions
 
     def intensities(self, image: np.ndarray) -> np.ndarray:
-        """``(..., n_regions)`` float64 for interferograms ``(..., P, P)``."""
+        """Region intensities of interferograms.
+
+        Parameters
+        ----------
+        image : numpy.ndarray, shape (..., P, P)
+            Processed interferograms.
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., n_regions), float64
+            Mean intensity over the aperture pixels of each block.
+        """
         return np.asarray(self.regions.apply(np.asarray(image, np.float32)), np.float64)
