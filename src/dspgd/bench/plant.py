@@ -28,7 +28,13 @@ from dspgd.plant import Reading
 
 
 class PDILocal:
-    """PDI region intensities as local metrics (maximised)."""
+    """PDI region intensities as local metrics (maximised).
+
+    Parameters
+    ----------
+    pdi : PDIImage
+        The region map of the interferogram.
+    """
 
     maximize = True
 
@@ -37,6 +43,20 @@ class PDILocal:
         self.size = pdi.size
 
     def evaluate(self, image: np.ndarray) -> tuple[np.ndarray, None]:
+        """Local metrics of one interferogram.
+
+        Parameters
+        ----------
+        image : numpy.ndarray
+            The processed wavefront-sensor frame.
+
+        Returns
+        -------
+        values : numpy.ndarray, shape (size,), float64
+            The local metrics.
+        centroids : None
+            A PDI has no slopes.
+        """
         return self.pdi.intensities(image), None
 
 
@@ -56,7 +76,9 @@ class ShackHartmannLocal:
         metric per valid subaperture.
     """
 
-    def __init__(self, sh: ShackHartmannImage, kind: str = "sr", membership=None) -> None:
+    def __init__(
+        self, sh: ShackHartmannImage, kind: str = "sr", membership: np.ndarray | None = None
+    ) -> None:
         if kind not in ("sr", "j2"):
             raise ValueError(f"kind={kind!r}: allowed 'sr', 'j2'")
         self.sh = sh
@@ -68,6 +90,20 @@ class ShackHartmannLocal:
         self._member = None if membership is None else sparse.csr_matrix(self.membership)
 
     def evaluate(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Local metrics and centroids of one Shack-Hartmann frame.
+
+        Parameters
+        ----------
+        image : numpy.ndarray
+            The processed wavefront-sensor frame.
+
+        Returns
+        -------
+        values : numpy.ndarray, shape (size,), float64
+            The local metrics.
+        centroids : numpy.ndarray, shape (2, n_valid), float64
+            Centroids in pixels from the reference.
+        """
         m = self.sh.measure(image)
         values = np.asarray(m[self.kind], np.float64)
         if self.membership is not None:
@@ -166,7 +202,23 @@ class BenchPlant:
 
     # ------------------------------------------------------------------ device actions
     def apply(self, u: np.ndarray) -> np.ndarray:
-        """Check, clip and apply radian commands ``(n,)``; returns what was applied (rad)."""
+        """Check, clip and apply radian commands.
+
+        Parameters
+        ----------
+        u : numpy.ndarray, shape (n_commands,)
+            Commands in rad.
+
+        Returns
+        -------
+        numpy.ndarray, shape (n_commands,), float64
+            What was applied (rad): clipped, zero in a dry run.
+
+        Raises
+        ------
+        SafetyError
+            When a command is NaN or infinite (nothing is applied).
+        """
         u = np.asarray(u, dtype=np.float64).reshape(self.n_commands)
         if not np.all(np.isfinite(u)):
             raise SafetyError("commands contain NaN or inf: not applied")
@@ -185,9 +237,26 @@ class BenchPlant:
         self.last_applied = np.zeros(self.n_commands)
 
     def reset(self) -> None:
+        """Apply the flat pattern (see :meth:`flat`)."""
         self.flat()
 
     def grab(self, camera, pipeline: ImagePipeline) -> tuple[np.ndarray, float]:
+        """Grab, process and check one frame of a camera.
+
+        Parameters
+        ----------
+        camera : MicroscopeCamera or CallableCamera
+            Any camera with ``name`` and ``grab() -> (image, timestamp)``.
+        pipeline : ImagePipeline
+            Its ROI, background and saturation level.
+
+        Returns
+        -------
+        image : numpy.ndarray, float32
+            The processed frame.
+        timestamp : float
+            The camera's time stamp (s).
+        """
         raw, stamp = camera.grab()
         image, sat = pipeline.process(raw)
         self.watchdog.check(camera.name, image, stamp, sat)
@@ -195,7 +264,24 @@ class BenchPlant:
 
     # ------------------------------------------------------------------ Plant interface
     def frame(self, u: np.ndarray) -> tuple[float, np.ndarray | None, np.ndarray | None, float]:
-        """One frame: ``(metric, local or None, centroids or None, timestamp)``."""
+        """One frame: apply ``u``, wait ``settle_time``, grab and evaluate the cameras.
+
+        Parameters
+        ----------
+        u : numpy.ndarray, shape (n_commands,)
+            Commands in rad.
+
+        Returns
+        -------
+        metric : float
+            The global metric of the focal-plane frame.
+        local : numpy.ndarray or None
+            The local metrics (None without a wavefront sensor).
+        centroids : numpy.ndarray or None
+            Shack-Hartmann centroids (None without one).
+        timestamp : float
+            The focal-plane camera's time stamp (s).
+        """
         start = time.perf_counter()
         if self._t0 is None:
             self._t0 = start
@@ -216,6 +302,19 @@ class BenchPlant:
         return metric, local, cent, stamp
 
     def measure(self, commands: np.ndarray) -> Reading:
+        """Apply ``K`` command vectors, one frame each (the :class:`dspgd.plant.Plant` call).
+
+        Parameters
+        ----------
+        commands : numpy.ndarray, shape (1, K, n_commands)
+            Commands in rad.
+
+        Returns
+        -------
+        Reading
+            ``metric`` ``(1, K)``, ``local`` ``(1, K, local_size)`` and ``slopes`` (the
+            Shack-Hartmann centroids, pixels) where the bench has them.
+        """
         c = np.asarray(commands, dtype=np.float64)
         if c.ndim != 3 or c.shape[0] != 1 or c.shape[2] != self.n_commands:
             raise ValueError(f"commands has shape {c.shape}: expected (1, K, {self.n_commands})")
@@ -237,8 +336,15 @@ class BenchPlant:
 
     # ------------------------------------------------------------------ diagnostics
     def statistics(self) -> dict[str, float]:
-        """Loop rate (frames/s over the frames so far) and frame latency (s): mean, median,
-        99th percentile, max."""
+        """Loop rate and frame latency so far.
+
+        Returns
+        -------
+        dict of str to float
+            ``frames``, ``rate`` (frames/s) and the latency in s: ``latency_mean``,
+            ``latency_median``, ``latency_p99``, ``latency_max`` (only ``frames`` before the
+            first frame).
+        """
         lat = np.array(self._latency)
         if lat.size == 0:
             return {"frames": 0}
