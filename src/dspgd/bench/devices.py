@@ -48,27 +48,61 @@ def _transport_errors() -> tuple[type[BaseException], ...]:
 
 
 class CallableMirror:
-    """A mirror from a callable ``apply(pattern)`` (device units, ``(n_actuators,)``)."""
+    """A mirror from a callable ``apply(pattern)`` (device units, ``(n_actuators,)``).
 
-    def __init__(self, apply: Callable[[np.ndarray], None], n_actuators: int, name="mirror"):
+    Parameters
+    ----------
+    apply : callable
+        ``apply(pattern)``, the pattern a float64 ``(n_actuators,)`` array in device units.
+    n_actuators : int
+        Actuators.
+    name : str, default "mirror"
+        Role used in error messages.
+    """
+
+    def __init__(self, apply: Callable[[np.ndarray], None], n_actuators: int, name: str = "mirror"):
         self._apply = apply
         self.n_actuators = int(n_actuators)
         self.name = str(name)
 
     def apply(self, pattern: np.ndarray) -> None:
+        """Send a pattern to the mirror.
+
+        Parameters
+        ----------
+        pattern : numpy.ndarray, shape (n_actuators,)
+            Device units.
+        """
         self._apply(np.asarray(pattern, dtype=np.float64))
 
 
 class CallableCamera:
     """A camera from a callable ``grab() -> image`` or ``grab() -> (image, timestamp)``.
 
-    Without a timestamp the frame is stamped with ``time.time()`` when ``grab`` returns."""
+    Without a timestamp the frame is stamped with ``time.time()`` when ``grab`` returns.
+
+    Parameters
+    ----------
+    grab : callable
+        ``grab() -> image`` or ``grab() -> (image, timestamp)`` (one new frame per call).
+    name : str, default "camera"
+        Role used in error messages.
+    """
 
     def __init__(self, grab: Callable[[], object], name: str = "camera"):
         self._grab = grab
         self.name = str(name)
 
     def grab(self) -> tuple[np.ndarray, float]:
+        """One new frame.
+
+        Returns
+        -------
+        image : numpy.ndarray
+            The frame.
+        timestamp : float
+            Its time stamp in s (``time.time()`` scale).
+        """
         out = self._grab()
         if isinstance(out, tuple):
             return np.asarray(out[0]), float(out[1])
@@ -99,6 +133,18 @@ class MicroscopeMirror:
         self._errors = errors
 
     def apply(self, pattern: np.ndarray) -> None:
+        """Send a pattern to the mirror (``apply_pattern``).
+
+        Parameters
+        ----------
+        pattern : numpy.ndarray, shape (n_actuators,)
+            Device units.
+
+        Raises
+        ------
+        DeviceLost
+            When the device does not answer.
+        """
         try:
             self.device.apply_pattern(np.asarray(pattern, dtype=np.float64))
         except self._errors as exc:
@@ -155,6 +201,20 @@ class MicroscopeCamera:
         self._errors = errors
 
     def grab(self) -> tuple[np.ndarray, float]:
+        """Software-trigger the camera and wait for that trigger's frame.
+
+        Returns
+        -------
+        image : numpy.ndarray
+            The frame.
+        timestamp : float
+            The camera's time stamp in s.
+
+        Raises
+        ------
+        DeviceLost
+            When no frame comes within ``timeout`` or the device does not answer.
+        """
         try:
             self.device.trigger()
         except self._errors as exc:
@@ -205,12 +265,35 @@ def connect(
     frame_timeout: float = 5.0,
     data: bool = False,
 ):
-    """A ``microscope.clients.Client`` (``DataClient`` with ``data``, for a camera: its frames
-    come back to a Pyro daemon on 127.0.0.1 for a loopback URI) for the device at ``uri``.
+    """A ``microscope.clients.Client`` for the device at ``uri``.
 
     Connecting waits at most ``connect_timeout`` seconds; every later call at most
-    ``frame_timeout``. Raises :class:`DeviceLost` naming ``role`` and ``uri`` when the device
-    does not answer."""
+    ``frame_timeout``.
+
+    Parameters
+    ----------
+    uri : str
+        Pyro URI of the device (``PYRO:name@host:port``).
+    role : str
+        ``"mirror"``, ``"camera"``, ..., for the messages.
+    connect_timeout : float, default 2.0
+        Seconds to connect.
+    frame_timeout : float, default 5.0
+        Seconds for every later call.
+    data : bool, default False
+        A ``DataClient`` (for a camera: its frames come back to a Pyro daemon on 127.0.0.1
+        for a loopback URI).
+
+    Returns
+    -------
+    microscope.clients.Client or microscope.clients.DataClient
+        The client.
+
+    Raises
+    ------
+    DeviceLost
+        Naming ``role`` and ``uri`` when the device does not answer.
+    """
     import microscope.clients
     import Pyro4
 
@@ -228,8 +311,14 @@ def connect(
     return client
 
 
-def release(client) -> None:
-    """Close the Pyro connection of a client made by :func:`connect` (no-op otherwise)."""
+def release(client: object) -> None:
+    """Close the Pyro connection of a client made by :func:`connect` (no-op otherwise).
+
+    Parameters
+    ----------
+    client : microscope.clients.Client
+        The client (anything else is ignored).
+    """
     proxy = getattr(client, "_proxy", None)
     if proxy is not None:
         try:
