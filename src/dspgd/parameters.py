@@ -29,9 +29,23 @@ KINDS = ("int", "float", "str", "bool", "str-list")
 class Limits:
     """What a parameter accepts (the field metadata under the key ``"dspgd"``).
 
-    ``kind`` is one of :data:`KINDS`; ``minimum``/``maximum`` are bounds (inclusive unless
-    ``exclusive_min``/``exclusive_max``); ``choices`` the allowed values of a string;
-    ``optional``: ``None`` is allowed (unset); ``units`` and ``help`` document it."""
+    Attributes
+    ----------
+    kind : {"int", "float", "str", "bool", "str-list"}
+        The type (:data:`KINDS`).
+    minimum, maximum : float, optional
+        Bounds (inclusive unless ``exclusive_min`` / ``exclusive_max``).
+    exclusive_min, exclusive_max : bool
+        The bound itself is not allowed.
+    choices : tuple of str, optional
+        The allowed values of a string (or of the items of a string list).
+    optional : bool
+        ``None`` is allowed (unset).
+    units : str
+        Units, for the docs.
+    help : str
+        One line, for the docs.
+    """
 
     kind: str
     minimum: float | None = None
@@ -44,7 +58,14 @@ class Limits:
     help: str = ""
 
     def allowed(self) -> str:
-        """The rule in words: ``"> 0, < 1"``, ``"diffractive, geometric"``."""
+        """The rule in words.
+
+        Returns
+        -------
+        str
+            E.g. ``"> 0, < 1"`` or ``"diffractive, geometric"`` (empty: anything of the
+            kind).
+        """
         if self.choices is not None:
             return ", ".join(self.choices)
         parts = []
@@ -55,8 +76,28 @@ class Limits:
         return ", ".join(parts)
 
     def check(self, name: str, value: Any) -> Any:
-        """``value`` checked (ints accepted for floats) and returned clean; raises a one-line
-        ``TypeError`` (wrong type) or ``ValueError`` (out of range) starting ``name=value:``."""
+        """A value checked (ints accepted for floats) and returned clean.
+
+        Parameters
+        ----------
+        name : str
+            The key the one-line error starts with (``name=value: ...``).
+        value : Any
+            The value.
+
+        Returns
+        -------
+        Any
+            The clean value (a float for an int given to a float parameter, a list for a
+            string list).
+
+        Raises
+        ------
+        TypeError
+            For a wrong type (or None where a value is required).
+        ValueError
+            For a value out of range or not among the choices.
+        """
         if value is None:
             if self.optional:
                 return None
@@ -122,7 +163,34 @@ def parameter(
 ) -> Any:
     """A dataclass field carrying its :class:`Limits` (see the module docstring).
 
-    A mutable default (a list) is given as ``default_factory``."""
+    A mutable default (a list) is given as ``default_factory``.
+
+    Parameters
+    ----------
+    default : Any, optional
+        The default value.
+    kind : {"int", "float", "str", "bool", "str-list"}
+        The type.
+    minimum, maximum : float, optional
+        Bounds.
+    exclusive_min, exclusive_max : bool, default False
+        The bound itself is not allowed.
+    choices : tuple of str, optional
+        Allowed values.
+    optional : bool, default False
+        ``None`` is allowed.
+    units : str, default ""
+        Units, for the docs.
+    help : str, default ""
+        One line, for the docs.
+    default_factory : callable, optional
+        Makes a mutable default.
+
+    Returns
+    -------
+    dataclasses.Field
+        The field, its :class:`Limits` in ``metadata["dspgd"]``.
+    """
     if kind not in KINDS:
         raise ValueError(f"kind={kind!r}: must be one of {', '.join(KINDS)}")
     limits = Limits(
@@ -135,14 +203,43 @@ def parameter(
 
 
 def limits_of(cls_or_obj: Any) -> dict[str, Limits]:
-    """``{field name: Limits}`` of the parameters of a dataclass (in declaration order)."""
+    """The limits of the parameters of a dataclass.
+
+    Parameters
+    ----------
+    cls_or_obj : type or object
+        A dataclass or an instance of one.
+
+    Returns
+    -------
+    dict of str to Limits
+        ``{field name: Limits}`` in declaration order.
+    """
     return {
         f.name: f.metadata["dspgd"] for f in dataclasses.fields(cls_or_obj) if "dspgd" in f.metadata
     }
 
 
 def default_of(cls: Any, name: str) -> Any:
-    """The declared default of parameter ``name`` of the dataclass ``cls``."""
+    """The declared default of one parameter of a dataclass.
+
+    Parameters
+    ----------
+    cls : type
+        The dataclass.
+    name : str
+        The parameter.
+
+    Returns
+    -------
+    Any
+        Its default (a fresh one from ``default_factory``).
+
+    Raises
+    ------
+    KeyError
+        If there is no such parameter or it has no default.
+    """
     for f in dataclasses.fields(cls):
         if f.name == name:
             if f.default is not MISSING:
@@ -154,14 +251,38 @@ def default_of(cls: Any, name: str) -> Any:
 
 
 def check_parameter(cls: Any, name: str, value: Any, label: str | None = None) -> Any:
-    """``value`` checked against the limits of ``cls``'s parameter ``name`` (error names
-    ``label``, default ``name``)."""
+    """A value checked against the limits of one parameter of a dataclass.
+
+    Parameters
+    ----------
+    cls : type
+        The dataclass.
+    name : str
+        The parameter.
+    value : Any
+        The value.
+    label : str, optional
+        The key the error names (default ``name``).
+
+    Returns
+    -------
+    Any
+        The clean value (see :meth:`Limits.check`).
+    """
     return limits_of(cls)[name].check(name if label is None else label, value)
 
 
 def check_parameters(obj: Any, prefix: str = "") -> None:
     """Check every parameter of a dataclass instance (call from ``__post_init__``); clean
-    values (ints given for floats) are written back."""
+    values (ints given for floats) are written back.
+
+    Parameters
+    ----------
+    obj : object
+        The dataclass instance.
+    prefix : str, default ""
+        Prefix of the keys in error messages (e.g. ``"noise."``).
+    """
     for name, lim in limits_of(obj).items():
         value = getattr(obj, name)
         clean = lim.check(f"{prefix}{name}", value)
