@@ -71,20 +71,40 @@ OVERRIDABLE = ("realizations", "chunk", "retries", "iterations", "seed")
 
 @dataclass(frozen=True)
 class Axis:
-    """One swept config key and its values (checked and cleaned: floats for float fields)."""
+    """One swept config key and its values (checked and cleaned: floats for float fields).
+
+    Attributes
+    ----------
+    key : str
+        Dotted config key (``"mirror.n_actuators"``) or ``"method"``.
+    values : tuple
+        The values, in order.
+    """
 
     key: str
     values: tuple[Any, ...]
 
     @property
     def size(self) -> int:
+        """int: number of values."""
         return len(self.values)
 
 
 @dataclass(frozen=True)
 class GridPoint:
-    """One point of the grid: its position ``index`` along every axis, the method and the
-    other axis values (dotted key -> value), and its checked point config."""
+    """One point of the grid.
+
+    Attributes
+    ----------
+    index : tuple of int
+        Its position along every axis.
+    method : str
+        The method.
+    changes : dict of str to Any
+        The other axis values (dotted key -> value).
+    config : dict
+        Its checked point config.
+    """
 
     index: tuple[int, ...]
     method: str
@@ -92,13 +112,40 @@ class GridPoint:
     config: dict = field(repr=False)
 
     def label(self, axes: tuple[Axis, ...]) -> str:
-        """``method='spgd', mirror.n_actuators=16``: the point's axis values."""
+        """The point's axis values in one line.
+
+        Parameters
+        ----------
+        axes : tuple of Axis
+            The sweep's axes.
+
+        Returns
+        -------
+        str
+            E.g. ``method='spgd', mirror.n_actuators=16``.
+        """
         return ", ".join(f"{a.key}={a.values[i]!r}" for a, i in zip(axes, self.index, strict=True))
 
 
 @dataclass(frozen=True)
 class Sweep:
-    """A checked sweep: the resolved base config, the axes, the grid and the task split."""
+    """A checked sweep: the resolved base config, the axes, the grid and the task split.
+
+    Attributes
+    ----------
+    base : dict
+        The resolved base config.
+    axes : tuple of Axis
+        The swept keys.
+    realizations : int
+        Realizations per grid point.
+    chunk : int
+        Realizations per task.
+    retries : int
+        Retries of a failed task.
+    points : tuple of GridPoint
+        The grid, C order of the axes.
+    """
 
     base: dict = field(repr=False)
     axes: tuple[Axis, ...]
@@ -109,37 +156,64 @@ class Sweep:
 
     @property
     def name(self) -> str:
+        """str: ``experiment.name``."""
         return self.base["experiment"]["name"]
 
     @property
     def seed(self) -> int:
+        """int: ``experiment.seed``."""
         return self.base["experiment"]["seed"]
 
     @property
     def iterations(self) -> int:
+        """int: ``experiment.iterations``."""
         return self.base["experiment"]["iterations"]
 
     @property
     def shape(self) -> tuple[int, ...]:
-        """Sizes of the axes, in order."""
+        """tuple of int: sizes of the axes, in order."""
         return tuple(a.size for a in self.axes)
 
     @property
     def n_chunks(self) -> int:
+        """int: tasks per grid point, ``ceil(realizations / chunk)``."""
         return -(-self.realizations // self.chunk)
 
     def tasks(self) -> list[Task]:
-        """Every task, point-major; chunk ``k`` holds realizations ``k*chunk ..``."""
+        """Every task, point-major; chunk ``k`` holds realizations ``k*chunk ..``.
+
+        Returns
+        -------
+        list of Task
+            The tasks.
+        """
         return chunked(len(self.points), self.realizations, self.chunk)
 
     def describe(self, task: Task) -> str:
-        """A task's parameters in one line (for logs and failure reports)."""
+        """A task's parameters in one line (for logs and failure reports).
+
+        Parameters
+        ----------
+        task : Task
+            One of :meth:`tasks`.
+
+        Returns
+        -------
+        str
+            Its id, point and realizations.
+        """
         r = task.realizations
         return f"task {task.id} ({self.points[task.point].label(self.axes)}; realizations " \
                f"{r.start}-{r.stop - 1})"  # fmt: skip
 
     def to_dict(self) -> dict:
-        """The resolved sweep as a nested dict (every default filled in; unset fields left out)."""
+        """The resolved sweep as a nested dict (every default filled in; unset fields left out).
+
+        Returns
+        -------
+        dict
+            The config sections and ``[sweep]``.
+        """
         doc = {k: v for k, v in self.base.items() if k != "overrides" or v}
         doc = drop_none(doc)
         doc["sweep"] = {
@@ -151,12 +225,24 @@ class Sweep:
         return doc
 
     def to_toml(self) -> str:
-        """The resolved sweep as TOML; it loads back with :func:`parse_sweep`."""
+        """The resolved sweep as TOML; it loads back with :func:`parse_sweep`.
+
+        Returns
+        -------
+        str
+            The TOML text.
+        """
         return tomli_w.dumps(self.to_dict())
 
     def identity(self) -> dict:
         """What the results depend on: not ``retries`` (an execution setting), nor the
-        experiment's name, title and plot fields."""
+        experiment's name, title and plot fields.
+
+        Returns
+        -------
+        dict
+            :meth:`to_dict` without those fields, with the store format.
+        """
         doc = self.to_dict()
         doc["sweep"] = {k: v for k, v in doc["sweep"].items() if k != "retries"}
         doc["experiment"] = {k: v for k, v in doc["experiment"].items() if k not in _PRESENTATION}
@@ -164,7 +250,13 @@ class Sweep:
         return doc
 
     def digest(self) -> str:
-        """A digest of :meth:`identity`: a store holds one study, a rerun must match it."""
+        """A digest of :meth:`identity`: a store holds one study, a rerun must match it.
+
+        Returns
+        -------
+        str
+            16 hex digits of the SHA-256 of the identity.
+        """
         text = json.dumps(self.identity(), sort_keys=True, default=str)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
@@ -229,7 +321,26 @@ def parse_sweep(text: str, source: str = "<sweep>", overrides: dict | None = Non
     ``source`` names the file in errors (its stem is the default ``experiment.name``);
     ``overrides`` replaces settings first, keys of :data:`OVERRIDABLE` (``realizations``,
     ``chunk``, ``retries`` of ``[sweep]``; ``iterations``, ``seed`` of ``[experiment]``).
-    Raises :class:`ConfigError` (one line) on any problem, before anything runs."""
+
+    Parameters
+    ----------
+    text : str
+        The sweep TOML.
+    source : str, default "<sweep>"
+        The file's name, for errors and the default ``experiment.name``.
+    overrides : dict, optional
+        Settings to replace (keys of :data:`OVERRIDABLE`).
+
+    Returns
+    -------
+    Sweep
+        The checked sweep.
+
+    Raises
+    ------
+    ConfigError
+        One line, on any problem, before anything runs.
+    """
     raw = parse_toml(text, source)
     overrides = dict(overrides or {})
     for key in overrides:
@@ -329,5 +440,18 @@ def _grid(base: dict, axes: tuple[Axis, ...]) -> tuple[GridPoint, ...]:
 
 
 def load_sweep(path: str | Path, overrides: dict | None = None) -> Sweep:
-    """Read and check the sweep config at ``path`` (see :func:`parse_sweep`)."""
+    """Read and check the sweep config at ``path`` (see :func:`parse_sweep`).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The sweep TOML file.
+    overrides : dict, optional
+        Settings to replace (keys of :data:`OVERRIDABLE`).
+
+    Returns
+    -------
+    Sweep
+        The checked sweep.
+    """
     return parse_sweep(read_config_text(path), str(path), overrides)
