@@ -42,7 +42,20 @@ def point_rows(ds: xr.Dataset, level: float = 0.8) -> list[dict]:
     where the mean curve reaches ``level``; None if it does not), ``reached`` (realizations
     whose curve reaches ``level`` at some iteration), ``diverged`` (written realizations that
     the loop flagged as diverged: they are in the means, and counted here so that they are
-    never averaged in silently)."""
+    never averaged in silently).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+        A sweep store, opened.
+    level : float, default 0.8
+        The Strehl level of ``to_level`` and ``reached``.
+
+    Returns
+    -------
+    list of dict
+        One row per grid point.
+    """
     axes = _axes(ds)
     strehl = np.asarray(ds["strehl"].values)  # (*axes, R, I)
     mask = np.asarray(realization_mask(ds).transpose(*axes, "realization").values)
@@ -82,7 +95,20 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 
 def summary(path: str | Path, level: float = 0.8) -> str:
-    """The text of ``dspgd show``: study, axes, completion and the per-point table."""
+    """The text of ``dspgd show``: study, axes, completion and the per-point table.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The sweep's Zarr store.
+    level : float, default 0.8
+        The Strehl level of the ``to_level`` and ``reached`` columns.
+
+    Returns
+    -------
+    str
+        The report.
+    """
     ds, bad = load_verified(path)
     axes = _axes(ds)
     n_real, chunk = int(ds.attrs["realizations"]), int(ds.attrs["chunk"])
@@ -130,8 +156,21 @@ def summary(path: str | Path, level: float = 0.8) -> str:
 
 
 def plot(path: str | Path, out: str | Path) -> Path:
-    """Mean true Strehl against iteration, one curve per grid point (one panel per method);
-    PNG at ``out``. Points without written realizations are left out."""
+    """Mean true Strehl against iteration, one curve per grid point (one panel per method).
+    Points without written realizations are left out.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The sweep's Zarr store.
+    out : str or pathlib.Path
+        The PNG to write.
+
+    Returns
+    -------
+    pathlib.Path
+        ``out``.
+    """
     import matplotlib
 
     matplotlib.use("Agg")
