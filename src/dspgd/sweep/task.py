@@ -26,8 +26,20 @@ def run_task(method: str, config: dict, realizations: Sequence[int]) -> xr.Datas
     from its own streams keyed by ``(seed, r, stream)`` (:mod:`dspgd.random`), so a result does
     not depend on which task, chunk or worker computed it.
 
-    Returns the Dataset of :func:`dspgd.study.compute.run_point` without the residual maps:
-    the variables of :data:`dspgd.study.quantities.SWEPT`.
+    Parameters
+    ----------
+    method : str
+        A registered method.
+    config : dict
+        The checked point config.
+    realizations : sequence of int
+        The realizations to run.
+
+    Returns
+    -------
+    xarray.Dataset
+        The Dataset of :func:`dspgd.study.compute.run_point` without the residual maps: the
+        variables of :data:`dspgd.study.quantities.SWEPT`.
     """
     ds = run_point(method, config, list(realizations))
     return ds[list(VARIABLES)].drop_vars(["map_realization", "y", "x"], errors="ignore")
