@@ -28,7 +28,18 @@ __all__ = ["Failure", "SweepRun", "lock_path", "run_sweep"]
 
 def lock_path(path: str | Path) -> Path:
     """The lock file of the store at ``path`` (beside it: the store itself is renamed into
-    place)."""
+    place).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The store.
+
+    Returns
+    -------
+    pathlib.Path
+        ``<path>.lock``.
+    """
     path = Path(path)
     return path.with_name(f"{path.name}.lock")
 
