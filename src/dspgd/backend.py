@@ -48,7 +48,18 @@ DEFAULT_FFT_BACKEND = "scipy"
 
 
 def array_namespace(*arrays) -> object:
-    """The array namespace for ``arrays`` (NumPy for every input today)."""
+    """The array namespace for ``arrays`` (NumPy for every input today).
+
+    Parameters
+    ----------
+    *arrays : numpy.ndarray
+        The arrays an operation works on.
+
+    Returns
+    -------
+    module
+        ``numpy``.
+    """
     return xp
 
 
@@ -105,27 +116,104 @@ def fft_backend() -> str:
 
 
 def fft(x, n: int | None = None, axis: int = -1, workers: int | None = None, overwrite_x=False):
-    """1-D FFT along ``axis``, zero-padded to ``n`` (scipy.fft semantics, complex64 kept)."""
+    """1-D FFT along ``axis``, zero-padded to ``n`` (scipy.fft semantics, complex64 kept).
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Input array.
+    n : int, optional
+        Transform length (zero padding or cropping; default ``x.shape[axis]``).
+    axis : int, default -1
+        The transformed axis.
+    workers : int, optional
+        Threads (None: scipy's default).
+    overwrite_x : bool, default False
+        ``x`` may be destroyed.
+
+    Returns
+    -------
+    numpy.ndarray, complex
+        The transform (complex64 for complex64 input).
+    """
     return scipy.fft.fft(x, n=n, axis=axis, workers=workers, overwrite_x=overwrite_x)
 
 
 def ifft(x, n: int | None = None, axis: int = -1, workers: int | None = None, overwrite_x=False):
-    """1-D inverse FFT along ``axis`` (scipy.fft semantics: ``1/n`` normalisation)."""
+    """1-D inverse FFT along ``axis`` (scipy.fft semantics: ``1/n`` normalisation).
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Input array.
+    n : int, optional
+        Transform length (zero padding or cropping; default ``x.shape[axis]``).
+    axis : int, default -1
+        The transformed axis.
+    workers : int, optional
+        Threads (None: scipy's default).
+    overwrite_x : bool, default False
+        ``x`` may be destroyed.
+
+    Returns
+    -------
+    numpy.ndarray, complex
+        The transform (complex64 for complex64 input).
+    """
     return scipy.fft.ifft(x, n=n, axis=axis, workers=workers, overwrite_x=overwrite_x)
 
 
 def fftfreq(n: int, d: float = 1.0):
-    """Sample frequencies of an ``n``-point FFT (scipy.fft.fftfreq)."""
+    """Sample frequencies of an ``n``-point FFT (scipy.fft.fftfreq).
+
+    Parameters
+    ----------
+    n : int
+        Transform length.
+    d : float, default 1.0
+        Sample spacing.
+
+    Returns
+    -------
+    numpy.ndarray, shape (n,), float64
+        Frequencies in cycles per unit of ``d``, FFT order.
+    """
     return scipy.fft.fftfreq(n, d=d)
 
 
 def fftshift(x, axes=None):
-    """Zero frequency to the centre (``numpy.fft.fftshift``)."""
+    """Zero frequency to the centre (``numpy.fft.fftshift``).
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Input array.
+    axes : int or tuple of int, optional
+        Axes to shift (default all).
+
+    Returns
+    -------
+    numpy.ndarray
+        The shifted array.
+    """
     return xp.fft.fftshift(x, axes=axes)
 
 
 def ifftshift(x, axes=None):
-    """Inverse of :func:`fftshift` (``numpy.fft.ifftshift``)."""
+    """Inverse of :func:`fftshift` (``numpy.fft.ifftshift``).
+
+    Parameters
+    ----------
+    x : numpy.ndarray
+        Input array.
+    axes : int or tuple of int, optional
+        Axes to shift (default all).
+
+    Returns
+    -------
+    numpy.ndarray
+        The shifted array.
+    """
     return xp.fft.ifftshift(x, axes=axes)
 
 
@@ -203,6 +291,17 @@ class FFTWBlockPlan:
     same bits at every position of a block, and alone, tests/test_fourier.py). Plans come
     from the machine's wisdom (:func:`_plan_with_wisdom`), so they are the same in every
     process.
+
+    Parameters
+    ----------
+    p : int
+        Image side ``P``.
+    q : int
+        Padded FFT side ``Q``.
+    block : int
+        Images per block.
+    threads : int, default 1
+        FFTW threads.
     """
 
     def __init__(self, p: int, q: int, block: int, threads: int = 1) -> None:
@@ -225,12 +324,28 @@ class FFTWBlockPlan:
         mid[:] = 0
 
     def images(self, k: int) -> numpy.ndarray:
-        """The writable ``(k, P, P)`` image slots of the input buffer (``k <= block``)."""
+        """The writable image slots of the input buffer.
+
+        Parameters
+        ----------
+        k : int
+            Number of slots (``k <= block``).
+
+        Returns
+        -------
+        numpy.ndarray, shape (k, P, P), complex64
+            A view into the input buffer.
+        """
         return self.input[:k, : self.p, : self.p]
 
     def execute(self) -> numpy.ndarray:
-        """Transform the images in the input slots; return the ``(block, Q, Q)`` output
-        buffer (slots beyond those written hold stale values)."""
+        """Transform the images in the input slots.
+
+        Returns
+        -------
+        numpy.ndarray, shape (block, Q, Q), complex64
+            The output buffer (slots beyond those written hold stale values).
+        """
         self._rows.execute()
         self._cols.execute()
         return self.output
@@ -241,8 +356,25 @@ _FFTW_PLANS: dict[tuple[int, int, int, int], FFTWBlockPlan | None] = {}
 
 def fftw_block_plan(p: int, q: int, block: int, threads: int | None = None):
     """The cached :class:`FFTWBlockPlan` for ``(P, Q, block, threads)`` (built once per
-    process), or None when the wisdom file cannot be read and written (the caller then uses
-    scipy.fft: plans measured in one process only would not be bit-reproducible)."""
+    process).
+
+    Parameters
+    ----------
+    p : int
+        Image side ``P``.
+    q : int
+        Padded FFT side ``Q``.
+    block : int
+        Images per block.
+    threads : int, optional
+        FFTW threads (default :func:`fftw_threads`).
+
+    Returns
+    -------
+    FFTWBlockPlan or None
+        None when the wisdom file cannot be read and written (the caller then uses
+        scipy.fft: plans measured in one process only would not be bit-reproducible).
+    """
     t = fftw_threads() if threads is None else threads
     key = (p, q, block, t)
     if key not in _FFTW_PLANS:
