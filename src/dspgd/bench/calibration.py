@@ -36,7 +36,27 @@ from dspgd.bench.errors import ConfigError
 
 @dataclass
 class Calibration:
-    """Arrays and metadata of one calibration (see the module docstring)."""
+    """Arrays and metadata of one calibration (see the module docstring).
+
+    Attributes
+    ----------
+    kind : {"pdi", "shack-hartmann"}
+        The wavefront sensor calibrated.
+    n_actuators : int
+        Actuators ``n``.
+    local_to_command : numpy.ndarray, shape (L, n), or None
+        PDI: the 0/1 registration of the regions on the actuators.
+    membership : numpy.ndarray, shape (n, n_valid), or None
+        Shack-Hartmann: the 0/1 subapertures each actuator moves.
+    interaction_matrix : numpy.ndarray, shape (2 n_valid, n), or None
+        Shack-Hartmann: ``D`` in pixels per radian (x rows then y rows).
+    response : numpy.ndarray, shape (L, n) or (n_valid, n), or None
+        Response of each channel to each actuator.
+    grid : dict or None
+        The registered lenslet grid (``valid`` and the :class:`LensletGrid` fields).
+    metadata : dict
+        Date, devices, ROI, poke amplitude, threshold.
+    """
 
     kind: str
     n_actuators: int
@@ -48,6 +68,13 @@ class Calibration:
     metadata: dict = field(default_factory=dict)
 
     def save(self, path: str | Path) -> None:
+        """Write the calibration as ``.npz`` (atomically: a temporary file renamed).
+
+        Parameters
+        ----------
+        path : str or pathlib.Path
+            The file; its folder is created.
+        """
         arrays = {
             k: v
             for k, v in (
@@ -71,6 +98,18 @@ class Calibration:
 
     @classmethod
     def load(cls, path: str | Path) -> Calibration:
+        """Read a calibration written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : str or pathlib.Path
+            The ``.npz`` file.
+
+        Returns
+        -------
+        Calibration
+            The arrays and metadata; a missing file raises a one-line :class:`ConfigError`.
+        """
         path = Path(path)
         if not path.is_file():
             raise ConfigError(
@@ -94,7 +133,14 @@ class Calibration:
         )
 
     def check(self, cfg: dict) -> None:
-        """Refuse a calibration made for another bench (one line, :class:`ConfigError`)."""
+        """Refuse a calibration made for another bench (one line, :class:`ConfigError`).
+
+        Parameters
+        ----------
+        cfg : dict
+            The checked bench config (its ``wfs`` kind, channels and ROI, the mirror's
+            actuators).
+        """
         src = cfg["_path"]
         want = {
             "kind": cfg["wfs"]["kind"],
@@ -144,9 +190,28 @@ def _nearest_region(response: np.ndarray, threshold: float, n: int) -> np.ndarra
 
 
 def measure(plant, raw_local, poke: float, threshold: float, metadata: dict) -> Calibration:
-    """Push-pull pokes on ``plant`` (a :class:`~dspgd.bench.plant.BenchPlant`), read with the
-    per-channel adapter ``raw_local`` (:class:`~dspgd.bench.plant.PDILocal` or a per-subaperture
-    :class:`~dspgd.bench.plant.ShackHartmannLocal`). The mirror is left flat."""
+    """Push-pull pokes on a bench, ``2 n + 1`` frames; the mirror is left flat.
+
+    Parameters
+    ----------
+    plant : BenchPlant
+        The bench (:class:`~dspgd.bench.plant.BenchPlant`), with a wavefront sensor.
+    raw_local : PDILocal or ShackHartmannLocal
+        The per-channel adapter (:class:`~dspgd.bench.plant.PDILocal` or a per-subaperture
+        :class:`~dspgd.bench.plant.ShackHartmannLocal`).
+    poke : float
+        Poke amplitude in rad.
+    threshold : float
+        Fraction of the strongest response a channel must reach to count (see the module
+        docstring).
+    metadata : dict
+        Stored with the calibration (a PDI's needs ``channels``).
+
+    Returns
+    -------
+    Calibration
+        The registration (PDI) or the interaction matrix and membership (Shack-Hartmann).
+    """
     n = plant.n_commands
     frames = _poke_frames(n, poke)
     values, cents = [], []
