@@ -20,7 +20,21 @@ import numpy as np
 
 
 class RunLog:
-    """A NetCDF run log (create, or append with ``resume``)."""
+    """A NetCDF run log (create, or append with ``resume``).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The ``.nc`` file (its folder is created).
+    n_commands : int
+        Length of the command vector.
+    local_size : int or None
+        Number of local metrics (None: no ``local`` variable).
+    attrs : dict
+        Global attributes; ``attrs["config"]`` is stored as JSON.
+    resume : bool, default False
+        Append to an existing log (its actuator count must match).
+    """
 
     def __init__(
         self,
@@ -64,6 +78,7 @@ class RunLog:
 
     @property
     def iterations(self) -> int:
+        """int: records written so far."""
         return self.ds.dimensions["iteration"].size
 
     def write(
@@ -78,6 +93,27 @@ class RunLog:
         clipped: int,
         true_strehl: float | None = None,
     ) -> None:
+        """Append one iteration's record and sync the file.
+
+        Parameters
+        ----------
+        iteration : int
+            The controller iteration.
+        commands : numpy.ndarray, shape (n_commands,)
+            Unperturbed commands after the update, rad.
+        metric : float
+            The metric the controller saw.
+        local : numpy.ndarray, shape (local_size,), or None
+            Mean local metrics of the iteration's frames.
+        t_start, t_end : float
+            Start and end of the iteration, s since 1970-01-01.
+        frames : int
+            Frames of the iteration.
+        clipped : int
+            Commands clipped so far.
+        true_strehl : float, optional
+            The virtual bench's true Strehl ratio (NaN when None).
+        """
         i = self.iterations
         ds = self.ds
         ds["iteration"][i] = iteration
@@ -93,26 +129,60 @@ class RunLog:
         ds.sync()
 
     def last(self) -> tuple[int, np.ndarray | None]:
-        """``(iterations logged, last commands or None)``."""
+        """The state to resume from.
+
+        Returns
+        -------
+        iterations : int
+            Records logged.
+        commands : numpy.ndarray, shape (n_commands,), float64, or None
+            The last commands (rad), None for an empty log.
+        """
         n = self.iterations
         if n == 0:
             return 0, None
         return n, np.asarray(self.ds["commands"][n - 1], np.float64)
 
     def close(self) -> None:
+        """Close the file (a no-op when already closed)."""
         if self.ds.isopen():
             self.ds.close()
 
 
 def last_commands(path: str | Path) -> tuple[int, np.ndarray | None]:
-    """``(iterations, last commands)`` of a log file, read only."""
+    """The iterations and last commands of a log file, read only.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        A log written by :class:`RunLog`.
+
+    Returns
+    -------
+    iterations : int
+        Records logged.
+    commands : numpy.ndarray, shape (n_commands,), float64, or None
+        The last commands (rad), None for an empty log.
+    """
     with netCDF4.Dataset(path, "r") as ds:
         n = ds.dimensions["iteration"].size
         return n, (None if n == 0 else np.asarray(ds["commands"][n - 1], np.float64))
 
 
 def save_fits(path: str | Path, commands: np.ndarray, pattern: np.ndarray, header: dict) -> None:
-    """Commands (rad) in the primary HDU, device pattern in HDU ``PATTERN``, with ``header``."""
+    """Commands (rad) in the primary HDU, device pattern in HDU ``PATTERN``, with ``header``.
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The FITS file (written atomically).
+    commands : numpy.ndarray
+        Commands in rad.
+    pattern : numpy.ndarray
+        The device pattern (device units).
+    header : dict
+        Primary header cards (keys cut to 8 upper-case characters).
+    """
     from astropy.io import fits
 
     primary = fits.PrimaryHDU(np.asarray(commands, np.float64))
