@@ -24,12 +24,34 @@ _WFS = {
 
 
 def needs_wfs(method: str) -> str:
-    """``"none"``, ``"pdi"`` or ``"shack-hartmann"``."""
+    """The wavefront sensor a method needs on the bench.
+
+    Parameters
+    ----------
+    method : str
+        One of :data:`BENCH_METHODS`.
+
+    Returns
+    -------
+    {"none", "pdi", "shack-hartmann"}
+        The sensor kind.
+    """
     return _WFS[method]
 
 
 def local_kind(method: str) -> str | None:
-    """Which local metric the method reads: ``"pdi"``, ``"sr"``, ``"j2"`` or None."""
+    """Which local metric the method reads.
+
+    Parameters
+    ----------
+    method : str
+        One of :data:`BENCH_METHODS`.
+
+    Returns
+    -------
+    {"pdi", "sr", "j2"} or None
+        The local metric (None for SPGD).
+    """
     return {
         "dspgd2-pdi": "pdi",
         "dspgd2-sh": "sr",
@@ -40,13 +62,45 @@ def local_kind(method: str) -> str | None:
 
 
 def default_gains(method: str) -> dict[str, float]:
+    """The method's default gains.
+
+    Parameters
+    ----------
+    method : str
+        One of :data:`BENCH_METHODS`.
+
+    Returns
+    -------
+    dict of str to float
+        A copy of ``dspgd.methods.DEFAULT_GAINS[method]``.
+    """
     from dspgd.methods import DEFAULT_GAINS
 
     return dict(DEFAULT_GAINS[method])
 
 
 def build(method: str, plant, gains: dict[str, float]) -> Controller:
-    """The controller of ``method`` with its default gains updated by ``gains``."""
+    """The controller of ``method`` with its default gains updated by ``gains``.
+
+    Parameters
+    ----------
+    method : str
+        One of :data:`BENCH_METHODS`.
+    plant : BenchPlant
+        The bench.
+    gains : dict of str to float
+        Gains to set (names and limits from the method registry).
+
+    Returns
+    -------
+    Controller
+        The controller, not yet started.
+
+    Raises
+    ------
+    ConfigError
+        One line, for a method that does not run on a bench or a bad gain.
+    """
     from dspgd.methods import System, build_controller
 
     if method not in BENCH_METHODS:
