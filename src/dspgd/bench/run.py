@@ -40,13 +40,24 @@ PROGRESS_EVERY = 10
 
 @dataclass
 class Bench:
-    """An opened bench: the plant, the Pyro clients, the optional truth channel."""
+    """An opened bench: the plant, the Pyro clients, the optional truth channel.
+
+    Attributes
+    ----------
+    plant : BenchPlant
+        The bench behind the plant interface.
+    clients : list
+        The Pyro clients to release on :meth:`close`.
+    truth : object or None
+        The virtual bench's truth channel (true Strehl), if any.
+    """
 
     plant: BenchPlant
     clients: list = field(default_factory=list)
     truth: object | None = None
 
     def close(self) -> None:
+        """Stop the cameras' receivers and release the Pyro clients."""
         for cam in (self.plant.camera, self.plant.wfs):
             if cam is not None and hasattr(cam, "close"):
                 cam.close()
@@ -89,10 +100,30 @@ def open_bench(
     local: str | None = "method",
     calibration: Calibration | None = None,
 ) -> Bench:
-    """Connect and check everything (raises ``ConfigError`` / ``DeviceLost``); nothing moves.
+    """Connect and check everything; nothing moves.
 
-    ``local``: ``"method"`` (the local metric of ``[control] method``, from the calibration),
-    ``"raw"`` (per-channel metrics, for the calibration itself) or None."""
+    Parameters
+    ----------
+    cfg : dict
+        The checked bench config (:func:`dspgd.bench.config.load_bench`).
+    dry_run : bool, default False
+        The plant exercises the devices but never sends the controller's commands.
+    local : {"method", "raw"} or None, default "method"
+        ``"method"``: the local metric of ``[control] method``, from the calibration;
+        ``"raw"``: per-channel metrics, for the calibration itself; None: no local metric.
+    calibration : Calibration, optional
+        A calibration already loaded (default: the config's ``[calibration] file``).
+
+    Returns
+    -------
+    Bench
+        The opened bench.
+
+    Raises
+    ------
+    ConfigError, DeviceLost
+        One line, naming the device or the config key.
+    """
     src = cfg["_path"]
     dev = cfg["devices"]
     ct, ft = dev["connect_timeout"], dev["frame_timeout"]
@@ -214,7 +245,20 @@ def _plant(cfg, src, mirror, camera, wfs, dry_run, local, calibration) -> BenchP
 
 
 def calibrate(cfg: dict, out: Path | None = None) -> Calibration:
-    """Register the sensor (grid, pokes) and save the calibration to ``[calibration] file``."""
+    """Register the sensor (grid, pokes) and save the calibration to ``[calibration] file``.
+
+    Parameters
+    ----------
+    cfg : dict
+        The checked bench config (:func:`dspgd.bench.config.load_bench`).
+    out : pathlib.Path, optional
+        Not used: the calibration always goes to ``[calibration] file``.
+
+    Returns
+    -------
+    Calibration
+        The calibration saved.
+    """
     from dspgd.bench.calibration import measure
 
     if cfg["wfs"]["kind"] == "none":
@@ -249,7 +293,13 @@ def calibrate(cfg: dict, out: Path | None = None) -> Calibration:
 
 
 def flat(cfg: dict) -> None:
-    """Send the mirror to flat."""
+    """Send the mirror to flat.
+
+    Parameters
+    ----------
+    cfg : dict
+        The checked bench config (:func:`dspgd.bench.config.load_bench`).
+    """
     bench = open_bench(cfg, local=None)
     try:
         bench.plant.flat()
@@ -258,6 +308,21 @@ def flat(cfg: dict) -> None:
 
 
 def save_commands(out: Path, name: str, plant: BenchPlant, u: np.ndarray, header: dict) -> None:
+    """Save commands as ``<name>.npy`` and ``<name>.fits`` (with the device pattern).
+
+    Parameters
+    ----------
+    out : pathlib.Path
+        The output folder.
+    name : str
+        The file stem.
+    plant : BenchPlant
+        The bench (its units turn the commands into the device pattern).
+    u : numpy.ndarray, shape (n_commands,)
+        Commands in rad.
+    header : dict
+        FITS header cards.
+    """
     np.save(out / f"{name}.npy", u)
     c, _ = plant.units.clip(u)
     save_fits(out / f"{name}.fits", u, plant.units.to_device(c), header)
@@ -272,7 +337,30 @@ def run(
     dry_run: bool = False,
     echo=print,
 ) -> int:
-    """The closed loop; returns the exit status (0 done, 1 fault, 130 interrupted)."""
+    """The closed loop.
+
+    Parameters
+    ----------
+    cfg : dict
+        The checked bench config (:func:`dspgd.bench.config.load_bench`).
+    out : pathlib.Path
+        The output folder (run log, final commands).
+    method : str, optional
+        Overrides ``[control] method``.
+    iterations : int, optional
+        Overrides ``[control] iterations``.
+    resume : bool, default False
+        Continue the run log in ``out``.
+    dry_run : bool, default False
+        Exercise the devices without sending the controller's commands.
+    echo : callable, default print
+        Receives the progress lines.
+
+    Returns
+    -------
+    int
+        The exit status: 0 done, 1 fault, 130 interrupted.
+    """
     out = Path(out)
     if method is not None:
         cfg["control"]["method"] = method
