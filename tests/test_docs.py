@@ -51,39 +51,32 @@ def test_readme_links_the_site_and_shows_the_build_command():
 _TYPED_SECTIONS = ("Parameters", "Other Parameters", "Attributes")
 
 
-def _public_objects():
-    """Yield ``(qualified name, object)`` for every public function, class, method and property
-    defined in the ``dspgd`` package (private modules and names, starting with ``_``, skipped)."""
-    import importlib
-    import inspect
-    import pkgutil
+def _public_docstrings():
+    """Yield ``(qualified name, docstring)`` of every public function, class, method and
+    property defined in the ``dspgd`` sources (private modules and names, starting with ``_``,
+    skipped). Read with :mod:`ast`, so no module is imported: optional extras need not be
+    installed, and the walk costs no import time."""
+    import ast
 
-    import dspgd
-
-    for info in pkgutil.walk_packages(dspgd.__path__, "dspgd."):
-        if any(part.startswith("_") for part in info.name.split(".")[1:]):
+    src = ROOT / "src" / "dspgd"
+    for path in sorted(src.rglob("*.py")):
+        parts = path.relative_to(src).with_suffix("").parts
+        if any(part.startswith("_") for part in parts):
             continue
-        try:
-            module = importlib.import_module(info.name)
-        except ImportError as exc:  # an optional extra that is not installed
-            if (exc.name or "").split(".")[0] == "dspgd":
-                raise
-            continue
-        for name, obj in vars(module).items():
-            if name.startswith("_") or getattr(obj, "__module__", None) != module.__name__:
+        module = ".".join(("dspgd", *parts))
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in tree.body:
+            if not isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
                 continue
-            if inspect.isfunction(obj):
-                yield f"{info.name}.{name}", obj
-            elif inspect.isclass(obj):
-                yield f"{info.name}.{name}", obj
-                for attr, member in vars(obj).items():
-                    if attr.startswith("_"):
-                        continue
-                    if isinstance(member, property):
-                        member = member.fget
-                    member = getattr(member, "__func__", member)  # static/class methods
-                    if inspect.isfunction(member):
-                        yield f"{info.name}.{name}.{attr}", member
+            if node.name.startswith("_"):
+                continue
+            yield f"{module}.{node.name}", ast.get_docstring(node)
+            if isinstance(node, ast.ClassDef):
+                for member in node.body:
+                    if isinstance(member, ast.FunctionDef | ast.AsyncFunctionDef):
+                        if not member.name.startswith("_"):
+                            name = f"{module}.{node.name}.{member.name}"
+                            yield name, ast.get_docstring(member)
 
 
 def test_numpydoc_parameters_have_types():
@@ -91,15 +84,13 @@ def test_numpydoc_parameters_have_types():
     Attributes entry written ``name:`` (or a prose line that fell into the section) has no type,
     and the API reference would render none. A Returns entry ``name:`` (the type missing) is
     caught too."""
-    import inspect
     import warnings
 
     from numpydoc.docscrape import NumpyDocString
 
     missing = []
     checked = 0
-    for qualname, obj in _public_objects():
-        doc = inspect.cleandoc(obj.__doc__) if obj.__doc__ else ""
+    for qualname, doc in _public_docstrings():
         if not doc:
             continue
         with warnings.catch_warnings():
@@ -114,7 +105,7 @@ def test_numpydoc_parameters_have_types():
             for entry in parsed[section]:
                 if entry.type.rstrip().endswith(":"):
                     missing.append(f"{qualname}: {section} {entry.type!r} has no type")
-    assert checked > 100  # the walk found the package
+    assert checked > 300  # the walk found the package
     assert not missing, "numpydoc entries without ' : type':\n" + "\n".join(missing)
 
 
