@@ -44,3 +44,76 @@ def test_readme_links_the_site_and_shows_the_build_command():
     assert "mkdocs build --strict" in readme
     for page in ("docs/tutorials/first_loop.py", "docs/api.md", "docs/index.md"):
         assert page in readme and (ROOT / page).exists()
+
+
+# --- numpydoc: every documented parameter carries a type -------------------------------------
+
+_TYPED_SECTIONS = ("Parameters", "Other Parameters", "Attributes")
+
+
+def _public_docstrings():
+    """Yield ``(qualified name, docstring)`` of every public function, class, method and
+    property defined in the ``dspgd`` sources (private modules and names, starting with ``_``,
+    skipped). Read with :mod:`ast`, so no module is imported: optional extras need not be
+    installed, and the walk costs no import time."""
+    import ast
+
+    src = ROOT / "src" / "dspgd"
+    for path in sorted(src.rglob("*.py")):
+        parts = path.relative_to(src).with_suffix("").parts
+        if any(part.startswith("_") for part in parts):
+            continue
+        module = ".".join(("dspgd", *parts))
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in tree.body:
+            if not isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+                continue
+            if node.name.startswith("_"):
+                continue
+            yield f"{module}.{node.name}", ast.get_docstring(node)
+            if isinstance(node, ast.ClassDef):
+                for member in node.body:
+                    if isinstance(member, ast.FunctionDef | ast.AsyncFunctionDef):
+                        if not member.name.startswith("_"):
+                            name = f"{module}.{node.name}.{member.name}"
+                            yield name, ast.get_docstring(member)
+
+
+def test_numpydoc_parameters_have_types():
+    """numpydoc's own parser reads every public docstring; a Parameters, Other Parameters or
+    Attributes entry written ``name:`` (or a prose line that fell into the section) has no type,
+    and the API reference would render none. A Returns entry ``name:`` (the type missing) is
+    caught too."""
+    import warnings
+
+    from numpydoc.docscrape import NumpyDocString
+
+    missing = []
+    checked = 0
+    for qualname, doc in _public_docstrings():
+        if not doc:
+            continue
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # unknown prose section titles are not our concern
+            parsed = NumpyDocString(doc)
+        checked += 1
+        for section in _TYPED_SECTIONS:
+            for entry in parsed[section]:
+                if not entry.type.strip() or entry.name.rstrip().endswith(":"):
+                    missing.append(f"{qualname}: {section} {entry.name!r}")
+        for section in ("Returns", "Yields"):
+            for entry in parsed[section]:
+                if entry.type.rstrip().endswith(":"):
+                    missing.append(f"{qualname}: {section} {entry.type!r} has no type")
+    assert checked > 300  # the walk found the package
+    assert not missing, "numpydoc entries without ' : type':\n" + "\n".join(missing)
+
+
+def test_numpydoc_check_catches_an_untyped_parameter():
+    """The check above can fail: the same parser finds the type of ``a : int`` and none for the
+    old ``b:`` form."""
+    from numpydoc.docscrape import NumpyDocString
+
+    params = NumpyDocString("Summary.\n\nParameters\n----------\na : int\n    A.\nb:\n    B.\n")
+    types = {p.name: p.type for p in params["Parameters"]}
+    assert types == {"a": "int", "b:": ""}

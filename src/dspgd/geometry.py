@@ -29,8 +29,18 @@ MIN_PIXELS_PER_PITCH = 2
 
 
 def max_actuators(n_pix: int) -> int:
-    """The most actuators across a mirror of pitch ``D / N`` on a ``P``-pixel pupil grid:
-    ``P // 2`` (:data:`MIN_PIXELS_PER_PITCH` pixels per pitch)."""
+    """The most actuators across a mirror of pitch ``D / N`` on a ``P``-pixel pupil grid.
+
+    Parameters
+    ----------
+    n_pix : int
+        Pupil grid size ``P`` (pixels).
+
+    Returns
+    -------
+    int
+        ``P // 2`` (:data:`MIN_PIXELS_PER_PITCH` pixels per pitch).
+    """
     return int(n_pix) // MIN_PIXELS_PER_PITCH
 
 
@@ -39,16 +49,16 @@ def group_matrix(n_fine: int, k: int, sparse_output: bool = False) -> np.ndarray
 
     Parameters
     ----------
-    n_fine:
+    n_fine : int
         Fine grid size (``n_fine x n_fine`` actuators).
-    k:
+    k : int
         Group size: each coarse cell is a ``k x k`` block of fine cells; ``n_fine % k == 0``.
-    sparse_output:
+    sparse_output : bool, default False
         Return a scipy CSR matrix instead of a dense array.
 
     Returns
     -------
-    G : float64, shape ``(n_fine**2, (n_fine // k)**2)``
+    G : numpy.ndarray or scipy.sparse.csr_matrix, shape (n_fine**2, (n_fine // k)**2), float64
         ``G[n, m] = 1`` when fine cell ``n = i * n_fine + j`` lies in coarse cell
         ``m = (i // k) * (n_fine // k) + j // k`` (both row-major, row = y), else 0. A coarse
         command vector ``v`` drives the fine actuators as ``u = G @ v``; each row has exactly
@@ -90,9 +100,9 @@ def overlap_weights(n_fine: int, n_coarse: int, normalize: str = "columns") -> n
 
     Parameters
     ----------
-    n_fine, n_coarse:
+    n_fine, n_coarse : int
         Cells across each grid.
-    normalize:
+    normalize : {"columns", "rows"}, default "columns"
         ``"columns"`` (default): ``a_nk = area(n & k) / area(k)``, so each column sums to 1 and
         the coarse metric ``J_k = sum_n a_nk j_n`` (``J = a.T @ j``) is the area-weighted average
         of the fine metrics ``j_n`` over coarse cell ``k``. Rows then sum to
@@ -104,7 +114,8 @@ def overlap_weights(n_fine: int, n_coarse: int, normalize: str = "columns") -> n
 
     Returns
     -------
-    float64, shape ``(n_fine**2, n_coarse**2)``.
+    numpy.ndarray, shape (n_fine**2, n_coarse**2), float64
+        The weights ``a_nk``.
     """
     n_fine = check_int("n_fine", n_fine, minimum=1)
     n_coarse = check_int("n_coarse", n_coarse, minimum=1)
@@ -144,7 +155,22 @@ def registration_matrix(n_sensor: int, n_mirror: int, geometry: str = "centred")
 
     ``geometry="fried"``: ``n_mirror = N + 1`` actuators on the corners of an ``N x N`` cell
     grid (Fried geometry); each actuator's cell is centred on its corner, so with an
-    ``N x N`` sensor it averages the (up to) four subapertures around it."""
+    ``N x N`` sensor it averages the (up to) four subapertures around it.
+
+    Parameters
+    ----------
+    n_sensor : int
+        Sensor cells across (>= 1).
+    n_mirror : int
+        Actuators across (>= 1; >= 2 for ``"fried"``).
+    geometry : {"centred", "fried"}, default "centred"
+        The layout (see above).
+
+    Returns
+    -------
+    numpy.ndarray, shape (n_sensor**2, n_mirror**2), float64
+        The registration; each column sums to 1.
+    """
     n_sensor = check_int("n_sensor", n_sensor, minimum=1)
     n_mirror = check_int("n_mirror", n_mirror, minimum=1)
     check_choice("geometry", geometry, ("centred", "fried"))
@@ -157,6 +183,17 @@ def registration_matrix(n_sensor: int, n_mirror: int, geometry: str = "centred")
 
 
 def normalize_columns(matrix: np.ndarray) -> np.ndarray:
-    """``matrix`` with each column divided by its sum (all-zero columns stay zero)."""
+    """``matrix`` with each column divided by its sum (all-zero columns stay zero).
+
+    Parameters
+    ----------
+    matrix : numpy.ndarray, shape (m, n)
+        Non-negative weights.
+
+    Returns
+    -------
+    numpy.ndarray, shape (m, n)
+        The column-normalised weights (dtype of ``matrix``).
+    """
     total = matrix.sum(axis=0, keepdims=True)
     return np.divide(matrix, total, out=np.zeros_like(matrix), where=total > 0)

@@ -28,7 +28,13 @@ from dspgd.plant import Reading
 
 
 class PDILocal:
-    """PDI region intensities as local metrics (maximised)."""
+    """PDI region intensities as local metrics (maximised).
+
+    Parameters
+    ----------
+    pdi : PDIImage
+        The region map of the interferogram.
+    """
 
     maximize = True
 
@@ -37,6 +43,20 @@ class PDILocal:
         self.size = pdi.size
 
     def evaluate(self, image: np.ndarray) -> tuple[np.ndarray, None]:
+        """Local metrics of one interferogram.
+
+        Parameters
+        ----------
+        image : numpy.ndarray
+            The processed wavefront-sensor frame.
+
+        Returns
+        -------
+        values : numpy.ndarray, shape (size,), float64
+            The local metrics.
+        centroids : None
+            A PDI has no slopes.
+        """
         return self.pdi.intensities(image), None
 
 
@@ -45,18 +65,20 @@ class ShackHartmannLocal:
 
     Parameters
     ----------
-    sh:
+    sh : ShackHartmannImage
         The :class:`ShackHartmannImage` (registered grid, threshold, reference).
-    kind:
+    kind : {"sr", "j2"}, default "sr"
         ``"sr"`` (Eq. 18, minimised) or ``"j2"`` (maximised).
-    membership:
+    membership : numpy.ndarray, shape (n_actuators, n_valid), optional
         Optional ``(n_actuators, n_valid)`` 0/1 matrix from the calibration: actuator ``c``
         gets the root sum of squares of the ``S_r`` (or the sum of the ``J2``) of the
         subapertures it moves (the simulation's ``"rss"`` reduction, Eq. 29). None: one
         metric per valid subaperture.
     """
 
-    def __init__(self, sh: ShackHartmannImage, kind: str = "sr", membership=None) -> None:
+    def __init__(
+        self, sh: ShackHartmannImage, kind: str = "sr", membership: np.ndarray | None = None
+    ) -> None:
         if kind not in ("sr", "j2"):
             raise ValueError(f"kind={kind!r}: allowed 'sr', 'j2'")
         self.sh = sh
@@ -68,6 +90,20 @@ class ShackHartmannLocal:
         self._member = None if membership is None else sparse.csr_matrix(self.membership)
 
     def evaluate(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Local metrics and centroids of one Shack-Hartmann frame.
+
+        Parameters
+        ----------
+        image : numpy.ndarray
+            The processed wavefront-sensor frame.
+
+        Returns
+        -------
+        values : numpy.ndarray, shape (size,), float64
+            The local metrics.
+        centroids : numpy.ndarray, shape (2, n_valid), float64
+            Centroids in pixels from the reference.
+        """
         m = self.sh.measure(image)
         values = np.asarray(m[self.kind], np.float64)
         if self.membership is not None:
@@ -83,29 +119,32 @@ class BenchPlant:
 
     Parameters
     ----------
-    mirror:
+    mirror : MicroscopeMirror
         Device with ``name``, ``n_actuators``, ``apply(pattern)`` (:mod:`dspgd.bench.devices`).
-    camera:
+    camera : MicroscopeCamera
         Focal-plane camera (``name``, ``grab() -> (image, timestamp)``): the global metric.
-    units:
+    units : CommandUnits
         :class:`CommandUnits` of the mirror (gain, flat offset, range, stroke).
-    metric:
+    metric : FocalMetric, optional
         :class:`FocalMetric` computed on the processed focal-plane frame.
-    camera_pipeline:
+    camera_pipeline : ImagePipeline, optional
         :class:`ImagePipeline` (ROI, background, saturation) of the focal-plane camera.
-    wfs, wfs_pipeline, local:
-        Optional wavefront-sensor camera, its pipeline and its local-metric adapter
-        (:class:`PDILocal` or :class:`ShackHartmannLocal`).
-    local_to_command:
+    wfs : MicroscopeCamera, optional
+        Wavefront-sensor camera (``name``, ``grab() -> (image, timestamp)``).
+    wfs_pipeline : ImagePipeline, optional
+        Its :class:`ImagePipeline`.
+    local : PDILocal or ShackHartmannLocal, optional
+        Its local-metric adapter (:class:`PDILocal` or :class:`ShackHartmannLocal`).
+    local_to_command : numpy.ndarray, shape (local_size, n_commands), optional
         Registration ``(local_size, n_commands)`` from the calibration (None: identity).
-    settle_time:
+    settle_time : float, default 0.0
         Seconds between applying a pattern and triggering the cameras.
-    max_step:
+    max_step : float, optional
         Largest change of a command per controller iteration (rad), passed to the
         controllers as ``plant.max_step``; None: unlimited.
-    watchdog:
+    watchdog : Watchdog, optional
         :class:`Watchdog` (stale / frozen / saturated frames).
-    dry_run:
+    dry_run : bool, default False
         Exercise the devices without closing the loop: every frame applies the flat pattern,
         triggers and grabs the cameras and computes the metrics; the controller's commands are
         checked and clipped but never sent.
@@ -163,7 +202,23 @@ class BenchPlant:
 
     # ------------------------------------------------------------------ device actions
     def apply(self, u: np.ndarray) -> np.ndarray:
-        """Check, clip and apply radian commands ``(n,)``; returns what was applied (rad)."""
+        """Check, clip and apply radian commands.
+
+        Parameters
+        ----------
+        u : numpy.ndarray, shape (n_commands,)
+            Commands in rad.
+
+        Returns
+        -------
+        numpy.ndarray, shape (n_commands,), float64
+            What was applied (rad): clipped, zero in a dry run.
+
+        Raises
+        ------
+        SafetyError
+            When a command is NaN or infinite (nothing is applied).
+        """
         u = np.asarray(u, dtype=np.float64).reshape(self.n_commands)
         if not np.all(np.isfinite(u)):
             raise SafetyError("commands contain NaN or inf: not applied")
@@ -182,9 +237,26 @@ class BenchPlant:
         self.last_applied = np.zeros(self.n_commands)
 
     def reset(self) -> None:
+        """Apply the flat pattern (see :meth:`flat`)."""
         self.flat()
 
     def grab(self, camera, pipeline: ImagePipeline) -> tuple[np.ndarray, float]:
+        """Grab, process and check one frame of a camera.
+
+        Parameters
+        ----------
+        camera : MicroscopeCamera or CallableCamera
+            Any camera with ``name`` and ``grab() -> (image, timestamp)``.
+        pipeline : ImagePipeline
+            Its ROI, background and saturation level.
+
+        Returns
+        -------
+        image : numpy.ndarray, float32
+            The processed frame.
+        timestamp : float
+            The camera's time stamp (s).
+        """
         raw, stamp = camera.grab()
         image, sat = pipeline.process(raw)
         self.watchdog.check(camera.name, image, stamp, sat)
@@ -192,7 +264,24 @@ class BenchPlant:
 
     # ------------------------------------------------------------------ Plant interface
     def frame(self, u: np.ndarray) -> tuple[float, np.ndarray | None, np.ndarray | None, float]:
-        """One frame: ``(metric, local or None, centroids or None, timestamp)``."""
+        """One frame: apply ``u``, wait ``settle_time``, grab and evaluate the cameras.
+
+        Parameters
+        ----------
+        u : numpy.ndarray, shape (n_commands,)
+            Commands in rad.
+
+        Returns
+        -------
+        metric : float
+            The global metric of the focal-plane frame.
+        local : numpy.ndarray or None
+            The local metrics (None without a wavefront sensor).
+        centroids : numpy.ndarray or None
+            Shack-Hartmann centroids (None without one).
+        timestamp : float
+            The focal-plane camera's time stamp (s).
+        """
         start = time.perf_counter()
         if self._t0 is None:
             self._t0 = start
@@ -213,6 +302,19 @@ class BenchPlant:
         return metric, local, cent, stamp
 
     def measure(self, commands: np.ndarray) -> Reading:
+        """Apply ``K`` command vectors, one frame each (the :class:`dspgd.plant.Plant` call).
+
+        Parameters
+        ----------
+        commands : numpy.ndarray, shape (1, K, n_commands)
+            Commands in rad.
+
+        Returns
+        -------
+        Reading
+            ``metric`` ``(1, K)``, ``local`` ``(1, K, local_size)`` and ``slopes`` (the
+            Shack-Hartmann centroids, pixels) where the bench has them.
+        """
         c = np.asarray(commands, dtype=np.float64)
         if c.ndim != 3 or c.shape[0] != 1 or c.shape[2] != self.n_commands:
             raise ValueError(f"commands has shape {c.shape}: expected (1, K, {self.n_commands})")
@@ -234,8 +336,15 @@ class BenchPlant:
 
     # ------------------------------------------------------------------ diagnostics
     def statistics(self) -> dict[str, float]:
-        """Loop rate (frames/s over the frames so far) and frame latency (s): mean, median,
-        99th percentile, max."""
+        """Loop rate and frame latency so far.
+
+        Returns
+        -------
+        dict of str to float
+            ``frames``, ``rate`` (frames/s) and the latency in s: ``latency_mean``,
+            ``latency_median``, ``latency_p99``, ``latency_max`` (only ``frames`` before the
+            first frame).
+        """
         lat = np.array(self._latency)
         if lat.size == 0:
             return {"frames": 0}

@@ -23,12 +23,42 @@ PERTURBATION_KINDS = ("bernoulli", "gaussian")
 
 
 def bernoulli_perturbation(rng: BatchRNG, size: int, tau: float) -> np.ndarray:
-    """``+-tau`` with probability 1/2 each, shape ``(B, size)``, float64 (command units)."""
+    """``+-tau`` with probability 1/2 each.
+
+    Parameters
+    ----------
+    rng : BatchRNG
+        Per-realization generators (``B`` rows).
+    size : int
+        Number of perturbed channels.
+    tau : float
+        Amplitude (command units).
+
+    Returns
+    -------
+    numpy.ndarray, shape (B, size), float64
+        The perturbation.
+    """
     return rng.signs((size,)) * tau
 
 
 def gaussian_perturbation(rng: BatchRNG, size: int, tau: float) -> np.ndarray:
-    """Normal draws with standard deviation ``tau``, shape ``(B, size)``, float64."""
+    """Normal draws with standard deviation ``tau``.
+
+    Parameters
+    ----------
+    rng : BatchRNG
+        Per-realization generators (``B`` rows).
+    size : int
+        Number of perturbed channels.
+    tau : float
+        Standard deviation (command units).
+
+    Returns
+    -------
+    numpy.ndarray, shape (B, size), float64
+        The perturbation.
+    """
     return rng.standard_normal((size,)) * tau
 
 
@@ -43,21 +73,22 @@ def draw_perturbation(
 
     Parameters
     ----------
-    rng:
+    rng : BatchRNG
         Per-realization generators (``B`` rows).
-    size:
+    size : int
         Number of perturbed channels (actuators, modes or actuator groups).
-    tau:
+    tau : float
         Amplitude (Bernoulli) or standard deviation (Gaussian), in the channel's units, > 0.
-    kind:
+    kind : {"bernoulli", "gaussian"}, default "bernoulli"
         One of :data:`PERTURBATION_KINDS`.
-    scale:
+    scale : numpy.ndarray, shape (size,), optional
         Optional per-channel factor, shape ``(size,)`` (e.g. the modal weights ``rho_u`` of
         Eq. 8): channel ``i`` gets amplitude ``tau * scale[i]``.
 
     Returns
     -------
-    ndarray, shape ``(B, size)``.
+    numpy.ndarray, shape (B, size)
+        The perturbation ``du`` of each realization (channel units).
     """
     check_int("size", size, minimum=1)
     tau = check_real("tau", tau, minimum=0.0, inclusive=False)
