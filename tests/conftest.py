@@ -21,3 +21,36 @@ def paper_reduced(tmp_path_factory):
             "-j", "2", "-q", "--no-progress"]  # fmt: skip
     assert main(argv) == 0
     return out
+
+
+#: A tiny experiment whose methods drive mirrors of three sizes: 4x4 and 8x8 centred mirrors
+#: (spgd, dspgd2-pdi) and the WFC's 5x5 and 9x9 Fried mirrors, in two configurations.
+TINY_EXPERIMENT = """
+[experiment]
+name = "tiny"
+methods = ["spgd", "dspgd2-pdi", "wfc"]
+realizations = 2
+iterations = 3
+residual_maps = 2
+[pupil]
+n_pix = 32
+[mirror]
+n_actuators = 4
+[[configuration]]
+label = "4x4"
+[[configuration]]
+label = "8x8 R=0.1"
+set = { "mirror.n_actuators" = 8, "noise.metric" = 0.1 }
+"""
+
+
+@pytest.fixture(scope="session")
+def tiny_results(tmp_path_factory):
+    """Results file of ``dspgd run`` on :data:`TINY_EXPERIMENT` (made once per session and
+    shared by the export and results-layout tests)."""
+    from dspgd.cli import main
+
+    out = tmp_path_factory.mktemp("tiny")
+    (out / "tiny.toml").write_text(TINY_EXPERIMENT)
+    assert main(["run", str(out / "tiny.toml"), "-o", str(out / "run"), "-q", "--no-progress"]) == 0
+    return out / "run" / "tiny.nc"

@@ -11,32 +11,17 @@ fits = pytest.importorskip("astropy.io.fits")
 from dspgd.cli import main  # noqa: E402
 from dspgd.experiments.io import open_results, parse_config  # noqa: E402
 from dspgd.optics.pupil import Pupil  # noqa: E402
+from dspgd.study.netcdf_store import atomic_to_netcdf, netcdf_encoding  # noqa: E402
 
-TOML = """
-[experiment]
-name = "tiny"
-methods = ["spgd", "dspgd2-pdi"]
-realizations = 2
-iterations = 3
-residual_maps = 2
-[pupil]
-n_pix = 32
-[mirror]
-n_actuators = 4
-[[configuration]]
-label = "4x4"
-[[configuration]]
-label = "8x8 R=0.1"
-set = { "mirror.n_actuators" = 8, "noise.metric" = 0.1 }
-"""
+#: The results variables of the final mirror commands (absent from files of older versions).
+COMMAND_VARIABLES = ["final_commands", "actuator_x", "actuator_y"]
 
 
 @pytest.fixture(scope="module")
-def results(tmp_path_factory):
-    out = tmp_path_factory.mktemp("export")
-    (out / "tiny.toml").write_text(TOML)
-    assert main(["run", str(out / "tiny.toml"), "-o", str(out / "run"), "-q", "--no-progress"]) == 0
-    return out / "run" / "tiny.nc"
+def results(tiny_results):
+    """The shared tiny results file (conftest.TINY_EXPERIMENT): spgd, dspgd2-pdi and wfc on a
+    4x4 and an 8x8 R=0.1 configuration."""
+    return tiny_results
 
 
 def test_export_writes_one_fits_per_curve_with_the_config(results, tmp_path, capsys):
@@ -45,8 +30,9 @@ def test_export_writes_one_fits_per_curve_with_the_config(results, tmp_path, cap
     assert [f.name for f in files] == [
         "tiny_dspgd2-pdi_4x4.fits", "tiny_dspgd2-pdi_8x8_R_0.1.fits",
         "tiny_spgd_4x4.fits", "tiny_spgd_8x8_R_0.1.fits",
+        "tiny_wfc_4x4.fits", "tiny_wfc_8x8_R_0.1.fits",
     ]  # fmt: skip
-    assert capsys.readouterr().out.count(".fits") == 4
+    assert capsys.readouterr().out.count(".fits") == 6
     ds = open_results(results)
     with fits.open(tmp_path / "fits" / "tiny_spgd_8x8_R_0.1.fits") as hdul:
         h = hdul[0].header
@@ -75,7 +61,7 @@ def test_export_writes_one_fits_per_curve_with_the_config(results, tmp_path, cap
     np.testing.assert_allclose(psf[:, 32, 32], on_axis, rtol=1e-4)
 
 
-def test_export_in_metres_of_opd(results, tmp_path):
+def test_export_in_metres_of_opd_and_of_mirror_surface(results, tmp_path):
     assert (
         main(["export", str(results), "--fits", "-o", str(tmp_path), "--wavelength", "1.6e-6"]) == 0
     )
@@ -85,6 +71,76 @@ def test_export_in_metres_of_opd(results, tmp_path):
         assert hdul["RESIDUAL"].header["BUNIT"] == "m"
         assert hdul["RESIDUAL"].header["WAVELEN"] == pytest.approx(1.6e-6)
         np.testing.assert_allclose(hdul["RESIDUAL"].data, res * 1.6e-6 / (2 * np.pi), rtol=1e-6)
+    flat = _point(ds, "wfc", "4x4")["final_commands"].values[:, :25]
+    with fits.open(tmp_path / "tiny_wfc_4x4.fits") as hdul:
+        h = hdul["COMMANDS"].header
+        assert h["BUNIT"] == "m" and h["WAVELEN"] == pytest.approx(1.6e-6)
+        # reflection: surface = OPD / 2 = lambda / (4 pi) per radian of phase
+        per_radian = 1.2732395447351627e-07  # 1.6e-6 m / (4 pi), by hand
+        np.testing.assert_allclose(hdul["COMMANDS"].data.reshape(2, 25), flat * per_radian,
+                                   rtol=1e-12)  # fmt: skip
+
+
+#: (method, configuration) -> actuators across: centred N x N, the WFC's Fried (N+1) x (N+1)
+ACROSS = {
+    ("spgd", "4x4"): 4, ("spgd", "8x8 R=0.1"): 8,
+    ("wfc", "4x4"): 5, ("wfc", "8x8 R=0.1"): 9,
+}  # fmt: skip
+
+
+def _point(ds, method, label):
+    return ds.sel(method_name=method, configuration=label)
+
+
+@pytest.fixture(scope="module")
+def exported(results, tmp_path_factory):
+    """The FITS files of ``results`` in radians, without PSFs (one export for the module)."""
+    out = tmp_path_factory.mktemp("fits-rad")
+    assert main(["export", str(results), "--fits", "-o", str(out), "--no-psf"]) == 0
+    return out
+
+
+@pytest.mark.parametrize("method, label", sorted(ACROSS))
+def test_commands_hdu_in_radians_on_the_actuator_grid(results, exported, method, label):
+    point = _point(open_results(results), method, label)
+    n = ACROSS[method, label]
+    name = f"tiny_{method}_{label.replace(' ', '_').replace('=', '_')}.fits"
+    with fits.open(exported / name) as hdul:
+        hdu = hdul["COMMANDS"]
+        h = hdu.header
+        assert hdu.data.shape == (2, n, n)  # (realization, row y, column x)
+        assert h["BUNIT"] == "rad" and "WAVELEN" not in h
+        assert h["METHOD"] == method and h["CONFLAB"] == label
+        assert h["NACT"] == n * n and h["NACTSIDE"] == n and h["ACTLAYOU"] == "grid"
+        assert h["DIMNAME3"] == "realization" and h["REALIZ"] == "0,1"
+        # the values of the results file, row-major on the grid, without its NaN padding
+        flat = point["final_commands"].values
+        np.testing.assert_array_equal(hdu.data.reshape(2, n * n), flat[:, : n * n])
+        assert np.isnan(flat[:, n * n :]).all()
+        # the WCS puts pixel (i, j) on the stored actuator centre (metres on the pupil)
+        pitch = 0.8 / (n if method != "wfc" else n - 1)  # D/N, the Fried mirror's too
+        assert h["CDELT1"] == pytest.approx(pitch) and h["CUNIT1"] == "m"
+        k = np.arange(1, n + 1)
+        x = (k - h["CRPIX1"]) * h["CDELT1"] + h["CRVAL1"]
+        y = (k - h["CRPIX2"]) * h["CDELT2"] + h["CRVAL2"]
+        np.testing.assert_allclose(np.tile(x, n), point["actuator_x"].values[: n * n], atol=1e-12)
+        np.testing.assert_allclose(np.repeat(y, n), point["actuator_y"].values[: n * n], atol=1e-12)
+
+
+def test_old_results_without_commands_open_verify_and_export(results, tmp_path, capsys):
+    ds = open_results(results)
+    old = ds.drop_vars([*COMMAND_VARIABLES, "actuator"])
+    path = tmp_path / "old.nc"
+    atomic_to_netcdf(old, path, netcdf_encoding(old))  # as an older dspgd wrote it
+    back = open_results(path)
+    assert "final_commands" not in back and "actuator" not in back.dims
+    np.testing.assert_array_equal(back["strehl"].values, ds["strehl"].values)
+    assert main(["show", str(path), "--verify"]) == 0
+    assert "verified 1 of 1 NetCDF files" in capsys.readouterr().out
+    assert main(["export", str(path), "--fits", "-o", str(tmp_path / "fits"), "--no-psf"]) == 0
+    with fits.open(tmp_path / "fits" / "tiny_spgd_4x4.fits") as hdul:
+        names = [hdu.name for hdu in hdul]
+        assert "COMMANDS" not in names and "RESIDUAL" in names and "STREHL" in names
 
 
 @pytest.mark.parametrize(

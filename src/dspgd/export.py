@@ -17,7 +17,15 @@ written into the output folder (by default the folder of the results file), with
 * ``PSF``: the point-spread functions of those residuals, ``(map, Q, Q)``, normalised to the
   diffraction-limited peak (so the maximum is the Strehl ratio), ``CDELT`` in lambda/D, the
   optical axis at pixel ``Q/2 + 1`` (FITS counts from 1);
-* ``COMMANDS``: the final mirror commands ``(realization, actuator)``, when the results hold them.
+* ``COMMANDS``: the final mirror commands of every realization on the mirror's actuator grid,
+  ``(realization, N, N)`` (row ``i`` along y, column ``j`` along x, as the mirror flattens
+  them, actuator ``n = i*N + j``), in radians of mirror phase per actuator (``BUNIT = 'rad'``),
+  or in metres of mirror surface when a wavelength is given (``BUNIT = 'm'``; reflection:
+  surface = OPD / 2 = ``lambda / (4 pi)`` per radian, :meth:`dspgd.units.Wavelength.
+  phase_to_surface`); ``CDELT`` the actuator pitch in metres on the pupil, the optical axis
+  at ``CRPIX``; header ``METHOD``, ``CONFLAB``, ``NACT`` (actuators), ``NACTSIDE`` (``N``),
+  ``ACTLAYOU`` and ``PITCH``. Left out for results files written before dspgd recorded the
+  commands.
 
 FITS stores the first numpy axis last (``NAXIS1`` is the fastest, ``x``). astropy is needed
 (``pip install 'dspgd[fits]'``).
@@ -38,8 +46,6 @@ QUANTITY_EXTENSIONS = (
     "strehl", "strehl_on_axis", "strehl_peak", "metric", "residual_rms", "eta", "eta_step",
     "frames", "fitting_limit", "final_wrapped_rms", "final_step_fraction",
 )  # fmt: skip
-#: Variables that may hold the final mirror commands.
-COMMAND_VARIABLES = ("final_commands", "commands")
 
 
 def _safe(text: str) -> str:
@@ -95,7 +101,9 @@ def export_fits(
     outdir : str or pathlib.Path, optional
         Output folder (default: the folder of ``results``); created if missing.
     wavelength : float, optional
-        Wavelength in metres: residual maps in metres of OPD instead of radians.
+        Wavelength in metres: residual maps in metres of OPD and mirror commands in metres
+        of mirror surface instead of radians (the config has no wavelength: dspgd computes
+        in radians at one unnamed wavelength).
     psf : bool, optional
         Also compute and write the PSFs of the residual maps (default True).
     overwrite : bool, optional
@@ -158,10 +166,8 @@ def export_fits(
                 hdus.append(_residual_hdu(fits, res, point, cfg, wl))
                 if psf_maker is not None:
                     hdus.append(_psf_hdu(fits, psf_maker(res), cfg))
-            for name in COMMAND_VARIABLES:
-                if name in point:
-                    hdus.append(_quantity_hdu(fits, point[name], "commands"))
-                    break
+            if "final_commands" in point:
+                hdus.append(_commands_hdu(fits, point, method, label, wl))
             path = out / f"{_safe(exp['name'])}_{_safe(method)}_{_safe(label)}.fits"
             fits.HDUList(hdus).writeto(path, overwrite=overwrite)
             written.append(path)
@@ -239,6 +245,51 @@ def _residual_hdu(fits, res: np.ndarray, point, cfg: dict, wl):
     return hdu
 
 
+def _commands_hdu(fits, point, method: str, label: str, wl):
+    """The ``COMMANDS`` image of one point: ``(realization, N, N)`` on the actuator grid."""
+    x = np.asarray(point["actuator_x"].values, dtype=np.float64)
+    y = np.asarray(point["actuator_y"].values, dtype=np.float64)
+    n = int(np.isfinite(x).sum())  # the padding past this mirror's actuators is NaN
+    side = int(round(np.sqrt(n)))
+    commands = np.asarray(point["final_commands"].values, dtype=np.float64)[:, :n]
+    if wl is not None:
+        commands = np.asarray(wl.phase_to_surface(commands), dtype=np.float64)
+    grid = side * side == n and n > 1
+    data = commands.reshape(-1, side, side) if grid else commands
+    hdu = fits.ImageHDU(data, name="COMMANDS")
+    h = hdu.header
+    if wl is None:
+        h["BUNIT"] = ("rad", "mirror phase per actuator")
+    else:
+        h["BUNIT"] = ("m", "mirror surface (reflection: OPD / 2)")
+        h["WAVELEN"] = (float(wl.metres), "[m] wavelength of the conversion")
+    h["METHOD"] = (method, "controller (method id)")
+    h["CONFLAB"] = (label, "configuration label")
+    h["NACT"] = (n, "actuators of the mirror")
+    if grid:
+        h["NACTSIDE"] = (side, "actuators across the square grid (N)")
+        h["ACTLAYOU"] = ("grid", "NxN row-major, n = i*N + j, row i along y")
+        pitch = float(x[1] - x[0])
+        h["PITCH"] = (pitch, "[m] actuator pitch on the pupil")
+        for ax, first in ((1, x[0]), (2, y[0])):
+            h[f"CTYPE{ax}"] = ("X" if ax == 1 else "Y", "pupil coordinate")
+            h[f"CUNIT{ax}"] = "m"
+            h[f"CDELT{ax}"] = pitch
+            h[f"CRPIX{ax}"] = 1 - float(first) / pitch  # the optical axis
+            h[f"CRVAL{ax}"] = 0.0
+        dims = ("actuator column (x)", "actuator row (y)", "realization")
+    else:
+        h["ACTLAYOU"] = ("list", "actuator n along NAXIS1")
+        dims = ("actuator", "realization")
+    for k, d in enumerate(dims, start=1):
+        h[f"DIMNAME{k}"] = (d, f"dimension along NAXIS{k}")
+    h["REALIZ"] = (
+        ",".join(str(int(r)) for r in point["realization"].values),
+        "realization along the last NAXIS",
+    )
+    return hdu
+
+
 def _psf_maker(cfg: dict):
     from dspgd.optics.far_field import FarField
     from dspgd.optics.pupil import Pupil
@@ -273,9 +324,9 @@ def add_export_parser(subparsers) -> None:
     """Add ``dspgd export`` to the argparse sub-parsers ``subparsers``."""
     p = subparsers.add_parser(
         "export", help="export a results file (.nc) to FITS",
-        description="Write the curves, final residual maps and their PSFs of RESULTS (a "
-        "NetCDF file from `dspgd run` or `dspgd paper`) as FITS files, one per method and "
-        "configuration, with the config in the headers. Needs astropy "
+        description="Write the curves, final residual maps, their PSFs and the final mirror "
+        "commands of RESULTS (a NetCDF file from `dspgd run` or `dspgd paper`) as FITS files, "
+        "one per method and configuration, with the config in the headers. Needs astropy "
         "(pip install 'dspgd[fits]').",
     )  # fmt: skip
     p.add_argument("results", type=Path, help="results file (NetCDF)")
@@ -286,7 +337,8 @@ def add_export_parser(subparsers) -> None:
     )  # fmt: skip
     p.add_argument(
         "--wavelength", type=float, default=None, metavar="METRES",
-        help="residual maps in metres of OPD at this wavelength (default: radians)",
+        help="residual maps in metres of OPD and mirror commands in metres of surface at "
+        "this wavelength (default: radians)",
     )  # fmt: skip
     p.add_argument("--no-psf", action="store_true", help="leave the PSFs out")
 

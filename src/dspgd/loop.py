@@ -63,7 +63,6 @@ from dspgd.random import BatchRNG, Stream
 #: of :data:`dspgd.study.quantities.TABLE` (which names the others, once for every store)
 _EXTRA_ATTRS = {
     "strehl_peak": {"long_name": "Strehl ratio at the sampled PSF maximum (J4)", "units": "1"},
-    "final_commands": {"long_name": "mirror commands after the last iteration", "units": "rad"},
 }
 
 

@@ -214,6 +214,28 @@ class SimulatedPlant:
             c = rowwise_matmul(c, self.command_matrix.T)
         return c
 
+    def actuator_commands(self, commands: np.ndarray) -> np.ndarray:
+        """The actuator commands the mirror holds for controller commands ``commands``.
+
+        Parameters
+        ----------
+        commands : numpy.ndarray
+            Controller commands ``(..., n_commands)``.
+
+        Returns
+        -------
+        numpy.ndarray
+            ``(..., N*N)`` float64, rad of mirror phase per actuator: through
+            ``command_matrix`` where the plant has one, the mirror's stroke limit applied, so
+            that ``mirror.phase`` of them is the mirror phase of ``commands``.
+        """
+        c = np.asarray(commands, dtype=np.float64)
+        if self.command_matrix is not None:
+            c = c @ self.command_matrix.T.astype(np.float64)
+        if self.mirror.stroke is not None:
+            c = np.clip(c, -self.mirror.stroke, self.mirror.stroke)
+        return c
+
     def residual_phase(self, commands: np.ndarray, frames: np.ndarray) -> np.ndarray:
         """Residual phase for commands ``(B, K, n_commands)`` at ``frames`` ``(K,)``:
         ``(B, K, P, P)``, noiseless."""

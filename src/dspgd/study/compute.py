@@ -50,7 +50,8 @@ def run_point(
 
     Returns a Dataset with dims ``realization`` (the given indices), ``iteration`` (0 = the
     initial state) and, for the saved residual maps, ``map_realization`` (the realizations
-    with index below ``experiment.residual_maps``), ``y``, ``x``; its variables are those of
+    with index below ``experiment.residual_maps``), ``y``, ``x`` and, for the final mirror
+    commands, ``actuator`` (this mirror's ``N*N``); its variables are those of
     :data:`~dspgd.study.quantities.TABLE`, with their ``units`` and ``long_name``. Strehl is
     the true peak Strehl of the noiseless residual, ``metric`` what the controller saw.
 
@@ -83,11 +84,15 @@ def _run_point(method, cfg, realizations, callback) -> xr.Dataset:
     maps = final[keep].astype(np.float64)
     maps -= maps[:, mask].mean(axis=1)[:, None, None]
     maps = np.where(mask, maps, np.nan).astype(np.float32)
+    xy = plant.mirror.actuator_xy  # (N*N, 2) m, row-major
     computed = {
         "fitting_limit": np.asarray(limit, dtype=np.float64),
         "final_wrapped_rms": wrapped,
         "final_step_fraction": steps,
         "residual": maps,
+        "final_commands": plant.actuator_commands(history.final_commands),
+        "actuator_x": xy[:, 0],
+        "actuator_y": xy[:, 1],
     }
     data = {}
     for q in TABLE:
@@ -100,5 +105,6 @@ def _run_point(method, cfg, realizations, callback) -> xr.Dataset:
         "map_realization": [realizations[b] for b in keep],
         "y": np.arange(p),
         "x": np.arange(p),
+        "actuator": np.arange(len(xy)),  # an index: concat pads shorter mirrors with NaN
     }
     return xr.Dataset(data, coords=coords)

@@ -20,7 +20,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 #: Layout version of a task's result; part of every key, so a change recomputes.
-RESULT_FORMAT = 4
+RESULT_FORMAT = 5
 
 #: ``[experiment]`` fields that do not change a point's numbers.
 PRESENTATION = ("name", "title", "figure", "methods", "quantities", "panels", "plot")

@@ -4,7 +4,28 @@ Every store (the NetCDF results of an experiment, the Zarr store of a sweep) and
 result is laid out from :data:`TABLE`: a new recorded quantity is one more entry here (and,
 for a ``history`` quantity, the attribute of :class:`dspgd.loop.History` it reads). Dims are
 those of one task's result; a store prepends its own axes (``method_name``,
-``configuration`` or the sweep axes).
+``configuration`` or the sweep axes). :data:`COORDINATES` gives the coordinate variables their
+CF attributes (``cf_xarray`` finds ``x``/``y`` as the X/Y axes and ``realization`` by its CF
+standard name).
+
+Final mirror commands
+---------------------
+``final_commands`` ``(realization, actuator)`` holds the actuator commands the mirror holds
+after the last iteration (rad: the mirror's phase at an actuator per unit command; the
+controller's commands mapped onto the actuators where a method commands through a matrix,
+the stroke limit applied), so that ``mirror.phase(final_commands)`` plus the screen is the
+final residual. The methods of one experiment drive mirrors of different sizes (an ``N x N``
+centred mirror, the WFC's ``(N+1) x (N+1)`` Fried mirror; ``N`` may change between
+configurations), so the ``actuator`` dim of a results file is as long as the largest of them
+and a shorter mirror's entries are NaN past its ``N*N`` actuators. ``actuator_x`` and
+``actuator_y`` ``(actuator,)`` give each actuator's centre in metres on the pupil (from the
+optical axis; NaN where padded): every mirror is a square grid flattened row-major (actuator
+``n = i*N + j``, row ``i`` along y), so ``final_commands[..., :N*N].reshape(..., N, N)`` is the
+command map on the mirror's grid, with ``N*N`` the count of finite ``actuator_x``. They are
+not in a sweep's Zarr store (``swept = False``): its arrays are created whole before any task
+runs, when the actuator count of each point (method and swept ``mirror.n_actuators``) is not
+known yet, and a sweep is read for its statistics; a sweep's point is rerun as an experiment
+(``dspgd run``) to get its commands.
 """
 
 from __future__ import annotations
@@ -24,7 +45,8 @@ class Quantity:
         Variable name in every store.
     dims:
         Dims of one task's result: ``("realization", "iteration")``, ``("realization",)``,
-        ``("iteration",)`` or ``("map_realization", "y", "x")``.
+        ``("iteration",)``, ``("map_realization", "y", "x")``, ``("realization",
+        "actuator")`` or ``("actuator",)``.
     units:
         CF units string (``"1"``: dimensionless).
     long_name:
@@ -85,6 +107,15 @@ TABLE: tuple[Quantity, ...] = (
     Quantity("residual", ("map_realization", "y", "x"), "rad",
              "final residual phase (piston removed, NaN outside the pupil)", source="point",
              dtype="float32", swept=False),
+    Quantity("final_commands", ("realization", "actuator"), "rad",
+             "mirror commands after the last iteration (NaN: past this mirror's actuators)",
+             source="point", swept=False),
+    Quantity("actuator_x", ("actuator",), "m",
+             "actuator centre x on the pupil, from the optical axis (NaN: padding)",
+             source="point", swept=False),
+    Quantity("actuator_y", ("actuator",), "m",
+             "actuator centre y on the pupil, from the optical axis (NaN: padding)",
+             source="point", swept=False),
 )  # fmt: skip
 
 BY_NAME: dict[str, Quantity] = {q.name: q for q in TABLE}
@@ -109,11 +140,39 @@ BOOKKEEPING = {
 }
 
 
+#: CF attributes of the coordinate variables of every store (string coordinates get no
+#: ``units``). ``realization`` has the CF standard name of an ensemble member's index; ``x``
+#: and ``y`` (pupil pixel indices, ``D / n_pix`` apart, the optical axis between the middle
+#: pixels) are the X and Y axes.
+COORDINATES: dict[str, dict[str, str]] = {
+    "method_name": {"long_name": "method (controller id, as in `dspgd list`)"},
+    "configuration": {"long_name": "configuration label"},
+    "realization": {
+        "standard_name": "realization",
+        "long_name": "realization index (phase screen and random streams)",
+        "units": "1",
+    },
+    "iteration": {"long_name": "controller iteration (0: before the first)", "units": "1"},
+    "map_realization": {"long_name": "realization of the saved residual map", "units": "1"},
+    "y": {"long_name": "pupil pixel row (y)", "units": "1", "axis": "Y"},
+    "x": {"long_name": "pupil pixel column (x)", "units": "1", "axis": "X"},
+    "actuator": {
+        "long_name": "mirror actuator index (row-major on the mirror's N x N grid)",
+        "units": "1",
+    },
+    "chunk": {"long_name": "realization chunk of a sweep task", "units": "1"},
+}
+
+
 def annotate(ds) -> None:
-    """Set ``units`` and ``long_name`` on every known variable of ``ds`` (in place) and
+    """Set ``units`` and ``long_name`` on every known variable of ``ds``, the
+    :data:`COORDINATES` attributes on its known coordinates (in place), and
     ``Conventions = "CF-1.10"`` on the dataset."""
     for name in ds.data_vars:
         attrs = BY_NAME[name].attrs if name in BY_NAME else BOOKKEEPING.get(name)
         if attrs:
             ds[name].attrs.update(attrs)
+    for name in ds.coords:
+        if name in COORDINATES:
+            ds[name].attrs.update(COORDINATES[name])
     ds.attrs["Conventions"] = "CF-1.10"

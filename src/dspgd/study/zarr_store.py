@@ -27,7 +27,10 @@ Only the process that runs the sweep writes (the client, as results arrive). The
 created under a temporary name and renamed (it exists only complete); a second sweep on the
 same store is refused while the first holds its lock ``<store>.lock``
 (:class:`dspgd.study.lock.StoreLock`). Every variable carries ``units`` and ``long_name``
-from :data:`dspgd.study.quantities.TABLE`; ``Conventions = "CF-1.10"``.
+from :data:`dspgd.study.quantities.TABLE`, every coordinate its CF attributes
+(:data:`dspgd.study.quantities.COORDINATES`; a swept key's: a ``long_name`` from the config
+schema); ``Conventions = "CF-1.10"``. The final mirror commands are not stored (see
+:mod:`dspgd.study.quantities`).
 """
 
 from __future__ import annotations
@@ -66,6 +69,15 @@ def _coord(sweep, i: int) -> np.ndarray:
     return np.array(values)
 
 
+def _axis_long_name(key: str) -> str:
+    """``long_name`` of a swept config key's coordinate: the key and its help (with units)."""
+    from dspgd.experiments.schema import SCHEMA
+
+    section, _, name = key.partition(".")
+    f = SCHEMA.get(section, {}).get(name)
+    return f"{key}: {f.help}" if f is not None and f.help else f"swept {key}"
+
+
 def template(sweep) -> xr.Dataset:
     """The empty store of ``sweep`` as lazy (dask) arrays: fill values (NaN for floats),
     ``done`` all False."""
@@ -94,6 +106,9 @@ def template(sweep) -> xr.Dataset:
     }
     ds = xr.Dataset(data, coords=coords)
     annotate(ds)
+    for a, dim in zip(sweep.axes, axes, strict=True):
+        if dim not in ("method_name",):
+            ds[dim].attrs["long_name"] = _axis_long_name(a.key)
     exp = sweep.base["experiment"]
     ds.attrs.update(
         {
@@ -356,7 +371,10 @@ def load_verified(path: str | Path) -> tuple[xr.Dataset, list[str]]:
     for t in good:
         done[(*sweep.points[t.point].index, t.chunk)] = True
     data["done"] = ((*axes, "chunk"), done)
-    coords = {c: np.asarray(lazy[c].values) for c in (*axes, "realization", "iteration", "chunk")}
+    coords = {
+        c: (c, np.asarray(lazy[c].values), dict(lazy[c].attrs))
+        for c in (*axes, "realization", "iteration", "chunk")
+    }
     ds = xr.Dataset(data, coords=coords, attrs=dict(lazy.attrs))
     ds.attrs["axes"] = json.dumps(axes)
     annotate(ds)
