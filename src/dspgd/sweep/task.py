@@ -30,6 +30,4 @@ def run_task(method: str, config: dict, realizations: Sequence[int]) -> xr.Datas
     the variables of :data:`dspgd.study.quantities.SWEPT`.
     """
     ds = run_point(method, config, list(realizations))
-    return ds[list(VARIABLES)].drop_vars(
-        ["map_realization", "y", "x", "actuator"], errors="ignore"
-    )
+    return ds[list(VARIABLES)].drop_vars(["map_realization", "y", "x", "actuator"], errors="ignore")
