@@ -126,7 +126,7 @@ def test_small_experiment_dataset_and_figure(tmp_path):
     cfg = parse_config(SMALL_TOML)
     ds = run_experiment(cfg, tmp_path)
     assert ds.sizes == {"method_name": 2, "configuration": 2, "realization": 3, "iteration": 5,
-                        "map_realization": 2, "y": 128, "x": 128}  # fmt: skip
+                        "map_realization": 2, "y": 128, "x": 128, "actuator": 64}  # fmt: skip
     assert ds["frames"].sel({"method_name": "spgd"}).values.tolist() == [[0, 2, 4, 6, 8]] * 2
     # metric noise changes what the controller sees, not the noiseless start
     assert np.allclose(ds["strehl"][:, 0, :, 0], ds["strehl"][:, 1, :, 0])

@@ -1,0 +1,107 @@
+"""The results file of ``dspgd run`` as a user reads it: the final mirror commands (their
+padded layout, units and positions, checked by rebuilding each saved residual map from the
+commands, the screen and a mirror built from the stored positions alone), and the CF
+attributes that cf_xarray reads, in the NetCDF results and in a sweep's Zarr store."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dspgd.experiments.build import aberration_from, system_from
+from dspgd.experiments.io import open_results, parse_config
+from dspgd.experiments.schema import point_config
+from dspgd.optics.deformable_mirror import DeformableMirror
+
+#: Actuators of each method's mirror, by configuration: N x N centred (spgd, dspgd2-pdi),
+#: (N + 1) x (N + 1) Fried (wfc), N = 4 and 8.
+COUNTS = {"spgd": (16, 64), "dspgd2-pdi": (16, 64), "wfc": (25, 81)}
+
+
+@pytest.fixture(scope="module")
+def ds(tiny_results):
+    return open_results(tiny_results)
+
+
+def test_final_commands_are_padded_to_the_largest_mirror(ds):
+    q = ds["final_commands"]
+    assert q.dims == ("method_name", "configuration", "realization", "actuator")
+    assert ds.sizes["actuator"] == 81  # the 9 x 9 Fried mirror of the WFC at N = 8
+    assert q.attrs["units"] == "rad" and "mirror commands" in q.attrs["long_name"]
+    assert ds["actuator_x"].attrs["units"] == "m" and ds["actuator_y"].attrs["units"] == "m"
+    for method, counts in COUNTS.items():
+        for label, n in zip(ds["configuration"].values, counts, strict=True):
+            point = ds.sel(method_name=method, configuration=label)
+            assert int(np.isfinite(point["actuator_x"]).sum()) == n, (method, label)
+            c = point["final_commands"].values
+            assert np.isfinite(c[:, :n]).all() and np.isnan(c[:, n:]).all(), (method, label)
+            assert np.abs(c[:, :n]).max() > 0  # three iterations moved every mirror
+
+
+@pytest.mark.parametrize("method", sorted(COUNTS))
+def test_final_commands_rebuild_the_saved_residual_maps(ds, method):
+    """screen + mirror phase of the stored commands, piston removed, is the stored residual
+    (float32), with the mirror built from the stored actuator positions only."""
+    resolved = parse_config(ds.attrs["config"])
+    for i, label in enumerate(ds["configuration"].values):
+        point = ds.sel(method_name=method, configuration=label)
+        x = point["actuator_x"].values
+        n = int(np.isfinite(x).sum())
+        side = int(round(np.sqrt(n)))
+        pitch = float(x[1] - x[0])
+        cfg = point_config(resolved, method, i)
+        system = system_from(cfg)
+        dm = DeformableMirror(system.pupil, side, cfg["mirror"]["coupling"], pitch=pitch)
+        # row-major (x fastest), centred on the optical axis
+        np.testing.assert_allclose(dm.actuator_xy[:, 0], x[:n], atol=1e-12)
+        np.testing.assert_allclose(dm.actuator_xy[:, 1], point["actuator_y"].values[:n], atol=1e-12)
+        r = [int(v) for v in point["map_realization"].values]
+        screen = aberration_from(cfg, system, r).phase(np.array([0]))[:, 0]
+        commands = point["final_commands"].sel(realization=r).values[:, :n]
+        phase = screen + dm.phase(commands.astype(np.float32))
+        mask = system.pupil.mask
+        phase -= phase[:, mask].mean(axis=1)[:, None, None]
+        stored = point["residual"].values
+        assert np.isnan(stored[:, ~mask]).all()
+        np.testing.assert_allclose(phase[:, mask], stored[:, mask], atol=1e-5, rtol=0)
+
+
+def test_cf_xarray_finds_the_axes_and_the_realization(ds):
+    cf_xarray = pytest.importorskip("cf_xarray", minversion="0.10")
+    assert cf_xarray  # registers the .cf accessor
+    assert ds.attrs["Conventions"] == "CF-1.10"
+    assert ds.cf.axes == {"X": ["x"], "Y": ["y"]}
+    assert ds.cf.standard_names == {"realization": ["realization"]}
+    assert {"X", "Y", "realization"} <= set(ds.cf.keys())
+    assert ds.cf["realization"].name == "realization"
+    assert ds.cf["X"].attrs["long_name"].startswith("pupil pixel column")
+    for name in ("iteration", "realization", "method_name", "configuration", "y", "x",
+                 "map_realization", "actuator"):  # fmt: skip
+        assert ds[name].attrs.get("long_name"), name
+    for name in ds.data_vars:
+        assert ds[name].attrs.get("units") and ds[name].attrs.get("long_name"), name
+    # a per-realization statistic through the CF name of the realization axis
+    mean = ds["strehl"].cf.mean("realization")
+    np.testing.assert_array_equal(mean.values, ds["strehl"].mean("realization").values)
+
+
+def test_cf_xarray_reads_a_sweep_store(tmp_path):
+    pytest.importorskip("cf_xarray", minversion="0.10")
+    pytest.importorskip("zarr")
+    from dspgd.sweep import open_store, parse_sweep
+    from dspgd.sweep.store import prepare
+
+    sweep = parse_sweep(
+        '[experiment]\nname = "s"\nmethods = ["spgd"]\niterations = 3\n[pupil]\nn_pix = 32\n'
+        '[sweep]\nrealizations = 2\n[sweep.axes]\n"mirror.n_actuators" = [4, 8]\n'
+    )
+    assert prepare(tmp_path / "s.zarr", sweep)  # created whole, no task run
+    with open_store(tmp_path / "s.zarr") as store:
+        assert store.attrs["Conventions"] == "CF-1.10"
+        assert store.cf.standard_names == {"realization": ["realization"]}
+        assert store["iteration"].attrs["units"] == "1"
+        axis = store["mirror.n_actuators"].attrs["long_name"]
+        assert axis.startswith("mirror.n_actuators: actuators across")
+        for name in store.data_vars:
+            assert store[name].attrs.get("units") and store[name].attrs.get("long_name"), name
+        assert "final_commands" not in store  # not swept: see dspgd.study.quantities
