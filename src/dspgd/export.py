@@ -21,11 +21,11 @@ written into the output folder (by default the folder of the results file), with
   ``(realization, N, N)`` (row ``i`` along y, column ``j`` along x, as the mirror flattens
   them, actuator ``n = i*N + j``), in radians of mirror phase per actuator (``BUNIT = 'rad'``),
   or in metres of mirror surface when a wavelength is given (``BUNIT = 'm'``; reflection:
-  surface = OPD / 2 = ``lambda / (4 pi)`` per radian, :meth:`dspgd.units.Wavelength.
-  phase_to_surface`); ``CDELT`` the actuator pitch in metres on the pupil, the optical axis
-  at ``CRPIX``; header ``METHOD``, ``CONFLAB``, ``NACT`` (actuators), ``NACTSIDE`` (``N``),
-  ``ACTLAYOU`` and ``PITCH``. Left out for results files written before dspgd recorded the
-  commands.
+  surface = OPD / 2 = ``lambda / (4 pi)`` per radian,
+  :meth:`dspgd.units.Wavelength.phase_to_surface`); ``CDELT`` the actuator pitch in metres
+  on the pupil, the optical axis at ``CRPIX``; header ``METHOD``, ``CONFLAB``, ``NACT``
+  (actuators), ``NACTSIDE`` (``N``), ``ACTLAYOU`` and ``PITCH``. Left out for results files
+  written before dspgd recorded the commands.
 
 FITS stores the first numpy axis last (``NAXIS1`` is the fastest, ``x``). astropy is needed
 (``pip install 'dspgd[fits]'``).
@@ -246,7 +246,10 @@ def _residual_hdu(fits, res: np.ndarray, point, cfg: dict, wl):
 
 
 def _commands_hdu(fits, point, method: str, label: str, wl):
-    """The ``COMMANDS`` image of one point: ``(realization, N, N)`` on the actuator grid."""
+    """The ``COMMANDS`` image of one point (a Dataset of one method and configuration):
+    ``(realization, N, N)`` on the actuator grid, in rad, or in m of surface with ``wl`` (a
+    :class:`~dspgd.units.Wavelength`); a mirror that is not square stays ``(realization,
+    actuator)``."""
     x = np.asarray(point["actuator_x"].values, dtype=np.float64)
     y = np.asarray(point["actuator_y"].values, dtype=np.float64)
     n = int(np.isfinite(x).sum())  # the padding past this mirror's actuators is NaN
