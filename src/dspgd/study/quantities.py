@@ -46,7 +46,9 @@ class Quantity:
     dims:
         Dims of one task's result: ``("realization", "iteration")``, ``("realization",)``,
         ``("iteration",)``, ``("map_realization", "y", "x")``, ``("realization",
-        "actuator")`` or ``("actuator",)``.
+        "actuator")`` or ``("actuator",)`` (the final mirror commands and the actuator
+        positions: ``actuator`` is padded with NaN to the experiment's largest mirror, see
+        "Final mirror commands" in the module docstring).
     units:
         CF units string (``"1"``: dimensionless).
     long_name:
