@@ -41,6 +41,12 @@ def missing_extra(command: str) -> str | None:
     missing = [m for m in modules if importlib.util.find_spec(m) is None]
     if not missing:
         return None
+    if "zarr" in missing and sys.version_info < (3, 11):
+        return (
+            f"dspgd {command} needs zarr >= 3, which needs Python >= 3.11 (this is "
+            f"{sys.version_info.major}.{sys.version_info.minor}): run sweeps with Python 3.11 "
+            "or newer"
+        )
     return (
         f"dspgd {command} needs {', '.join(missing)}: pip install 'dspgd[{extra}]' "
         f"(or, from a checkout, pip install '.[{extra}]')"
