@@ -54,3 +54,17 @@ def tiny_results(tmp_path_factory):
     (out / "tiny.toml").write_text(TINY_EXPERIMENT)
     assert main(["run", str(out / "tiny.toml"), "-o", str(out / "run"), "-q", "--no-progress"]) == 0
     return out / "run" / "tiny.nc"
+
+
+#: Session fixtures that are costly to build: under pytest-xdist (``-n 2``, the default in
+#: pyproject.toml) every test that uses one runs on one worker, so each is built once.
+SHARED_FIXTURES = ("paper_reduced", "tiny_results")
+
+
+def pytest_collection_modifyitems(config, items):
+    """Group the tests of each costly session fixture for ``--dist loadgroup``."""
+    for item in items:
+        for name in SHARED_FIXTURES:
+            if name in getattr(item, "fixturenames", ()):
+                item.add_marker(pytest.mark.xdist_group(name))
+                break
