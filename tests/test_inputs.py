@@ -4,14 +4,18 @@ non-finite and mis-shaped data, physically meaningless config values, resource l
 from __future__ import annotations
 
 import dataclasses
+import pickle
 
 import numpy as np
 import pytest
+from toy_plants import ToyPlant, full_rank_slopes
 
-from dspgd._validation import check_reading
+from dspgd._validation import NonFiniteReadingError, check_reading
 from dspgd.aberrations import StaticAberration
+from dspgd.control import SPGD, WFC, DecoupledSPGD
 from dspgd.experiments import ConfigError, parse_config
 from dspgd.experiments.schema import SCHEMA, SECTION_CLASSES
+from dspgd.loop import LoopInterrupted, NonFiniteReading, run_loop
 from dspgd.methods import System, build
 from dspgd.optics.deformable_mirror import DeformableMirror
 from dspgd.optics.pupil import Pupil
@@ -122,6 +126,58 @@ def test_user_plant_readings_checked():
     bad[1, 2, 0] = np.nan
     with pytest.raises(ValueError, match=r"^reading.local\[1, 2, 0\] = nan"):
         check_reading(Reading(metric=np.ones((2, 3)), local=bad), 2, 3)
+
+
+class GarbagePlant(ToyPlant):
+    """A user's plant whose ``field`` reading turns NaN for one realization on its
+    ``at``-th ``measure`` call (a camera delivering garbage), whatever the commands."""
+
+    def __init__(self, *args, field: str, at: int, realization: int, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.field, self.at, self.row = field, at, self.realizations.index(realization)
+
+    def measure(self, commands):
+        reading = super().measure(commands)
+        if self.calls == self.at:
+            getattr(reading, self.field)[self.row, 1, ...] = np.nan
+        return reading
+
+
+@pytest.mark.parametrize("field", ["metric", "local"])
+def test_a_non_finite_reading_stops_the_loop_naming_it_with_the_partial_history(field):
+    """Finite commands, a NaN reading: a plant fault (the simulated divergence flag is for
+    commands), stopped at the reading with the history so far; main flagged and went on."""
+    plant = GarbagePlant(6, batch=[3, 5, 7], seed=1, local="square", field=field, at=5,
+                         realization=5)  # fmt: skip
+    ctl = DecoupledSPGD(0.5, 0.1) if field == "local" else SPGD(2.0, 0.1)
+    with pytest.raises(NonFiniteReading) as info:
+        run_loop(plant, ctl, 20, seed=2)
+    err = info.value
+    msg = str(err)
+    assert "\n" not in msg and msg.startswith("run_loop stopped at iteration 5 of 20")
+    assert f"reading.{field}[1, 1" in msg and "= nan" in msg
+    assert "(realization 5, frame 1 of 2" in msg
+    assert "plant fault" in msg
+    assert (err.field, err.realization, err.index[:2], err.iteration) == (field, 5, (1, 1), 4)
+    assert isinstance(err, LoopInterrupted) and isinstance(err.__cause__, NonFiniteReadingError)
+    h = err.history
+    assert h.metric.shape == (3, 5) and np.all(np.isfinite(h.metric[:, 1:]))
+    assert not h.diverged.any()  # a plant fault is not a divergence of the controller
+    # the iterations before the fault are those of a healthy run, bit for bit
+    ctl = DecoupledSPGD(0.5, 0.1) if field == "local" else SPGD(2.0, 0.1)
+    ok = run_loop(ToyPlant(6, batch=[3, 5, 7], seed=1, local="square"), ctl, 4, seed=2)
+    np.testing.assert_array_equal(h.metric, ok.metric)
+    again = pickle.loads(pickle.dumps(err))  # crosses a -j or Dask worker boundary intact
+    assert type(again) is NonFiniteReading and str(again) == msg and again.index == err.index
+    np.testing.assert_array_equal(again.history.metric, h.metric)
+
+
+def test_a_non_finite_calibration_reading_is_refused():
+    """The readings of a controller's calibration (``start``) enter checked too."""
+    plant = GarbagePlant(4, batch=2, slopes=full_rank_slopes(4, 3), field="slopes", at=1,
+                         realization=1)  # fmt: skip
+    with pytest.raises(NonFiniteReadingError, match=r"^reading.slopes\[1, 1, 0, 0\] = nan"):
+        run_loop(plant, WFC(gain=0.5, poke=0.1), 3)
 
 
 @pytest.mark.parametrize(

@@ -398,6 +398,87 @@ def test_a_port_that_does_not_speak_dask_is_refused_in_time(tmp_path, capsys):
     assert waited < 60  # bounded: not the 150 s hang of the report
 
 
+LOST_SWEEP = """
+[experiment]
+name = "lost"
+methods = ["spgd"]
+iterations = 20
+[pupil]
+n_pix = 16
+[mirror]
+n_actuators = 4
+[sweep]
+realizations = 3
+chunk = 1
+"""
+
+
+def _done_flags(store: Path) -> int:
+    """``done`` flags written (a chunk file each: the flags' fill value is False)."""
+    d = store / "done" / "c"
+    return sum(1 for p in d.rglob("*") if p.is_file()) if d.is_dir() else 0
+
+
+@pytest.mark.slow
+def test_a_lost_scheduler_is_one_line_and_a_rerun_resumes(tmp_path):
+    """A real ``dask scheduler`` and ``dask worker`` on 127.0.0.1; the scheduler SIGKILLed
+    while ``dspgd sweep --scheduler ADDRESS`` runs: one line naming the address and what was
+    kept, exit 1, within a bound; a rerun in this process completes the store, equal to a
+    clean run."""
+    env = _env() | {"MALLOC_TRIM_THRESHOLD_": "134217728", "MALLOC_MMAP_THRESHOLD_": "33554432"}
+    cfg = tmp_path / "lost.toml"
+    cfg.write_text(LOST_SWEEP)
+    info = tmp_path / "scheduler.json"
+    dask = [sys.executable, "-m"]
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "env": env}
+    sched = subprocess.Popen([*dask, "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                              "--port", "0", "--no-dashboard", "--scheduler-file", str(info)],
+                             **quiet)  # fmt: skip
+    procs = [sched]
+    store = tmp_path / "s.zarr"
+    try:
+        deadline = time.monotonic() + 120
+        while not (info.is_file() and info.read_text()) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(0.2)  # the file is written whole: re-read it
+        address = json.loads(info.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        procs.append(subprocess.Popen([*dask, "distributed.cli.dask_worker", address,
+                                       "--nthreads", "1", "--no-nanny", "--no-dashboard"],
+                                      **quiet))  # fmt: skip
+        argv = ["sweep", str(cfg), "-o", str(store), "--scheduler", address, "-q"]
+        pipes = {"stdout": subprocess.PIPE, "stderr": subprocess.PIPE, "text": True}
+        sweep = subprocess.Popen([sys.executable, "-m", "dspgd", *argv], env=env, **pipes)
+        procs.append(sweep)
+        while _done_flags(store) < 1 and sweep.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert sweep.poll() is None and _done_flags(store) == 1, sweep.poll()
+        sched.kill()  # mid-sweep: one task written, two to go
+        sched.wait()
+        t0 = time.monotonic()
+        _, err = sweep.communicate(timeout=60)  # bounded: no hang on the lost scheduler
+        waited = time.monotonic() - t0
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert sweep.returncode == 1 and waited < 60, (sweep.returncode, err)
+    assert err.count("\n") == 1 and err.startswith("dspgd: error: lost the Dask scheduler at "), err
+    assert address in err and "1 tasks written this run and 0 earlier are kept" in err, err
+    assert str(store) in err and "2 not done" in err and "Traceback" not in err, err
+    assert not store.with_name("s.zarr.lock").exists()  # released on the way out
+    logs = []
+    again = run_sweep(parse_sweep(LOST_SWEEP), store, scheduler="none", log=logs.append)
+    assert again.skipped == 1 and len(again.written) == 2 and again.complete, logs
+    clean = tmp_path / "clean.zarr"
+    assert run_sweep(parse_sweep(LOST_SWEEP), clean, scheduler="none").complete
+    keep = [*runner.QUANTITIES, "frames", "fitting_limit", "done", "checksum"]
+    xr.testing.assert_identical(
+        open_store(store).load()[keep].drop_attrs(), open_store(clean).load()[keep].drop_attrs()
+    )
+
+
 # --- one line, exit 2 -------------------------------------------------------------------------
 
 

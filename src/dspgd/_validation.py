@@ -67,18 +67,20 @@ def check_shape(name: str, array, trailing: tuple[int, ...]) -> None:
 
 
 def check_finite(name: str, array) -> None:
-    """Refuse an array holding NaN or infinity, naming the index of the first one."""
+    """Refuse an array holding NaN or infinity, naming the index of the first one.
+
+    Costs one ``np.isfinite(array).all()`` when the array is finite (the usual case); only a
+    failing array is searched for its first non-finite entry."""
     a = np.asarray(array)
-    if a.dtype.kind not in "fc":
+    if a.dtype.kind not in "fc" or np.isfinite(a).all():
         return
     bad = ~np.isfinite(a)
-    if bad.any():
-        first = tuple(int(i) for i in np.argwhere(bad)[0])
-        value = complex(a[first]) if a.dtype.kind == "c" else float(a[first])
-        raise ValueError(
-            f"{name}[{', '.join(map(str, first))}] = {value!r}: must be finite "
-            f"({int(bad.sum())} non-finite value(s))"
-        )
+    first = tuple(int(i) for i in np.argwhere(bad)[0])
+    value = complex(a[first]) if a.dtype.kind == "c" else float(a[first])
+    raise ValueError(
+        f"{name}[{', '.join(map(str, first))}] = {value!r}: must be finite "
+        f"({int(bad.sum())} non-finite value(s))"
+    )
 
 
 def finite_outside(array, mask) -> np.ndarray:
@@ -108,18 +110,79 @@ def check_batch(name: str, array, batch: int, trailing: tuple[int, ...]) -> np.n
     return a
 
 
-def check_reading(reading, batch: int, k: int) -> None:
+class NonFiniteReadingError(ValueError):
+    """A plant's reading holds NaN or infinity (raised by :func:`check_reading`).
+
+    Attributes
+    ----------
+    field : str
+        ``"metric"``, ``"local"`` or ``"slopes"``.
+    index : tuple of int
+        Index of the first non-finite entry in that field (row, frame, ...).
+    row : int
+        Batch row of that entry (``index[0]``).
+    realization : int
+        Realization index of that row (``realizations[row]``; the row when none are given).
+    """
+
+    def __init__(self, message: str, field: str, index: tuple[int, ...], realization: int):
+        super().__init__(message)
+        self.field, self.index, self.realization = field, index, realization
+        self.row = index[0]
+
+    def __reduce__(self):  # picklable across processes (a -j worker, a Dask worker)
+        return type(self), (str(self), self.field, self.index, self.realization)
+
+
+def check_reading(reading, batch: int, k: int, realizations=None, shape: bool = True) -> None:
     """Check a plant's :class:`~dspgd.plant.Reading` for ``k`` frames of ``batch``
-    realizations: ``metric`` of shape ``(batch, k)``, every field finite. Call it in
-    :func:`dspgd.loop.run_loop` (or a controller) on what a user's plant returns; raises one
-    line naming the field and the first non-finite entry."""
+    realizations: ``metric`` of shape ``(batch, k)``, every field finite.
+
+    :func:`dspgd.loop.run_loop` calls it on every reading a plant returns (one
+    ``np.isfinite(...).all()`` per field when the reading is finite).
+
+    Parameters
+    ----------
+    reading : dspgd.plant.Reading
+        What ``plant.measure`` returned.
+    batch, k : int
+        Rows (realizations) and frames the commands held.
+    realizations : sequence of int, optional
+        Realization index of each row (named in the message; default the row).
+    shape : bool, optional
+        Also check the shape of ``metric`` (default True; :func:`~dspgd.loop.run_loop`
+        leaves that to the controller, whose message names the method).
+
+    Raises
+    ------
+    ValueError
+        ``metric`` of another shape (one line).
+    NonFiniteReadingError
+        A non-finite entry: one line naming the field, its first non-finite index, the
+        realization and the frame.
+    """
     metric = np.asarray(reading.metric)
-    if metric.shape != (batch, k):
+    if shape and metric.shape != (batch, k):
         raise ValueError(
             f"reading.metric has shape {metric.shape}: expected ({batch}, {k}) "
             "(realizations, frames)"
         )
     for field in ("metric", "local", "slopes"):
         value = getattr(reading, field, None)
-        if value is not None:
-            check_finite(f"reading.{field}", value)
+        if value is None:
+            continue
+        a = np.asarray(value)
+        if a.dtype.kind not in "fc" or np.isfinite(a).all():
+            continue
+        bad = ~np.isfinite(a)
+        first = tuple(int(i) for i in np.argwhere(bad)[0])
+        v = complex(a[first]) if a.dtype.kind == "c" else float(a[first])
+        r = int(realizations[first[0]]) if realizations is not None else first[0]
+        frame = f", frame {first[1]} of {k}" if len(first) > 1 else ""
+        raise NonFiniteReadingError(
+            f"reading.{field}[{', '.join(map(str, first))}] = {v!r}: must be finite "
+            f"(realization {r}{frame}; {int(bad.sum())} non-finite value(s))",
+            field,
+            first,
+            r,
+        )

@@ -6,7 +6,8 @@ allowed; nothing has run) or a failed write (the path, and what was kept), 130 i
 (finished points are on disk, the lost ones are named; rerun to resume). Exit status 1:
 ``dspgd run``/``paper`` when a true Strehl came out non-finite (the run diverged; named on
 stderr, the results are written), ``dspgd sweep`` when some tasks failed after their retries
-(listed on stderr), ``dspgd show --verify`` when some task is bad. Output piped into a
+(listed on stderr) or the Dask scheduler was lost midway (one line: its address and
+the tasks kept; rerun to resume), ``dspgd show --verify`` when some task is bad. Output piped into a
 reader that closes early (``| head``) stops the log lines, not the computation: the results
 are still written.
 """
@@ -338,8 +339,10 @@ def main(argv: list[str] | None = None) -> int:
         names = registry.select(args.figure)
         return _run([(n, registry.builtin_path(n)) for n in names], args, t0)
     except (ConfigError, ClusterError) as err:
+        from dspgd.study.executors import SchedulerLost
+
         print(f"dspgd: error: {err}", file=sys.stderr)
-        return 2
+        return 1 if isinstance(err, SchedulerLost) else 2
     except BrokenPipeError:  # `list`/`config`/`show` piped into e.g. `head`: not an error
         from dspgd.study.console import silence_stdout
 

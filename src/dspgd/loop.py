@@ -44,6 +44,24 @@ A plant or controller that raises midway does not lose the run: :func:`run_loop`
 :class:`LoopInterrupted` (chained to the original exception) carrying the History of the
 iterations completed before it.
 
+Readings enter checked
+----------------------
+Every reading the plant returns (``metric``, ``local``, ``slopes``; the controller's
+calibration in ``start`` included) is checked where it enters, at one
+``np.isfinite(...).all()`` per field. The plant only ever receives finite commands from
+:func:`run_loop` (a non-finite row is replaced by the held commands before ``measure``), so a
+non-finite reading always answers finite commands: it is a **plant fault** (a user's plant
+returning NaN, a bench camera delivering garbage), never a divergence of the controller, and
+:func:`run_loop` stops with :class:`NonFiniteReading` (a :class:`LoopInterrupted`) naming
+the field, the first non-finite index, the realization and the frame, and carrying the
+History of the iterations completed before it. A reading "produced by a non-finite command"
+cannot occur for that reason; a plant that overflows internally on huge but finite commands
+(a simulated plant driven by an absurd gain through the API; configs bound the gains) is
+reported the same way. During ``start`` the fault raises
+:class:`~dspgd._validation.NonFiniteReadingError` (a ``ValueError``; no history yet).
+The divergence flag above is unchanged: it concerns the commands the controller computes and
+the metric it reports, not the plant's readings.
+
 The diagnostics cost about one PSF and one small matrix Fourier transform
 per realization and iteration (24 ms for B = 50 on 2 cores), beside the controller's own
 frames.
@@ -56,7 +74,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from dspgd._validation import check_int, check_real
+from dspgd._validation import NonFiniteReadingError, check_int, check_reading, check_real
 from dspgd.random import BatchRNG, Stream
 
 #: ``units`` and ``long_name`` of what :class:`History` holds beyond the recorded quantities
@@ -310,27 +328,72 @@ class LoopInterrupted(RuntimeError):
         self.history = history
         self.iteration = iteration
 
+    def __reduce__(self):  # picklable: raised in a -j or Dask worker, re-raised here
+        return type(self), (str(self), self.history, self.iteration)
+
+
+class NonFiniteReading(LoopInterrupted):
+    """The plant returned a non-finite reading (NaN or infinity) for finite commands: a plant
+    fault (a user's plant, a bench), not a divergence of the controller.
+
+    Attributes
+    ----------
+    history:
+        :class:`History` of the iterations completed before the faulty reading.
+    iteration:
+        Number of iterations completed before it.
+    field:
+        The reading's field: ``"metric"``, ``"local"`` or ``"slopes"``.
+    realization:
+        The realization whose reading was non-finite (``plant.realizations[row]``).
+    index:
+        Index of the first non-finite entry in ``reading.<field>``: ``(row, frame, ...)``.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        history: History,
+        iteration: int,
+        field: str,
+        realization: int,
+        index: tuple[int, ...],
+    ) -> None:
+        super().__init__(message, history, iteration)
+        self.field, self.realization, self.index = field, realization, index
+
+    def __reduce__(self):
+        args = (str(self), self.history, self.iteration, self.field, self.realization)
+        return type(self), (*args, self.index)
+
 
 class _HeldRows:
     """The plant as the controller sees it: rows of flagged realizations (and any non-finite
-    row) are replaced by that realization's held commands before ``measure``; every other
-    attribute is the plant's."""
+    row) are replaced by that realization's held commands before ``measure``, and every
+    reading is checked where it enters (:func:`~dspgd._validation.check_reading`: one
+    ``np.isfinite(...).all()`` per field); every other attribute is the plant's. Before
+    ``held`` is set (the controller's ``start``) commands pass unchanged."""
 
-    def __init__(self, plant, held: np.ndarray, frozen: np.ndarray) -> None:
+    def __init__(self, plant, realizations) -> None:
         self._plant = plant
-        self.held = held  # (B, n) last finite commands, updated by run_loop
-        self.frozen = frozen  # (B,) bool
+        self._realizations = realizations
+        self.held: np.ndarray | None = None  # (B, n) last finite commands, set by run_loop
+        self.frozen: np.ndarray | None = None  # (B,) bool
 
     def __getattr__(self, name):
         return getattr(self._plant, name)
 
     def measure(self, commands):
         c = np.asarray(commands)
-        bad = self.frozen | ~np.all(np.isfinite(c.reshape(c.shape[0], -1)), axis=1)
-        if bad.any():
-            c = np.array(c, dtype=np.float64, copy=True)
-            c[bad] = self.held[bad][:, None, :]
-        return self._plant.measure(c)
+        if self.held is not None:
+            bad = self.frozen | ~np.all(np.isfinite(c.reshape(c.shape[0], -1)), axis=1)
+            if bad.any():
+                c = np.array(c, dtype=np.float64, copy=True)
+                c[bad] = self.held[bad][:, None, :]
+        reading = self._plant.measure(c)
+        if c.ndim >= 2:
+            check_reading(reading, c.shape[0], c.shape[1], self._realizations, shape=False)
+        return reading
 
 
 def correlation(b: np.ndarray, a: np.ndarray) -> np.ndarray:
@@ -396,9 +459,15 @@ def run_loop(
 
     Raises
     ------
+    NonFiniteReading
+        When the plant returns a non-finite reading after ``start`` (a plant fault: the
+        commands it received were finite); names the field, index and realization, and
+        carries the History of the completed iterations.
     LoopInterrupted
         When the plant or the controller raises after ``start``; it carries the History of
         the completed iterations.
+    dspgd._validation.NonFiniteReadingError
+        When a reading taken during the controller's ``start`` (a calibration) is not finite.
     """
     iterations = check_int("iterations", iterations, minimum=0)
     window = check_int("divergence_window", divergence_window, minimum=0)
@@ -407,12 +476,13 @@ def run_loop(
     realizations = getattr(plant, "realizations", range(b))
     rng = BatchRNG(seed, realizations, stream=Stream.LOOP)
     plant.reset()
-    controller.start(plant, rng)
+    guarded = _HeldRows(plant, realizations)
+    controller.start(guarded, rng)  # a calibration's readings are checked too
     n = controller.commands.shape[1]
     held = np.zeros((b, n))
     diverged = np.zeros(b, dtype=bool)
     div_iter = np.full(b, -1, dtype=np.int64)
-    guarded = _HeldRows(plant, held, diverged)
+    guarded.held, guarded.frozen = held, diverged
     maximize = getattr(plant, "metric_maximize", None)
     sense = 1.0 if maximize is None or maximize else -1.0
     honest = hasattr(plant, "evaluate")
@@ -508,6 +578,17 @@ def run_loop(
             done = i
             if callback is not None:
                 callback(i, {"strehl": strehl[:, i], "metric": metric[:, i], "frames": frames[i]})
+    except NonFiniteReadingError as exc:
+        raise NonFiniteReading(
+            f"run_loop stopped at iteration {done + 1} of {iterations}: the plant returned a "
+            f"non-finite reading for finite commands (a plant fault): {exc}; the History of "
+            f"iterations 0..{done} is in LoopInterrupted.history",
+            history(done),
+            done,
+            exc.field,
+            exc.realization,
+            exc.index,
+        ) from exc
     except Exception as exc:
         raise LoopInterrupted(
             f"run_loop stopped at iteration {done + 1} of {iterations}: "

@@ -112,6 +112,7 @@ def run_experiment(
                 fn=experiment_task, ex=ex,
                 describe=lambda t: f"{pts[t.point].method} [{pts[t.point].label}]",
                 name=name, progress=progress, unit="it", iterations=its,
+                store=repr(str(store.parts)),
             )  # fmt: skip
         combined = combine(resolved, pts, [parts[k] for k in range(len(pts))])
         store.write_results(combined)

@@ -22,6 +22,7 @@ from dspgd.study.executors import (
     IN_PROCESS,
     OnDask,
     ProcessPool,
+    SchedulerLost,
     Serial,
     check_workers,
     dask_client,
@@ -123,6 +124,7 @@ def run_tasks(
     iterations: int = 1,
     log: Callable[[str], None] | None = None,
     on_written: Callable[[Task], None] | None = None,
+    store: str = "",
 ) -> StudyRun:
     """Run the ``tasks`` not in ``done`` on the executor ``ex`` and ``write`` each result.
 
@@ -130,7 +132,9 @@ def run_tasks(
     ``"task"`` (the bar counts tasks) or ``"it"`` (iterations: ``iterations`` per task; in
     this process the bar moves every iteration). ``progress``: a bar (None: only when stderr
     is a terminal). Failed tasks (after the executor's retries) are in the result; Ctrl-C
-    raises :class:`Interrupted`."""
+    raises :class:`Interrupted`; a Dask scheduler lost midway raises
+    :class:`~dspgd.study.executors.SchedulerLost` (one line: its address, and how many tasks
+    are kept, in ``store``)."""
     from tqdm.auto import tqdm
 
     log = log or (lambda msg: None)
@@ -165,6 +169,15 @@ def run_tasks(
                         on_written(outcome.task)
                 if cb is None:
                     bar.update(per)
+        except SchedulerLost as err:
+            gen.close()
+            where = f" in {store}" if store else ""
+            raise SchedulerLost(
+                f"{err}; {len(result.written)} tasks written this run and {len(done)} earlier "
+                f"are kept{where}, {len(tasks) - len(done) - len(result.written)} not done; "
+                "run the same command again to resume (with another scheduler, or "
+                "--scheduler none)"
+            ) from None
         except KeyboardInterrupt as err:
             lost = [describe(t) for t in ex.in_flight]
             gen.close()

@@ -51,6 +51,11 @@ class ClusterError(RuntimeError):
     version, lost)."""
 
 
+class SchedulerLost(ClusterError):
+    """The Dask scheduler went away while the study ran (killed, network lost): the tasks
+    written before are kept; :func:`dspgd.study.engine.run_tasks` adds how many."""
+
+
 @dataclass(frozen=True)
 class Outcome:
     """A finished task: its result, or (``result`` None) the error of its last try."""
@@ -209,48 +214,73 @@ class ProcessPool:
             p.join(timeout=5)
 
 
+def _connection_errors() -> tuple[type[BaseException], ...]:
+    """Errors of the distributed machinery that mean the scheduler is gone."""
+    from distributed.comm.core import CommClosedError
+
+    return (CommClosedError, OSError, TimeoutError, EOFError)
+
+
 class OnDask:
     """Tasks on a ``distributed.Client``; futures are released once yielded, and on an
-    exception in the caller (Ctrl-C) the tasks still queued are cancelled."""
+    exception in the caller (Ctrl-C) the tasks still queued are cancelled. A scheduler that
+    goes away raises :class:`SchedulerLost` (one line naming its address), never a
+    distributed traceback."""
 
     def __init__(self, client: Any, name: str, retries: int = 0, fail_fast: bool = False):
         self.client, self.name = client, name
         self.retries, self.fail_fast = retries, fail_fast
         self.in_flight: list[Task] = []
         self.workers = 0
+        self.address = str(getattr(getattr(client, "scheduler", None), "address", None) or "?")
+
+    def _running(self) -> bool:
+        return self.client.status in ("running", "newly-created")
+
+    def _lost(self, why: str) -> SchedulerLost:
+        return SchedulerLost(f"lost the Dask scheduler at {self.address} ({why})")
 
     def run(
         self, calls: Sequence[Call], fn: Callable, progress: Callable | None = None
     ) -> Iterator[Outcome]:
         from distributed import as_completed
 
+        lost = _connection_errors()
         token = uuid.uuid4().hex[:8]
         futures = {}
-        for task, args in calls:
-            key = f"dspgd-{self.name}-{task.id}-{token}"
-            f = self.client.submit(fn, *args, key=key, retries=self.retries, pure=False)
-            futures[f.key] = (f, task)
+        try:
+            for task, args in calls:
+                key = f"dspgd-{self.name}-{task.id}-{token}"
+                f = self.client.submit(fn, *args, key=key, retries=self.retries, pure=False)
+                futures[f.key] = (f, task)
+        except lost as err:
+            raise self._lost(f"{type(err).__name__} while submitting the tasks") from None
         done = set()
         try:
-            for f in as_completed([f for f, _ in futures.values()], loop=self.client.loop):
+            pending = as_completed([f for f, _ in futures.values()], loop=self.client.loop)
+            while True:
+                try:
+                    f = next(pending)
+                except StopIteration:
+                    break
+                except lost as err:
+                    raise self._lost(f"{type(err).__name__} while waiting for results") from None
                 task = futures[f.key][1]
                 if f.status == "finished":
-                    outcome = Outcome(task, result=f.result())
-                elif f.status == "cancelled" or self.client.status not in (
-                    "running",
-                    "newly-created",
-                ):
-                    raise ClusterError(
-                        f"lost the Dask scheduler (task {task.id} {f.status}); the finished "
-                        "tasks are kept; run the same command again to resume"
-                    )
+                    try:
+                        outcome = Outcome(task, result=f.result())
+                    except lost as err:
+                        raise self._lost(
+                            f"{type(err).__name__} while fetching task {task.id}"
+                        ) from None
+                elif f.status == "cancelled" or not self._running():
+                    raise self._lost(f"task {task.id} {f.status}")
                 else:
                     try:
                         exc, tb = f.exception(), f.traceback()
                     except Exception as err:  # noqa: BLE001 - lost: still reported
-                        raise ClusterError(
-                            f"lost the Dask scheduler ({type(err).__name__}); the finished "
-                            "tasks are kept; run the same command again to resume"
+                        raise self._lost(
+                            f"{type(err).__name__} while fetching task {task.id}"
                         ) from None
                     if self.fail_fast:
                         raise exc
@@ -374,17 +404,46 @@ def dask_client(
     Closed on exit (the embedded cluster with it)."""
     from distributed import Client
 
+    quiet: dict[str, int] = {}
     if scheduler == "local":
         cluster = local_cluster(workers)
         client = Client(cluster)
     else:
         cluster = None
-        client = connect(scheduler, timeout)
+        quiet = _silence_distributed()
+        try:
+            client = connect(scheduler, timeout)
+        except BaseException:
+            _restore_levels(quiet)
+            raise
     try:
         yield client
     finally:
         try:
             client.close()
+        except Exception:  # noqa: BLE001 - the scheduler is gone: nothing left to close
+            pass
         finally:
             if cluster is not None:
                 cluster.close()
+            _restore_levels(quiet)
+
+
+def _silence_distributed() -> dict[str, int]:
+    """Set distributed's loggers to CRITICAL; returns their levels before. A scheduler lost
+    midway is reported by dspgd in one line, which distributed's own reconnection errors
+    (tracebacks on stderr) would bury."""
+    names = ["distributed"] + [
+        n for n in list(logging.root.manager.loggerDict) if n.startswith("distributed.")
+    ]
+    levels = {}
+    for n in names:
+        logger = logging.getLogger(n)
+        levels[n] = logger.level
+        logger.setLevel(logging.CRITICAL)
+    return levels
+
+
+def _restore_levels(levels: dict[str, int]) -> None:
+    for n, level in levels.items():
+        logging.getLogger(n).setLevel(level)

@@ -31,7 +31,8 @@ def add_sweep_parsers(
         "process (--scheduler none). Everything is validated before anything is scheduled. "
         "Results are written as tasks finish; the same command again computes only the "
         "missing tasks. Exit status: 0 complete, 1 some tasks failed (listed; rerun to retry "
-        "them), 2 bad input, 130 interrupted.",
+        "them) or the scheduler was lost midway (rerun to resume), 2 bad input (an "
+        "unreachable scheduler included), 130 interrupted.",
     )  # fmt: skip
     sweep.add_argument("config", type=Path, help="sweep config (TOML)")
     sweep.add_argument(
@@ -133,7 +134,7 @@ def add_sweep_parsers(
 
 def _sweep(args: argparse.Namespace) -> int:
     from dspgd.sweep.config import load_sweep
-    from dspgd.sweep.execute import ClusterError
+    from dspgd.sweep.execute import ClusterError, SchedulerLost
     from dspgd.sweep.run import run_sweep
 
     names = ("realizations", "chunk", "retries", "iterations", "seed")
@@ -151,9 +152,9 @@ def _sweep(args: argparse.Namespace) -> int:
         done = run_sweep(sweep, args.store, scheduler=args.scheduler, workers=args.workers,
                          progress=progress, log=log,
                          connect_timeout=args.connect_timeout)  # fmt: skip
-    except ClusterError as err:
+    except ClusterError as err:  # unreachable (2), or lost midway: tasks not done (1)
         print(f"dspgd: error: {err}", file=sys.stderr)
-        return 2
+        return 1 if isinstance(err, SchedulerLost) else 2
     except Interrupted as err:
         lost = err.lost_text()
         print(f"dspgd: interrupted; {len(err.kept)} tasks written this run and every earlier "

@@ -8,6 +8,7 @@ from dspgd.study.executors import (  # noqa: F401
     OnDask,
     Outcome,
     ProcessPool,
+    SchedulerLost,
     Serial,
     check_workers,
     connect,

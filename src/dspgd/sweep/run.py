@@ -112,6 +112,7 @@ def run_sweep(
             result = run_tasks(
                 tasks, done, writer.write, args, task_fn, ex, sweep.describe, sweep.name,
                 progress=progress, unit="task", log=log, on_written=on_written,
+                store=repr(str(path)),
             )  # fmt: skip
     result.seconds = time.perf_counter() - t0
     return result
