@@ -8,12 +8,14 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import signal
 import socket
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -477,6 +479,115 @@ def test_a_lost_scheduler_is_one_line_and_a_rerun_resumes(tmp_path):
     xr.testing.assert_identical(
         open_store(store).load()[keep].drop_attrs(), open_store(clean).load()[keep].drop_attrs()
     )
+
+
+# --- disk full, file size limit, read-only folder -----------------------------------------------
+
+
+def _half_done(clean_out: Path, out: Path) -> list[str]:
+    """``out`` holding the two finished spgd parts of a clean run (the first two points):
+    the next point, dspgd2-pdi [quiet], is the one whose write fails."""
+    (out / "tiny.parts").mkdir(parents=True)
+    kept = []
+    for p in sorted((clean_out / "tiny.parts").glob("spgd-*")):
+        (out / "tiny.parts" / p.name).write_bytes(p.read_bytes())
+        kept.append(p.name)
+    assert len(kept) == 4  # two parts and their checksums
+    return kept
+
+
+def _resumes_to_clean(cfg: Path, out: Path, clean, capsys) -> None:
+    """A rerun with room resumes the kept parts (computes only the two others) and its
+    results equal a clean run's."""
+    from dspgd.study.netcdf_store import NetCDFStore
+
+    assert NetCDFStore(out, "tiny").verify() == []  # the kept parts are intact
+    assert not list(out.rglob("*.tmp")) and not (out / "tiny.nc").exists()
+    assert main(["run", str(cfg), "-o", str(out), "--no-progress"]) == 0
+    log = capsys.readouterr().out
+    assert log.count("done earlier") == 2 and "spgd [quiet] done earlier" in log, log
+    again = open_results(out / "tiny.nc")
+    for q in RESULTS:
+        np.testing.assert_array_equal(again[q].values, clean[q].values, err_msg=q)
+
+
+def _mount_tmpfs(where: Path, options: str) -> None:
+    where.mkdir()
+    try:
+        subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(where)],
+                       check=True, capture_output=True, timeout=30)  # fmt: skip
+    except (OSError, subprocess.SubprocessError) as err:
+        pytest.skip(f"cannot mount a tmpfs here (needs root / CAP_SYS_ADMIN): {err}")
+
+
+@pytest.mark.slow
+def test_a_full_disk_is_one_line_keeps_the_parts_and_a_rerun_resumes(clean_run, tmp_path, capsys):
+    """A genuinely full file system (a 1 MiB tmpfs): the write of the third part fails in the
+    real netCDF/HDF5 library; exit 2, one line naming that part and what is kept. A read-only
+    one is refused before anything runs."""
+    clean, clean_out = clean_run
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY_RUN)
+    disk = tmp_path / "disk"
+    _mount_tmpfs(disk, "size=1m")
+    try:
+        out = disk / "out"
+        _half_done(clean_out, out)
+        filler = disk / "filler"
+        filler.write_bytes(b"\0" * (os.statvfs(disk).f_bavail * os.statvfs(disk).f_frsize))
+        assert os.statvfs(disk).f_bavail == 0
+        assert main(["run", str(cfg), "-o", str(out), "-q"]) == 2  # not even the lock fits
+        _one_line_error(capsys, f"cannot write '{out / 'tiny.lock'}' (disk full)", "nothing was")
+        with open(filler, "r+b") as f:  # room for the lock, not for a part (~56 kB)
+            f.truncate(filler.stat().st_size - 8192)
+        assert main(["run", str(cfg), "-o", str(out), "-q"]) == 2
+        err = _one_line_error(capsys, "finished points are kept in")
+        assert re.search(r"\(disk full: \d+ bytes free\)", err), err
+        assert f"cannot write '{out / 'tiny.parts'}/dspgd2-pdi-" in err, err
+        assert not (out / "tiny.lock").exists()
+        filler.unlink()
+        _resumes_to_clean(cfg, out, clean, capsys)
+        ro = tmp_path / "ro"
+        _mount_tmpfs(ro, "ro,size=64k")
+        try:
+            assert main(["run", str(cfg), "-o", str(ro / "out"), "-q"]) == 2
+            _one_line_error(capsys, f"-o '{ro / 'out'}': cannot write there", "nothing was run")
+        finally:
+            subprocess.run(["umount", "-l", str(ro)], check=False, timeout=30)
+    finally:  # lazy: HDF5 keeps the failed temporary file open (deleted) in this process
+        subprocess.run(["umount", "-l", str(disk)], check=False, timeout=30)
+
+
+def _file_size_limit(limit: int) -> Callable[[], None]:
+    def apply() -> None:  # in the child, before exec: writes past ``limit`` fail with EFBIG
+        import resource
+
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    return apply
+
+
+@pytest.mark.slow
+def test_a_file_size_limit_is_one_line_keeps_the_parts_and_a_rerun_resumes(
+    clean_run, tmp_path, capsys
+):
+    """Portable (no mount): ``dspgd run`` in a child whose files may not grow past 20 kB
+    (``RLIMIT_FSIZE``, SIGXFSZ ignored; a part is ~56 kB), so the real HDF5 write fails with
+    EFBIG: exit 2, one line naming the part and what is kept; a rerun resumes."""
+    clean, clean_out = clean_run
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY_RUN)
+    out = tmp_path / "out"
+    _half_done(clean_out, out)
+    r = subprocess.run([sys.executable, "-m", "dspgd", "run", str(cfg), "-o", str(out), "-q"],
+                       env=_env(), capture_output=True, text=True, timeout=300,
+                       preexec_fn=_file_size_limit(20_000))  # fmt: skip
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert r.stderr.startswith(f"dspgd: error: cannot write '{out / 'tiny.parts'}/dspgd2-pdi-")
+    assert "(file too large: the file size limit (ulimit -f) is 20000 bytes)" in r.stderr
+    assert f"the finished points are kept in '{out / 'tiny.parts'}'" in r.stderr
+    _resumes_to_clean(cfg, out, clean, capsys)
 
 
 # --- one line, exit 2 -------------------------------------------------------------------------

@@ -57,8 +57,14 @@ class StoreLock:
                 raise ConfigError(
                     f"{self.what}: cannot create the lock {str(self.path)!r} ({err.strerror})"
                 ) from None
-            with os.fdopen(fd, "w") as f:
-                json.dump(info, f)
+            try:
+                with os.fdopen(fd, "w") as f:
+                    json.dump(info, f)
+            except OSError as err:  # a full disk: the lock cannot even hold its owner
+                from dspgd.study.integrity import write_error
+
+                self.path.unlink(missing_ok=True)
+                raise write_error(self.path, err, f"nothing was run on {self.what}") from None
             self.held = True
             return
         raise ConfigError(f"{self.what}: cannot take the lock {str(self.path)!r}")

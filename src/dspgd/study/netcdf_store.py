@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from dspgd.study.integrity import file_digest, write_error
+from dspgd.study.integrity import file_digest, hdf_write_failure, write_error
 from dspgd.study.lock import StoreLock
 from dspgd.study.quantities import annotate
 
@@ -54,7 +54,7 @@ def atomic_to_netcdf(
     except OSError as err:
         raise write_error(path, err, kept or "nothing else was changed") from None
     except RuntimeError as err:  # netCDF4 reports e.g. a full disk as "NetCDF: HDF error"
-        why = OSError(0, f"{err}; is the disk full?")
+        why = hdf_write_failure(path.parent, ds.nbytes, err)
         raise write_error(path, why, kept or "nothing else was changed") from None
     finally:
         try:
