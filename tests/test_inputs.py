@@ -185,7 +185,10 @@ def test_a_non_finite_calibration_reading_is_refused():
     [
         ("[noise]\nmetric = 1.5\n", "noise.metric = 1.5: must be <= 1"),
         ("[noise]\ncommand = 2.0\n", "noise.command = 2.0: must be <= 1"),
+        ("[noise]\nmetric = 1e300\n", "noise.metric = 1e+300: must be <= 1"),
+        ("[gains.spgd]\ngamma = 1e12\n", "gains.spgd.gamma = 1000000000000.0: must be <= 1e+06"),
         ("[aberration]\nlast_mode = 100000\n", "aberration.last_mode = 100000: must be <= 210"),
+        ("[aberration]\nlast_mode = 300\n", "aberration.last_mode = 300: must be <= 210"),
         ("[aberration]\nmax_radial_order = 40\n",
          "aberration.max_radial_order = 40: must be <= 18"),
     ],
@@ -222,6 +225,41 @@ def test_memory_limit(monkeypatch):
     monkeypatch.setenv("DSPGD_MEMORY_LIMIT_GB", "lots")
     with pytest.raises(ConfigError, match="DSPGD_MEMORY_LIMIT_GB = 'lots'"):
         parse_config(BASE)
+
+
+@pytest.mark.parametrize(
+    ("text", "start"),
+    [
+        ("iterations = 1000000000", "experiment.iterations = 1000000000: spgd needs"),
+        ("[metric]\npadding = 1000\n", "metric.padding = 1000: spgd needs"),
+        ("[pupil]\nn_pix = 100000\n", "pupil.n_pix = 100000: spgd needs"),
+    ],
+)
+def test_an_absurd_size_is_refused_naming_its_key(text, start):
+    """The memory refusal names the key that makes one realization too big (main named
+    ``pupil.n_pix = 128`` for 10^9 iterations and for a padding of 1000)."""
+    doc = BASE.replace("iterations = 3", text) if text.startswith("it") else BASE + text
+    with pytest.raises(ConfigError) as err:
+        parse_config(doc)
+    assert str(err.value).startswith(start) and "GB at peak, above the limit" in str(err.value)
+
+
+def test_residual_maps_of_the_results_fed_back_in_run_finite():
+    """The results' own ``residual`` maps (NaN outside the pupil, float32) used as screens:
+    the NaN outside are zeroed by rule, the run is finite and equals the zero-filled maps'."""
+    from dspgd.study.compute import run_point
+
+    cfg = parse_config(BASE + "[pupil]\nn_pix = 32\n[mirror]\nn_actuators = 4\n")
+    maps = run_point("spgd", cfg, [0, 1])["residual"].values  # (2, 32, 32)
+    assert maps.dtype == np.float32 and np.isnan(maps[:, ~SMALL.pupil.mask]).all()
+    assert np.isfinite(maps[:, SMALL.pupil.mask]).all()
+    runs = []
+    for screens in (maps, np.where(SMALL.pupil.mask, maps, 0).astype(np.float32)):
+        plant, ctl = build("spgd", StaticAberration(screens), SMALL, seed=1)
+        runs.append(run_loop(plant, ctl, 3, seed=1))
+    assert np.isfinite(runs[0].strehl).all() and not runs[0].diverged.any()
+    np.testing.assert_array_equal(runs[0].strehl, runs[1].strehl)
+    np.testing.assert_array_equal(runs[0].metric, runs[1].metric)
 
 
 def test_memory_estimate_is_linear_in_realizations():

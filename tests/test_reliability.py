@@ -275,6 +275,40 @@ def test_second_writer_is_refused_while_the_first_holds_the_store(tmp_path, caps
     assert not (tmp_path / "s.zarr.lock").exists() and open_store(store)["done"].values.all()
 
 
+@pytest.mark.slow
+def test_two_sweeps_creating_one_new_store_at_once(tmp_path):
+    """Two sweeps start on the same new store at the same moment (a barrier): one creates
+    and fills it, the other is refused in one line naming the lock (or, when it comes after,
+    finds the store complete); never a crash or a broken store (main before #15: both
+    crashed and could leave a half-made store)."""
+    from dspgd.experiments.schema import ConfigError
+    from dspgd.study.zarr_store import verify
+
+    path = tmp_path / "s.zarr"
+    barrier = threading.Barrier(2)
+    outcomes: list = [None, None]
+
+    def sweep(i: int) -> None:
+        barrier.wait()
+        try:
+            outcomes[i] = run_sweep(parse_sweep(TINY_SWEEP), path, scheduler="none")
+        except ConfigError as err:
+            outcomes[i] = err
+
+    threads = [threading.Thread(target=sweep, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=240)
+    runs = [o for o in outcomes if not isinstance(o, ConfigError)]
+    refused = [str(o) for o in outcomes if isinstance(o, ConfigError)]
+    assert len(runs) >= 1 and all(r is not None and r.complete for r in runs), outcomes
+    assert sum(len(r.written) for r in runs) == 4  # every task computed exactly once
+    assert all("in use by PID" in m and "s.zarr.lock" in m and "\n" not in m for m in refused)
+    assert verify(path) == (4, [])  # complete, every task verified
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.zarr"]  # no lock, no temporary
+
+
 def test_lock_is_exclusive_between_real_processes(tmp_path):
     """Two processes race for one lock many times: never both hold it."""
     lock = tmp_path / "x.lock"

@@ -47,8 +47,11 @@ def memory_limit() -> tuple[float, str]:
     return MEMORY_FRACTION * physical_memory(), f"{MEMORY_FRACTION:.0%} of physical memory"
 
 
-def per_realization_bytes(method: str, cfg: dict, system: System) -> float:
-    """Bytes one realization holds at the peak of a frame (see the module docstring)."""
+def realization_terms(method: str, cfg: dict, system: System) -> dict[str, float]:
+    """Bytes one realization holds at the peak of a frame, by the key that sizes each term:
+    ``pupil.n_pix`` (screens and frame phases), ``metric.padding`` (the padded far field),
+    ``sensor.padding`` (the sensors' padded fields) and ``experiment.iterations`` (the
+    history). See the module docstring."""
     spec = get_method(method)
     p = float(system.n_pix)
     k = float(spec.frames(system))
@@ -61,7 +64,17 @@ def per_realization_bytes(method: str, cfg: dict, system: System) -> float:
         pad = system.sensor.padding if sensor == "sh" else 2
         sensors += k * (8 + 8 + 4) * (pad * p) ** 2
     history = 8 * 8 * (cfg["experiment"]["iterations"] + 1)
-    return screens + frames + farfield + sensors + history
+    return {
+        "pupil.n_pix": screens + frames,
+        "metric.padding": farfield,
+        "sensor.padding": sensors,
+        "experiment.iterations": history,
+    }
+
+
+def per_realization_bytes(method: str, cfg: dict, system: System) -> float:
+    """Bytes one realization holds at the peak of a frame (see the module docstring)."""
+    return sum(realization_terms(method, cfg, system).values())
 
 
 def fixed_bytes(system: System) -> float:
@@ -81,20 +94,44 @@ def point_memory(method: str, cfg: dict, system: System) -> float:
 
 def check_memory(method: str, cfg: dict, system: System, where: str = "") -> None:
     """Refuse (one-line :class:`~dspgd.experiments.schema.ConfigError`) a point whose
-    estimated peak memory exceeds :func:`memory_limit`; names ``pupil.n_pix`` when a single
-    realization does not fit, else ``experiment.realizations``."""
+    estimated peak memory exceeds :func:`memory_limit`. Names ``experiment.realizations``
+    when one realization fits, else the key of the largest term of one realization
+    (:func:`realization_terms`): ``experiment.iterations`` for a huge history, a padding
+    above its default for a huge padded field, else ``pupil.n_pix``."""
     from dspgd.experiments.schema import ConfigError
 
     need = point_memory(method, cfg, system)
     limit, source = memory_limit()
     if need <= limit:
         return
-    one = fixed_bytes(system) + per_realization_bytes(method, cfg, system)
+    terms = realization_terms(method, cfg, system)
+    one = fixed_bytes(system) + sum(terms.values())
     if one > limit:
-        key, value = "pupil.n_pix", system.n_pix
+        key = _largest_term(terms, system)
+        value = {
+            "pupil.n_pix": system.n_pix,
+            "metric.padding": system.metric.padding,
+            "sensor.padding": system.sensor.padding,
+            "experiment.iterations": cfg["experiment"]["iterations"],
+        }[key]
     else:
         key, value = "experiment.realizations", cfg["experiment"]["realizations"]
     raise ConfigError(
         f"{where}{key} = {value!r}: {method} needs about {need / 1e9:.3g} GB at peak, above "
         f"the limit of {limit / 1e9:.3g} GB ({source}; docs/experiments.md)"
     )
+
+
+def _largest_term(terms: dict[str, float], system: System) -> str:
+    """The key to name for a realization that does not fit: its largest term's, where a
+    padding at or below its default value counts as the pupil's (``pupil.n_pix`` sizes it
+    too)."""
+    default = System()
+    padding = {
+        "metric.padding": (system.metric.padding, default.metric.padding),
+        "sensor.padding": (system.sensor.padding, default.sensor.padding),
+    }
+    key = max(terms, key=terms.get)
+    if key in padding and padding[key][0] <= padding[key][1]:
+        return "pupil.n_pix"
+    return key
