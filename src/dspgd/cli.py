@@ -205,6 +205,7 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
     from dspgd.experiments.io import load_config
     from dspgd.experiments.report import write_report
     from dspgd.experiments.runner import run_experiment
+    from dspgd.loop import LoopInterrupted
     from dspgd.study.console import Console
     from dspgd.study.engine import Interrupted
 
@@ -227,6 +228,10 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
         try:
             ds = run_experiment(cfg, out, progress=progress, log=log, jobs=args.jobs,
                                 scheduler=args.scheduler)  # fmt: skip
+        except LoopInterrupted as err:  # a plant fault (a non-finite reading): one line
+            print(f"dspgd: error: {name}: {str(err).splitlines()[0]}; the finished points are "
+                  f"kept in {out / (name + '.parts')}", file=sys.stderr)  # fmt: skip
+            return 1
         except Interrupted as err:
             lost = err.lost_text()
             print(
