@@ -34,7 +34,7 @@ residual_maps = 0
 [pupil]
 n_pix = 16
 [mirror]
-actuators = 4
+n_actuators = 4
 """
 
 #: Keys that would only make a valid run slow, not test a rule (sizes are bounded below).
@@ -54,13 +54,15 @@ VALUES = st.one_of(
 STATS = {"tried": 0, "refused": 0, "run": 0, "diverged": 0}
 
 
-def _record(code: int) -> None:
-    """With ``DSPGD_FUZZ_STATS=path``: the exit statuses so far as JSON (docs/reliability.md)."""
+def _record(code: int, err: str) -> None:
+    """With ``DSPGD_FUZZ_STATS=path``: the counts, exit statuses and first stderr lines so
+    far as JSON (docs/reliability.md)."""
     path = os.environ.get("DSPGD_FUZZ_STATS")
     if path:
         STATS.setdefault("codes", []).append(code)
+        STATS.setdefault("errors", []).append(err.splitlines()[0] if err else "")
         with open(path, "w") as f:
-            json.dump(STATS, f)
+            json.dump(STATS, f, indent=0)
 
 
 def _keys() -> list[str]:
@@ -73,6 +75,15 @@ def _set(doc: dict, key: str, value) -> None:
     for h in head:
         doc = doc.setdefault(h, {})
     doc[last] = value
+
+
+def test_the_fuzzed_base_config_is_valid():
+    """The config the fuzz test changes runs as it is (it held ``mirror.actuators``, an
+    unknown key, so every fuzzed config was refused for that one reason)."""
+    from dspgd.experiments import parse_config
+
+    cfg = parse_config(BASE)
+    assert cfg["mirror"]["n_actuators"] == 4 and cfg["pupil"]["n_pix"] == 16
 
 
 @pytest.mark.slow
@@ -102,10 +113,10 @@ def test_any_config_runs_or_is_refused_in_one_line(changes, tmp_path_factory, ca
     code = main(["run", str(cfg), "-o", str(out / "o"), "-q", "--no-progress"])
     cap = capsys.readouterr()
     STATS["tried"] += 1
-    _record(code)
+    STATS["refused" if code == 2 else "run" if code == 0 else "diverged"] += 1
+    _record(code, cap.err)
     assert "Traceback" not in cap.err
     if code == 2:
-        STATS["refused"] += 1
         assert cap.err.startswith("dspgd: error: ") and cap.err.count("\n") == 1, cap.err
         assert " = " in cap.err or "." in cap.err.split(":")[2], cap.err  # names a key
         return
@@ -113,8 +124,6 @@ def test_any_config_runs_or_is_refused_in_one_line(changes, tmp_path_factory, ca
     ds = open_results(out / "o" / "fuzz.nc")
     finite = bool(np.isfinite(ds["strehl"].values).all())
     if code == 0:
-        STATS["run"] += 1
         assert finite, "NaN true Strehl with exit status 0"
     else:
-        STATS["diverged"] += 1
         assert not finite and "non-finite true Strehl" in cap.err, cap.err
