@@ -444,7 +444,7 @@ n_pix = 16
 [mirror]
 n_actuators = 4
 [sweep]
-realizations = 3
+realizations = 4
 chunk = 1
 """
 
@@ -489,7 +489,7 @@ def test_a_lost_scheduler_is_one_line_and_a_rerun_resumes(tmp_path):
         while _done_flags(store) < 1 and sweep.poll() is None and time.monotonic() < deadline:
             time.sleep(0.02)
         assert sweep.poll() is None and _done_flags(store) == 1, sweep.poll()
-        sched.kill()  # mid-sweep: one task written, two to go
+        sched.kill()  # mid-sweep: one task written, three to go
         sched.wait()
         t0 = time.monotonic()
         _, err = sweep.communicate(timeout=60)  # bounded: no hang on the lost scheduler
@@ -501,12 +501,15 @@ def test_a_lost_scheduler_is_one_line_and_a_rerun_resumes(tmp_path):
                 p.wait()
     assert sweep.returncode == 1 and waited < 60, (sweep.returncode, err)
     assert err.count("\n") == 1 and err.startswith("dspgd: error: lost the Dask scheduler at "), err
-    assert address in err and "1 tasks written this run and 0 earlier are kept" in err, err
-    assert str(store) in err and "2 not done" in err and "Traceback" not in err, err
+    kept = re.search(rf"; (\d+) tasks written this run and 0 earlier are kept in '{store}', "
+                     r"(\d+) not done; run the same command again to resume", err)  # fmt: skip
+    assert address in err and kept and "Traceback" not in err, err
+    written, missing = int(kept[1]), int(kept[2])  # results may arrive while it is killed
+    assert written >= 1 and missing >= 1 and written + missing == 4, err
     assert not store.with_name("s.zarr.lock").exists()  # released on the way out
     logs = []
     again = run_sweep(parse_sweep(LOST_SWEEP), store, scheduler="none", log=logs.append)
-    assert again.skipped == 1 and len(again.written) == 2 and again.complete, logs
+    assert again.skipped == written and len(again.written) == missing and again.complete, logs
     clean = tmp_path / "clean.zarr"
     assert run_sweep(parse_sweep(LOST_SWEEP), clean, scheduler="none").complete
     keep = [*runner.QUANTITIES, "frames", "fitting_limit", "done", "checksum"]
