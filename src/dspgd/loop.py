@@ -338,15 +338,15 @@ class NonFiniteReading(LoopInterrupted):
 
     Attributes
     ----------
-    history:
-        :class:`History` of the iterations completed before the faulty reading.
-    iteration:
+    history : History
+        The iterations completed before the faulty reading (arrays ``(B, iteration + 1)``).
+    iteration : int
         Number of iterations completed before it.
-    field:
+    field : str
         The reading's field: ``"metric"``, ``"local"`` or ``"slopes"``.
-    realization:
+    realization : int
         The realization whose reading was non-finite (``plant.realizations[row]``).
-    index:
+    index : tuple of int
         Index of the first non-finite entry in ``reading.<field>``: ``(row, frame, ...)``.
     """
 
