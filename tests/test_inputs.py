@@ -4,14 +4,18 @@ non-finite and mis-shaped data, physically meaningless config values, resource l
 from __future__ import annotations
 
 import dataclasses
+import pickle
 
 import numpy as np
 import pytest
+from toy_plants import ToyPlant, full_rank_slopes
 
-from dspgd._validation import check_reading
+from dspgd._validation import NonFiniteReadingError, check_reading
 from dspgd.aberrations import StaticAberration
+from dspgd.control import SPGD, WFC, DecoupledSPGD
 from dspgd.experiments import ConfigError, parse_config
 from dspgd.experiments.schema import SCHEMA, SECTION_CLASSES
+from dspgd.loop import LoopInterrupted, NonFiniteReading, run_loop
 from dspgd.methods import System, build
 from dspgd.optics.deformable_mirror import DeformableMirror
 from dspgd.optics.pupil import Pupil
@@ -124,12 +128,67 @@ def test_user_plant_readings_checked():
         check_reading(Reading(metric=np.ones((2, 3)), local=bad), 2, 3)
 
 
+class GarbagePlant(ToyPlant):
+    """A user's plant whose ``field`` reading turns NaN for one realization on its
+    ``at``-th ``measure`` call (a camera delivering garbage), whatever the commands."""
+
+    def __init__(self, *args, field: str, at: int, realization: int, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.field, self.at, self.row = field, at, self.realizations.index(realization)
+
+    def measure(self, commands):
+        reading = super().measure(commands)
+        if self.calls == self.at:
+            getattr(reading, self.field)[self.row, 1, ...] = np.nan
+        return reading
+
+
+@pytest.mark.parametrize("field", ["metric", "local"])
+def test_a_non_finite_reading_stops_the_loop_naming_it_with_the_partial_history(field):
+    """Finite commands, a NaN reading: a plant fault (the simulated divergence flag is for
+    commands), stopped at the reading with the history so far; main flagged and went on."""
+    plant = GarbagePlant(6, batch=[3, 5, 7], seed=1, local="square", field=field, at=5,
+                         realization=5)  # fmt: skip
+    ctl = DecoupledSPGD(0.5, 0.1) if field == "local" else SPGD(2.0, 0.1)
+    with pytest.raises(NonFiniteReading) as info:
+        run_loop(plant, ctl, 20, seed=2)
+    err = info.value
+    msg = str(err)
+    assert "\n" not in msg and msg.startswith("run_loop stopped at iteration 5 of 20")
+    assert f"reading.{field}[1, 1" in msg and "= nan" in msg
+    assert "(realization 5, frame 1 of 2" in msg
+    assert "plant fault" in msg
+    assert (err.field, err.realization, err.index[:2], err.iteration) == (field, 5, (1, 1), 4)
+    assert isinstance(err, LoopInterrupted) and isinstance(err.__cause__, NonFiniteReadingError)
+    h = err.history
+    assert h.metric.shape == (3, 5) and np.all(np.isfinite(h.metric[:, 1:]))
+    assert not h.diverged.any()  # a plant fault is not a divergence of the controller
+    # the iterations before the fault are those of a healthy run, bit for bit
+    ctl = DecoupledSPGD(0.5, 0.1) if field == "local" else SPGD(2.0, 0.1)
+    ok = run_loop(ToyPlant(6, batch=[3, 5, 7], seed=1, local="square"), ctl, 4, seed=2)
+    np.testing.assert_array_equal(h.metric, ok.metric)
+    again = pickle.loads(pickle.dumps(err))  # crosses a -j or Dask worker boundary intact
+    assert type(again) is NonFiniteReading and str(again) == msg and again.index == err.index
+    np.testing.assert_array_equal(again.history.metric, h.metric)
+
+
+def test_a_non_finite_calibration_reading_is_refused():
+    """The readings of a controller's calibration (``start``) enter checked too."""
+    plant = GarbagePlant(4, batch=2, slopes=full_rank_slopes(4, 3), field="slopes", at=1,
+                         realization=1)  # fmt: skip
+    with pytest.raises(NonFiniteReadingError, match=r"^reading.slopes\[1, 1, 0, 0\] = nan"):
+        run_loop(plant, WFC(gain=0.5, poke=0.1), 3)
+
+
 @pytest.mark.parametrize(
     ("text", "start"),
     [
         ("[noise]\nmetric = 1.5\n", "noise.metric = 1.5: must be <= 1"),
         ("[noise]\ncommand = 2.0\n", "noise.command = 2.0: must be <= 1"),
+        ("[noise]\nmetric = 1e300\n", "noise.metric = 1e+300: must be <= 1"),
+        ("[gains.spgd]\ngamma = 1e12\n", "gains.spgd.gamma = 1000000000000.0: must be <= 1e+06"),
         ("[aberration]\nlast_mode = 100000\n", "aberration.last_mode = 100000: must be <= 210"),
+        ("[aberration]\nlast_mode = 300\n", "aberration.last_mode = 300: must be <= 210"),
         ("[aberration]\nmax_radial_order = 40\n",
          "aberration.max_radial_order = 40: must be <= 18"),
     ],
@@ -166,6 +225,41 @@ def test_memory_limit(monkeypatch):
     monkeypatch.setenv("DSPGD_MEMORY_LIMIT_GB", "lots")
     with pytest.raises(ConfigError, match="DSPGD_MEMORY_LIMIT_GB = 'lots'"):
         parse_config(BASE)
+
+
+@pytest.mark.parametrize(
+    ("text", "start"),
+    [
+        ("iterations = 1000000000", "experiment.iterations = 1000000000: spgd needs"),
+        ("[metric]\npadding = 1000\n", "metric.padding = 1000: spgd needs"),
+        ("[pupil]\nn_pix = 100000\n", "pupil.n_pix = 100000: spgd needs"),
+    ],
+)
+def test_an_absurd_size_is_refused_naming_its_key(text, start):
+    """The memory refusal names the key that makes one realization too big (main named
+    ``pupil.n_pix = 128`` for 10^9 iterations and for a padding of 1000)."""
+    doc = BASE.replace("iterations = 3", text) if text.startswith("it") else BASE + text
+    with pytest.raises(ConfigError) as err:
+        parse_config(doc)
+    assert str(err.value).startswith(start) and "GB at peak, above the limit" in str(err.value)
+
+
+def test_residual_maps_of_the_results_fed_back_in_run_finite():
+    """The results' own ``residual`` maps (NaN outside the pupil, float32) used as screens:
+    the NaN outside are zeroed by rule, the run is finite and equals the zero-filled maps'."""
+    from dspgd.study.compute import run_point
+
+    cfg = parse_config(BASE + "[pupil]\nn_pix = 32\n[mirror]\nn_actuators = 4\n")
+    maps = run_point("spgd", cfg, [0, 1])["residual"].values  # (2, 32, 32)
+    assert maps.dtype == np.float32 and np.isnan(maps[:, ~SMALL.pupil.mask]).all()
+    assert np.isfinite(maps[:, SMALL.pupil.mask]).all()
+    runs = []
+    for screens in (maps, np.where(SMALL.pupil.mask, maps, 0).astype(np.float32)):
+        plant, ctl = build("spgd", StaticAberration(screens), SMALL, seed=1)
+        runs.append(run_loop(plant, ctl, 3, seed=1))
+    assert np.isfinite(runs[0].strehl).all() and not runs[0].diverged.any()
+    np.testing.assert_array_equal(runs[0].strehl, runs[1].strehl)
+    np.testing.assert_array_equal(runs[0].metric, runs[1].metric)
 
 
 def test_memory_estimate_is_linear_in_realizations():

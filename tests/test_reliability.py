@@ -8,12 +8,14 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import signal
 import socket
 import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -273,6 +275,40 @@ def test_second_writer_is_refused_while_the_first_holds_the_store(tmp_path, caps
     assert not (tmp_path / "s.zarr.lock").exists() and open_store(store)["done"].values.all()
 
 
+@pytest.mark.slow
+def test_two_sweeps_creating_one_new_store_at_once(tmp_path):
+    """Two sweeps start on the same new store at the same moment (a barrier): one creates
+    and fills it, the other is refused in one line naming the lock (or, when it comes after,
+    finds the store complete); never a crash or a broken store (main before #15: both
+    crashed and could leave a half-made store)."""
+    from dspgd.experiments.schema import ConfigError
+    from dspgd.study.zarr_store import verify
+
+    path = tmp_path / "s.zarr"
+    barrier = threading.Barrier(2)
+    outcomes: list = [None, None]
+
+    def sweep(i: int) -> None:
+        barrier.wait()
+        try:
+            outcomes[i] = run_sweep(parse_sweep(TINY_SWEEP), path, scheduler="none")
+        except ConfigError as err:
+            outcomes[i] = err
+
+    threads = [threading.Thread(target=sweep, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=240)
+    runs = [o for o in outcomes if not isinstance(o, ConfigError)]
+    refused = [str(o) for o in outcomes if isinstance(o, ConfigError)]
+    assert len(runs) >= 1 and all(r is not None and r.complete for r in runs), outcomes
+    assert sum(len(r.written) for r in runs) == 4  # every task computed exactly once
+    assert all("in use by PID" in m and "s.zarr.lock" in m and "\n" not in m for m in refused)
+    assert verify(path) == (4, [])  # complete, every task verified
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.zarr"]  # no lock, no temporary
+
+
 def test_lock_is_exclusive_between_real_processes(tmp_path):
     """Two processes race for one lock many times: never both hold it."""
     lock = tmp_path / "x.lock"
@@ -396,6 +432,199 @@ def test_a_port_that_does_not_speak_dask_is_refused_in_time(tmp_path, capsys):
     assert code == 2
     _one_line_error(capsys, f"tcp://127.0.0.1:{port}", "cannot reach the Dask scheduler")
     assert waited < 60  # bounded: not the 150 s hang of the report
+
+
+LOST_SWEEP = """
+[experiment]
+name = "lost"
+methods = ["spgd"]
+iterations = 20
+[pupil]
+n_pix = 16
+[mirror]
+n_actuators = 4
+[sweep]
+realizations = 4
+chunk = 1
+"""
+
+
+def _done_flags(store: Path) -> int:
+    """``done`` flags written (a chunk file each: the flags' fill value is False)."""
+    d = store / "done" / "c"
+    return sum(1 for p in d.rglob("*") if p.is_file()) if d.is_dir() else 0
+
+
+@pytest.mark.slow
+def test_a_lost_scheduler_is_one_line_and_a_rerun_resumes(tmp_path):
+    """A real ``dask scheduler`` and ``dask worker`` on 127.0.0.1; the scheduler SIGKILLed
+    while ``dspgd sweep --scheduler ADDRESS`` runs: one line naming the address and what was
+    kept, exit 1, within a bound; a rerun in this process completes the store, equal to a
+    clean run."""
+    env = _env() | {"MALLOC_TRIM_THRESHOLD_": "134217728", "MALLOC_MMAP_THRESHOLD_": "33554432"}
+    cfg = tmp_path / "lost.toml"
+    cfg.write_text(LOST_SWEEP)
+    info = tmp_path / "scheduler.json"
+    dask = [sys.executable, "-m"]
+    quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "env": env}
+    sched = subprocess.Popen([*dask, "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
+                              "--port", "0", "--no-dashboard", "--scheduler-file", str(info)],
+                             **quiet)  # fmt: skip
+    procs = [sched]
+    store = tmp_path / "s.zarr"
+    try:
+        deadline = time.monotonic() + 120
+        while not (info.is_file() and info.read_text()) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(0.2)  # the file is written whole: re-read it
+        address = json.loads(info.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        procs.append(subprocess.Popen([*dask, "distributed.cli.dask_worker", address,
+                                       "--nthreads", "1", "--no-nanny", "--no-dashboard"],
+                                      **quiet))  # fmt: skip
+        argv = ["sweep", str(cfg), "-o", str(store), "--scheduler", address, "-q"]
+        pipes = {"stdout": subprocess.PIPE, "stderr": subprocess.PIPE, "text": True}
+        sweep = subprocess.Popen([sys.executable, "-m", "dspgd", *argv], env=env, **pipes)
+        procs.append(sweep)
+        while _done_flags(store) < 1 and sweep.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert sweep.poll() is None and _done_flags(store) == 1, sweep.poll()
+        sched.kill()  # mid-sweep: one task written, three to go
+        sched.wait()
+        t0 = time.monotonic()
+        _, err = sweep.communicate(timeout=60)  # bounded: no hang on the lost scheduler
+        waited = time.monotonic() - t0
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert sweep.returncode == 1 and waited < 60, (sweep.returncode, err)
+    assert err.count("\n") == 1 and err.startswith("dspgd: error: lost the Dask scheduler at "), err
+    kept = re.search(rf"; (\d+) tasks written this run and 0 earlier are kept in '{store}', "
+                     r"(\d+) not done; run the same command again to resume", err)  # fmt: skip
+    assert address in err and kept and "Traceback" not in err, err
+    written, missing = int(kept[1]), int(kept[2])  # results may arrive while it is killed
+    assert written >= 1 and missing >= 1 and written + missing == 4, err
+    assert not store.with_name("s.zarr.lock").exists()  # released on the way out
+    logs = []
+    again = run_sweep(parse_sweep(LOST_SWEEP), store, scheduler="none", log=logs.append)
+    assert again.skipped == written and len(again.written) == missing and again.complete, logs
+    clean = tmp_path / "clean.zarr"
+    assert run_sweep(parse_sweep(LOST_SWEEP), clean, scheduler="none").complete
+    keep = [*runner.QUANTITIES, "frames", "fitting_limit", "done", "checksum"]
+    xr.testing.assert_identical(
+        open_store(store).load()[keep].drop_attrs(), open_store(clean).load()[keep].drop_attrs()
+    )
+
+
+# --- disk full, file size limit, read-only folder -----------------------------------------------
+
+
+def _half_done(clean_out: Path, out: Path) -> list[str]:
+    """``out`` holding the two finished spgd parts of a clean run (the first two points):
+    the next point, dspgd2-pdi [quiet], is the one whose write fails."""
+    (out / "tiny.parts").mkdir(parents=True)
+    kept = []
+    for p in sorted((clean_out / "tiny.parts").glob("spgd-*")):
+        (out / "tiny.parts" / p.name).write_bytes(p.read_bytes())
+        kept.append(p.name)
+    assert len(kept) == 4  # two parts and their checksums
+    return kept
+
+
+def _resumes_to_clean(cfg: Path, out: Path, clean, capsys) -> None:
+    """A rerun with room resumes the kept parts (computes only the two others) and its
+    results equal a clean run's."""
+    from dspgd.study.netcdf_store import NetCDFStore
+
+    assert NetCDFStore(out, "tiny").verify() == []  # the kept parts are intact
+    assert not list(out.rglob("*.tmp")) and not (out / "tiny.nc").exists()
+    assert main(["run", str(cfg), "-o", str(out), "--no-progress"]) == 0
+    log = capsys.readouterr().out
+    assert log.count("done earlier") == 2 and "spgd [quiet] done earlier" in log, log
+    again = open_results(out / "tiny.nc")
+    for q in RESULTS:
+        np.testing.assert_array_equal(again[q].values, clean[q].values, err_msg=q)
+
+
+def _mount_tmpfs(where: Path, options: str) -> None:
+    where.mkdir()
+    try:
+        subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(where)],
+                       check=True, capture_output=True, timeout=30)  # fmt: skip
+    except (OSError, subprocess.SubprocessError) as err:
+        pytest.skip(f"cannot mount a tmpfs here (needs root / CAP_SYS_ADMIN): {err}")
+
+
+@pytest.mark.slow
+def test_a_full_disk_is_one_line_keeps_the_parts_and_a_rerun_resumes(clean_run, tmp_path, capsys):
+    """A genuinely full file system (a 1 MiB tmpfs): the write of the third part fails in the
+    real netCDF/HDF5 library; exit 2, one line naming that part and what is kept. A read-only
+    one is refused before anything runs."""
+    clean, clean_out = clean_run
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY_RUN)
+    disk = tmp_path / "disk"
+    _mount_tmpfs(disk, "size=1m")
+    try:
+        out = disk / "out"
+        _half_done(clean_out, out)
+        filler = disk / "filler"
+        filler.write_bytes(b"\0" * (os.statvfs(disk).f_bavail * os.statvfs(disk).f_frsize))
+        assert os.statvfs(disk).f_bavail == 0
+        assert main(["run", str(cfg), "-o", str(out), "-q"]) == 2  # not even the lock fits
+        _one_line_error(capsys, f"cannot write '{out / 'tiny.lock'}' (disk full)", "nothing was")
+        with open(filler, "r+b") as f:  # room for the lock, not for a part (~56 kB)
+            f.truncate(filler.stat().st_size - 8192)
+        assert main(["run", str(cfg), "-o", str(out), "-q"]) == 2
+        err = _one_line_error(capsys, "finished points are kept in")
+        assert re.search(r"\(disk full: \d+ bytes free\)", err), err
+        assert f"cannot write '{out / 'tiny.parts'}/dspgd2-pdi-" in err, err
+        assert not (out / "tiny.lock").exists()
+        filler.unlink()
+        _resumes_to_clean(cfg, out, clean, capsys)
+        ro = tmp_path / "ro"
+        _mount_tmpfs(ro, "ro,size=64k")
+        try:
+            assert main(["run", str(cfg), "-o", str(ro / "out"), "-q"]) == 2
+            _one_line_error(capsys, f"-o '{ro / 'out'}': cannot write there", "nothing was run")
+        finally:
+            subprocess.run(["umount", "-l", str(ro)], check=False, timeout=30)
+    finally:  # lazy: HDF5 keeps the failed temporary file open (deleted) in this process
+        subprocess.run(["umount", "-l", str(disk)], check=False, timeout=30)
+
+
+def _file_size_limit(limit: int) -> Callable[[], None]:
+    def apply() -> None:  # in the child, before exec: writes past ``limit`` fail with EFBIG
+        import resource
+
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+    return apply
+
+
+@pytest.mark.slow
+def test_a_file_size_limit_is_one_line_keeps_the_parts_and_a_rerun_resumes(
+    clean_run, tmp_path, capsys
+):
+    """Portable (no mount): ``dspgd run`` in a child whose files may not grow past 20 kB
+    (``RLIMIT_FSIZE``, SIGXFSZ ignored; a part is ~56 kB), so the real HDF5 write fails with
+    EFBIG: exit 2, one line naming the part and what is kept; a rerun resumes."""
+    clean, clean_out = clean_run
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(TINY_RUN)
+    out = tmp_path / "out"
+    _half_done(clean_out, out)
+    r = subprocess.run([sys.executable, "-m", "dspgd", "run", str(cfg), "-o", str(out), "-q"],
+                       env=_env(), capture_output=True, text=True, timeout=300,
+                       preexec_fn=_file_size_limit(20_000))  # fmt: skip
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert r.stderr.startswith(f"dspgd: error: cannot write '{out / 'tiny.parts'}/dspgd2-pdi-")
+    assert "(file too large: the file size limit (ulimit -f) is 20000 bytes)" in r.stderr
+    assert f"the finished points are kept in '{out / 'tiny.parts'}'" in r.stderr
+    _resumes_to_clean(cfg, out, clean, capsys)
 
 
 # --- one line, exit 2 -------------------------------------------------------------------------
