@@ -5,6 +5,7 @@ that does not speak Dask, and one line with exit status 2 for every input error.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import random
@@ -26,6 +27,11 @@ import dspgd.experiments.runner as runner
 from dspgd.cli import main
 from dspgd.experiments import open_results, parse_config, run_experiment
 from dspgd.sweep import open_store, parse_sweep, run_sweep
+
+#: Sweep stores are Zarr 3, which needs Python >= 3.11 (the [sweep] extra has no zarr on 3.10).
+needs_zarr = pytest.mark.skipif(
+    importlib.util.find_spec("zarr") is None, reason="sweeps need zarr 3 (Python >= 3.11)"
+)
 
 SRC = str(Path(__file__).parents[1] / "src")
 
@@ -167,6 +173,7 @@ def _chunk_files(store: Path) -> list[Path]:
     return sorted(p for p in (store / "strehl" / "c").rglob("*") if p.is_file())
 
 
+@needs_zarr
 @pytest.mark.parametrize("kind", ["flip", "truncate", "delete"])
 def test_bad_chunk_is_detected_verified_and_recomputed(clean_sweep, tmp_path, kind, capsys):
     s = parse_sweep(TINY_SWEEP)
@@ -192,6 +199,7 @@ def test_bad_chunk_is_detected_verified_and_recomputed(clean_sweep, tmp_path, ki
     )
 
 
+@needs_zarr
 def test_bad_zarr_metadata_is_one_line(tmp_path, capsys):
     path = tmp_path / "s.zarr"
     assert run_sweep(parse_sweep(TINY_SWEEP), path, scheduler="none").complete
@@ -217,6 +225,7 @@ def test_unsafe_names_are_refused(tmp_path, capsys, name):
 # --- resume keys ------------------------------------------------------------------------------
 
 
+@needs_zarr
 def test_cosmetic_changes_and_a_new_method_recompute_nothing_done(tmp_path, monkeypatch):
     run_experiment(parse_config(TINY_RUN), tmp_path)
     calls = []
@@ -247,6 +256,7 @@ def _holder(lock: Path) -> subprocess.Popen:
     return p
 
 
+@needs_zarr
 def test_second_writer_is_refused_while_the_first_holds_the_store(tmp_path, capsys):
     cfg = tmp_path / "s.toml"
     cfg.write_text(TINY_SWEEP)
@@ -275,6 +285,7 @@ def test_second_writer_is_refused_while_the_first_holds_the_store(tmp_path, caps
     assert not (tmp_path / "s.zarr.lock").exists() and open_store(store)["done"].values.all()
 
 
+@needs_zarr
 @pytest.mark.slow
 def test_two_sweeps_creating_one_new_store_at_once(tmp_path):
     """Two sweeps start on the same new store at the same moment (a barrier): one creates
@@ -309,6 +320,7 @@ def test_two_sweeps_creating_one_new_store_at_once(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["s.zarr"]  # no lock, no temporary
 
 
+@needs_zarr
 def test_lock_is_exclusive_between_real_processes(tmp_path):
     """Two processes race for one lock many times: never both hold it."""
     lock = tmp_path / "x.lock"
@@ -400,6 +412,7 @@ def test_broken_pipe_does_not_stop_the_run(tmp_path):
     assert open_results(tmp_path / "tiny.nc").sizes["method_name"] == 2
 
 
+@needs_zarr
 def test_a_port_that_does_not_speak_dask_is_refused_in_time(tmp_path, capsys):
     server = socket.create_server(("127.0.0.1", 0))
     port = server.getsockname()[1]
@@ -455,6 +468,7 @@ def _done_flags(store: Path) -> int:
     return sum(1 for p in d.rglob("*") if p.is_file()) if d.is_dir() else 0
 
 
+@needs_zarr
 @pytest.mark.slow
 def test_a_lost_scheduler_is_one_line_and_a_rerun_resumes(tmp_path):
     """A real ``dask scheduler`` and ``dask worker`` on 127.0.0.1; the scheduler SIGKILLed
@@ -664,6 +678,8 @@ def test_input_errors_are_one_line(tmp_path, capsys):
     _one_line_error(capsys, "experiment.name = 'fig9'", "another name")
     assert not list(out.iterdir())
     # show: a figure format that cannot be written, a store that is not one
+    if importlib.util.find_spec("zarr") is None:  # sweeps need zarr 3 (Python >= 3.11)
+        return
     sweep_cfg = tmp_path / "s.toml"
     sweep_cfg.write_text(TINY_SWEEP)
     store = tmp_path / "s.zarr"

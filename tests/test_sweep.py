@@ -14,6 +14,9 @@ import numpy as np
 import pytest
 import xarray as xr
 
+# sweeps store in Zarr 3, which needs Python >= 3.11 (on 3.10 the [sweep] extra has no zarr)
+pytest.importorskip("zarr", reason="sweeps need zarr 3 (Python >= 3.11)")
+
 import dspgd.sweep.execute as execute
 import dspgd.sweep.task as task_module
 from dspgd.cli import main

@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 TUTORIALS = sorted((ROOT / "docs" / "tutorials").glob("*.py"))
 #: the ones that run a paper experiment or a Dask cluster (> 10 s on 2 cores)
 SLOW = {"paper_figure", "dask_sweep"}
-NEEDS = {"hcipy_users": "hcipy", "dask_sweep": "distributed"}
+NEEDS = {"hcipy_users": ("hcipy",), "dask_sweep": ("distributed", "zarr")}
 
 
 def _load_hook():
@@ -41,8 +41,8 @@ def test_the_five_tutorials_are_there():
     ],
 )
 def test_tutorial_runs(script, tmp_path):
-    if script.stem in NEEDS:
-        pytest.importorskip(NEEDS[script.stem])
+    for module in NEEDS.get(script.stem, ()):
+        pytest.importorskip(module)
     env = {
         **os.environ,
         "PYTHONPATH": os.pathsep.join([str(ROOT / "src"), os.environ.get("PYTHONPATH", "")]),

@@ -23,7 +23,7 @@ from dspgd import __version__
 from dspgd._compat import missing_extra
 from dspgd.bench.cli import add_bench_parser, bench_command
 from dspgd.export import add_export_parser, export_command
-from dspgd.sweep.commands import add_sweep_parsers, sweep_command
+from dspgd.sweep.commands import add_sweep_parsers, is_experiment_output, sweep_command
 
 
 def _int_at_least(minimum: int):
@@ -318,7 +318,9 @@ def _first_non_finite(ds) -> str | None:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     t0 = time.perf_counter()
-    if (missing := missing_extra(args.command)) is not None:
+    # `show --verify` of a run's results (NetCDF, no Zarr) needs none of the sweep extra
+    verifies_results = args.command == "show" and args.verify and is_experiment_output(args.store)
+    if not verifies_results and (missing := missing_extra(args.command)) is not None:
         print(f"dspgd: error: {missing}", file=sys.stderr)
         return 1
     from dspgd.experiments import registry

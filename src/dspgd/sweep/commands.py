@@ -197,7 +197,7 @@ def _show(args: argparse.Namespace) -> int:
         check_writable_folder(args.plot.parent, "--plot folder")
     if not (0 <= args.level <= 1):
         raise ConfigError(f"--level = {args.level}: must be a Strehl ratio in [0, 1]")
-    if args.verify and _is_experiment_output(args.store):
+    if args.verify and is_experiment_output(args.store):
         return _verify_experiment_output(args.store)
     open_store(args.store).close()  # one line if it is not a sweep store
     if args.verify:
@@ -212,7 +212,7 @@ def _show(args: argparse.Namespace) -> int:
     return 0
 
 
-def _is_experiment_output(path: Path) -> bool:
+def is_experiment_output(path: Path) -> bool:
     """A results file, or an output folder of ``dspgd run``/``paper`` (not a Zarr store)."""
     if path.suffix == ".nc" and path.is_file():
         return True
