@@ -249,18 +249,27 @@ def _fig9(v: View) -> list[Claim]:
     return out
 
 
+#: Fig. 10(a): the Strehl the soft-decoupled curve reaches after 30-40 iterations.
+FIG10_LEVEL = 0.5
+
+
 def _fig10(v: View) -> list[Claim]:
     out = []
     if v.has("dspgd1"):
         k = v.converged("dspgd1")
+        k50 = v.converged("dspgd1", level=FIG10_LEVEL)
         s40, lim = v.at("dspgd1", 40), v.limit("dspgd1")
         out.append(Claim(
             "§5.2, Fig. 10",
-            "the soft-decoupled method converges to the extreme value after 30-40 iterations "
-            "(rule: at iteration 40 within 90 % of the mirror's fitting limit)",
-            f"DSPGD1 at iteration 40: {s40:.3f}, final {v.final('dspgd1'):.3f} "
-            f"(converged {_when(k, v.iterations)}); fitting limit {lim:.3f}",
-            _verdict(s40 >= 0.9 * lim),
+            "the soft-decoupled method converges to the extreme value after 30-40 iterations, "
+            f"where Fig. 10(a) shows Strehl {FIG10_LEVEL:.2f} (rule: the mean Strehl reaches "
+            f"{FIG10_LEVEL:.2f} by iteration 40; partly by iteration 80). With the paper's "
+            "modes 2-10 the ceiling is that of the controlled modes, not the mirror's",
+            f"DSPGD1 (variance weights, modes 2-10, gamma from the search until divergence) "
+            f"reaches {FIG10_LEVEL:.2f} {_when(k50, v.iterations)}; at iteration 40: "
+            f"{s40:.3f}, final {v.final('dspgd1'):.3f} (converged {_when(k, v.iterations)}); "
+            f"mirror's fitting limit {lim:.3f}",
+            _verdict(k50 is not None and k50 <= 40, k50 is not None and k50 <= 80),
         ))  # fmt: skip
     if v.has("dspgd1", "spgd"):
         n = min(40, v.iterations)
