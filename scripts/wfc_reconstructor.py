@@ -13,6 +13,11 @@ the system, computed from ``--prior`` draws of the same screen statistics with a
   cannot fit but the sensor sees: aliasing), slope units^2; the simulation has no detector
   noise (with one, its slope variance adds here).
 
+The method's default (``wfc.reconstructor = "map"``) uses instead the Kolmogorov prior of
+:func:`dspgd.methods.wfc.kolmogorov_prior` for every screen kind (400 draws of seed 0 on
+stream ``WFC_PRIOR``, scale-free: the same reconstructor at every D/r0); it is the row
+"map, Kolmogorov prior (method default)".
+
 Prints the mean true Strehl at iterations 5, 10 and the last, against the fitting limit.
 """
 
@@ -65,7 +70,8 @@ def main() -> None:
         variants = {
             "tsvd rcond 1e-3 (methods default)": {"rcond": 1e-3},
             "tsvd rcond 1e-2 (WFC default)": {"rcond": 1e-2},
-            f"map (sigma^2 = {sigma2:.3g})": {"map": (cov, sigma2)},
+            f"map, matched prior (sigma^2 = {sigma2:.3g})": {"map": (cov, sigma2)},
+            "map, Kolmogorov prior (method default)": {"default": True},
         }
         for label, opts in variants.items():
             plant = build_plant("wfc", StaticAberration(test), system, seed=1)
@@ -79,8 +85,11 @@ def main() -> None:
                     command_covariance=opts["map"][0],
                     noise_variance=opts["map"][1],
                 )
+            elif "default" in opts:
+                ctl = build_controller("wfc", plant, system)
             else:
-                ctl = build_controller("wfc", plant, system, rcond=opts["rcond"])
+                tsvd = system.with_({"wfc.reconstructor": "tsvd"})
+                ctl = build_controller("wfc", plant, tsvd, rcond=opts["rcond"])
             h = run_loop(plant, ctl, args.iterations, seed=1)
             s = h.strehl.mean(axis=0)
             print(

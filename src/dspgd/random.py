@@ -35,6 +35,8 @@ class Stream(IntEnum):
     ``DETECTOR``              41   a detector read with an integer seed; the virtual
                                    bench's focal-plane camera
     ``WFS_CAMERA``            42   the virtual bench's wavefront-sensor camera
+    ``WFC_PRIOR``             51   the Kolmogorov draws of the WFC's MAP prior (seed
+                                   :data:`dspgd.methods.wfc.PRIOR_SEED`, never a run's)
     ``CONTROLLER``            101  a controller started with an integer seed
     ========================  ===  ======================================================
     """
@@ -47,6 +49,7 @@ class Stream(IntEnum):
     LOOP = 31
     DETECTOR = 41
     WFS_CAMERA = 42
+    WFC_PRIOR = 51
     CONTROLLER = 101
 
 

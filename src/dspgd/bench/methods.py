@@ -51,7 +51,11 @@ def build(method: str, plant, gains: dict[str, float]) -> Controller:
 
     if method not in BENCH_METHODS:
         raise ConfigError(f"method={method!r}: allowed on a bench: {', '.join(BENCH_METHODS)}")
+    # A bench has no model of its mirror or of the turbulence: the WFC's MAP prior (a
+    # simulation default) cannot be formed, so the WFC inverts its measured interaction
+    # matrix by truncated SVD (gain `rcond`).
+    system = System().with_({"wfc.reconstructor": "tsvd"})
     try:
-        return build_controller(method, plant, System(), **gains)
+        return build_controller(method, plant, system, **gains)
     except ValueError as exc:
         raise ConfigError(f"[control] gains: {exc}") from None

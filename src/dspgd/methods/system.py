@@ -14,6 +14,7 @@ section         dataclass                                    builds
 ``noise``       :class:`~dspgd.simulation.NoiseModel`        the measurement noise
 ``modal``       :class:`ModalParameters`                     the modes of sspgd/dspgd1
 ``wfc``         :class:`WFCParameters`                       the WFC baseline's layout
+``tiptilt``     :class:`~dspgd.tiptilt.TipTiltParameters`    the tip/tilt stage (or none)
 ==============  ===========================================  ===============================
 
 Python API: ``System()`` is the paper's bench; ``System(mirror=MirrorParameters(16))`` or
@@ -36,6 +37,7 @@ from dspgd.sensors.detector import Detector
 from dspgd.sensors.point_diffraction import PointDiffractionInterferometer
 from dspgd.sensors.shack_hartmann import ShackHartmann
 from dspgd.simulation import NoiseModel
+from dspgd.tiptilt import TipTiltParameters
 
 
 def _default(func, name: str) -> Any:
@@ -146,13 +148,19 @@ class ModalParameters:
 
 @dataclass(frozen=True)
 class WFCParameters:
-    """The WFC baseline's mirror layout (``[wfc]``): ``"fried"``, an (N+1) x (N+1) mirror
+    """The WFC baseline (``[wfc]``): its mirror layout, ``"fried"``, an (N+1) x (N+1) mirror
     with actuators on the subaperture corners of an N x N Shack-Hartmann, or ``"matched"``,
-    the model-free methods' N x N mirror (docs/methods.md)."""
+    the model-free methods' N x N mirror; and its reconstructor, ``"map"`` (minimum variance
+    with Kolmogorov priors) or ``"tsvd"`` (truncated SVD at ``gains.wfc.rcond``)
+    (:mod:`dspgd.methods.wfc`, docs/methods.md)."""
 
     geometry: str = parameter(
         "fried", kind="str", choices=("fried", "matched"), help="WFC baseline mirror layout"
     )
+    reconstructor: str = parameter(
+        "map", kind="str", choices=("map", "tsvd"),
+        help="WFC reconstructor: minimum variance with Kolmogorov priors, or truncated SVD",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
         check_parameters(self)
@@ -167,6 +175,7 @@ SECTIONS: dict[str, type] = {
     "noise": NoiseModel,
     "modal": ModalParameters,
     "wfc": WFCParameters,
+    "tiptilt": TipTiltParameters,
 }
 
 _PUPILS: dict[tuple, Pupil] = {}
@@ -184,7 +193,7 @@ class System:
 
     Attributes
     ----------
-    pupil, mirror, sensor, metric, noise, modal, wfc:
+    pupil, mirror, sensor, metric, noise, modal, wfc, tiptilt:
         The sections (:data:`SECTIONS`).
     frame_rate:
         Sensor frame rate (Hz); the config's ``experiment.frame_rate``.
@@ -199,6 +208,7 @@ class System:
     noise: NoiseModel = field(default_factory=NoiseModel)
     modal: ModalParameters = field(default_factory=ModalParameters)
     wfc: WFCParameters = field(default_factory=WFCParameters)
+    tiptilt: TipTiltParameters = field(default_factory=TipTiltParameters)
     frame_rate: float = parameter(
         1000.0, kind="float", minimum=0.0, exclusive_min=True, units="Hz",
         help="sensor frame rate",

@@ -1,5 +1,19 @@
 """Spec of the classical wavefront-conjugation baseline (WFC), and the priors of its MAP
-reconstructor (:func:`wfc_map_priors`)."""
+reconstructor (:func:`wfc_map_priors`, :func:`kolmogorov_prior`).
+
+The method's reconstructor is ``wfc.reconstructor`` (``[wfc]`` section):
+
+* ``"map"`` (default): the minimum-variance reconstructor of
+  :func:`dspgd.control.wfc.map_reconstructor`, with the priors of Kolmogorov turbulence
+  (:func:`kolmogorov_prior`): the covariance of the least-squares mirror fit and the aliasing
+  of the fitting residual into the slopes, from :data:`PRIOR_DRAWS` screens. Both scale as
+  ``(D/r0)^(5/3)`` and the reconstructor depends only on their ratio, so it is the same for
+  every turbulence strength: nothing is tuned, neither to a metric nor to ``D/r0``. The draws
+  come from ``BatchRNG(PRIOR_SEED, PRIOR_DRAWS, stream=Stream.WFC_PRIOR)``, a stream no
+  experiment's screens use, so the prior is never built from the screens it corrects.
+* ``"tsvd"``: the truncated-SVD inverse with threshold ``gains.wfc.rcond`` (what the paper
+  experiments used before; docs/methods.md).
+"""
 
 from __future__ import annotations
 
@@ -11,15 +25,36 @@ import numpy as np
 from dspgd.control import WFC
 from dspgd.methods.parts import fried_mirror, mirror, shack_hartmann, simulated_plant
 from dspgd.methods.registry import GainSpec, MethodSpec
+from dspgd.optics.turbulence import kolmogorov_screens
+from dspgd.random import BatchRNG, Stream
 
 #: The reconstructor's SVD threshold has one default: :class:`~dspgd.control.WFC`'s own.
 RCOND = inspect.signature(WFC).parameters["rcond"].default
+#: Kolmogorov screens behind the MAP prior, drawn in chunks of :data:`PRIOR_CHUNK`.
+PRIOR_DRAWS = 400
+PRIOR_CHUNK = 100
+#: Master seed of the prior draws (on their own stream, :attr:`Stream.WFC_PRIOR`).
+PRIOR_SEED = 0
 
 
 def _plant(aberration, system, seed, realizations):
     dm = fried_mirror(system) if system.wfc.geometry == "fried" else mirror(system)
     slopes = shack_hartmann(system, system.channels, model="geometric")
     return simulated_plant(aberration, system, dm, seed, realizations, slopes=slopes)
+
+
+def _controller(plant, system, g) -> WFC:
+    if system.wfc.reconstructor == "tsvd":
+        return WFC(g["gain"], g["poke"], rcond=g["rcond"])
+    if not hasattr(plant, "slopes_sensor") or not hasattr(plant, "mirror"):
+        raise ValueError(
+            'wfc.reconstructor="map": the Kolmogorov prior needs the simulated mirror and '
+            f'Shack-Hartmann, which {type(plant).__name__} has not (use "tsvd")'
+        )
+    cov, sigma2 = kolmogorov_prior(plant, system)
+    return WFC(
+        g["gain"], g["poke"], reconstructor="map", command_covariance=cov, noise_variance=sigma2
+    )
 
 
 SPECS = (
@@ -40,11 +75,11 @@ SPECS = (
                 1.0,
                 exclusive_min=False,
                 exclusive_max=True,
-                help="reconstructor SVD threshold (relative)",
+                help='reconstructor SVD threshold (relative; wfc.reconstructor = "tsvd")',
             ),
         ),  # fmt: skip
         plant=_plant,
-        controller=lambda plant, system, g: WFC(g["gain"], g["poke"], rcond=g["rcond"]),
+        controller=lambda plant, system, g: _controller(plant, system, g),
         sensors=lambda system: ("sh",),
         frames_per_iteration=1,
     ),
@@ -77,3 +112,40 @@ def wfc_map_priors(plant, screens: np.ndarray) -> tuple[np.ndarray, float]:
     residual = np.asarray(screens) - dm.phase(c.astype(np.float32))
     slopes = np.asarray(plant.slopes_sensor.measure(residual, noise=False).slopes, np.float64)
     return cov, float(np.mean(slopes**2))
+
+
+def kolmogorov_prior(
+    plant, system, draws: int = PRIOR_DRAWS, seed: int = PRIOR_SEED
+) -> tuple[np.ndarray, float]:
+    """The MAP priors of the WFC method (:func:`wfc_map_priors`) for Kolmogorov turbulence.
+
+    Parameters
+    ----------
+    plant:
+        The WFC plant (its mirror and Shack-Hartmann; no frame is spent).
+    system:
+        Its :class:`~dspgd.methods.System` (the pupil grid).
+    draws:
+        Number of Kolmogorov screens (FFT screens with subharmonics, piston removed, tip/tilt
+        kept), drawn :data:`PRIOR_CHUNK` at a time.
+    seed:
+        Master seed of the draws, on the stream :attr:`~dspgd.random.Stream.WFC_PRIOR`.
+
+    Returns
+    -------
+    ``(command_covariance, noise_variance)`` at ``D/r0 = 1``: ``(n, n)`` command units^2 and
+    a scalar in slope units^2. Both scale as ``(D/r0)^(5/3)``, and the reconstructor
+    ``C_u D^T (D C_u D^T + C_n)^-1`` is unchanged when both are scaled alike, so these serve
+    every ``D/r0``.
+    """
+    n = plant.mirror.n_commands
+    cov = np.zeros((n, n))
+    sq = 0.0
+    rows = np.arange(draws)
+    for b0 in range(0, draws, PRIOR_CHUNK):
+        rng = BatchRNG(seed, rows[b0 : b0 + PRIOR_CHUNK], stream=Stream.WFC_PRIOR)
+        screens = kolmogorov_screens(system.pupil, 1.0, batch=rng.batch, seed=rng)
+        c, s2 = wfc_map_priors(plant, screens)
+        cov += c * rng.batch
+        sq += s2 * rng.batch
+    return cov / draws, sq / draws
