@@ -124,6 +124,11 @@ class SimulatedPlant:
     diagnostic_modes:
         Number of Zernike modes (from tip, j = 2) in which the residual is decomposed by
         :meth:`evaluate` (for the correlation coefficient eta_E, Eq. 15b).
+    tiptilt:
+        A :class:`~dspgd.tiptilt.TipTiltStage` in front of the mirror loop, or None. Each
+        :meth:`measure` call first lets it correct the tilt of the residual averaged over the
+        call's frames, then forms the frames with its new tilt; its phase is part of every
+        residual (:meth:`residual_phase`, :meth:`evaluate`). Its sensor costs no frame.
     """
 
     def __init__(
@@ -142,8 +147,10 @@ class SimulatedPlant:
         realizations=None,
         padding: int = 2,
         diagnostic_modes: int = 20,
+        tiptilt=None,
     ) -> None:
         self.aberration = aberration
+        self.tiptilt = tiptilt
         self.mirror = mirror
         self.pupil = mirror.pupil
         if hasattr(aberration, "on_pupil"):  # screens checked where they enter the plant
@@ -196,6 +203,8 @@ class SimulatedPlant:
     def reset(self) -> None:
         """Back to frame 0; re-seeds the noise streams."""
         self.aberration.reset()
+        if self.tiptilt is not None:
+            self.tiptilt.reset(self.batch)
         self.frame = 0
         self._last_frame = 0
         self._noise_rng = BatchRNG(self.seed, self.realizations, stream=Stream.PLANT_NOISE)
@@ -216,8 +225,11 @@ class SimulatedPlant:
 
     def residual_phase(self, commands: np.ndarray, frames: np.ndarray) -> np.ndarray:
         """Residual phase for commands ``(B, K, n_commands)`` at ``frames`` ``(K,)``:
-        ``(B, K, P, P)``, noiseless."""
-        return self.aberration.phase(frames) + self.mirror.phase(self._actuator_commands(commands))
+        ``(B, K, P, P)``, noiseless (the tip/tilt stage at its current tilt included)."""
+        phase = self.aberration.phase(frames) + self.mirror.phase(self._actuator_commands(commands))
+        if self.tiptilt is not None:
+            phase = phase + self.tiptilt.phase()[:, None]
+        return phase
 
     def _calibrate_noise(self) -> None:
         """Noise levels relative to the initial (flat-mirror) signals (noiseless, no frame)."""
@@ -274,6 +286,10 @@ class SimulatedPlant:
                 * self._command_std[:, None, None]
             ).astype(np.float32)
         phase = self.aberration.phase(frames) + self.mirror.phase(act)
+        if self.tiptilt is not None:
+            tt = self.tiptilt
+            tt.update(phase.mean(axis=1) + tt.phase())  # the stage acts before the frames
+            phase = phase + tt.phase()[:, None]
         flat = phase.reshape((b * k,) + phase.shape[2:])
         metric = self._global_metric(flat).reshape(b, k)
         if self._metric_std.any():

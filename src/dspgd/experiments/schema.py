@@ -134,7 +134,7 @@ SECTION_CLASSES: dict[str, type] = {
     "experiment": ExperimentParameters,
     **{k: v for k, v in SECTIONS.items() if k in ("pupil", "mirror", "sensor", "metric", "noise")},
     "aberration": AberrationParameters,
-    **{k: v for k, v in SECTIONS.items() if k in ("modal", "wfc")},
+    **{k: v for k, v in SECTIONS.items() if k in ("modal", "wfc", "tiptilt")},
 }
 
 #: Every section and field of an experiment config (generated from :data:`SECTION_CLASSES`).

@@ -68,6 +68,7 @@ from dspgd.methods.wfc import wfc_map_priors
 from dspgd.optics.deformable_mirror import DeformableMirror, MirrorParameters
 from dspgd.optics.far_field import FarField
 from dspgd.simulation import NoiseModel, SimulatedPlant
+from dspgd.tiptilt import tilt_planes
 
 for _family in (spgd, decoupled, mismatched, wfc, accelerated, modal_sensorless):
     for _spec in _family.SPECS:
@@ -183,8 +184,22 @@ def build(
     return plant, spec.controller(plant, system, checked)
 
 
-def fitting_limit(aberration_phase: np.ndarray, dm: DeformableMirror) -> np.ndarray:
+def fitting_limit(
+    aberration_phase: np.ndarray, dm: DeformableMirror, tiptilt: bool = False
+) -> np.ndarray:
     """Strehl ``(B,)`` after the least-squares mirror fit of a static phase ``(B, P, P)``:
-    the best any controller can reach with this mirror (the fitting limit)."""
-    residual = aberration_phase - dm.phase(dm.fit(aberration_phase))
-    return FarField(dm.pupil).peak_strehl(residual)
+    the best any controller can reach with this mirror (the fitting limit).
+
+    ``tiptilt``: fit with the mirror and a tip/tilt stage together (the influence functions
+    and the two planes ``x``, ``y`` of :mod:`dspgd.tiptilt` in one least-squares fit over the
+    aperture, truncated SVD at the mirror's ``rcond = 1e-3``)."""
+    if not tiptilt:
+        residual = aberration_phase - dm.phase(dm.fit(aberration_phase))
+        return FarField(dm.pupil).peak_strehl(residual)
+    pupil = dm.pupil
+    basis = np.concatenate([dm.influence_matrix, tilt_planes(pupil)], axis=1)  # (n_valid, n+2)
+    v = np.asarray(aberration_phase)[..., pupil.mask].astype(np.float64)
+    fit = v @ np.linalg.pinv(basis, rcond=1e-3).T @ basis.T
+    residual = np.zeros(np.shape(aberration_phase), dtype=np.float32)
+    residual[..., pupil.mask] = v - fit
+    return FarField(pupil).peak_strehl(residual)

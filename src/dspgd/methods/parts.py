@@ -17,6 +17,7 @@ from dspgd.sensors.point_diffraction import PointDiffractionInterferometer
 from dspgd.sensors.regions import block_regions
 from dspgd.sensors.shack_hartmann import ShackHartmann
 from dspgd.simulation import SimulatedPlant
+from dspgd.tiptilt import TipTiltStage
 
 #: Largest gradient gain: the paper's gains are <= 128; a step ``gamma * dJ * du`` must stay
 #: far inside float32 (3.4e38) even for metric changes of order 1e3 and perturbations of
@@ -96,7 +97,8 @@ def simulated_plant(
     slopes=None,
     command_matrix: np.ndarray | None = None,
 ) -> SimulatedPlant:
-    """The :class:`SimulatedPlant` of ``system`` with mirror ``dm`` and the given sensors."""
+    """The :class:`SimulatedPlant` of ``system`` with mirror ``dm`` and the given sensors (and
+    the tip/tilt stage of ``[tiptilt]`` when ``tiptilt.stage`` is on)."""
     return SimulatedPlant(
         aberration,
         dm,
@@ -111,6 +113,7 @@ def simulated_plant(
         realizations=realizations,
         padding=system.metric.padding,
         diagnostic_modes=system.diagnostic_modes,
+        tiptilt=TipTiltStage.from_parameters(system.tiptilt, system.pupil, system.channels),
     )
 
 

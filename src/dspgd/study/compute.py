@@ -76,7 +76,8 @@ def _run_point(method, cfg, realizations, callback) -> xr.Dataset:
     final = plant.residual_phase(history.final_commands[:, None], np.array([plant.frame]))[:, 0]
     wrapped, steps = wrap_statistics(final, mask)
     if isinstance(aberration, StaticAberration):  # the screens already built, not regenerated
-        limit = fitting_limit(aberration.phase(np.array([0]))[:, 0], plant.mirror)
+        screens = aberration.phase(np.array([0]))[:, 0]
+        limit = fitting_limit(screens, plant.mirror, tiptilt=plant.tiptilt is not None)
     else:
         limit = np.full(len(realizations), np.nan)
     keep = [b for b, r in enumerate(realizations) if r < exp["residual_maps"]]
