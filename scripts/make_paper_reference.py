@@ -7,6 +7,16 @@ redesign of issue #10)::
     dspgd paper all --screens 3 --iterations 30 -o /tmp/ref -j 2 -q
     python scripts/make_paper_reference.py /tmp/ref tests/data/paper_reference
 
+Files regenerated since, each alone (``dspgd paper <fig> --screens 3 --iterations 30 -o DIR``,
+then this script on ``DIR``, which holds only that file), for a deliberate change of numbers:
+
+* ``fig10.nc`` (issue #12, item 4): fig10's dspgd1 gain is 128, the one the search until
+  divergence chose for the paper's modes 2-10 (it was the package default 64, tuned for modes
+  2-20); only the dspgd1 point changed.
+* ``fig11b.nc`` (issue #12, item 6): the ``wfc`` method's reconstructor is the MAP
+  (minimum-variance) one with Kolmogorov priors (``wfc.reconstructor = "map"``), no longer
+  the truncated SVD at ``rcond = 1e-3``; only the wfc point changed.
+
 Every per-iteration and per-realization quantity is kept; the residual maps are not (their
 RMS is ``residual_rms``). Points are stored flat, one variable per
 ``<quantity>`` with a ``point`` dimension named ``<method>|<configuration label>``, so that

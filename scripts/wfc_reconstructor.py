@@ -1,7 +1,8 @@
 """Truncated-SVD against MAP reconstructors for the WFC baseline, on the paper's screens and on
 full Kolmogorov screens with tip/tilt.
 
-Run: ``python scripts/wfc_reconstructor.py [--screens 12] [--iterations 30] [--prior 200]``.
+Run: ``python scripts/wfc_reconstructor.py [--screens 12] [--iterations 30] [--prior 200]
+[--kinds fig11b D/r0=5 D/r0=6] [--variants tsvd3 tsvd2 matched default]``.
 
 Setup: default System (WFC on the 9 x 9 Fried mirror, geometric 8 x 8 Shack-Hartmann, gain
 0.5, poke 0.1). The MAP reconstructor's two covariances are statistics of the turbulence and
@@ -57,23 +58,25 @@ def main() -> None:
     ap.add_argument("--screens", type=int, default=12)
     ap.add_argument("--iterations", type=int, default=30)
     ap.add_argument("--prior", type=int, default=200)
+    ap.add_argument("--kinds", nargs="*", default=["fig11b", "D/r0=5", "D/r0=6"])
+    ap.add_argument("--variants", nargs="*", default=["tsvd3", "tsvd2", "matched", "default"])
     args = ap.parse_args()
     system = System()
     print("| screens | S(0) | fitting limit | reconstructor | S(5) | S(10) | S(end) | flagged |")
     print("|---|---|---|---|---|---|---|---|")
-    for kind in ("fig11b", "D/r0=5", "D/r0=6"):
+    for kind in args.kinds:
         test = screens(kind, system, args.screens, seed=1)
         prior_screens = screens(kind, system, args.prior, seed=1000)
         plant = build_plant("wfc", StaticAberration(test), system, seed=1)
         cov, sigma2 = priors(plant, prior_screens)
         limit = fitting_limit(test, plant.mirror).mean()
         variants = {
-            "tsvd rcond 1e-3 (methods default)": {"rcond": 1e-3},
-            "tsvd rcond 1e-2 (WFC default)": {"rcond": 1e-2},
-            f"map, matched prior (sigma^2 = {sigma2:.3g})": {"map": (cov, sigma2)},
-            "map, Kolmogorov prior (method default)": {"default": True},
+            "tsvd3": ("tsvd rcond 1e-3 (former methods default)", {"rcond": 1e-3}),
+            "tsvd2": ("tsvd rcond 1e-2", {"rcond": 1e-2}),
+            "matched": (f"map, matched prior (sigma^2 = {sigma2:.3g})", {"map": (cov, sigma2)}),
+            "default": ("map, Kolmogorov prior (method default)", {"default": True}),
         }
-        for label, opts in variants.items():
+        for label, opts in (variants[v] for v in args.variants):
             plant = build_plant("wfc", StaticAberration(test), system, seed=1)
             if "map" in opts:
                 from dspgd.control import WFC

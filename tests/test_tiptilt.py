@@ -147,3 +147,5 @@ def test_tiptilt_experiment_runs_reduced_through_the_cli(tmp_path):
         np.testing.assert_array_equal(frames[:, 0], frames[:, 1])
         lim = ds.fitting_limit.values  # (method, configuration, realization)
         assert np.all(lim[:, 1] >= lim[:, 0] - 1e-9)
+    report = (out / "REPORT.md").read_text()  # the tiptilt section: a claim per method + 1
+    assert report.count("issue #12 (beyond the paper)") == 4

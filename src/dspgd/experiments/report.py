@@ -8,6 +8,7 @@ means the mean curve first reaches 95 % of its total gain (``S0 + 0.95 (S_end - 
 
 from __future__ import annotations
 
+import json
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -400,10 +401,58 @@ def _fig13(v: View) -> list[Claim]:
     return out
 
 
+#: ``tiptilt``: a method handles tip/tilt when it ends within this fraction of its fitting limit.
+TIPTILT_FRACTION = 0.8
+
+
+def _stage_on(configuration_set: str) -> bool:
+    changes = json.loads(configuration_set)
+    return bool(changes.get("tiptilt.stage", changes.get("tiptilt", {}).get("stage", False)))
+
+
+def _tiptilt(v: View) -> list[Claim]:
+    """Beyond the paper (issue #12): full Kolmogorov screens with tip/tilt, every method
+    without and with the tip/tilt stage (configurations told apart by ``tiptilt.stage``)."""
+    on = [_stage_on(str(c)) for c in v.ds["configuration_set"].values]
+    if True not in on or False not in on:
+        return []
+    j_off, j_on = on.index(False), on.index(True)
+    out, drops = [], []
+    for m in v.methods:
+        parts, ok = [], []
+        for j in (j_off, j_on):
+            s0, s1, lim = v.at(m, 0, j), v.final(m, j), v.limit(m, j)
+            ok.append(s1 >= TIPTILT_FRACTION * lim)
+            parts.append(
+                f"{v.labels[j]}: {s0:.3f} -> {s1:.3f} against a fitting limit of {lim:.3f} "
+                f"({100 * s1 / lim:.0f} %)"
+            )
+        drops.append((m, v.final(m, j_on) - v.final(m, j_off)))
+        out.append(Claim(
+            "issue #12 (beyond the paper)",
+            f"{m} corrects Kolmogorov turbulence with tip/tilt (rule: final Strehl >= "
+            f"{TIPTILT_FRACTION:g} of the fitting limit, of its mirror or of mirror and stage "
+            "together, in both configurations; partly in one)",
+            "; ".join(parts),
+            _verdict(all(ok), any(ok)),
+        ))  # fmt: skip
+    worst = min(d for _, d in drops)
+    out.append(Claim(
+        "issue #12 (beyond the paper)",
+        "a separate tip/tilt stage, as real systems have, does not make any method worse "
+        "(rule: final Strehl with the stage >= without it - 0.02 for every method)",
+        "final Strehl with minus without the stage: "
+        + ", ".join(f"{m} {d:+.3f}" for m, d in drops),
+        _verdict(worst >= -0.02),
+    ))  # fmt: skip
+    return out
+
+
 #: Claim checks by experiment name.
 CLAIMS: dict[str, Callable[[View], list[Claim]]] = {
     "fig4": _fig4, "fig6": _fig6, "fig7": _fig7, "fig8": _fig8, "fig9": _fig9,
     "fig10": _fig10, "fig11a": _fig11a, "fig11b": _fig11b, "fig12": _fig12, "fig13": _fig13,
+    "tiptilt": _tiptilt,
 }  # fmt: skip
 
 
