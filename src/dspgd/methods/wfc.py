@@ -43,6 +43,11 @@ def _plant(aberration, system, seed, realizations):
     return simulated_plant(aberration, system, dm, seed, realizations, slopes=slopes)
 
 
+#: The last Kolmogorov prior computed, by the system fields it depends on (a process cache:
+#: every WFC point of an experiment with the same mirror and sensor reuses it).
+_PRIORS: dict[tuple, tuple[np.ndarray, float]] = {}
+
+
 def _controller(plant, system, g) -> WFC:
     if system.wfc.reconstructor == "tsvd":
         return WFC(g["gain"], g["poke"], rcond=g["rcond"])
@@ -51,7 +56,12 @@ def _controller(plant, system, g) -> WFC:
             'wfc.reconstructor="map": the Kolmogorov prior needs the simulated mirror and '
             f'Shack-Hartmann, which {type(plant).__name__} has not (use "tsvd")'
         )
-    cov, sigma2 = kolmogorov_prior(plant, system)
+    # the prior depends only on the plant's mirror and sensor, i.e. on these fields
+    key = (system.pupil, system.mirror, system.channels, system.wfc.geometry)
+    if key not in _PRIORS:
+        _PRIORS.clear()  # one geometry at a time: a few MB at most
+        _PRIORS[key] = kolmogorov_prior(plant, system)
+    cov, sigma2 = _PRIORS[key]
     return WFC(
         g["gain"], g["poke"], reconstructor="map", command_covariance=cov, noise_variance=sigma2
     )
