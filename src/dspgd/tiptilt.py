@@ -66,18 +66,18 @@ class TipTiltStage:
 
     Parameters
     ----------
-    pupil:
+    pupil : Pupil
         The pupil grid.
-    gain:
+    gain : float, default 1.0
         Integrator gain, in (0, 2).
-    sensor:
-        ``"centroid"`` or ``"sh"``.
-    channels:
+    sensor : {"centroid", "sh"}, default "centroid"
+        The tilt sensor: the far-field centroid or a Shack-Hartmann's mean slope.
+    channels : int, default 1
         Lenslets across of the ``"sh"`` sensor (must divide ``pupil.n_pix``).
 
     Attributes
     ----------
-    tilt:
+    tilt : numpy.ndarray, shape (B, 2)
         ``t``, shape ``(B, 2)`` (x, y), rad/m; zeros after :meth:`reset`.
     """
 

@@ -138,22 +138,23 @@ def kolmogorov_prior(
 
     Parameters
     ----------
-    plant:
+    plant : SimulatedPlant
         The WFC plant (its mirror and Shack-Hartmann; no frame is spent).
-    system:
+    system : System
         Its :class:`~dspgd.methods.System` (the pupil grid).
-    draws:
+    draws : int, default PRIOR_DRAWS
         Number of Kolmogorov screens (FFT screens with subharmonics, piston removed, tip/tilt
         kept), drawn :data:`PRIOR_CHUNK` at a time.
-    seed:
+    seed : int, default PRIOR_SEED
         Master seed of the draws, on the stream :attr:`~dspgd.random.Stream.WFC_PRIOR`.
 
     Returns
     -------
-    ``(command_covariance, noise_variance)`` at ``D/r0 = 1``: ``(n, n)`` command units^2 and
-    a scalar in slope units^2. Both scale as ``(D/r0)^(5/3)``, and the reconstructor
-    ``C_u D^T (D C_u D^T + C_n)^-1`` is unchanged when both are scaled alike, so these serve
-    every ``D/r0``.
+    tuple of (numpy.ndarray, float)
+        ``(command_covariance, noise_variance)`` at ``D/r0 = 1``: ``(n, n)`` command units^2
+        and a scalar in slope units^2. Both scale as ``(D/r0)^(5/3)``, and the reconstructor
+        ``C_u D^T (D C_u D^T + C_n)^-1`` is unchanged when both are scaled alike, so these
+        serve every ``D/r0``.
     """
     n = plant.mirror.n_commands
     cov = np.zeros((n, n))
