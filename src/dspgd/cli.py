@@ -133,8 +133,10 @@ def build_parser() -> argparse.ArgumentParser:
         "`dspgd config fig4` for an example and docs/experiments.md for every key). The "
         "config is validated before anything runs.",
     )  # fmt: skip
-    run.add_argument("config", type=Path, help="experiment config (TOML)")
+    run.add_argument("config", type=Path, help="experiment config (TOML), or a study such as "
+                     "a copy of `dspgd config scaling`")  # fmt: skip
     _run_options(run, "from the config")
+    run.add_argument("--quick", action="store_true", help="a study: its [quick] reduction")
 
     paper = sub.add_parser(
         "paper", help="reproduce the paper's figures (built-in experiments)",
@@ -143,9 +145,15 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     paper.add_argument(
         "figure", help="'all', a figure number (4, 6, 7, 8, 9, 10, 11, 12, 13) or an "
-        "experiment name from `dspgd list` (e.g. fig11a)",
+        "experiment name from `dspgd list` (e.g. fig11a, or the study scaling)",
     )  # fmt: skip
     _run_options(paper, "the paper's")
+    paper.add_argument(
+        "--quick",
+        action="store_true",
+        help="studies (scaling): the reduction of the study's [quick] table (fewer channel "
+        "counts, screens and iterations; docs/scaling.md)",
+    )
 
     sub.add_parser("list", help="list the built-in experiments, one line each")
     show = sub.add_parser("config", help="print a built-in experiment's config (to copy)")
@@ -321,13 +329,25 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         if args.command == "list":
-            for name in registry.builtin_names():
+            for name in [*registry.builtin_names(), *registry.study_names()]:
                 print(registry.describe(name))
             return 0
         if args.command == "config":
-            print(registry.builtin_path(args.name).read_text(), end="")
+            path = (
+                registry.study_path(args.name)
+                if args.name in registry.study_names()
+                else registry.builtin_path(args.name)
+            )
+            print(path.read_text(), end="")
             return 0
         if args.command == "run":
+            from dspgd.experiments.study_cli import is_study, study_command
+
+            if is_study(args.config):
+                return study_command(args.config, args, t0)
+            if args.quick:
+                raise ConfigError(f"--quick: only for a study (a config with a [scaling] "
+                                  f"table), not {str(args.config)!r}")  # fmt: skip
             return _run([(str(args.config), args.config)], args, t0)
         if args.command == "export":
             return export_command(args)
@@ -336,6 +356,15 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "bench":
             return bench_command(args)
         names = registry.select(args.figure)
+        if names[0] in registry.study_names():
+            from dspgd.experiments.study_cli import study_command
+
+            return study_command(registry.study_path(names[0]), args, t0)
+        if args.quick:
+            raise ConfigError(
+                f"--quick: only for the studies ({', '.join(registry.study_names())}), not "
+                f"{args.figure!r}"
+            )
         return _run([(n, registry.builtin_path(n)) for n in names], args, t0)
     except (ConfigError, ClusterError) as err:
         print(f"dspgd: error: {err}", file=sys.stderr)

@@ -32,6 +32,20 @@ def paper_names() -> list[str]:
     return [n for n in builtin_names() if figure_order(n)[0] == 0]
 
 
+def study_names() -> list[str]:
+    """The built-in studies that are not one experiment config but several sweeps with an
+    analysis of their own (``dspgd/configs/studies/*.toml``, e.g. ``scaling``); they run by
+    name, ``dspgd paper scaling``, never with ``paper all``."""
+    return sorted(p.stem for p in (config_dir() / "studies").glob("*.toml"))
+
+
+def study_path(name: str) -> Path:
+    """Path of the built-in study ``name``."""
+    if name not in study_names():
+        raise ConfigError(f"study = {name!r}: unknown (allowed: {', '.join(study_names())})")
+    return config_dir() / "studies" / f"{name}.toml"
+
+
 def builtin_path(name: str) -> Path:
     """Path of the built-in config ``name``."""
     if name not in builtin_names():
@@ -41,11 +55,12 @@ def builtin_path(name: str) -> Path:
 
 def select(figure: str) -> list[str]:
     """Experiments for a ``dspgd paper`` argument: ``all`` (the paper's figures, not the
-    studies beyond it), a name (``fig11a``, or a study such as ``beyond``) or a figure number
+    studies beyond it), a name (``fig11a``, a study such as ``beyond``, or one of
+    :func:`study_names` such as ``scaling``) or a figure number
     (``11`` gives ``fig11a`` and ``fig11b``, ``4`` or ``fig4`` gives ``fig4``)."""
     if figure == "all":
         return paper_names()
-    if figure in builtin_names():
+    if figure in builtin_names() or figure in study_names():
         return [figure]
     names = paper_names()
     key = figure.lower().removeprefix("fig").removeprefix(".")
@@ -58,6 +73,7 @@ def select(figure: str) -> list[str]:
         raise ConfigError(
             f"figure = {figure!r}: not a built-in experiment (allowed: all, {', '.join(figs)}"
             + "".join(f", {n}" for n in builtin_names() if n not in names)
+            + "".join(f", {n}" for n in study_names())
             + ")"
         )
     return found
@@ -65,6 +81,7 @@ def select(figure: str) -> list[str]:
 
 def describe(name: str) -> str:
     """One line: name, paper figure and title."""
-    exp = tomllib.loads(builtin_path(name).read_text())["experiment"]
+    path = study_path(name) if name in study_names() else builtin_path(name)
+    exp = tomllib.loads(path.read_text())["experiment"]
     fig = f"Fig. {exp['figure']}" if exp.get("figure") else ""
     return f"{name:8s} {fig:9s} {exp.get('title', '')}"

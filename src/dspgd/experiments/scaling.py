@@ -1,0 +1,1116 @@
+"""The scaling study, ``dspgd paper scaling`` (issue #12, item 1).
+
+The paper's introduction says that SPGD's convergence velocity falls as sqrt(N) with the
+number N of control channels. This study measures, per method, the iterations K (and sensor
+frames) that each screen needs to reach 80 % and 90 % of its own fitting limit, against the
+channel count, and fits ``K = c n^alpha``.
+
+Design (the built-in config ``dspgd/configs/studies/scaling.toml`` says it key by key):
+
+* **Cases.** A case is one method at one grid value: on the *mirror* axis an ``N x N`` mirror
+  (``n = N^2`` channels, matched sensors) on the paper's screens (Noll 4-20, 1.2 rad RMS, the
+  same at every N: only the mirror changes); on the *modes* axis one fixed mirror and screens
+  of Noll modes ``4..last`` at a fixed D/r0 (``M = last - 3`` modes, not rescaled), with the
+  modal methods controlling those ``M`` modes and spgd all actuators (only the aberration
+  changes for spgd; aberration and channels together for the modal methods).
+* **One sweep per case** on the study path (:func:`dspgd.sweep.run.run_sweep`: Dask, in
+  process, resumable Zarr store ``OUT/stores/<case>.zarr``), each with its own iteration
+  budget (a rule per method and axis) and its own tuned gains, which the store's config
+  records.
+* **Gains re-tuned per case** on held-out screens (seed ``experiment.seed + seed_offset``)
+  with :func:`dspgd.control.tune_gains`, scored by the mean over the tuning horizon of the
+  metric the controller sees (never the true Strehl). The result is cached in
+  ``OUT/tuning.json`` (keyed by a digest of everything the tuning depends on), so a rerun does
+  not retune.
+* **Levels and censoring** (:func:`first_reach`, :func:`censored_median`): K of a screen is
+  the first iteration whose true Strehl reaches ``level x`` its fitting limit; a screen that
+  never does within the budget is censored at the budget (K = +inf). The median over screens
+  orders the censored screens above every observed K, which is exact for a median: it is
+  finite when its middle order statistic(s) are observed, i.e. when fewer than half of the
+  screens are censored (for an even count, when the two middle ones are observed), and is
+  reported as "> budget" otherwise.
+* **Intervals**: percentile bootstrap over screens (the same resampled screens at every grid
+  value, since realization ``r`` is the same screen at every N: common random numbers), lower
+  and upper 2.5 % order statistics (no interpolation, so a censored bound stays "> budget").
+* **Exponent** (:func:`fit_exponent`): least squares of ``log K`` on ``log n`` over the grid
+  values whose median is finite; its interval from the same bootstrap (replicates in which a
+  used median is censored are left out and counted).
+* **Verdict** (:func:`verdict`): the rule is written into the report with the numbers.
+
+Outputs in ``OUT``: ``stores/`` (one Zarr store per case), ``tuning.json``, ``scaling.json``
+(every number of the report), ``SCALING.md`` and ``scaling.png``.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomli_w
+
+from dspgd._compat import tomllib
+from dspgd.experiments.schema import ConfigError
+
+#: Version of ``tuning.json`` and ``scaling.json``.
+FORMAT = 1
+
+#: Methods of the modes axis that control ``M`` modes (the others drive every actuator).
+MODAL = ("sspgd", "dspgd1", "modal-sensorless")
+
+#: Reference grid value of each axis (budget rule ``iterations * (x / x0) ** exponent``).
+X0 = {"mirror": 8, "modes": 3}
+
+
+# --------------------------------------------------------------------------------------------
+# the plan: which cases run, with which budgets
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Case:
+    """One method at one grid value (one sweep, one store).
+
+    Attributes
+    ----------
+    axis : str
+        ``"mirror"`` (``x`` = N actuators across) or ``"modes"`` (``x`` = M Zernike modes).
+    method : str
+        Registry name of the method.
+    n_actuators : int
+        Mirror actuators across, N.
+    modes : int or None
+        Zernike modes M of the aberration and of the modal controllers (modes axis only).
+    iterations : int
+        The iteration budget of the case.
+    """
+
+    axis: str
+    method: str
+    n_actuators: int
+    modes: int | None
+    iterations: int
+
+    @property
+    def x(self) -> int:
+        """The grid value: N (mirror axis) or M (modes axis)."""
+        return self.n_actuators if self.axis == "mirror" else int(self.modes)
+
+    @property
+    def channels(self) -> int:
+        """Control channels the controller drives: N^2 commands, or M modes of a modal
+        method on the modes axis."""
+        if self.axis == "modes" and self.method in MODAL:
+            return int(self.modes)
+        return self.n_actuators**2
+
+    @property
+    def key(self) -> str:
+        """File-name key, e.g. ``mirror-spgd-N08`` or ``modes-sspgd-M12``."""
+        tag = f"N{self.n_actuators:02d}" if self.axis == "mirror" else f"M{self.modes:02d}"
+        return f"{self.axis}-{self.method}-{tag}"
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A checked scaling study: the base sections, the settings and the cases.
+
+    Attributes
+    ----------
+    base : dict
+        The sweep-config tables shared by every case (``experiment``, ``pupil``,
+        ``aberration``, ``sweep``, ...), as read.
+    settings : dict
+        The ``[scaling]`` table after ``--quick`` and the command-line overrides.
+    cases : list of Case
+        The cases that run, mirror axis first.
+    skipped : list of tuple
+        ``(axis, method, x, reason)`` of the grid values where a method cannot run.
+    quick : bool
+        Whether this is the ``--quick`` reduction.
+    """
+
+    base: dict = field(repr=False)
+    settings: dict = field(repr=False)
+    cases: list[Case]
+    skipped: list[tuple[str, str, int, str]]
+    quick: bool
+
+    @property
+    def seed(self) -> int:
+        return int(self.base["experiment"]["seed"])
+
+    @property
+    def realizations(self) -> int:
+        return int(self.base["sweep"]["realizations"])
+
+    @property
+    def name(self) -> str:
+        return str(self.base["experiment"]["name"])
+
+
+def _fail(key: str, value: Any, rule: str) -> ConfigError:
+    return ConfigError(f"{key} = {value!r}: {rule}")
+
+
+def _int_list(key: str, value: Any, minimum: int) -> list[int]:
+    ok = isinstance(value, list) and value and all(isinstance(v, int) for v in value)
+    if not ok or min(value) < minimum or len(set(value)) != len(value):
+        raise _fail(key, value, f"must be a non-empty list of distinct whole numbers >= {minimum}")
+    return sorted(value)
+
+
+def _number(key: str, value: Any, minimum: float, integer: bool = False) -> float:
+    kinds = (int,) if integer else (int, float)
+    if isinstance(value, bool) or not isinstance(value, kinds) or not value >= minimum:
+        what = "a whole number" if integer else "a number"
+        raise _fail(key, value, f"must be {what} >= {minimum:g}")
+    return value
+
+
+def study_path() -> Path:
+    """The built-in config of the scaling study."""
+    from dspgd.experiments.registry import study_path as path_of
+
+    return path_of("scaling")
+
+
+def budget(rule: dict, x: int, axis: str, scale: float, most: int) -> int:
+    """Iterations of a case: ``ceil(scale * iterations * (x / x0) ** exponent)``, in
+    ``[1, most]`` (``x0``: :data:`X0` of ``axis``)."""
+    value = scale * rule["iterations"] * (x / X0[axis]) ** rule["exponent"]
+    return int(min(most, max(1, math.ceil(value - 1e-9))))
+
+
+def load_plan(
+    path: str | Path | None = None,
+    quick: bool = False,
+    screens: int | None = None,
+    iterations: int | None = None,
+    seed: int | None = None,
+) -> Plan:
+    """Read and check the scaling study at ``path`` (default: the built-in one).
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        The study config (TOML); default :func:`study_path`.
+    quick : bool
+        Apply the ``[quick]`` reduction.
+    screens : int, optional
+        Screens per case (replaces ``sweep.realizations``).
+    iterations : int, optional
+        One iteration budget for every case (replaces the budget rules).
+    seed : int, optional
+        Master seed (replaces ``experiment.seed``; the tuning screens follow it).
+
+    Returns
+    -------
+    Plan
+        Every case checked as a sweep (its method's rules at its grid value); a method that
+        cannot run at a value is in ``skipped`` with the reason.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the key, the value and what is allowed.
+    """
+    from dspgd.methods import method_names
+
+    path = Path(path) if path is not None else study_path()
+    try:
+        raw = tomllib.loads(path.read_text())
+    except (OSError, tomllib.TOMLDecodeError) as err:
+        raise ConfigError(f"study {str(path)!r}: cannot read ({err})") from None
+    settings = copy.deepcopy(raw.pop("scaling", None))
+    reduction = raw.pop("quick", {})
+    if not isinstance(settings, dict):
+        raise _fail("scaling", settings, "the study needs a [scaling] table")
+    base = raw
+    for key in ("experiment", "sweep", "aberration"):
+        if not isinstance(base.get(key), dict):
+            raise _fail(key, base.get(key), "must be a table")
+    if quick:
+        if not isinstance(reduction, dict) or not reduction:
+            raise _fail("quick", reduction, "--quick needs a [quick] table in the study")
+        _apply_quick(base, settings, reduction)
+    if screens is not None:
+        base["sweep"]["realizations"] = screens
+    if seed is not None:
+        base["experiment"]["seed"] = seed
+    settings["iterations_override"] = iterations
+    _check_settings(settings, method_names())
+    cases, skipped = _cases(base, settings)
+    if not cases:
+        raise ConfigError("scaling: no case can run (every method is ruled out at every value)")
+    return Plan(base, settings, cases, skipped, quick)
+
+
+def _apply_quick(base: dict, s: dict, q: dict) -> None:
+    """The ``[quick]`` reduction, key by key."""
+    known = {
+        "pupil_n_pix",
+        "realizations",
+        "chunk",
+        "mirror_n_actuators",
+        "modes_last_modes",
+        "budget_scale",
+        "max_iterations",
+        "tuning_realizations",
+        "tuning_factors",
+        "tuning_horizon",
+        "bootstrap",
+    }
+    for key in q:
+        if key not in known:
+            raise _fail(
+                f"quick.{key}", q[key], f"unknown key (allowed: {', '.join(sorted(known))})"
+            )
+    if "pupil_n_pix" in q:
+        base.setdefault("pupil", {})["n_pix"] = q["pupil_n_pix"]
+    for key in ("realizations", "chunk"):
+        if key in q:
+            base["sweep"][key] = q[key]
+    if "mirror_n_actuators" in q:
+        s.setdefault("mirror", {})["n_actuators"] = q["mirror_n_actuators"]
+    if "modes_last_modes" in q:
+        s.setdefault("modes", {})["last_modes"] = q["modes_last_modes"]
+    for key in ("budget_scale", "max_iterations", "bootstrap"):
+        if key in q:
+            s[key] = q[key]
+    tuning = s.setdefault("tuning", {})
+    for key in ("realizations", "factors", "horizon"):
+        if f"tuning_{key}" in q:
+            tuning[key] = q[f"tuning_{key}"]
+
+
+def _check_settings(s: dict, names: Sequence[str]) -> None:
+    levels = s.get("levels", [0.8, 0.9])
+    if (
+        not isinstance(levels, list)
+        or not levels
+        or not all(isinstance(v, int | float) and 0 < v <= 1 for v in levels)
+    ):
+        raise _fail("scaling.levels", levels, "must be a non-empty list of fractions in (0, 1]")
+    s["levels"] = [float(v) for v in levels]
+    s["bootstrap"] = int(_number("scaling.bootstrap", s.get("bootstrap", 1000), 10, True))
+    s["bootstrap_seed"] = int(
+        _number("scaling.bootstrap_seed", s.get("bootstrap_seed", 0), 0, True)
+    )
+    s["max_iterations"] = int(
+        _number("scaling.max_iterations", s.get("max_iterations", 20000), 1, True)
+    )
+    s["budget_scale"] = float(_number("quick.budget_scale", s.get("budget_scale", 1.0), 1e-6))
+    t = s.setdefault("tuning", {})
+    t["realizations"] = int(
+        _number("scaling.tuning.realizations", t.get("realizations", 4), 1, True)
+    )
+    t["seed_offset"] = int(
+        _number("scaling.tuning.seed_offset", t.get("seed_offset", 1000), 1, True)
+    )
+    t["horizon"] = float(_number("scaling.tuning.horizon", t.get("horizon", 1.0), 1e-6))
+    factors = t.get("factors", [0.25, 1.0, 4.0])
+    if (
+        not isinstance(factors, list)
+        or not factors
+        or not all(isinstance(v, int | float) and v > 0 for v in factors)
+    ):
+        raise _fail("scaling.tuning.factors", factors, "must be a non-empty list of numbers > 0")
+    t["factors"] = sorted(float(v) for v in factors)
+    for axis in ("mirror", "modes"):
+        a = s.get(axis)
+        if a is None:
+            continue
+        if not isinstance(a, dict):
+            raise _fail(f"scaling.{axis}", a, "must be a table")
+        methods = a.get("methods", [])
+        if not isinstance(methods, list) or not methods:
+            raise _fail(f"scaling.{axis}.methods", methods, "must be a non-empty list of methods")
+        for m in methods:
+            if m not in names:
+                raise _fail(
+                    f"scaling.{axis}.methods", m, f"unknown method (allowed: {', '.join(names)})"
+                )
+        rules = a.get("budget", {})
+        for m in methods:
+            rule = rules.get(m)
+            if not isinstance(rule, dict) or set(rule) != {"iterations", "exponent"}:
+                raise _fail(
+                    f"scaling.{axis}.budget.{m}",
+                    rule,
+                    "needs { iterations = whole number >= 1, exponent = number >= 0 }",
+                )
+            _number(f"scaling.{axis}.budget.{m}.iterations", rule["iterations"], 1, True)
+            _number(f"scaling.{axis}.budget.{m}.exponent", rule["exponent"], 0)
+        if axis == "mirror":
+            a["n_actuators"] = _int_list("scaling.mirror.n_actuators", a.get("n_actuators"), 2)
+        else:
+            _number("scaling.modes.n_actuators", a.get("n_actuators"), 2, True)
+            a["last_modes"] = _int_list("scaling.modes.last_modes", a.get("last_modes"), 4)
+            _number("scaling.modes.d_over_r0", a.get("d_over_r0", 6.0), 1e-9)
+
+
+def _cases(base: dict, s: dict) -> tuple[list[Case], list[tuple[str, str, int, str]]]:
+    cases, skipped = [], []
+    override = s.get("iterations_override")
+    for axis in ("mirror", "modes"):
+        a = s.get(axis)
+        if a is None:
+            continue
+        first = int(base["aberration"].get("first_mode", 4))
+        values = a["n_actuators"] if axis == "mirror" else a["last_modes"]
+        for method in a["methods"]:
+            for v in values:
+                n = v if axis == "mirror" else int(a["n_actuators"])
+                modes = None if axis == "mirror" else v - first + 1
+                x = n if axis == "mirror" else modes
+                its = override or budget(
+                    a["budget"][method], x, axis, s["budget_scale"], s["max_iterations"]
+                )
+                case = Case(axis, method, n, modes, its)
+                try:
+                    case_sweep(base, s, case, {})
+                except ConfigError as err:
+                    skipped.append((axis, method, x, str(err)))
+                    continue
+                cases.append(case)
+    return cases, skipped
+
+
+def case_raw(base: dict, settings: dict, case: Case, gains: dict, seed: int | None = None) -> dict:
+    """The sweep config (as a TOML-ready dict) of ``case`` with ``gains`` of its method."""
+    raw = copy.deepcopy(base)
+    exp = raw["experiment"]
+    exp.update(name=f"scaling-{case.key}", methods=[case.method], iterations=case.iterations)
+    exp.pop("figure", None)
+    if seed is not None:
+        exp["seed"] = seed
+    raw.setdefault("mirror", {})["n_actuators"] = case.n_actuators
+    if case.axis == "modes":
+        ab = raw["aberration"]
+        ab["last_mode"] = ab.get("first_mode", 4) + case.modes - 1
+        ab["d_over_r0"] = float(settings["modes"].get("d_over_r0", 6.0))
+        ab.pop("rms", None)  # the Kolmogorov amplitude of D/r0, not rescaled
+        raw.setdefault("modal", {}).update(modes=case.modes, first=ab.get("first_mode", 4))
+    raw["gains"] = {case.method: dict(gains)} if gains else {}
+    raw["sweep"] = dict(raw["sweep"])
+    raw["sweep"]["axes"] = {"method": [case.method]}
+    return raw
+
+
+def case_sweep(base: dict, settings: dict, case: Case, gains: dict, seed: int | None = None):
+    """The checked :class:`~dspgd.sweep.config.Sweep` of ``case`` (one line
+    :class:`ConfigError` if its method cannot run there)."""
+    from dspgd.sweep.config import parse_sweep
+
+    raw = case_raw(base, settings, case, gains, seed)
+    return parse_sweep(tomli_w.dumps(raw), f"scaling:{case.key}")
+
+
+# --------------------------------------------------------------------------------------------
+# tuning
+# --------------------------------------------------------------------------------------------
+
+
+def tuned_gain_name(method: str) -> tuple[str, str]:
+    """``(tuned gain, second gain passed to tune_gains at its default)`` of ``method``."""
+    from dspgd.methods import get_method
+
+    names = get_method(method).gain_names
+    first = "gamma" if "gamma" in names else names[0]
+    second = "tau" if "tau" in names else next((n for n in names if n != first), first)
+    return first, second
+
+
+def tuning_grid(method: str, factors: Sequence[float]) -> list[float]:
+    """The values of the tuned gain: ``default * factors``, clipped into the gain's limits.
+
+    The same factors at every channel count: a step growing with the channels (as ``dJ/du``
+    per channel falls as 1/n) diverged, measured: spgd on 8 x 8 reached 80 % of the fitting
+    limit with gamma = 64 and not with 256; on 16 x 16 gamma = 256 and 1024 diverged and
+    64 converged (2 screens of seed 7, 128 x 128 pupil)."""
+    from dspgd.methods import get_method
+
+    spec = get_method(method)
+    name, _ = tuned_gain_name(method)
+    g = spec.gain(name)
+    out = []
+    for f in factors:
+        v = float(g.default) * f
+        if g.maximum is not None:
+            v = min(v, float(g.maximum))
+        if v not in out:
+            out.append(v)
+    return out
+
+
+def tune_task(
+    method: str, cfg: dict, values: Sequence[float], iterations: int, realizations: int
+) -> dict:
+    """Tune the gain of ``method`` on the point config ``cfg`` (its seed is the held-out
+    one): :func:`dspgd.control.tune_gains` over ``values``, score ``"mean"`` of the seen
+    metric over ``iterations``. Returns ``{"gain", "value", "values", "scores", "edge",
+    "seconds"}`` (``edge``: the best value is the first or last of the grid)."""
+    from dspgd.control import tune_gains
+    from dspgd.experiments.build import aberration_from, system_from
+    from dspgd.methods import build, build_controller, get_method
+    from dspgd.optics.fourier import single_thread_blas
+
+    t0 = time.perf_counter()
+    name, second = tuned_gain_name(method)
+    other = float(get_method(method).gain(second).default)
+    seed = int(cfg["experiment"]["seed"])
+    with single_thread_blas():
+        system = system_from(cfg)
+        reals = range(realizations)
+        plant = build(
+            method, aberration_from(cfg, system, reals), system, seed=seed, realizations=reals
+        )[0]
+
+        def make_controller(a: float, b: float):  # noqa: ANN202
+            gains = {name: a} if name == second else {name: a, second: b}
+            return build_controller(method, plant, system, **gains)
+
+        res = tune_gains(
+            lambda: plant,
+            make_controller,
+            list(values),
+            [other],
+            iterations,
+            seed=seed,
+            score="mean",
+        )
+    scores = [None if not np.isfinite(v) else float(v) for v in res.scores[:, 0]]
+    best = list(values).index(res.gamma)
+    return {
+        "gain": name,
+        "value": float(res.gamma),
+        "values": [float(v) for v in values],
+        "scores": scores,
+        "edge": len(values) > 1 and best in (0, len(values) - 1),
+        "seconds": round(time.perf_counter() - t0, 2),
+    }
+
+
+def _tuning_inputs(plan: Plan, case: Case) -> tuple[dict, list[float], int, int]:
+    """``(point config, grid, iterations, realizations)`` of the tuning of ``case``."""
+    t = plan.settings["tuning"]
+    seed = plan.seed + t["seed_offset"]
+    sweep = case_sweep(plan.base, plan.settings, case, {}, seed=seed)
+    cfg = sweep.points[0].config
+    grid = tuning_grid(case.method, t["factors"])
+    its = max(1, math.ceil(t["horizon"] * case.iterations - 1e-9))
+    return cfg, grid, its, t["realizations"]
+
+
+def tuning_identity(plan: Plan, case: Case) -> str:
+    """Digest of everything the tuning of ``case`` depends on (the cache key)."""
+    from dspgd.study.points import digest, numbers_config
+
+    cfg, grid, its, reals = _tuning_inputs(plan, case)
+    return digest(
+        {
+            "format": FORMAT,
+            "method": case.method,
+            "grid": grid,
+            "iterations": its,
+            "realizations": reals,
+            "config": numbers_config(case.method, cfg),
+        }
+    )
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return doc if isinstance(doc, dict) and doc.get("format") == FORMAT else {}
+
+
+def _write_json(path: Path, doc: dict) -> None:
+    from dspgd.study.netcdf_store import atomic_write_text
+
+    atomic_write_text(path, json.dumps(doc, indent=1, sort_keys=True) + "\n")
+
+
+def tune_all(plan: Plan, out: Path, ex: Any, log: Callable[[str], None]) -> dict[str, dict]:
+    """The tuned gain of every case: read from ``out/tuning.json`` where its identity
+    matches, else tuned on the executor ``ex`` (and written there as each one finishes)."""
+    from dspgd.study.points import Task
+
+    path = out / "tuning.json"
+    cache = _read_json(path).get("cases", {})
+    result: dict[str, dict] = {}
+    calls = []
+    for i, case in enumerate(plan.cases):
+        ident = tuning_identity(plan, case)
+        hit = cache.get(case.key)
+        if isinstance(hit, dict) and hit.get("identity") == ident:
+            result[case.key] = hit
+            continue
+        cfg, grid, its, reals = _tuning_inputs(plan, case)
+        task = Task(i, i, 0, range(reals))
+        calls.append((task, (case.method, cfg, grid, its, reals)))
+        result[case.key] = {"identity": ident}
+    if len(calls) < len(plan.cases):
+        log(f"{plan.name}: {len(plan.cases) - len(calls)} tuned gains read from {path}")
+    for outcome in ex.run(calls, tune_task):
+        case = plan.cases[outcome.task.point]
+        if outcome.error is not None:
+            raise ConfigError(f"scaling: tuning of {case.key} failed: {outcome.error}")
+        result[case.key] |= outcome.result
+        r = outcome.result
+        log(
+            f"{plan.name}: tuned {case.key}: {r['gain']} = {r['value']:.4g}"
+            f"{' (grid edge)' if r['edge'] else ''} ({r['seconds']:.0f} s)"
+        )
+        cache = {k: v for k, v in result.items() if "value" in v}
+        _write_json(path, {"format": FORMAT, "cases": cache})
+    return result
+
+
+# --------------------------------------------------------------------------------------------
+# the statistics: first reach, censored medians, bootstrap, exponent, verdict
+# --------------------------------------------------------------------------------------------
+
+
+def first_reach(strehl: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """First iteration at which each curve reaches its target.
+
+    Parameters
+    ----------
+    strehl : ndarray, shape (R, I + 1)
+        True Strehl per realization, iteration 0 the initial state.
+    target : ndarray, shape (R,)
+        The level per realization (e.g. 0.8 x its fitting limit).
+
+    Returns
+    -------
+    ndarray, shape (R,), float
+        The iteration index, ``inf`` where the curve never reaches it (censored at the
+        budget ``I``).
+    """
+    s = np.asarray(strehl, dtype=float)
+    hit = s >= np.asarray(target, dtype=float)[:, None]
+    k = np.argmax(hit, axis=1).astype(float)
+    k[~hit.any(axis=1)] = np.inf
+    return k
+
+
+def censored_median(k: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Median with censored values (``inf``) ordered above every observed one.
+
+    Exact for right-censored data: the median is finite when its middle order statistic(s)
+    are observed (fewer than half the values censored; for an even count both middle ones
+    observed) and ``inf`` ("> budget") otherwise."""
+    k = np.sort(np.asarray(k, dtype=float), axis=axis)
+    n = k.shape[axis]
+    lo = np.take(k, (n - 1) // 2, axis=axis)
+    hi = np.take(k, n // 2, axis=axis)
+    with np.errstate(invalid="ignore"):
+        return np.where(np.isinf(lo) | np.isinf(hi), np.inf, 0.5 * (lo + hi))
+
+
+def bootstrap_indices(n: int, replicates: int, seed: int) -> np.ndarray:
+    """``(replicates, n)`` resampled realization indices (with replacement)."""
+    return np.random.default_rng(seed).integers(0, n, size=(replicates, n))
+
+
+def interval(values: np.ndarray, q: float = 0.95) -> tuple[float, float]:
+    """Percentile interval of bootstrap ``values`` (may hold ``inf``): the lower and upper
+    ``(1 - q) / 2`` order statistics, without interpolation."""
+    v = np.asarray(values, dtype=float)
+    v = v[~np.isnan(v)]
+    if v.size == 0:
+        return (math.nan, math.nan)
+    a = (1 - q) / 2
+    return (float(np.quantile(v, a, method="lower")), float(np.quantile(v, 1 - a, method="higher")))
+
+
+@dataclass(frozen=True)
+class Fit:
+    """``K = c x^alpha`` fitted by least squares in log-log.
+
+    Attributes
+    ----------
+    alpha, c : float
+        Exponent and prefactor (NaN with fewer than two usable points).
+    low, high : float
+        Bootstrap 95 % interval of ``alpha`` (NaN without a bootstrap).
+    used : list of int
+        The grid values (x) that entered the fit.
+    dropped : int
+        Bootstrap replicates left out because a used median was censored in them.
+    """
+
+    alpha: float
+    c: float
+    low: float = math.nan
+    high: float = math.nan
+    used: list = field(default_factory=list)
+    dropped: int = 0
+
+
+def fit_exponent(x: Sequence[float], k: Sequence[float]) -> tuple[float, float]:
+    """``(alpha, c)`` of ``k = c x^alpha``: least squares of ``log k`` on ``log x`` over the
+    pairs with finite ``k > 0`` (NaN, NaN with fewer than two)."""
+    x = np.asarray(x, dtype=float)
+    k = np.asarray(k, dtype=float)
+    ok = np.isfinite(k) & (k > 0) & (x > 0)
+    if ok.sum() < 2 or np.unique(x[ok]).size < 2:
+        return (math.nan, math.nan)
+    alpha, logc = np.polyfit(np.log(x[ok]), np.log(k[ok]), 1)
+    return float(alpha), float(np.exp(logc))
+
+
+def fit_with_interval(x: Sequence[float], ks: Sequence[np.ndarray], idx: np.ndarray) -> Fit:
+    """Fit ``median K = c x^alpha`` over the grid values ``x`` (``ks[i]``: the per-screen K
+    at ``x[i]``, ``inf`` censored) with the bootstrap interval from the resampled screen
+    indices ``idx`` ``(replicates, R)``, the same for every grid value (paired)."""
+    x = np.asarray(x, dtype=float)
+    med = np.array([float(censored_median(k)) for k in ks])
+    used = np.isfinite(med) & (med > 0)
+    alpha, c = fit_exponent(x[used], med[used])
+    if not np.isfinite(alpha) or idx is None:
+        return Fit(alpha, c, used=[int(v) for v in x[used]])
+    boot = np.stack(
+        [censored_median(np.asarray(k)[idx]) for k, u in zip(ks, used, strict=True) if u]
+    )
+    lx = np.log(x[used])
+    ok = np.all(np.isfinite(boot) & (boot > 0), axis=0)
+    slopes = np.full(boot.shape[1], np.nan)
+    if ok.any():
+        ly = np.log(boot[:, ok])
+        xm = lx - lx.mean()
+        slopes[ok] = (xm[:, None] * (ly - ly.mean(axis=0))).sum(axis=0) / (xm**2).sum()
+    low, high = interval(slopes)
+    return Fit(alpha, c, low, high, [int(v) for v in x[used]], int((~ok).sum()))
+
+
+def verdict(fit: Fit, claim: float = 0.5, other: float = 1.0) -> str:
+    """The verdict on ``K ∝ n^claim`` against ``K ∝ n^other`` (the rule is in the text)."""
+    if not np.isfinite(fit.alpha):
+        return "no verdict: fewer than two channel counts with a finite median"
+    if not (np.isfinite(fit.low) and np.isfinite(fit.high)):
+        return f"no verdict: alpha = {fit.alpha:.2f} without a bootstrap interval"
+    a = fit.low <= claim <= fit.high
+    b = fit.low <= other <= fit.high
+    where = f"alpha = {fit.alpha:.2f} [{fit.low:.2f}, {fit.high:.2f}]"
+    if a and not b:
+        return (
+            f"consistent with sqrt(n) (alpha = {claim:g}), not with n (alpha = {other:g}): {where}"
+        )
+    if b and not a:
+        return (
+            f"consistent with n (alpha = {other:g}), not with sqrt(n) (alpha = {claim:g}): {where}"
+        )
+    if a and b:
+        return f"undecided: both alpha = {claim:g} and {other:g} lie in {where}"
+    side = "slower" if fit.low > other else ("between" if fit.low > claim else "faster")
+    detail = {
+        "slower": f"K grows faster than n^{other:g}",
+        "between": f"K grows faster than n^{claim:g} and slower than n^{other:g}",
+        "faster": f"K grows slower than n^{claim:g}",
+    }[side]
+    return f"neither alpha = {claim:g} nor {other:g}: {detail} ({where})"
+
+
+VERDICT_RULE = (
+    "Rule: the paper's sqrt(N) statement (K ∝ n^0.5, n the control channels) is *supported* "
+    "when 0.5 lies in the bootstrap 95 % interval of alpha and 1 does not, *refuted in favour "
+    "of n* when 1 lies in it and 0.5 does not, *undecided* when both do, and refuted by "
+    "either when neither does."
+)
+
+
+# --------------------------------------------------------------------------------------------
+# running and analysing the study
+# --------------------------------------------------------------------------------------------
+
+
+def store_path(out: Path, case: Case) -> Path:
+    """The Zarr store of ``case`` under ``out``."""
+    return out / "stores" / f"{case.key}.zarr"
+
+
+def run_study(
+    plan: Plan,
+    out: str | Path,
+    scheduler: Any = "local",
+    workers: int | None = None,
+    progress: bool | None = None,
+    log: Callable[[str], None] | None = None,
+    figure_format: str = "png",
+) -> tuple[dict, list]:
+    """Tune, run and analyse ``plan`` into ``out``; returns ``(results, failures)``.
+
+    ``scheduler``: ``"local"`` (an embedded Dask cluster of ``workers`` processes), a
+    scheduler address, ``"none"`` (in this process) or a ``distributed.Client``. Every case
+    is one sweep into its store (resumed on a rerun); the tuned gains are cached in
+    ``out/tuning.json``. Writes ``scaling.json``, ``SCALING.md`` and ``scaling.<figure_format>``
+    (png, pdf or svg)."""
+    from dspgd.study.engine import executor
+    from dspgd.study.executors import IN_PROCESS, dask_client
+    from dspgd.study.integrity import check_writable_folder
+    from dspgd.sweep.run import run_sweep
+
+    log = log or (lambda msg: None)
+    out = Path(out)
+    check_writable_folder(out, "-o")
+    (out / "stores").mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    for axis, method, x, reason in plan.skipped:
+        log(f"{plan.name}: {method} left out at {'N' if axis == 'mirror' else 'M'} = {x}: {reason}")
+    failures: list = []
+    seconds: dict[str, float] = {}
+
+    def body(sched: Any) -> dict:
+        with executor(sched, name=plan.name, log=log) as ex:
+            tuned = tune_all(plan, out, ex, log)
+        for case in plan.cases:
+            t = tuned[case.key]
+            sweep = case_sweep(plan.base, plan.settings, case, {t["gain"]: t["value"]})
+            tc = time.perf_counter()
+            done = run_sweep(
+                sweep,
+                store_path(out, case),
+                scheduler=sched,
+                workers=workers,
+                progress=progress,
+                log=log,
+            )
+            seconds[case.key] = round(time.perf_counter() - tc, 2)
+            failures.extend(done.failed)
+        return tuned
+
+    if isinstance(scheduler, str) and scheduler not in IN_PROCESS:
+        with dask_client(scheduler, workers) as client:
+            tuned = body(client)
+    else:
+        tuned = body(scheduler)
+    results = analyse(plan, out, tuned)
+    results["seconds"] = {"total": round(time.perf_counter() - t0, 1), "cases": seconds}
+    _write_json(out / "scaling.json", results)
+    write_report(results, out)
+    plot(results, out / f"scaling.{figure_format}")
+    return results, failures
+
+
+def _case_arrays(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(strehl (R, I+1), fitting limit (R,), frames (I+1,))`` of a one-method store, only
+    the realizations written."""
+    from dspgd.study.zarr_store import METHOD_DIM, open_store, realization_mask
+
+    ds = open_store(path)
+    try:
+        mask = np.asarray(realization_mask(ds).isel({METHOD_DIM: 0}).values, dtype=bool)
+        s = np.asarray(ds["strehl"].isel({METHOD_DIM: 0}).values)[mask]
+        fl = np.asarray(ds["fitting_limit"].isel({METHOD_DIM: 0}).values)[mask]
+        frames = np.asarray(ds["frames"].isel({METHOD_DIM: 0}).values)
+    finally:
+        ds.close()
+    return s, fl, frames
+
+
+def analyse(plan: Plan, out: Path, tuned: dict) -> dict:
+    """Per case and level the median iterations and frames with their bootstrap intervals
+    and censored counts; per axis, method and level the fitted exponent and the verdict."""
+    s = plan.settings
+    levels = s["levels"]
+    n = plan.realizations
+    idx = bootstrap_indices(n, s["bootstrap"], s["bootstrap_seed"])
+    cases, per_k = [], {}
+    for case in plan.cases:
+        strehl, fl, frames = _case_arrays(store_path(out, case))
+        row = {
+            "key": case.key,
+            "axis": case.axis,
+            "method": case.method,
+            "x": case.x,
+            "n_actuators": case.n_actuators,
+            "modes": case.modes,
+            "channels": case.channels,
+            "budget": case.iterations,
+            "screens": int(len(strehl)),
+            "gain": {tuned[case.key]["gain"]: tuned[case.key]["value"]},
+            "gain_grid": tuned[case.key]["values"],
+            "gain_scores": tuned[case.key]["scores"],
+            "gain_at_grid_edge": tuned[case.key]["edge"],
+            "strehl_start": float(np.mean(strehl[:, 0])),
+            "strehl_final": float(np.mean(strehl[:, -1])),
+            "fitting_limit": float(np.mean(fl)),
+            "frames_budget": int(frames[-1]),
+            "levels": {},
+        }
+        complete = len(strehl) == n
+        for level in levels:
+            k = first_reach(strehl, level * fl)
+            fr = np.where(
+                np.isfinite(k), frames[np.minimum(k, len(frames) - 1).astype(int)], np.inf
+            )
+            per_k[case.key, level] = (k, fr, complete)
+            med = float(censored_median(k))
+            boot = censored_median(k[idx]) if complete else np.array([np.nan])
+            fmed = float(censored_median(fr))
+            fboot = censored_median(fr[idx]) if complete else np.array([np.nan])
+            row["levels"][f"{level:g}"] = {
+                "iterations": med,
+                "iterations_ci": interval(boot),
+                "frames": fmed,
+                "frames_ci": interval(fboot),
+                "censored": int(np.isinf(k).sum()),
+            }
+        cases.append(row)
+    fits = []
+    for axis in ("mirror", "modes"):
+        methods = list(dict.fromkeys(c.method for c in plan.cases if c.axis == axis))
+        for method in methods:
+            mine = [c for c in plan.cases if c.axis == axis and c.method == method]
+            xs = [c.channels if axis == "mirror" else c.x for c in mine]
+            for level in levels:
+                ks = [per_k[c.key, level][0] for c in mine]
+                ok = all(per_k[c.key, level][2] for c in mine)
+                f = fit_with_interval(xs, ks, idx if ok else None)
+                fits.append(
+                    {
+                        "axis": axis,
+                        "method": method,
+                        "level": level,
+                        "x": "channels n = N^2" if axis == "mirror" else "modes M",
+                        "alpha": f.alpha,
+                        "c": f.c,
+                        "alpha_ci": [f.low, f.high],
+                        "used": f.used,
+                        "dropped": f.dropped,
+                        "alpha_across": 2 * f.alpha if axis == "mirror" else None,
+                        "verdict": verdict(f) if axis == "mirror" else None,
+                    }
+                )
+    return {
+        "format": FORMAT,
+        "study": plan.name,
+        "quick": plan.quick,
+        "seed": plan.seed,
+        "tuning_seed": plan.seed + s["tuning"]["seed_offset"],
+        "screens": n,
+        "pupil_n_pix": int(plan.base.get("pupil", {}).get("n_pix", 128)),
+        "levels": levels,
+        "bootstrap": s["bootstrap"],
+        "cases": cases,
+        "fits": fits,
+        "skipped": [list(v) for v in plan.skipped],
+        "rule": VERDICT_RULE,
+    }
+
+
+def _fmt_k(v: float, ci: Sequence[float] | None = None, budget: int | None = None) -> str:
+    def one(x: float) -> str:
+        if math.isnan(x):
+            return "-"
+        return f"> {budget}" if math.isinf(x) else f"{x:.0f}" if x >= 10 else f"{x:.1f}"
+
+    text = one(v)
+    if ci is not None and not math.isnan(ci[0]):
+        text += f" [{one(ci[0])}, {one(ci[1])}]"
+    return text
+
+
+def _fmt_alpha(f: dict) -> str:
+    if not np.isfinite(f["alpha"]):
+        return "-"
+    lo, hi = f["alpha_ci"]
+    ci = f" [{lo:.2f}, {hi:.2f}]" if np.isfinite(lo) else ""
+    return f"{f['alpha']:.2f}{ci}"
+
+
+def report_text(results: dict) -> str:
+    """The Markdown of ``SCALING.md``."""
+    levels = [f"{v:g}" for v in results["levels"]]
+    lines = [
+        "# Scaling study: iterations to the fitting limit against the control channels",
+        "",
+        f"Study `{results['study']}`{' (--quick reduction)' if results['quick'] else ''}: "
+        f"{results['screens']} screens per case (seed {results['seed']}), gains tuned per "
+        f"case on held-out screens (seed {results['tuning_seed']}) by the seen metric, pupil "
+        f"{results['pupil_n_pix']} x {results['pupil_n_pix']}. K: first iteration whose true "
+        "Strehl reaches the level times the screen's own fitting limit (the least-squares "
+        "mirror fit); median over screens with the bootstrap 95 % interval "
+        f"({results['bootstrap']} replicates); a screen that never reaches it is censored "
+        "at the budget, and a median over at least half censored screens reads '> budget'.",
+        "",
+        "## Verdict on the paper's statement (§1: convergence velocity falls as √N)",
+        "",
+        results["rule"],
+        "",
+    ]
+    for f in results["fits"]:
+        if f["axis"] == "mirror":
+            lines.append(
+                f"* **{f['method']}**, {100 * f['level']:.0f} % of the fitting limit: "
+                f"{f['verdict']}."
+            )
+    lines += [
+        "",
+        "## Exponents",
+        "",
+        "alpha of K = c n^alpha (mirror axis: n = N^2 channels; modes axis: n = M modes); "
+        "`across` is the exponent against N (2 alpha).",
+        "",
+        "| axis | method | level | alpha [95 %] | across | fitted on | left out |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for f in results["fits"]:
+        across = (
+            f"{f['alpha_across']:.2f}"
+            if f["alpha_across"] is not None and np.isfinite(f["alpha"])
+            else "-"
+        )
+        lines.append(
+            f"| {f['axis']} | {f['method']} | {f['level']:g} | {_fmt_alpha(f)} | "
+            f"{across} | {f['used']} | {f['dropped']} |"
+        )
+    lines += ["", "(*left out*: bootstrap replicates in which a fitted median was censored.)", ""]
+    for axis, title in (
+        ("mirror", "Mirror axis: N x N actuators, paper's screens"),
+        ("modes", "Modes axis: fixed mirror, Noll 4..M+3 at fixed D/r0"),
+    ):
+        rows = [c for c in results["cases"] if c["axis"] == axis]
+        if not rows:
+            continue
+        lines += [
+            f"## {title}",
+            "",
+            "| method | "
+            + ("N | channels" if axis == "mirror" else "N | M")
+            + " | budget | tuned gain | S start -> end | fit limit | "
+            + " | ".join(f"K{lv} iterations | K{lv} frames | censored {lv}" for lv in levels)
+            + " |",
+            "|" + "---|" * (7 + 3 * len(levels)),
+        ]
+        for c in rows:
+            ((g, v),) = c["gain"].items()
+            edge = " (edge)" if c["gain_at_grid_edge"] else ""
+            cells = [
+                c["method"],
+                str(c["n_actuators"]),
+                str(c["channels"] if axis == "mirror" else c["modes"]),
+                str(c["budget"]),
+                f"{g} {v:.4g}{edge}",
+                f"{c['strehl_start']:.3f} -> {c['strehl_final']:.3f}",
+                f"{c['fitting_limit']:.3f}",
+            ]
+            for lv in levels:
+                d = c["levels"][lv]
+                cells += [
+                    _fmt_k(d["iterations"], d["iterations_ci"], c["budget"]),
+                    _fmt_k(d["frames"], d["frames_ci"], c["frames_budget"]),
+                    f"{d['censored']}/{c['screens']}",
+                ]
+            lines.append("| " + " | ".join(cells) + " |")
+        lines.append("")
+    if results["skipped"]:
+        lines += ["## Left out", ""]
+        for axis, method, x, reason in results["skipped"]:
+            lines.append(f"* {method} at {'N' if axis == 'mirror' else 'M'} = {x}: {reason}")
+        lines.append("")
+    sec = results.get("seconds", {})
+    if sec:
+        lines += [
+            f"Wall time: {sec['total']:.0f} s (tuning and sweeps; per case in scaling.json).",
+            "",
+        ]
+    return "\n".join(lines)
+
+
+def write_report(results: dict, out: Path) -> Path:
+    """Write ``out/SCALING.md``."""
+    from dspgd.study.netcdf_store import atomic_write_text
+
+    path = out / "SCALING.md"
+    atomic_write_text(path, report_text(results))
+    return path
+
+
+def plot(results: dict, path: Path) -> Path:
+    """Log-log plot of the median K (with intervals and fitted lines) per method: the
+    mirror axis against n = N^2 at every level, and the modes axis against M (frames)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    levels = [f"{v:g}" for v in results["levels"]]
+    has_modes = any(c["axis"] == "modes" for c in results["cases"])
+    ncol = len(levels) + (1 if has_modes else 0)
+    fig, axes = plt.subplots(
+        1, ncol, figsize=(4.6 * ncol, 4.0), squeeze=False, constrained_layout=True
+    )
+    panels = [("mirror", lv, "iterations") for lv in levels]
+    if has_modes:
+        panels.append(("modes", levels[0], "frames"))
+    for ax, (axis, lv, what) in zip(axes[0], panels, strict=True):
+        rows = [c for c in results["cases"] if c["axis"] == axis]
+        for method in dict.fromkeys(c["method"] for c in rows):
+            mine = [c for c in rows if c["method"] == method]
+            x = np.array([c["channels"] if axis == "mirror" else c["modes"] for c in mine], float)
+            d = [c["levels"][lv] for c in mine]
+            y = np.array([v[what] for v in d])
+            lo = np.array([v[f"{what}_ci"][0] for v in d])
+            hi = np.array([v[f"{what}_ci"][1] for v in d])
+            fin = np.isfinite(y)
+            (line,) = ax.plot(x[fin], y[fin], "o-", lw=1.2, ms=4, label=method)
+            ok = fin & np.isfinite(lo) & np.isfinite(hi)
+            ax.errorbar(
+                x[ok],
+                y[ok],
+                yerr=[y[ok] - lo[ok], hi[ok] - y[ok]],
+                fmt="none",
+                ecolor=line.get_color(),
+                capsize=2,
+                lw=0.8,
+            )
+            cens = ~fin
+            if cens.any():
+                top = np.array([c["budget"] if what == "iterations" else np.nan for c in mine])
+                ax.plot(x[cens], top[cens], "^", color=line.get_color(), ms=6, mfc="none")
+            f = next(
+                (
+                    f
+                    for f in results["fits"]
+                    if f["axis"] == axis and f["method"] == method and f"{f['level']:g}" == lv
+                ),
+                None,
+            )
+            if f and what == "iterations" and np.isfinite(f["alpha"]):
+                xs = np.array([min(f["used"]), max(f["used"])], float)
+                ax.plot(xs, f["c"] * xs ** f["alpha"], ":", color=line.get_color(), lw=1)
+        if axis == "mirror" and rows:
+            x0 = min(c["channels"] for c in rows)
+            xs = np.array([x0, max(c["channels"] for c in rows)], float)
+            ref = np.nanmin(
+                [c["levels"][lv]["iterations"] for c in rows if c["channels"] == x0] or [1]
+            )
+            for a, st in ((0.5, "--"), (1.0, "-.")):
+                ax.plot(xs, ref * (xs / x0) ** a, st, color="grey", lw=0.8, label=f"∝ n^{a:g}")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3, which="both")
+        ax.set_xlabel("control channels n = N²" if axis == "mirror" else "corrected modes M")
+        ax.set_ylabel(f"median {what} to {float(lv) * 100:.0f} % of the fitting limit")
+        ax.set_title(f"{axis} axis, {float(lv) * 100:.0f} %", fontsize=10)
+        ax.legend(fontsize=7)
+    fig.suptitle(
+        f"{results['study']}{' (quick)' if results['quick'] else ''}: "
+        "open triangles = censored at the budget",
+        fontsize=10,
+    )
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,196 @@
+"""The scaling study (``dspgd paper scaling``): the statistics against known answers, and a
+reduced run through the command line (stores, tuned-gain cache, reproducibility)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from dspgd.experiments.scaling import (
+    Fit,
+    bootstrap_indices,
+    budget,
+    censored_median,
+    first_reach,
+    fit_exponent,
+    fit_with_interval,
+    interval,
+    load_plan,
+    verdict,
+)
+from dspgd.experiments.schema import ConfigError
+
+CHANNELS = np.array([64.0, 144.0, 256.0, 576.0, 1024.0])
+
+
+def test_exact_power_law_gives_its_exponent():
+    k = 3.7 * CHANNELS**0.5
+    alpha, c = fit_exponent(CHANNELS, k)
+    assert abs(alpha - 0.5) < 1e-9 and abs(c - 3.7) < 1e-9
+    # every screen on the law: the bootstrap interval collapses onto it
+    ks = [np.full(20, v) for v in k]
+    f = fit_with_interval(CHANNELS, ks, bootstrap_indices(20, 200, 1))
+    assert abs(f.alpha - 0.5) < 1e-9 and abs(f.low - 0.5) < 1e-9 and abs(f.high - 0.5) < 1e-9
+    assert f.used == [int(v) for v in CHANNELS] and f.dropped == 0
+
+
+def test_noisy_power_law_lies_in_its_interval():
+    rng = np.random.default_rng(4)
+    screens = 60
+    # per-screen K scattered log-normally (30 %) about 5 n^0.5, the same screen factor at
+    # every n (a hard screen is hard at every N) plus independent noise
+    hard = np.exp(0.3 * rng.standard_normal(screens))
+    ks = [5 * n**0.5 * hard * np.exp(0.1 * rng.standard_normal(screens)) for n in CHANNELS]
+    f = fit_with_interval(CHANNELS, ks, bootstrap_indices(screens, 1000, 2))
+    assert f.low <= 0.5 <= f.high
+    assert 0.0 < f.high - f.low < 0.15  # informative: it excludes alpha = 1 by far
+    assert "consistent with sqrt(n)" in verdict(f)
+
+
+def test_first_reach_and_censoring():
+    s = np.array([[0.2, 0.5, 0.85, 0.9], [0.2, 0.3, 0.4, 0.5], [0.9, 0.9, 0.9, 0.9]])
+    k = first_reach(s, np.array([0.8, 0.8, 0.8]))
+    assert k.tolist() == [2.0, math.inf, 0.0]
+    # the median orders censored screens (inf) above the observed ones
+    assert censored_median(np.array([3.0, 1.0, np.inf, 2.0, np.inf])) == 3.0  # 2 of 5
+    assert censored_median(np.array([3.0, 1.0, np.inf, np.inf, np.inf])) == math.inf  # 3 of 5
+    assert censored_median(np.array([4.0, 1.0, np.inf, 2.0])) == 3.0  # 1 of 4: (2 + 4) / 2
+    assert censored_median(np.array([4.0, 1.0, np.inf, np.inf])) == math.inf  # half of 4
+    lo, hi = interval(np.array([1.0, 2.0, 3.0, np.inf] * 10))
+    assert lo == 1.0 and hi == math.inf  # a censored bound stays censored
+
+
+def test_censored_point_drops_out_of_the_fit():
+    ks = [np.full(5, 10.0), np.full(5, 20.0), np.array([1e3, np.inf, np.inf, np.inf, 1.0])]
+    f = fit_with_interval([64, 256, 1024], ks, bootstrap_indices(5, 50, 3))
+    assert f.used == [64, 256] and abs(f.alpha - 0.5) < 1e-9
+
+
+def test_verdict_rule():
+    assert verdict(Fit(0.5, 1.0, 0.4, 0.6)).startswith("consistent with sqrt(n)")
+    assert verdict(Fit(1.0, 1.0, 0.9, 1.1)).startswith("consistent with n (alpha = 1)")
+    assert verdict(Fit(0.8, 1.0, 0.4, 1.2)).startswith("undecided")
+    assert "grows faster than n^1" in verdict(Fit(1.5, 1.0, 1.3, 1.7))
+    assert "slower than n^0.5" in verdict(Fit(0.1, 1.0, 0.0, 0.2))
+    assert verdict(Fit(math.nan, math.nan)).startswith("no verdict")
+
+
+def test_builtin_plan_covers_the_grid():
+    plan = load_plan()
+    ns = sorted({c.n_actuators for c in plan.cases if c.axis == "mirror"})
+    assert ns == [8, 12, 16, 24, 32, 48, 64] and not plan.skipped  # 192 px: every N divides
+    assert plan.realizations >= 50
+    methods = {c.method for c in plan.cases if c.axis == "mirror"}
+    assert {"spgd", "adam-spgd", "dspgd2-pdi", "dspgd2-sh", "dspgd4"} <= methods
+    quick = load_plan(quick=True)
+    assert len(quick.cases) < len(plan.cases) and quick.realizations < plan.realizations
+    assert budget({"iterations": 600, "exponent": 2.0}, 16, "mirror", 1.0, 20000) == 2400
+
+
+def test_bad_study_is_one_line(tmp_path):
+    bad = tmp_path / "s.toml"
+    bad.write_text(STUDY.replace('methods = ["spgd", "dspgd2-pdi"]', 'methods = ["nope"]'))
+    with pytest.raises(ConfigError, match=r"^scaling.mirror.methods = 'nope': unknown method"):
+        load_plan(bad)
+
+
+STUDY = """
+[experiment]
+name = "tiny-scaling"
+methods = ["spgd"]
+seed = 3
+
+[pupil]
+n_pix = 16
+
+[aberration]
+kind = "zernike"
+last_mode = 10
+rms = 0.8
+
+[sweep]
+realizations = 3
+chunk = 2
+
+[scaling]
+bootstrap = 100
+max_iterations = 40
+
+[scaling.mirror]
+n_actuators = [4, 8]
+methods = ["spgd", "dspgd2-pdi"]
+
+[scaling.mirror.budget]
+spgd = { iterations = 15, exponent = 1.0 }
+dspgd2-pdi = { iterations = 6, exponent = 0.0 }
+
+[scaling.modes]
+n_actuators = 8
+last_modes = [6, 10]
+methods = ["sspgd"]
+
+[scaling.modes.budget]
+sspgd = { iterations = 8, exponent = 0.0 }
+
+[scaling.tuning]
+realizations = 1
+factors = [0.25, 1.0]
+"""
+
+
+def _numbers(path):
+    doc = json.loads((path / "scaling.json").read_text())
+    doc.pop("seconds")
+    return doc
+
+
+@pytest.mark.slow
+def test_reduced_study_through_the_cli(tmp_path, capsys):
+    """Two N and two M, 3 screens, a few iterations, in this process: the stores, the tuned
+    gains in them and in the cache, a rerun that resumes, and the same numbers again."""
+    pytest.importorskip("zarr")
+    from dspgd.cli import main
+    from dspgd.study.zarr_store import done_mask, open_store
+
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(STUDY)
+    out = tmp_path / "a"
+    assert main(["run", str(cfg), "-o", str(out), "--scheduler", "none", "-q"]) == 0
+    tuned = json.loads((out / "tuning.json").read_text())["cases"]
+    keys = {
+        "mirror-spgd-N04": "spgd",
+        "mirror-spgd-N08": "spgd",
+        "mirror-dspgd2-pdi-N04": "dspgd2-pdi",
+        "mirror-dspgd2-pdi-N08": "dspgd2-pdi",
+        "modes-sspgd-M03": "sspgd",
+        "modes-sspgd-M07": "sspgd",
+    }
+    assert sorted(tuned) == sorted(keys)
+    for key, method in keys.items():
+        ds = open_store(out / "stores" / f"{key}.zarr")
+        assert done_mask(ds).all() and ds.sizes["realization"] == 3
+        assert f"[gains.{method}]" in ds.attrs["config"]
+        assert f"gamma = {tuned[key]['value']!r}" in ds.attrs["config"]
+        assert np.isfinite(ds["fitting_limit"].values).all()
+        ds.close()
+    assert (out / "SCALING.md").read_text().startswith("# Scaling study")
+    assert (out / "scaling.png").stat().st_size > 10_000
+    first = _numbers(out)
+    assert {f["method"] for f in first["fits"]} == {"spgd", "dspgd2-pdi", "sspgd"}
+    budgets = {c["key"]: c["budget"] for c in first["cases"]}
+    assert budgets["mirror-spgd-N04"] == 8 and budgets["mirror-spgd-N08"] == 15
+    # a rerun resumes: no retuning, no task recomputed, the same numbers
+    stamp = (out / "tuning.json").stat().st_mtime_ns
+    capsys.readouterr()
+    assert main(["run", str(cfg), "-o", str(out), "--scheduler", "none"]) == 0
+    said = capsys.readouterr().out
+    assert "6 tuned gains read" in said and "tasks done earlier" in said
+    assert "tuned mirror" not in said
+    assert (out / "tuning.json").stat().st_mtime_ns == stamp and _numbers(out) == first
+    # same seed, fresh folder: the same numbers (tuning included)
+    again = tmp_path / "b"
+    assert main(["run", str(cfg), "-o", str(again), "--scheduler", "none", "-q"]) == 0
+    assert _numbers(again) == first
