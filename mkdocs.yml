@@ -30,6 +30,7 @@ nav:
   - User guide:
       - Experiments and results: experiments.md
       - Parameter studies: sweeps.md
+      - "Scaling study (beyond the paper)": scaling.md
       - The lab bench: bench.md
       - Reliability: reliability.md
       - Methods: methods.md

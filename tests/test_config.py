@@ -6,7 +6,13 @@ import pytest
 
 from dspgd.cli import main
 from dspgd.experiments import ConfigError, config_to_toml, parse_config
-from dspgd.experiments.registry import builtin_names, builtin_path, paper_names, select
+from dspgd.experiments.registry import (
+    builtin_names,
+    builtin_path,
+    paper_names,
+    select,
+    study_names,
+)
 
 BASE = """
 [experiment]
@@ -108,6 +114,7 @@ def test_builtin_selection():
     assert select("11") == ["fig11a", "fig11b"]
     assert select("fig4") == ["fig4"] and select("4") == ["fig4"] and select("11a") == ["fig11a"]
     assert select("all") == paper_names() and paper_names()[0] == "fig4"
+    assert select("scaling") == ["scaling"] and "scaling" not in select("all")
     with pytest.raises(ConfigError, match="figure = '5'"):
         select("5")
 
@@ -128,9 +135,12 @@ def test_cli_rejects_bad_config_before_running(tmp_path, capsys):
 def test_cli_list_and_config(capsys):
     assert main(["list"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert len(lines) == len(builtin_names()) and lines[0].startswith("fig4")
+    assert len(lines) == len(builtin_names()) + len(study_names()) and lines[0].startswith("fig4")
+    assert lines[-1].startswith("scaling")  # the studies beyond the paper come last
     assert main(["config", "fig9"]) == 0
     assert 'name = "fig9"' in capsys.readouterr().out
+    assert main(["config", "scaling"]) == 0
+    assert "[scaling.mirror]" in capsys.readouterr().out
 
 
 def test_docs_list_every_key():

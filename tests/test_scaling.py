@@ -194,3 +194,12 @@ def test_reduced_study_through_the_cli(tmp_path, capsys):
     again = tmp_path / "b"
     assert main(["run", str(cfg), "-o", str(again), "--scheduler", "none", "-q"]) == 0
     assert _numbers(again) == first
+
+
+def test_quick_is_only_for_studies(tmp_path, capsys):
+    from dspgd.cli import main
+
+    assert main(["paper", "fig4", "--quick", "-o", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("dspgd: error: --quick: only for the studies (scaling)")
+    assert "\n" not in err and not (tmp_path / "o").exists()

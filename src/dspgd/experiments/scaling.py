@@ -788,6 +788,11 @@ def run_study(
             )
             seconds[case.key] = round(time.perf_counter() - tc, 2)
             failures.extend(done.failed)
+            if done.written:
+                log(
+                    f"{plan.name}: {case.key}: {len(done.written)} tasks written "
+                    f"({case.iterations} iterations, {seconds[case.key]:.0f} s)"
+                )
         return tuned
 
     if isinstance(scheduler, str) and scheduler not in IN_PROCESS:
