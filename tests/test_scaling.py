@@ -76,6 +76,9 @@ def test_verdict_rule():
     assert "grows faster than n^1" in verdict(Fit(1.5, 1.0, 1.3, 1.7))
     assert "slower than n^0.5" in verdict(Fit(0.1, 1.0, 0.0, 0.2))
     assert verdict(Fit(math.nan, math.nan)).startswith("no verdict")
+    trusted = Fit(0.5, 1.0, 0.4, 0.6, dropped=25, replicates=1000)
+    assert verdict(trusted).startswith("consistent")
+    assert "censored in 26 of 1000" in verdict(Fit(0.5, 1.0, 0.4, 0.6, dropped=26, replicates=1000))
 
 
 def test_builtin_plan_covers_the_grid():

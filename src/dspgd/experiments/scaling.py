@@ -648,6 +648,8 @@ class Fit:
         The grid values (x) that entered the fit.
     dropped : int
         Bootstrap replicates left out because a used median was censored in them.
+    replicates : int
+        Bootstrap replicates drawn (0: no bootstrap).
     """
 
     alpha: float
@@ -656,6 +658,7 @@ class Fit:
     high: float = math.nan
     used: list = field(default_factory=list)
     dropped: int = 0
+    replicates: int = 0
 
 
 def fit_exponent(x: Sequence[float], k: Sequence[float]) -> tuple[float, float]:
@@ -691,7 +694,7 @@ def fit_with_interval(x: Sequence[float], ks: Sequence[np.ndarray], idx: np.ndar
         xm = lx - lx.mean()
         slopes[ok] = (xm[:, None] * (ly - ly.mean(axis=0))).sum(axis=0) / (xm**2).sum()
     low, high = interval(slopes)
-    return Fit(alpha, c, low, high, [int(v) for v in x[used]], int((~ok).sum()))
+    return Fit(alpha, c, low, high, [int(v) for v in x[used]], int((~ok).sum()), len(ok))
 
 
 def verdict(fit: Fit, claim: float = 0.5, other: float = 1.0) -> str:
@@ -700,6 +703,12 @@ def verdict(fit: Fit, claim: float = 0.5, other: float = 1.0) -> str:
         return "no verdict: fewer than two channel counts with a finite median"
     if not (np.isfinite(fit.low) and np.isfinite(fit.high)):
         return f"no verdict: alpha = {fit.alpha:.2f} without a bootstrap interval"
+    if fit.dropped > 0.025 * fit.replicates:
+        return (
+            f"no verdict: alpha = {fit.alpha:.2f}, but a fitted median is censored in "
+            f"{fit.dropped} of {fit.replicates} bootstrap replicates (more than 2.5 %: the "
+            "interval is not trusted; raise the budget)"
+        )
     a = fit.low <= claim <= fit.high
     b = fit.low <= other <= fit.high
     where = f"alpha = {fit.alpha:.2f} [{fit.low:.2f}, {fit.high:.2f}]"
@@ -726,7 +735,8 @@ VERDICT_RULE = (
     "Rule: the paper's sqrt(N) statement (K ∝ n^0.5, n the control channels) is *supported* "
     "when 0.5 lies in the bootstrap 95 % interval of alpha and 1 does not, *refuted in favour "
     "of n* when 1 lies in it and 0.5 does not, *undecided* when both do, and refuted by "
-    "either when neither does."
+    "either when neither does; no verdict when a fitted median is censored in more than "
+    "2.5 % of the bootstrap replicates."
 )
 
 
@@ -982,6 +992,13 @@ def report_text(results: dict) -> str:
             f"{across} | {f['used']} | {f['dropped']} |"
         )
     lines += ["", "(*left out*: bootstrap replicates in which a fitted median was censored.)", ""]
+    lines += [
+        "On the mirror axis only the mirror changes (the same 17-mode screens at every N). On "
+        "the modes axis the mirror is fixed: spgd drives all its actuators whatever M, so its "
+        "exponent is the effect of the aberration alone; the modal methods control the M "
+        "modes, so theirs is that of the aberration and their channels together.",
+        "",
+    ]
     for axis, title in (
         ("mirror", "Mirror axis: N x N actuators, paper's screens"),
         ("modes", "Modes axis: fixed mirror, Noll 4..M+3 at fixed D/r0"),
