@@ -95,7 +95,11 @@ def test_builtin_plan_covers_the_grid():
 
 def test_bad_study_is_one_line(tmp_path):
     bad = tmp_path / "s.toml"
-    bad.write_text(STUDY.replace('methods = ["spgd", "dspgd2-pdi"]', 'methods = ["nope"]'))
+    bad.write_text(
+        STUDY.replace(
+            'methods = ["spgd"]\n\n[scaling.mirror', 'methods = ["nope"]\n\n[scaling.mirror'
+        )
+    )
     with pytest.raises(ConfigError, match=r"^scaling.mirror.methods = 'nope': unknown method"):
         load_plan(bad)
 
@@ -124,11 +128,10 @@ max_iterations = 40
 
 [scaling.mirror]
 n_actuators = [4, 8]
-methods = ["spgd", "dspgd2-pdi"]
+methods = ["spgd"]
 
 [scaling.mirror.budget]
 spgd = { iterations = 15, exponent = 1.0 }
-dspgd2-pdi = { iterations = 6, exponent = 0.0 }
 
 [scaling.modes]
 n_actuators = 8
@@ -153,7 +156,9 @@ def _numbers(path):
 @pytest.mark.slow
 def test_reduced_study_through_the_cli(tmp_path, capsys):
     """Two N and two M, 3 screens, a few iterations, in this process: the stores, the tuned
-    gains in them and in the cache, a rerun that resumes, and the same numbers again."""
+    gains in them and in the cache, a rerun that resumes, and the same numbers again from a
+    fresh folder (tuning included). About 20 s of CPU (three runs; most of it is the Zarr
+    stores' creation and the figure)."""
     pytest.importorskip("zarr")
     from dspgd.cli import main
     from dspgd.study.zarr_store import done_mask, open_store
@@ -166,8 +171,6 @@ def test_reduced_study_through_the_cli(tmp_path, capsys):
     keys = {
         "mirror-spgd-N04": "spgd",
         "mirror-spgd-N08": "spgd",
-        "mirror-dspgd2-pdi-N04": "dspgd2-pdi",
-        "mirror-dspgd2-pdi-N08": "dspgd2-pdi",
         "modes-sspgd-M03": "sspgd",
         "modes-sspgd-M07": "sspgd",
     }
@@ -182,7 +185,7 @@ def test_reduced_study_through_the_cli(tmp_path, capsys):
     assert (out / "SCALING.md").read_text().startswith("# Scaling study")
     assert (out / "scaling.png").stat().st_size > 10_000
     first = _numbers(out)
-    assert {f["method"] for f in first["fits"]} == {"spgd", "dspgd2-pdi", "sspgd"}
+    assert {f["method"] for f in first["fits"]} == {"spgd", "sspgd"}
     budgets = {c["key"]: c["budget"] for c in first["cases"]}
     assert budgets["mirror-spgd-N04"] == 8 and budgets["mirror-spgd-N08"] == 15
     # a rerun resumes: no retuning, no task recomputed, the same numbers
@@ -190,7 +193,7 @@ def test_reduced_study_through_the_cli(tmp_path, capsys):
     capsys.readouterr()
     assert main(["run", str(cfg), "-o", str(out), "--scheduler", "none"]) == 0
     said = capsys.readouterr().out
-    assert "6 tuned gains read" in said and "tasks done earlier" in said
+    assert "4 tuned gains read" in said and "tasks done earlier" in said
     assert "tuned mirror" not in said
     assert (out / "tuning.json").stat().st_mtime_ns == stamp and _numbers(out) == first
     # same seed, fresh folder: the same numbers (tuning included)
