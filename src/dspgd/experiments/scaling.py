@@ -104,8 +104,9 @@ class Case:
 
     @property
     def channels(self) -> int:
-        """Control channels the controller drives: N^2 commands, or M modes of a modal
-        method on the modes axis."""
+        """Control channels of the plan: N^2 commands, or M modes of a modal method on the
+        modes axis (the analysis uses the plant's own command count where it differs, e.g.
+        (N+1)^2 on the Fried mirror of the Shack-Hartmann methods)."""
         if self.axis == "modes" and self.method in MODAL:
             return int(self.modes)
         return self.n_actuators**2
@@ -456,7 +457,9 @@ def tune_task(
     """Tune the gain of ``method`` on the point config ``cfg`` (its seed is the held-out
     one): :func:`dspgd.control.tune_gains` over ``values``, score ``"mean"`` of the seen
     metric over ``iterations``. Returns ``{"gain", "value", "values", "scores", "edge",
-    "seconds"}`` (``edge``: the best value is the first or last of the grid)."""
+    "commands", "seconds"}`` (``edge``: the best value is the first or last of the grid;
+    ``commands``: the plant's command count, e.g. (N+1)^2 on the Fried mirror of the
+    Shack-Hartmann methods)."""
     from dspgd.control import tune_gains
     from dspgd.experiments.build import aberration_from, system_from
     from dspgd.methods import build, build_controller, get_method
@@ -494,6 +497,7 @@ def tune_task(
         "values": [float(v) for v in values],
         "scores": scores,
         "edge": len(values) > 1 and best in (0, len(values) - 1),
+        "commands": int(plant.n_commands),
         "seconds": round(time.perf_counter() - t0, 2),
     }
 
@@ -834,6 +838,22 @@ def _case_arrays(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return s, fl, frames
 
 
+def _channels(plan: Plan, case: Case, tuned: dict) -> int:
+    """The control channels of ``case``: M modes for a modal method on the modes axis, else
+    the plant's command count (from the tuning, or from a plant built on a flat screen)."""
+    if case.axis == "modes" and case.method in MODAL:
+        return int(case.modes)
+    if "commands" in tuned:
+        return int(tuned["commands"])
+    from dspgd.aberrations import StaticAberration
+    from dspgd.experiments.build import system_from
+    from dspgd.methods import build_plant
+
+    system = system_from(case_sweep(plan.base, plan.settings, case, {}).points[0].config)
+    flat = np.zeros((1, system.n_pix, system.n_pix), dtype=np.float32)
+    return int(build_plant(case.method, StaticAberration(flat), system).n_commands)
+
+
 def analyse(plan: Plan, out: Path, tuned: dict) -> dict:
     """Per case and level the median iterations and frames with their bootstrap intervals
     and censored counts; per axis, method and level the fitted exponent and the verdict."""
@@ -841,9 +861,10 @@ def analyse(plan: Plan, out: Path, tuned: dict) -> dict:
     levels = s["levels"]
     n = plan.realizations
     idx = bootstrap_indices(n, s["bootstrap"], s["bootstrap_seed"])
-    cases, per_k = [], {}
+    cases, per_k, channels = [], {}, {}
     for case in plan.cases:
         strehl, fl, frames = _case_arrays(store_path(out, case))
+        channels[case.key] = _channels(plan, case, tuned[case.key])
         row = {
             "key": case.key,
             "axis": case.axis,
@@ -851,7 +872,7 @@ def analyse(plan: Plan, out: Path, tuned: dict) -> dict:
             "x": case.x,
             "n_actuators": case.n_actuators,
             "modes": case.modes,
-            "channels": case.channels,
+            "channels": channels[case.key],
             "budget": case.iterations,
             "screens": int(len(strehl)),
             "gain": {tuned[case.key]["gain"]: tuned[case.key]["value"]},
@@ -888,7 +909,7 @@ def analyse(plan: Plan, out: Path, tuned: dict) -> dict:
         methods = list(dict.fromkeys(c.method for c in plan.cases if c.axis == axis))
         for method in methods:
             mine = [c for c in plan.cases if c.axis == axis and c.method == method]
-            xs = [c.channels if axis == "mirror" else c.x for c in mine]
+            xs = [channels[c.key] if axis == "mirror" else c.x for c in mine]
             for level in levels:
                 ks = [per_k[c.key, level][0] for c in mine]
                 ok = all(per_k[c.key, level][2] for c in mine)
@@ -898,7 +919,7 @@ def analyse(plan: Plan, out: Path, tuned: dict) -> dict:
                         "axis": axis,
                         "method": method,
                         "level": level,
-                        "x": "channels n = N^2" if axis == "mirror" else "modes M",
+                        "x": "channels n (commands)" if axis == "mirror" else "modes M",
                         "alpha": f.alpha,
                         "c": f.c,
                         "alpha_ci": [f.low, f.high],
@@ -975,8 +996,9 @@ def report_text(results: dict) -> str:
         "",
         "## Exponents",
         "",
-        "alpha of K = c n^alpha (mirror axis: n = N^2 channels; modes axis: n = M modes); "
-        "`across` is the exponent against N (2 alpha).",
+        "alpha of K = c n^alpha (mirror axis: n = the commands the controller drives, N^2, "
+        "or (N+1)^2 on the Fried mirror of the Shack-Hartmann methods; modes axis: n = M "
+        "modes); `across` is about the exponent against N (2 alpha).",
         "",
         "| axis | method | level | alpha [95 %] | across | fitted on | left out |",
         "|---|---|---|---|---|---|---|",
@@ -1124,7 +1146,7 @@ def plot(results: dict, path: Path) -> Path:
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.grid(alpha=0.3, which="both")
-        ax.set_xlabel("control channels n = N²" if axis == "mirror" else "corrected modes M")
+        ax.set_xlabel("control channels n (commands)" if axis == "mirror" else "corrected modes M")
         ax.set_ylabel(f"median {what} to {float(lv) * 100:.0f} % of the fitting limit")
         ax.set_title(f"{axis} axis, {float(lv) * 100:.0f} %", fontsize=10)
         ax.legend(fontsize=7)
