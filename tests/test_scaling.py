@@ -186,6 +186,8 @@ def test_reduced_study_through_the_cli(tmp_path, capsys):
     assert (out / "scaling.png").stat().st_size > 10_000
     first = _numbers(out)
     assert {f["method"] for f in first["fits"]} == {"spgd", "sspgd"}
+    channels = {c["key"]: c["channels"] for c in first["cases"]}
+    assert channels["mirror-spgd-N04"] == 16 and channels["modes-sspgd-M07"] == 7
     budgets = {c["key"]: c["budget"] for c in first["cases"]}
     assert budgets["mirror-spgd-N04"] == 8 and budgets["mirror-spgd-N08"] == 15
     # a rerun resumes: no retuning, no task recomputed, the same numbers
