@@ -38,10 +38,16 @@ def is_study(path: Path) -> bool:
 def study_command(path: Path, args: argparse.Namespace, t0: float) -> int:
     """Run the study at ``path`` with the options of ``dspgd paper`` / ``dspgd run``; returns
     the exit status."""
+    from dspgd._compat import missing_extra
     from dspgd.experiments.scaling import load_plan, run_study
     from dspgd.study.console import Console
     from dspgd.study.engine import Interrupted
 
+    missing = missing_extra("sweep")  # every case is a sweep into a Zarr store
+    if missing is not None:
+        what = missing.replace("dspgd sweep", "the scaling study", 1)
+        print(f"dspgd: error: {what}", file=sys.stderr)
+        return 1
     plan = load_plan(
         path,
         quick=getattr(args, "quick", False),
