@@ -1067,7 +1067,8 @@ def report_text(results: dict) -> str:
     sec = results.get("seconds", {})
     if sec:
         lines += [
-            f"Wall time: {sec['total']:.0f} s (tuning and sweeps; per case in scaling.json).",
+            f"Wall time of this run: {sec['total']:.0f} s (the tuning and sweeps it computed; "
+            "a rerun on a complete folder computes none; per case in scaling.json).",
             "",
         ]
     return "\n".join(lines)
