@@ -222,6 +222,7 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
     log = Console(quiet=args.quiet)
     progress = False if args.no_progress else None
     unhealthy = []
+    peaks: list[tuple[float, str]] = []  # (bytes, "experiment method [label]") per point
     for cfg in resolved:
         name = cfg["experiment"]["name"]
         t = time.perf_counter()
@@ -259,6 +260,7 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
             f"{name}: wrote {out / (name + '.nc')} and .{args.format} "
             f"({time.perf_counter() - t:.1f} s)"
         )
+        peaks += _point_peaks(ds, name)
         where = _first_non_finite(ds)
         if where is not None:
             unhealthy.append((name, where))
@@ -271,6 +273,14 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
 
         raise write_error(out / "REPORT.md", err, "the results and figures are kept") from None
     log(f"wrote {report} ({time.perf_counter() - t0:.1f} s in all)")
+    if peaks:
+        from dspgd.experiments.resources import children_peak_rss, peak_rss
+
+        top, where = max(peaks)
+        # this process's peak is reset when a point starts in it (docs/benchmarks.md)
+        log(f"peak resident memory: {top / 1e6:.0f} MB at most per point ({where}); this "
+            f"process {peak_rss() / 1e6:.0f} MB, worker processes "
+            f"{children_peak_rss() / 1e6:.0f} MB at most")  # fmt: skip
     status = 0
     for name, where in unhealthy:
         print(f"dspgd: {name}: non-finite true Strehl ({where}): the run diverged; its "
@@ -280,6 +290,22 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
         print("dspgd: output pipe closed; the run went on and its results are written",
               file=sys.stderr)  # fmt: skip
     return status
+
+
+def _point_peaks(ds, name: str) -> list[tuple[float, str]]:
+    """``(peak resident memory in bytes, "name method [label]")`` of each point of ``ds``
+    that recorded it."""
+    import numpy as np
+
+    if "peak_rss" not in ds:
+        return []
+    out = []
+    for m in ds["method_name"].values:
+        for c in ds["configuration"].values:
+            value = float(ds["peak_rss"].sel(method_name=m, configuration=c))
+            if np.isfinite(value):
+                out.append((value, f"{name} {m} [{c}]"))
+    return out
 
 
 def _diverged_lines(ds) -> list[str]:

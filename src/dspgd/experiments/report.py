@@ -87,6 +87,13 @@ class View:
         lim = self.ds["fitting_limit"].isel(self._sel(method, conf)).values
         return float(lim.mean())
 
+    def peak_rss(self, method: str, conf: int | str = 0) -> float:
+        """Peak resident memory (bytes) of the process that ran the point (NaN: not
+        recorded)."""
+        if "peak_rss" not in self.ds:
+            return float("nan")
+        return float(self.ds["peak_rss"].isel(self._sel(method, conf)).values)
+
     def frames_per_iteration(self, method: str, conf: int | str = 0) -> float:
         f = self.ds["frames"].isel(self._sel(method, conf)).values
         return float((f[-1] - f[0]) / max(1, self.iterations))
@@ -509,14 +516,16 @@ def _bandwidth(v: View, frame_rate: float) -> tuple[list[str], list[Claim]]:
 
 
 def summary_lines(v: View) -> list[str]:
-    """Markdown table: mean Strehl at iterations 0, 10, 40 and the end, the fitting limit, and
-    the realizations the loop flagged as diverged (they are in the means: counted here so
-    that none is averaged in silently; ``-`` for results written before the flag existed)."""
+    """Markdown table: mean Strehl at iterations 0, 10, 40 and the end, the fitting limit, the
+    realizations the loop flagged as diverged (they are in the means: counted here so that
+    none is averaged in silently; ``-`` for results written before the flag existed) and the
+    peak resident memory of the process that ran the point (MB = 1e6 bytes; ``-`` where not
+    recorded)."""
     end = v.iterations
     lines = [
         f"| method | configuration | S(0) | S(10) | S(40) | S({end}) | worst S({end}) | "
-        "fitting limit | diverged |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "fitting limit | diverged | peak memory (MB) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for m in v.methods:
         for j, lab in enumerate(v.labels):
@@ -527,10 +536,12 @@ def summary_lines(v: View) -> list[str]:
                 diverged = f"{int(flags.sum())}/{flags.size}"
             else:
                 diverged = "-"
+            rss = v.peak_rss(m, j)
             lines.append(
                 f"| {m} | {lab} | {v.at(m, 0, j):.3f} | {v.at(m, 10, j):.3f} | "
                 f"{v.at(m, 40, j):.3f} | {v.final(m, j):.3f} | {worst:.3f} | "
-                f"{'-' if np.isnan(lim) else f'{lim:.3f}'} | {diverged} |"
+                f"{'-' if np.isnan(lim) else f'{lim:.3f}'} | {diverged} | "
+                f"{'-' if np.isnan(rss) else f'{rss / 1e6:.0f}'} |"
             )
     return lines
 

@@ -12,11 +12,22 @@ cannot fit (``pupil.n_pix = 100000``, a million realizations), not to plan memor
 
 :func:`check_memory` refuses a point whose estimate exceeds :func:`memory_limit`: 80 % of the
 physical memory, or ``DSPGD_MEMORY_LIMIT_GB`` (GB, 1e9 bytes) when that is set.
+
+What a point really used is measured as it runs: :func:`measured_peak` runs a function and
+returns the peak resident memory (RSS) of the process doing the work while it ran. On Linux the
+process's peak is reset first (``/proc/self/clear_refs``), so each point gets its own peak
+(the memory the process already held included) and not the peak of the points before it in
+the same process; where that is not possible the value is the process's peak since it started
+(``getrusage``'s ``ru_maxrss``), an upper bound of the point's.
 """
 
 from __future__ import annotations
 
 import os
+import resource
+import time
+from collections.abc import Callable
+from typing import Any
 
 from dspgd.methods import System, get_method
 
@@ -135,3 +146,40 @@ def _largest_term(terms: dict[str, float], system: System) -> str:
     if key in padding and padding[key][0] <= padding[key][1]:
         return "pupil.n_pix"
     return key
+
+
+def reset_peak_rss() -> bool:
+    """Reset this process's peak resident memory to its current RSS (Linux: ``5`` written to
+    ``/proc/self/clear_refs``); False where that is not possible (other systems)."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+    except OSError:
+        return False
+    return True
+
+
+def peak_rss() -> int:
+    """Peak resident memory of this process (bytes) since it started or since the last
+    :func:`reset_peak_rss` (``getrusage(RUSAGE_SELF).ru_maxrss``, KiB on Linux)."""
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
+
+
+def children_peak_rss() -> int:
+    """Largest peak resident memory (bytes) of the finished child processes of this process
+    (pool workers; ``getrusage(RUSAGE_CHILDREN).ru_maxrss``: the largest child, not a sum)."""
+    return int(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) * 1024
+
+
+def measured_peak(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> tuple[Any, dict]:
+    """``fn(*args, **kwargs)`` and what it used: ``(result, {"peak_rss": bytes, "scope":
+    "point" | "process", "seconds": wall time (s)})``.
+
+    ``scope`` is ``"point"`` when the process's peak was reset before the call (the peak is
+    that of the call, the memory the process held before included), ``"process"`` when it
+    could not be (the peak of the whole process so far)."""
+    scope = "point" if reset_peak_rss() else "process"
+    t0 = time.perf_counter()
+    result = fn(*args, **kwargs)
+    seconds = time.perf_counter() - t0
+    return result, {"peak_rss": peak_rss(), "scope": scope, "seconds": seconds}

@@ -6,6 +6,13 @@ An experiment is a study (:mod:`dspgd.study`) whose axes are ``method_name`` x
 ``OUTDIR/<name>.parts/`` at once with its checksum (so Ctrl-C or a crash loses only the
 points in flight), a verified part with the same key is not recomputed, and the parts are
 combined into ``OUTDIR/<name>.nc``.
+
+Each point records what it used (:func:`experiment_task`): the peak resident memory of the
+process that ran it and its wall time, as the part's attributes ``peak_rss`` (bytes),
+``peak_rss_scope`` and ``point_seconds``; the combined results hold them as the variables
+``peak_rss`` and ``point_seconds`` on ``(method_name, configuration)`` and the largest peak as
+the attribute ``peak_rss_mb`` (MB = 1e6 bytes). They describe the run, not the physics: they
+are not part of any result comparison or resume key.
 """
 
 from __future__ import annotations
@@ -15,10 +22,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import xarray as xr
 
 from dspgd import __version__
 from dspgd.experiments import io
+from dspgd.experiments.resources import measured_peak
 from dspgd.study.compute import STEP_AREA, STEP_WRAPPED_RMS, has_steps, run_point, wrap_statistics
 from dspgd.study.engine import executor, run_tasks
 from dspgd.study.names import check_name
@@ -48,15 +57,25 @@ def points(resolved: dict) -> list[Point]:
 
 
 def experiment_task(method: str, cfg: dict, realizations: Sequence[int], callback=None):
-    """The task function of an experiment (looked up here, so that it can be replaced)."""
-    return run_point(method, cfg, realizations, callback=callback)
+    """The task function of an experiment (``run_point`` looked up here, so that it can be
+    replaced): the point's Dataset, with the peak resident memory of the process that ran it
+    (``peak_rss``, bytes; ``peak_rss_scope``: see
+    :func:`dspgd.experiments.resources.measured_peak`) and its wall time (``point_seconds``)
+    as attributes."""
+    ds, used = measured_peak(run_point, method, cfg, realizations, callback=callback)
+    ds.attrs.update(
+        peak_rss=used["peak_rss"], peak_rss_scope=used["scope"], point_seconds=used["seconds"]
+    )
+    return ds
 
 
 def _log_point(log, name: str, pt: Point, ds: xr.Dataset, iterations: int) -> None:
     s = ds["strehl"].mean("realization")
+    peak = ds.attrs.get("peak_rss")
+    used = "" if peak is None else f" (peak memory {peak / 1e6:.0f} MB)"
     log(
         f"{name}: {pt.method} [{pt.label}] Strehl {float(s[0]):.3f} -> "
-        f"{float(s[-1]):.3f} in {iterations} iterations"
+        f"{float(s[-1]):.3f} in {iterations} iterations{used}"
     )
 
 
@@ -138,6 +157,13 @@ def combine(resolved: dict, pts: list[Point], parts: list[xr.Dataset]) -> xr.Dat
     ]
     ds = xr.concat(rows, dim=METHOD_DIM, data_vars="all", join="outer")
     ds = ds.assign_coords({METHOD_DIM: methods, "configuration": labels})
+    for var, attr in (("peak_rss", "peak_rss"), ("point_seconds", "point_seconds")):
+        ds[var] = (
+            (METHOD_DIM, "configuration"),
+            [[float(by[m, i].attrs.get(attr, np.nan)) for i in range(len(labels))]
+             for m in methods],
+        )  # fmt: skip
+    scopes = {str(p.attrs.get("peak_rss_scope", "unknown")) for p in parts}
     ds["configuration_set"] = (
         "configuration",
         [json.dumps(c["set"], sort_keys=True) for c in resolved["configuration"]],
@@ -151,6 +177,8 @@ def combine(resolved: dict, pts: list[Point], parts: list[xr.Dataset]) -> xr.Dat
         "dspgd_version": __version__,
         "config": io.config_to_toml(resolved),
         "strehl": "true peak Strehl of the noiseless residual (not the controller's metric)",
+        "peak_rss_mb": round(float(np.nanmax(ds["peak_rss"].values, initial=0.0)) / 1e6, 1),
+        "peak_rss_scope": scopes.pop() if len(scopes) == 1 else "mixed",
     }
     annotate(ds)
     return ds

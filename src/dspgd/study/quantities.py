@@ -141,6 +141,11 @@ BOOKKEEPING = {
         "long_name": "digest of the task's written data (verified on resume)",
     },
     "configuration_set": {"units": "1", "long_name": "config changes of the configuration (JSON)"},
+    "peak_rss": {
+        "units": "byte",
+        "long_name": "peak resident memory of the process running the point",
+    },
+    "point_seconds": {"units": "s", "long_name": "wall time of the point"},
 }
 
 
