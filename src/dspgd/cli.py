@@ -330,11 +330,16 @@ def _diverged_lines(ds) -> list[str]:
 
 
 def _first_non_finite(ds) -> str | None:
-    """Where the true Strehl of ``ds`` is first non-finite (None: nowhere)."""
+    """Where the true Strehl of ``ds`` is first non-finite at an iteration that evaluated it
+    (``diagnostics_every``; None: nowhere)."""
     import numpy as np
 
+    from dspgd.loop import diagnosed_iterations
+
     s = ds["strehl"]
-    bad = ~np.isfinite(s.values)
+    every = int(ds.attrs.get("diagnostics_every", 1))
+    evaluated = diagnosed_iterations(ds.sizes["iteration"] - 1, every)
+    bad = ~np.isfinite(s.values) & evaluated  # iteration is the last dim of strehl
     if not bad.any():
         return None
     at = dict(zip(s.dims, np.argwhere(bad)[0], strict=True))

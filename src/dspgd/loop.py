@@ -18,6 +18,21 @@ The honest quantities come from the plant's ``evaluate`` (only simulated plants 
 plant without it (a bench) gets only ``metric`` and ``frames``. Index 0 is the state before
 the first iteration.
 
+Diagnostics every k iterations
+------------------------------
+``run_loop(..., diagnostics_every=k)`` (the config's ``[diagnostics] every``,
+:class:`DiagnosticsParameters`; default 1) evaluates the honest quantities (``strehl``,
+``strehl_on_axis``, ``strehl_peak``, ``residual_rms``, ``eta``, ``eta_step``) only at the
+iterations :func:`diagnosed_iterations` marks: 0, k, 2k, ... and always the last one. The
+other iterations hold NaN for them (the arrays keep their ``(B, iterations + 1)`` shape, so
+an iteration index means the same at every k). ``metric`` and ``frames`` are recorded at
+every iteration, and what the controller sees does not depend on k: the diagnostics cost no
+frame and draw no random number, so ``metric``, the commands and the divergence flags are
+bit-identical to those of k = 1, and so are the diagnostics at the evaluated iterations
+(``eta`` at iteration i needs the residual before it: when iteration i - 1 was not evaluated,
+its residual's Zernike modes, a cheap projection, are computed just before step i).
+``History.attrs["diagnostics_every"]`` records k.
+
 Divergence and failure, per realization
 ---------------------------------------
 Realization ``b`` is flagged (``History.diverged[b]``, first flagged iteration in
@@ -75,6 +90,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dspgd._validation import NonFiniteReadingError, check_int, check_reading, check_real
+from dspgd.parameters import check_parameter, check_parameters, default_of, parameter
 from dspgd.random import BatchRNG, Stream
 
 #: ``units`` and ``long_name`` of what :class:`History` holds beyond the recorded quantities
@@ -82,6 +98,41 @@ from dspgd.random import BatchRNG, Stream
 _EXTRA_ATTRS = {
     "strehl_peak": {"long_name": "Strehl ratio at the sampled PSF maximum (J4)", "units": "1"},
 }
+
+
+@dataclass(frozen=True)
+class DiagnosticsParameters:
+    """The ``[diagnostics]`` section of a config: how often :func:`run_loop` evaluates the
+    honest diagnostics (see the module docstring)."""
+
+    every: int = parameter(
+        1, kind="int", minimum=1,
+        help="evaluate the true Strehl, residual and eta every k iterations (the first and "
+        "the last always; NaN at the others)",
+    )  # fmt: skip
+
+    def __post_init__(self) -> None:
+        check_parameters(self, prefix="diagnostics.")
+
+
+def diagnosed_iterations(iterations: int, every: int) -> np.ndarray:
+    """Which iterations ``0 .. iterations`` get the honest diagnostics at ``every`` = k.
+
+    Parameters
+    ----------
+    iterations : int
+        Iterations of the run (>= 0).
+    every : int
+        k (>= 1).
+
+    Returns
+    -------
+    numpy.ndarray
+        Boolean, shape ``(iterations + 1,)``: True at 0, k, 2k, ... and at ``iterations``.
+    """
+    i = np.arange(check_int("iterations", iterations, minimum=0) + 1)
+    k = check_parameter(DiagnosticsParameters, "every", every, "diagnostics_every")
+    return (i % k == 0) | (i == iterations)
 
 
 def _attrs(name: str) -> dict[str, str]:
@@ -292,6 +343,9 @@ class History:
             warnings.simplefilter("ignore", RuntimeWarning)
             mean = np.nanmean(y, axis=0)
             lo, hi = np.nanpercentile(y, [10, 90], axis=0)
+        if int(self.attrs.get("diagnostics_every", 1)) > 1:  # NaN between evaluated iterations
+            keep = np.isfinite(mean)
+            t, mean, lo, hi = t[keep], mean[keep], lo[keep], hi[keep]
         name = label if label is not None else str(self.attrs.get("controller", ""))
         (line,) = ax.plot(t, mean, label=name or None, lw=1.4)
         b = y.shape[0]
@@ -423,6 +477,7 @@ def run_loop(
     callback: Callable[[int, dict], None] | None = None,
     divergence_window: int = 10,
     divergence_drop: float = 0.2,
+    diagnostics_every: int = default_of(DiagnosticsParameters, "every"),
 ) -> History:
     """Run ``controller`` on ``plant`` for ``iterations`` iterations.
 
@@ -450,6 +505,10 @@ def run_loop(
         ``divergence_window`` (>= 0; 0 = off) or more iterations all have the seen metric
         worse than the first seen one by more than ``divergence_drop`` (>= 0) times its
         magnitude.
+    diagnostics_every:
+        Evaluate the honest diagnostics every k iterations (>= 1), the first and the last
+        always; NaN at the others (module docstring). ``metric``, ``frames``, the commands and
+        the divergence flags do not depend on it.
 
     Returns
     -------
@@ -472,6 +531,8 @@ def run_loop(
     iterations = check_int("iterations", iterations, minimum=0)
     window = check_int("divergence_window", divergence_window, minimum=0)
     drop = check_real("divergence_drop", divergence_drop, minimum=0.0)
+    evaluated = diagnosed_iterations(iterations, diagnostics_every)
+    every = int(diagnostics_every)
     b = plant.batch
     realizations = getattr(plant, "realizations", range(b))
     rng = BatchRNG(seed, realizations, stream=Stream.LOOP)
@@ -514,6 +575,13 @@ def run_loop(
             peak[:, i] = d["strehl_peak"]
         return d
 
+    def modes_before(u: np.ndarray) -> dict:
+        """The residual's Zernike modes for ``u`` at the last measured frame (what
+        ``record`` gives as ``residual_modes``), for eta after an iteration not evaluated."""
+        if hasattr(plant, "residual_modes"):
+            return {"residual_modes": plant.residual_modes(u)}
+        return {"residual_modes": plant.evaluate(u)["residual_modes"]}
+
     def history(done: int) -> History:
         cut = slice(0, done + 1)
         flagged, first = diverged.copy(), div_iter.copy()
@@ -543,6 +611,7 @@ def run_loop(
                 "seed": seed,
                 "divergence_window": window,
                 "divergence_drop": drop,
+                "diagnostics_every": every,
             },
         )
 
@@ -552,6 +621,8 @@ def run_loop(
     done = 0
     try:
         for i in range(1, iterations + 1):
+            if honest and evaluated[i] and state is None:  # iteration i - 1 not evaluated
+                state = modes_before(held.copy())
             u_before = held.copy()
             with np.errstate(over="ignore", invalid="ignore"):
                 info = controller.step(guarded)
@@ -564,8 +635,8 @@ def run_loop(
             diverged |= bad
             metric[:, i] = seen
             frames[i] = frames[i - 1] + info.frames
-            new_state = record(i, held.copy())
-            if honest:
+            new_state = record(i, held.copy()) if evaluated[i] else None
+            if honest and evaluated[i]:
                 res_before = state["residual_modes"]
                 with np.errstate(over="ignore", invalid="ignore"):
                     if info.perturbation is not None:

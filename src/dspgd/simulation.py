@@ -387,8 +387,7 @@ class SimulatedPlant:
             * if asked, ``strehl_peak``: the maximum of the sampled PSF (J4 as a camera
               sees it).
         """
-        c = np.asarray(commands, dtype=np.float32)[:, None]
-        phase = self.residual_phase(c, np.array([self._last_frame]))[:, 0]
+        phase = self._last_residual(commands)
         out = {
             "strehl": self.farfield.peak_strehl(phase),
             "strehl_on_axis": self.farfield.on_axis_strehl(phase),
@@ -398,6 +397,30 @@ class SimulatedPlant:
         if peak_strehl:
             out["strehl_peak"] = self.farfield.strehl(self.farfield.psf(phase))
         return out
+
+    def residual_modes(self, commands: np.ndarray) -> np.ndarray:
+        """``evaluate(commands)["residual_modes"]`` alone (the same values), without the
+        Strehl (costs no frame).
+
+        Parameters
+        ----------
+        commands : numpy.ndarray, shape (B, n_commands)
+            Controller commands (rad).
+
+        Returns
+        -------
+        numpy.ndarray, shape (B, M), float64
+            Zernike coefficients (rad, modes from tip) of the noiseless residual at the last
+            measured frame.
+        """
+        phase = self._last_residual(commands)
+        return self.diagnostic_basis.coefficients(phase).astype(np.float64)
+
+    def _last_residual(self, commands: np.ndarray) -> np.ndarray:
+        """Noiseless residual phase ``(B, P, P)`` of commands ``(B, n_commands)`` at the last
+        measured frame."""
+        c = np.asarray(commands, dtype=np.float32)[:, None]
+        return self.residual_phase(c, np.array([self._last_frame]))[:, 0]
 
     def command_modes(self, commands: np.ndarray) -> np.ndarray:
         """Zernike coefficients of the mirror phase of commands (modes from tip).

@@ -178,6 +178,7 @@ def _curves(ds: xr.Dataset, quantities: list[str], mode: str, plt, x: str):
     )  # fmt: skip
     it = ds["iteration"].values if "iteration" in ds.coords else np.arange(ds.sizes["iteration"])
     n_real = ds.sizes["realization"]
+    every = int(ds.attrs.get("diagnostics_every", 1))
     for r, q in enumerate(quantities):
         for c, (title, curves) in enumerate(panels):
             ax = axes[r, c]
@@ -189,6 +190,9 @@ def _curves(ds: xr.Dataset, quantities: list[str], mode: str, plt, x: str):
                     warnings.simplefilter("ignore", RuntimeWarning)
                     mean = np.nanmean(y, axis=0)
                     lo, hi = np.nanpercentile(y, [10, 90], axis=0)
+                if every > 1:  # the diagnostics hold NaN between the evaluated iterations
+                    keep = np.isfinite(mean)
+                    t, mean, lo, hi = t[keep], mean[keep], lo[keep], hi[keep]
                 (line,) = ax.plot(t, mean, label=label, lw=1.4)
                 if n_real > 1:
                     ax.fill_between(t, lo, hi, color=line.get_color(), alpha=0.15, lw=0)

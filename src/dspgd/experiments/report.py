@@ -22,6 +22,7 @@ from dspgd.experiments.figures import few_note
 from dspgd.experiments.io import open_results
 from dspgd.experiments.registry import figure_order
 from dspgd.experiments.runner import STEP_AREA, STEP_WRAPPED_RMS, has_steps
+from dspgd.loop import diagnosed_iterations
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,9 @@ class View:
         self.labels = [str(c) for c in ds.configuration.values]
         self.iterations = ds.sizes["iteration"] - 1
         self.realizations = ds.sizes["realization"]
+        #: ``[diagnostics] every`` of the run and the iterations it evaluated (dspgd.loop)
+        self.every = int(ds.attrs.get("diagnostics_every", 1))
+        self.evaluated = diagnosed_iterations(self.iterations, self.every)
 
     def has(self, *methods: str) -> bool:
         return all(m in self.methods for m in methods)
@@ -61,7 +65,10 @@ class View:
             return np.nanmean(self.ds[q].isel(self._sel(method, conf)).values, axis=0)
 
     def at(self, method: str, k: int, conf: int | str = 0) -> float:
-        return float(self.curve(method, conf)[min(k, self.iterations)])
+        """Mean Strehl at iteration ``k`` (the last one if beyond), or, with diagnostics every
+        k > 1 iterations, at the last evaluated iteration up to it."""
+        k = int(np.flatnonzero(self.evaluated[: min(k, self.iterations) + 1])[-1])
+        return float(self.curve(method, conf)[k])
 
     def final(self, method: str, conf: int | str = 0) -> float:
         return float(self.curve(method, conf)[-1])
@@ -69,7 +76,7 @@ class View:
     def plateau(self, method: str, conf: int | str = 0) -> float:
         """Mean over the last fifth of the iterations (dynamic runs fluctuate)."""
         c = self.curve(method, conf)
-        return float(c[-max(1, self.iterations // 5) :].mean())
+        return float(np.nanmean(c[-max(1, self.iterations // 5) :]))  # NaN: not evaluated
 
     def converged(self, method: str, conf: int | str = 0, level: float | None = None) -> int | None:
         """First iteration reaching 95 % of the gain to the end (or to ``level``); None if the
@@ -574,6 +581,13 @@ def write_report(outdir: str | Path) -> Path:
             f"dspgd {ds.attrs.get('dspgd_version', '?')}. Results: `{path.name}`.",
             "",
         ]
+        if v.every > 1:
+            lines += [
+                f"Diagnostics every {v.every} iterations (`[diagnostics] every`): the Strehl "
+                f"S(i) is that of the last evaluated iteration up to i, and convergence "
+                f"iterations are resolved to {v.every}.",
+                "",
+            ]
         note = few_note(v.realizations)
         if note:
             lines += [

@@ -177,6 +177,7 @@ def combine(resolved: dict, pts: list[Point], parts: list[xr.Dataset]) -> xr.Dat
         "dspgd_version": __version__,
         "config": io.config_to_toml(resolved),
         "strehl": "true peak Strehl of the noiseless residual (not the controller's metric)",
+        "diagnostics_every": resolved["diagnostics"]["every"],
         "peak_rss_mb": round(float(np.nanmax(ds["peak_rss"].values, initial=0.0)) / 1e6, 1),
         "peak_rss_scope": scopes.pop() if len(scopes) == 1 else "mixed",
     }

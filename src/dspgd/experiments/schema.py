@@ -18,6 +18,10 @@ Beside the sections, two tables change fields for part of the experiment:
 Units: metres (``pupil.diameter``), radians of phase (``aberration.rms``, ``mirror.stroke``,
 gains' ``tau``), m/s (``aberration.wind_speed``), Hz (``experiment.frame_rate``),
 wavelength/D (``sensor.pinhole_diameter``).
+
+``[diagnostics] every = k`` records the honest diagnostics every k iterations
+(:class:`dspgd.loop.DiagnosticsParameters`); like ``[experiment]``, it is the same for every
+point.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ from typing import Any
 from dspgd.experiments.build import AberrationParameters, system_from
 from dspgd.experiments.resources import check_memory
 from dspgd.geometry import max_actuators
+from dspgd.loop import DiagnosticsParameters
 from dspgd.methods import METHODS, SECTIONS, System, get_method, method_names, violations
 from dspgd.parameters import Limits, limits_of, parameter
 
@@ -135,7 +140,12 @@ SECTION_CLASSES: dict[str, type] = {
     **{k: v for k, v in SECTIONS.items() if k in ("pupil", "mirror", "sensor", "metric", "noise")},
     "aberration": AberrationParameters,
     **{k: v for k, v in SECTIONS.items() if k in ("modal", "wfc", "tiptilt")},
+    "diagnostics": DiagnosticsParameters,
 }
+
+#: Sections whose fields are the same for every point of an experiment (a configuration, an
+#: override or a sweep axis may not set them): they describe how the study is recorded.
+PER_STUDY = ("diagnostics",)
 
 #: Every section and field of an experiment config (generated from :data:`SECTION_CLASSES`).
 SCHEMA: dict[str, dict[str, Field]] = {s: _fields_of(c) for s, c in SECTION_CLASSES.items()}
@@ -258,6 +268,11 @@ def set_dotted(config: dict, key: str, value: Any, where: str = "") -> None:
         raise _fail(
             f"{where}{key}", value,
             "experiment fields (except frame_rate) are the same for every point",
+        )  # fmt: skip
+    if parts[0] in PER_STUDY:
+        raise _fail(
+            f"{where}{key}", value,
+            f"[{parts[0]}] fields are the same for every point (set them in [{parts[0]}])",
         )  # fmt: skip
     config.setdefault(parts[0], {})[parts[1]] = value
 

@@ -53,7 +53,9 @@ def run_point(
     with index below ``experiment.residual_maps``), ``y``, ``x`` and, for the final mirror
     commands, ``actuator`` (this mirror's ``N*N``); its variables are those of
     :data:`~dspgd.study.quantities.TABLE`, with their ``units`` and ``long_name``. Strehl is
-    the true peak Strehl of the noiseless residual, ``metric`` what the controller saw.
+    the true peak Strehl of the noiseless residual, ``metric`` what the controller saw. The
+    honest diagnostics are evaluated every ``diagnostics.every`` iterations (NaN at the
+    others; :mod:`dspgd.loop`), recorded as the attribute ``diagnostics_every``.
 
     ``callback(i)`` is called after every iteration ``i``.
     """
@@ -72,7 +74,10 @@ def _run_point(method, cfg, realizations, callback) -> xr.Dataset:
         method, aberration, system, seed=exp["seed"], realizations=realizations, **gains
     )
     cb = None if callback is None else (lambda i, _record: callback(i))
-    history = run_loop(plant, controller, exp["iterations"], seed=exp["seed"], callback=cb)
+    history = run_loop(
+        plant, controller, exp["iterations"], seed=exp["seed"], callback=cb,
+        diagnostics_every=cfg["diagnostics"]["every"],
+    )  # fmt: skip
     mask = system.pupil.mask
     final = plant.residual_phase(history.final_commands[:, None], np.array([plant.frame]))[:, 0]
     wrapped, steps = wrap_statistics(final, mask)
@@ -108,4 +113,5 @@ def _run_point(method, cfg, realizations, callback) -> xr.Dataset:
         "x": np.arange(p),
         "actuator": np.arange(len(xy)),  # an index: concat pads shorter mirrors with NaN
     }
-    return xr.Dataset(data, coords=coords)
+    attrs = {"diagnostics_every": history.attrs["diagnostics_every"]}
+    return xr.Dataset(data, coords=coords, attrs=attrs)

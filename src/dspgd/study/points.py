@@ -9,7 +9,9 @@ an executor runs and a store writes.
 :func:`point_key` digests only what changes a point's numbers: the method, the point config
 without the presentation fields of ``[experiment]`` (name, title, figure, the list of
 methods, the plotted quantities, panels and plot) and without other methods' gains, and the
-realizations. Editing a title, the panels, or adding a method recomputes nothing.
+realizations. Editing a title, the panels, or adding a method recomputes nothing. A
+``[diagnostics]`` section at its defaults is left out of the key, so that results written
+before the section existed are still found.
 """
 
 from __future__ import annotations
@@ -79,9 +81,20 @@ def chunked(n_points: int, realizations: int, chunk: int | None = None) -> list[
 def numbers_config(method: str, config: dict) -> dict:
     """The part of a point config that changes its numbers (see the module docstring)."""
     doc = {k: v for k, v in config.items() if k not in ("experiment", "gains")}
+    if doc.get("diagnostics") == default_diagnostics():
+        del doc["diagnostics"]
     doc["experiment"] = {k: v for k, v in config["experiment"].items() if k not in PRESENTATION}
     doc["gains"] = config.get("gains", {}).get(method, {})
     return doc
+
+
+def default_diagnostics() -> dict:
+    """The ``[diagnostics]`` section with every field at its default."""
+    from dataclasses import asdict
+
+    from dspgd.loop import DiagnosticsParameters
+
+    return asdict(DiagnosticsParameters())
 
 
 def digest(doc) -> str:

@@ -122,6 +122,7 @@ def template(sweep) -> xr.Dataset:
             "realizations": sweep.realizations,
             "chunk": sweep.chunk,
             "store_format": STORE_FORMAT,
+            "diagnostics_every": sweep.base["diagnostics"]["every"],
         }
     )
     return ds

@@ -48,7 +48,7 @@ from dspgd.experiments.schema import (
 )
 from dspgd.methods import METHODS
 from dspgd.study.names import check_name
-from dspgd.study.points import PRESENTATION, Task, chunked
+from dspgd.study.points import PRESENTATION, Task, chunked, default_diagnostics
 
 #: Version of the sweep layout; part of :meth:`Sweep.digest`, so a change starts a new study.
 SWEEP_FORMAT = 1
@@ -246,6 +246,8 @@ class Sweep:
         doc = self.to_dict()
         doc["sweep"] = {k: v for k, v in doc["sweep"].items() if k != "retries"}
         doc["experiment"] = {k: v for k, v in doc["experiment"].items() if k not in _PRESENTATION}
+        if doc.get("diagnostics") == default_diagnostics():  # stores made before it existed
+            del doc["diagnostics"]
         doc["format"] = SWEEP_FORMAT
         return doc
 

@@ -187,6 +187,7 @@ def plot(path: str | Path, out: str | Path) -> Path:
         sharey=True, constrained_layout=True,
     )  # fmt: skip
     it = ds["iteration"].values
+    every = int(ds.attrs.get("diagnostics_every", 1))
     for ax, m in zip(panels[0], methods, strict=True):
         sub = mean.isel({METHOD_DIM: methods.index(m)})
         count = mask.isel({METHOD_DIM: methods.index(m)}).sum("realization")
@@ -195,7 +196,9 @@ def plot(path: str | Path, out: str | Path) -> Path:
             if int(count.isel(sel)) == 0:
                 continue
             label = ", ".join(f"{_shown(a)}={_fmt(_values(ds, a)[i])}" for a, i in sel.items())
-            ax.plot(it, sub.isel(sel).values, lw=1.2, label=label or m)
+            y = sub.isel(sel).values
+            keep = np.isfinite(y) if every > 1 else slice(None)  # NaN: iterations not evaluated
+            ax.plot(it[keep], y[keep], lw=1.2, label=label or m)
         ax.set_title(m, fontsize=10)
         ax.set_xlabel("iteration")
         ax.grid(alpha=0.3)
