@@ -70,7 +70,7 @@ def main() -> None:
                 times[k].append(_run(cfg, out))
                 print(f"round {r}: every = {k}: wall {times[k][-1][0]:.1f} s, "
                       f"CPU {times[k][-1][1]:.1f} s", flush=True)  # fmt: skip
-        a = xr.open_dataset(tmp / f"out0-1/fig11b_every1.nc").load()
+        a = xr.open_dataset(tmp / "out0-1/fig11b_every1.nc").load()
         b = xr.open_dataset(tmp / f"out0-{args.every}/fig11b_every{args.every}.nc").load()
         same = bool(np.array_equal(a["metric"].values, b["metric"].values))
     rows = []
