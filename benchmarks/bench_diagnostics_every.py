@@ -3,9 +3,10 @@
 Run: ``python benchmarks/bench_diagnostics_every.py [--screens 8] [--iterations 40]
 [--every 10] [--rounds 3]``. The built-in fig11b (DSPGD1, DSPGD2-PDI, DSPGD2-SH, DSPGD4 and
 the WFC baseline on turbulence screens) with ``[diagnostics] every = 1`` and ``= k``, each a
-fresh ``python -m dspgd run`` process, interleaved round by round (k = 1 first in odd rounds,
-second in even ones). Reports the wall time and the CPU time (user + system, of the child
-process) of each run and their medians, and checks that the metric the controllers saw is
+fresh ``python -m dspgd run`` process, interleaved round by round (k = 1 first in rounds 0,
+2, ..., second in the others). Reports the wall time and the CPU time (user + system, of the child
+process) of each run and their medians, and checks that the metric the controllers saw, the
+frames, the final commands (where the results hold them) and the divergence flags are
 bit-identical in both results. Writes ``benchmarks/results/diagnostics_every.json``.
 """
 
@@ -72,7 +73,11 @@ def main() -> None:
                       f"CPU {times[k][-1][1]:.1f} s", flush=True)  # fmt: skip
         a = xr.open_dataset(tmp / "out0-1/fig11b_every1.nc").load()
         b = xr.open_dataset(tmp / f"out0-{args.every}/fig11b_every{args.every}.nc").load()
-        same = bool(np.array_equal(a["metric"].values, b["metric"].values))
+        same = all(  # metric is NaN at iteration 0 (nothing seen yet)
+            np.array_equal(a[q].values, b[q].values, equal_nan=True)
+            for q in ("metric", "frames", "final_commands", "diverged")
+            if q in a
+        )
     rows = []
     for k in ks:
         wall = [w for w, _ in times[k]]
@@ -81,13 +86,13 @@ def main() -> None:
             "every": k, "screens": args.screens, "iterations": args.iterations,
             "wall_median_s": float(np.median(wall)), "cpu_median_s": float(np.median(cpu)),
             "wall_s": [round(w, 2) for w in wall], "cpu_s": [round(c, 2) for c in cpu],
-            "metric_bit_identical": same,
+            "seen_and_commands_bit_identical": same,
         })  # fmt: skip
     write_results("diagnostics_every", rows)
     w1, wk = rows[0]["wall_median_s"], rows[1]["wall_median_s"]
     c1, ck = rows[0]["cpu_median_s"], rows[1]["cpu_median_s"]
     print(f"every = {args.every} against every = 1: wall {wk / w1:.2f}x, CPU {ck / c1:.2f}x; "
-          f"metric bit-identical: {same}")  # fmt: skip
+          f"metric, frames, final commands, flags bit-identical: {same}")  # fmt: skip
 
 
 if __name__ == "__main__":
