@@ -103,7 +103,13 @@ _EXTRA_ATTRS = {
 @dataclass(frozen=True)
 class DiagnosticsParameters:
     """The ``[diagnostics]`` section of a config: how often :func:`run_loop` evaluates the
-    honest diagnostics (see the module docstring)."""
+    honest diagnostics (see the module docstring).
+
+    Attributes
+    ----------
+    every : int, default 1
+        Evaluate them at iterations 0, k, 2k, ... and at the last one (k >= 1).
+    """
 
     every: int = parameter(
         1, kind="int", minimum=1,
@@ -505,10 +511,10 @@ def run_loop(
         ``divergence_window`` (>= 0; 0 = off) or more iterations all have the seen metric
         worse than the first seen one by more than ``divergence_drop`` (>= 0) times its
         magnitude.
-    diagnostics_every:
+    diagnostics_every : int, default 1
         Evaluate the honest diagnostics every k iterations (>= 1), the first and the last
-        always; NaN at the others (module docstring). ``metric``, ``frames``, the commands and
-        the divergence flags do not depend on it.
+        always; NaN at the others (module docstring; the config's ``[diagnostics] every``).
+        ``metric``, ``frames``, the commands and the divergence flags do not depend on it.
 
     Returns
     -------

@@ -95,8 +95,20 @@ class View:
         return float(lim.mean())
 
     def peak_rss(self, method: str, conf: int | str = 0) -> float:
-        """Peak resident memory (bytes) of the process that ran the point (NaN: not
-        recorded)."""
+        """Peak resident memory of the process that ran a point.
+
+        Parameters
+        ----------
+        method : str
+            Method name.
+        conf : int or str, default 0
+            Configuration index or label.
+
+        Returns
+        -------
+        float
+            Bytes; NaN where not recorded (results written before it was).
+        """
         if "peak_rss" not in self.ds:
             return float("nan")
         return float(self.ds["peak_rss"].isel(self._sel(method, conf)).values)

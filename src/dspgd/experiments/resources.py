@@ -149,8 +149,14 @@ def _largest_term(terms: dict[str, float], system: System) -> str:
 
 
 def reset_peak_rss() -> bool:
-    """Reset this process's peak resident memory to its current RSS (Linux: ``5`` written to
-    ``/proc/self/clear_refs``); False where that is not possible (other systems)."""
+    """Reset this process's peak resident memory to its current RSS.
+
+    Returns
+    -------
+    bool
+        True when done (Linux: ``5`` written to ``/proc/self/clear_refs``), False where it is
+        not possible (other systems).
+    """
     try:
         with open("/proc/self/clear_refs", "w") as f:
             f.write("5")
@@ -160,24 +166,50 @@ def reset_peak_rss() -> bool:
 
 
 def peak_rss() -> int:
-    """Peak resident memory of this process (bytes) since it started or since the last
-    :func:`reset_peak_rss` (``getrusage(RUSAGE_SELF).ru_maxrss``, KiB on Linux)."""
+    """Peak resident memory of this process since it started or since the last
+    :func:`reset_peak_rss`.
+
+    Returns
+    -------
+    int
+        Bytes (``getrusage(RUSAGE_SELF).ru_maxrss``, which Linux gives in KiB).
+    """
     return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
 
 
 def children_peak_rss() -> int:
-    """Largest peak resident memory (bytes) of the finished child processes of this process
-    (pool workers; ``getrusage(RUSAGE_CHILDREN).ru_maxrss``: the largest child, not a sum)."""
+    """Largest peak resident memory of the finished child processes of this process (pool
+    workers).
+
+    Returns
+    -------
+    int
+        Bytes (``getrusage(RUSAGE_CHILDREN).ru_maxrss``: the largest child, not a sum).
+    """
     return int(resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss) * 1024
 
 
 def measured_peak(fn: Callable[..., Any], *args: Any, **kwargs: Any) -> tuple[Any, dict]:
-    """``fn(*args, **kwargs)`` and what it used: ``(result, {"peak_rss": bytes, "scope":
-    "point" | "process", "seconds": wall time (s)})``.
+    """Call ``fn(*args, **kwargs)`` and measure what it used.
 
-    ``scope`` is ``"point"`` when the process's peak was reset before the call (the peak is
-    that of the call, the memory the process held before included), ``"process"`` when it
-    could not be (the peak of the whole process so far)."""
+    Parameters
+    ----------
+    fn : callable
+        The work (e.g. :func:`dspgd.study.compute.run_point`).
+    *args, **kwargs : Any
+        Its arguments.
+
+    Returns
+    -------
+    result : Any
+        What ``fn`` returned.
+    used : dict
+        ``peak_rss`` (int, bytes): the peak resident memory of this process during the call;
+        ``scope`` (str): ``"point"`` when the process's peak was reset before the call (the
+        peak is that of the call, the memory the process already held included),
+        ``"process"`` when it could not be (the peak of the whole process so far);
+        ``seconds`` (float): the wall time of the call.
+    """
     scope = "point" if reset_peak_rss() else "process"
     t0 = time.perf_counter()
     result = fn(*args, **kwargs)
