@@ -22,6 +22,7 @@ from dspgd.experiments.figures import few_note
 from dspgd.experiments.io import open_results
 from dspgd.experiments.registry import figure_order
 from dspgd.experiments.runner import STEP_AREA, STEP_WRAPPED_RMS, has_steps
+from dspgd.loop import diagnosed_iterations
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,9 @@ class View:
         self.labels = [str(c) for c in ds.configuration.values]
         self.iterations = ds.sizes["iteration"] - 1
         self.realizations = ds.sizes["realization"]
+        #: ``[diagnostics] every`` of the run and the iterations it evaluated (dspgd.loop)
+        self.every = int(ds.attrs.get("diagnostics_every", 1))
+        self.evaluated = diagnosed_iterations(self.iterations, self.every)
 
     def has(self, *methods: str) -> bool:
         return all(m in self.methods for m in methods)
@@ -61,7 +65,10 @@ class View:
             return np.nanmean(self.ds[q].isel(self._sel(method, conf)).values, axis=0)
 
     def at(self, method: str, k: int, conf: int | str = 0) -> float:
-        return float(self.curve(method, conf)[min(k, self.iterations)])
+        """Mean Strehl at iteration ``k`` (the last one if beyond), or, with diagnostics every
+        k > 1 iterations, at the last evaluated iteration up to it."""
+        k = int(np.flatnonzero(self.evaluated[: min(k, self.iterations) + 1])[-1])
+        return float(self.curve(method, conf)[k])
 
     def final(self, method: str, conf: int | str = 0) -> float:
         return float(self.curve(method, conf)[-1])
@@ -69,7 +76,7 @@ class View:
     def plateau(self, method: str, conf: int | str = 0) -> float:
         """Mean over the last fifth of the iterations (dynamic runs fluctuate)."""
         c = self.curve(method, conf)
-        return float(c[-max(1, self.iterations // 5) :].mean())
+        return float(np.nanmean(c[-max(1, self.iterations // 5) :]))  # NaN: not evaluated
 
     def converged(self, method: str, conf: int | str = 0, level: float | None = None) -> int | None:
         """First iteration reaching 95 % of the gain to the end (or to ``level``); None if the
@@ -86,6 +93,25 @@ class View:
         """Mean fitting limit (NaN for dynamic turbulence)."""
         lim = self.ds["fitting_limit"].isel(self._sel(method, conf)).values
         return float(lim.mean())
+
+    def peak_rss(self, method: str, conf: int | str = 0) -> float:
+        """Peak resident memory of the process that ran a point.
+
+        Parameters
+        ----------
+        method : str
+            Method name.
+        conf : int or str, default 0
+            Configuration index or label.
+
+        Returns
+        -------
+        float
+            Bytes; NaN where not recorded (results written before it was).
+        """
+        if "peak_rss" not in self.ds:
+            return float("nan")
+        return float(self.ds["peak_rss"].isel(self._sel(method, conf)).values)
 
     def frames_per_iteration(self, method: str, conf: int | str = 0) -> float:
         f = self.ds["frames"].isel(self._sel(method, conf)).values
@@ -509,14 +535,16 @@ def _bandwidth(v: View, frame_rate: float) -> tuple[list[str], list[Claim]]:
 
 
 def summary_lines(v: View) -> list[str]:
-    """Markdown table: mean Strehl at iterations 0, 10, 40 and the end, the fitting limit, and
-    the realizations the loop flagged as diverged (they are in the means: counted here so
-    that none is averaged in silently; ``-`` for results written before the flag existed)."""
+    """Markdown table: mean Strehl at iterations 0, 10, 40 and the end, the fitting limit, the
+    realizations the loop flagged as diverged (they are in the means: counted here so that
+    none is averaged in silently; ``-`` for results written before the flag existed) and the
+    peak resident memory of the process that ran the point (MB = 1e6 bytes; ``-`` where not
+    recorded)."""
     end = v.iterations
     lines = [
         f"| method | configuration | S(0) | S(10) | S(40) | S({end}) | worst S({end}) | "
-        "fitting limit | diverged |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "fitting limit | diverged | peak memory (MB) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for m in v.methods:
         for j, lab in enumerate(v.labels):
@@ -527,10 +555,12 @@ def summary_lines(v: View) -> list[str]:
                 diverged = f"{int(flags.sum())}/{flags.size}"
             else:
                 diverged = "-"
+            rss = v.peak_rss(m, j)
             lines.append(
                 f"| {m} | {lab} | {v.at(m, 0, j):.3f} | {v.at(m, 10, j):.3f} | "
                 f"{v.at(m, 40, j):.3f} | {v.final(m, j):.3f} | {worst:.3f} | "
-                f"{'-' if np.isnan(lim) else f'{lim:.3f}'} | {diverged} |"
+                f"{'-' if np.isnan(lim) else f'{lim:.3f}'} | {diverged} | "
+                f"{'-' if np.isnan(rss) else f'{rss / 1e6:.0f}'} |"
             )
     return lines
 
@@ -563,6 +593,13 @@ def write_report(outdir: str | Path) -> Path:
             f"dspgd {ds.attrs.get('dspgd_version', '?')}. Results: `{path.name}`.",
             "",
         ]
+        if v.every > 1:
+            lines += [
+                f"Diagnostics every {v.every} iterations (`[diagnostics] every`): the Strehl "
+                f"S(i) is that of the last evaluated iteration up to i, and convergence "
+                f"iterations are resolved to {v.every}.",
+                "",
+            ]
         note = few_note(v.realizations)
         if note:
             lines += [
