@@ -171,6 +171,35 @@ def test_batch_equals_one_by_one_with_noise_and_detector():
         np.testing.assert_array_equal(one.local[0], full.local[i])
 
 
+def test_large_calls_run_in_row_blocks_with_the_same_bits(monkeypatch):
+    """A call whose phase stack exceeds MAX_STACK_BYTES runs in blocks of realizations: the
+    metric (with noise), the noisy-detector local metric and the slopes are bit-identical to
+    one block, and the clock advances alike."""
+    import dspgd.simulation as simulation
+    from dspgd.sensors.detector import Detector
+
+    ph = screens(3)
+    sh = ShackHartmann(PUPIL, 8, detector=Detector(photons=1e4, read_noise=1.0))
+    u = np.random.default_rng(3).normal(0, 0.2, (3, 4, 64)).astype(np.float32)
+    noise = NoiseModel(metric=0.05, command=0.01)
+
+    def plant():
+        return SimulatedPlant(StaticAberration(ph), DM, local=SubapertureRadius(sh, 8),
+                              slopes=ShackHartmann(PUPIL, 8), noise=noise, seed=5)  # fmt: skip
+
+    whole = plant()
+    assert whole._row_blocks(3, 4) == [slice(0, 3)]
+    ref = [whole.measure(u), whole.measure(u[:, :1])]
+    monkeypatch.setattr(simulation, "MAX_STACK_BYTES", 4 * 64 * 64 * 4)  # one row per block
+    blocks = plant()
+    assert blocks._row_blocks(3, 4) == [slice(0, 1), slice(1, 2), slice(2, 3)]
+    got = [blocks.measure(u), blocks.measure(u[:, :1])]
+    assert blocks.frame == whole.frame == 5
+    for a, b in zip(ref, got, strict=True):
+        for field in ("metric", "local", "slopes"):
+            np.testing.assert_array_equal(getattr(a, field), getattr(b, field))
+
+
 def test_dynamic_aberration_advances_per_frame():
     basis = ZernikeBasis(PUPIL, 20, first=2)
     model = ZernikeAR1(d_over_r0=6.0, diameter=0.8, frame_rate=1000.0, wind_speed=10.0,

@@ -168,6 +168,29 @@ class BatchRNG:
         """
         return np.stack([g.poisson(lam[b]) for b, g in enumerate(self.generators)])
 
+    def rows(self, rows: slice) -> BatchRNG:
+        """A view of the generators of the batch rows ``rows`` (draws advance the shared
+        generators, as with :meth:`repeat`).
+
+        Parameters
+        ----------
+        rows : slice
+            Rows of the batch.
+
+        Returns
+        -------
+        BatchRNG
+            A view with those rows (``self`` when ``rows`` covers the batch).
+        """
+        generators = self.generators[rows]
+        if len(generators) == len(self.generators):
+            return self
+        view = BatchRNG.__new__(BatchRNG)
+        view.seed, view.stream = self.seed, self.stream
+        view.realizations = self.realizations[rows]
+        view.generators = generators
+        return view
+
     def repeat(self, k: int) -> BatchRNG:
         """A view with each realization's generator repeated ``k`` times in a row, for a call
         that handles ``B*K`` images (``K`` frames per realization, realization-major). Draws

@@ -35,6 +35,10 @@ from dspgd.random import BatchRNG, Stream
 #: Largest noise ratio R_noise of :class:`NoiseModel` (noise std = the initial signal).
 MAX_NOISE_RATIO = 1.0
 
+#: Largest float32 phase stack one ``measure`` call forms at once (bytes): a call with more
+#: frames x realizations runs in blocks of realizations (same bits, bounded memory).
+MAX_STACK_BYTES = 64 * 2**20
+
 __all__ = [
     "NoiseModel",
     "PDIIntensity",
@@ -333,32 +337,60 @@ class SimulatedPlant:
                 self._noise_rng.standard_normal((k, act.shape[-1]))
                 * self._command_std[:, None, None]
             ).astype(np.float32)
-        phase = self.aberration.phase(frames) + self.mirror.phase(act)
+        incident = self.aberration.phase(frames)  # (B, K, P, P); a view for static screens
+        metric, local, slopes = [], [], []
+        for rows in self._row_blocks(b, k):
+            m, lo, sl = self._frames_of_rows(rows, incident[rows] + self.mirror.phase(act[rows]))
+            metric.append(m)
+            local.append(lo)
+            slopes.append(sl)
+        metric = np.concatenate(metric)
+        if self._metric_std.any():
+            metric = metric + self._noise_rng.standard_normal((k,)) * self._metric_std[:, None]
+        local = None if self.local is None else np.concatenate(local)
+        if local is not None and self._local_std.any():
+            local = local + (
+                self._noise_rng.standard_normal((k, local.shape[-1]))
+                * self._local_std[:, None, None]
+            )
+        slopes = None if self.slopes_sensor is None else np.concatenate(slopes)
+        self.frame += k
+        self._last_frame = int(frames[-1])
+        return Reading(metric=metric, local=local, slopes=slopes)
+
+    def _row_blocks(self, b: int, k: int) -> list[slice]:
+        """Realization blocks of one ``measure`` call: all ``B`` rows at once, or, when the
+        call's phase stack would exceed :data:`MAX_STACK_BYTES` (e.g. the WFC's 2n-frame
+        calibration of 50 screens), blocks of rows that fit. Rows are independent (each draws
+        only from its own generators), so every block size gives the same bits."""
+        if self.tiptilt is not None:  # the stage updates from all rows' mean residual at once
+            return [slice(0, b)]
+        per_row = k * self.pupil.n_pix**2 * 4  # float32 phase of one realization's frames
+        step = max(1, min(b, MAX_STACK_BYTES // max(per_row, 1)))
+        return [slice(r, min(r + step, b)) for r in range(0, b, step)]
+
+    def _frames_of_rows(
+        self, rows: slice, phase: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """Noiseless metric, local metric and slopes of the frames ``phase`` ``(b, K, P, P)``
+        of the realizations ``rows`` (the tip/tilt stage acts first, on all rows)."""
+        b, k = phase.shape[:2]
         if self.tiptilt is not None:
             tt = self.tiptilt
             tt.update(phase.mean(axis=1) + tt.phase())  # the stage acts before the frames
             phase = phase + tt.phase()[:, None]
         flat = phase.reshape((b * k,) + phase.shape[2:])
         metric = self._global_metric(flat).reshape(b, k)
-        if self._metric_std.any():
-            metric = metric + self._noise_rng.standard_normal((k,)) * self._metric_std[:, None]
         local = None
         if self.local is not None:
             # the sensors draw from the streams only when they have a noisy detector
-            local = np.asarray(self.local.evaluate(flat, self._sensor_rng.repeat(k)), np.float64)
-            local = local.reshape(b, k, -1)
-            if self._local_std.any():
-                local = local + (
-                    self._noise_rng.standard_normal((k, local.shape[-1]))
-                    * self._local_std[:, None, None]
-                )
+            rng = self._sensor_rng.rows(rows).repeat(k)
+            local = np.asarray(self.local.evaluate(flat, rng), np.float64).reshape(b, k, -1)
         slopes = None
         if self.slopes_sensor is not None:
-            rd = self.slopes_sensor.measure(flat, rng=self._slopes_rng.repeat(k))
+            rd = self.slopes_sensor.measure(flat, rng=self._slopes_rng.rows(rows).repeat(k))
             slopes = np.asarray(rd.slopes, np.float64).reshape(b, k, 2, -1)
-        self.frame += k
-        self._last_frame = int(frames[-1])
-        return Reading(metric=metric, local=local, slopes=slopes)
+        return metric, local, slopes
 
     # --- honest diagnostics (not available to controllers; cost no frame) ---
 
