@@ -1,6 +1,7 @@
 """Choose the gains of built-in experiment points on held-out screens.
 
-Run: ``python scripts/tune_configs.py fig9 [--methods dspgd2-pdi] [--labels "R_noise=0.1"]``.
+Run: ``python scripts/tune_configs.py fig9 [--methods dspgd2-pdi] [--labels "R_noise=0.1"]``
+(``--taus`` and ``--steps`` change the grid below).
 For every (method, configuration) point of the experiment, the controller is run with
 ``tau`` in {0.1, 0.2, 0.4} rad and step sizes ``K = gamma tau^2`` of {4, 1, 1/4, 1/16} times
 the noiseless default's, on 4 realizations of seed 100 (not the experiment's seed), with
@@ -34,6 +35,11 @@ def main() -> None:
     ap.add_argument("--realizations", type=int, default=4)
     ap.add_argument("--seed", type=int, default=100)
     ap.add_argument("--iterations", type=int, default=None)
+    ap.add_argument("--taus", type=float, nargs="*", default=list(TAUS), help="tau grid (rad)")
+    ap.add_argument(
+        "--steps", type=float, nargs="*", default=list(STEPS),
+        help="step sizes gamma tau^2 as multiples of the default's (must include 1)",
+    )  # fmt: skip
     args = ap.parse_args()
     changes = {"realizations": args.realizations, "seed": args.seed}
     if args.iterations:
@@ -59,8 +65,8 @@ def main() -> None:
 
         plant = make_plant()
         best, default = None, None
-        for tau in TAUS:
-            gammas = [k0 * s / tau**2 for s in STEPS]
+        for tau in args.taus:
+            gammas = [k0 * s / tau**2 for s in args.steps]
             res = tune_gains(
                 make_plant,
                 lambda gamma, tau, plant=plant, pt=pt, system=system: build_controller(
@@ -77,7 +83,7 @@ def main() -> None:
             ):
                 best = res
             if tau == g0["tau"]:
-                default = res.scores[STEPS.index(1.0), 0]
+                default = res.scores[args.steps.index(1.0), 0]
         print(
             f"| {pt.method} | {pt.label} | {best.gamma:.4g} | {best.tau:g} | {best.score:.3f} "
             f"| {default:.3f} |",

@@ -112,9 +112,11 @@ def _run_options(p: argparse.ArgumentParser, what: str) -> None:
         "--x",
         dest="x_axis",
         choices=("iteration", "frames"),
-        default="iteration",
+        default=None,
         help="figure abscissa: controller iterations or sensor frames consumed (the paper's "
-        "bandwidth axis; default: iteration)",
+        "bandwidth axis; default: the config's experiment.figure_x, iteration for the "
+        "paper's figures); an experiment with other abscissae in experiment.figure_x also "
+        "gets <name>-<axis> figures",
     )
 
 
@@ -242,9 +244,15 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
                 file=sys.stderr,
             )
             return 130
+        axes = cfg["experiment"]["figure_x"]
+        if args.x_axis is not None:
+            axes = [args.x_axis] + [a for a in axes if a != args.x_axis]
         try:
-            figure = out / f"{name}.{args.format}"
-            plot_experiment(ds, figure, format=args.format, x=args.x_axis)
+            for k, axis in enumerate(axes):
+                figure = out / (
+                    f"{name}.{args.format}" if k == 0 else f"{name}-{axis}.{args.format}"
+                )
+                plot_experiment(ds, figure, format=args.format, x=axis)
         except OSError as err:
             from dspgd.study.integrity import write_error
 

@@ -12,7 +12,11 @@ Per iteration and realization :func:`run_loop` records
   residual wavefront in Zernike space (modes from tip),
 * ``eta_step``: the same between the update actually taken and the negative residual
   (positive = a step towards the flat wavefront),
-* ``frames``: sensor frames consumed since the start, calibration included.
+* ``frames``: sensor frames consumed since the start, calibration included,
+* ``fitting_limit_now``: the instantaneous fitting limit, the true Strehl of the mirror's
+  least-squares fit of the incident phase at the frame the Strehl is taken at (for a static
+  aberration the static fitting limit at every iteration; NaN for a plant that does not
+  report it).
 
 The honest quantities come from the plant's ``evaluate`` (only simulated plants have it); a
 plant without it (a bench) gets only ``metric`` and ``frames``. Index 0 is the state before
@@ -85,6 +89,7 @@ class History:
     eta: np.ndarray
     eta_step: np.ndarray
     frames: np.ndarray
+    fitting_limit_now: np.ndarray | None = None
     strehl_peak: np.ndarray | None = None
     final_commands: np.ndarray | None = None
     diverged: np.ndarray | None = None
@@ -97,6 +102,8 @@ class History:
             self.diverged = np.zeros(b, dtype=bool)
         if self.divergence_iteration is None:
             self.divergence_iteration = np.where(self.diverged, 0, -1).astype(np.int64)
+        if self.fitting_limit_now is None:  # a History saved before the quantity existed
+            self.fitting_limit_now = np.full(self.strehl.shape, np.nan)
 
     @property
     def iterations(self) -> int:
@@ -111,6 +118,7 @@ class History:
             "residual_rms": self.residual_rms,
             "eta": self.eta,
             "eta_step": self.eta_step,
+            "fitting_limit_now": self.fitting_limit_now,
         }
         if self.strehl_peak is not None:
             out["strehl_peak"] = self.strehl_peak
@@ -363,6 +371,7 @@ def run_loop(
     metric = np.full(shape, np.nan)
     eta = np.full(shape, np.nan)
     eta_step = np.full(shape, np.nan)
+    fit_now = np.full(shape, np.nan)
     peak = np.full(shape, np.nan) if peak_strehl and honest else None
     frames = np.zeros(iterations + 1, dtype=np.int64)
     frames[0] = getattr(controller, "calibration_frames", 0)
@@ -380,6 +389,8 @@ def run_loop(
         strehl[:, i] = d["strehl"]
         on_axis[:, i] = d["strehl_on_axis"]
         resid[:, i] = d["residual_rms"]
+        if "fitting_limit_now" in d:
+            fit_now[:, i] = d["fitting_limit_now"]
         if peak is not None:
             peak[:, i] = d["strehl_peak"]
         return d
@@ -404,6 +415,7 @@ def run_loop(
             eta=eta[:, cut],
             eta_step=eta_step[:, cut],
             frames=frames[cut],
+            fitting_limit_now=fit_now[:, cut],
             strehl_peak=None if peak is None else peak[:, cut],
             final_commands=applied(),
             diverged=flagged,

@@ -21,7 +21,7 @@ import numpy as np
 
 from dspgd._linalg import rowwise_matmul
 from dspgd._validation import check_real
-from dspgd.aberrations import AberrationSource
+from dspgd.aberrations import AberrationSource, StaticAberration
 from dspgd.geometry import normalize_columns, registration_matrix
 from dspgd.local_metrics import PDIIntensity, SubapertureRadius, SubapertureSharpness
 from dspgd.optics.deformable_mirror import DeformableMirror
@@ -189,6 +189,7 @@ class SimulatedPlant:
         self.frame_rate = check_real("frame_rate", frame_rate, minimum=0.0, inclusive=False)
         self.seed = int(seed)
         self.diagnostic_basis = ZernikeBasis(self.pupil, diagnostic_modes, first=2)
+        self._static_limit: np.ndarray | None = None
         self.reset()
 
     # --- clock ---
@@ -310,18 +311,44 @@ class SimulatedPlant:
           or fibre receives);
         * ``residual_rms`` (rad, piston removed), ``residual_modes`` ``(B, M)`` (Zernike
           coefficients from tip, rad);
+        * ``fitting_limit_now``: the Strehl of the mirror's least-squares fit of the incident
+          phase at that frame (the instantaneous fitting limit, :meth:`fitting_limit_now`);
         * if asked, ``strehl_peak``: the maximum of the sampled PSF (J4 as a camera sees it)."""
         c = np.asarray(commands, dtype=np.float32)[:, None]
-        phase = self.residual_phase(c, np.array([self._last_frame]))[:, 0]
+        incident = self.aberration.phase(np.array([self._last_frame]))
+        phase = (incident + self.mirror.phase(self._actuator_commands(c)))[:, 0]
         out = {
             "strehl": self.farfield.peak_strehl(phase),
             "strehl_on_axis": self.farfield.on_axis_strehl(phase),
             "residual_rms": self.pupil.rms(phase),
             "residual_modes": self.diagnostic_basis.coefficients(phase).astype(np.float64),
+            "fitting_limit_now": self._fitting_limit_now(incident[:, 0]),
         }
         if peak_strehl:
             out["strehl_peak"] = self.farfield.strehl(self.farfield.psf(phase))
         return out
+
+    def fitting_limit_now(self) -> np.ndarray:
+        """The instantaneous fitting limit ``(B,)`` at the last measured frame: the true peak
+        Strehl of ``phi - M fit(phi)``, ``phi`` the incident phase of that frame and
+        ``fit`` the mirror's least-squares fit
+        (:meth:`~dspgd.optics.deformable_mirror.DeformableMirror.fit`, truncated SVD at
+        ``rcond = 1e-3``). The best any controller could hold at this instant with this mirror;
+        for a static aberration it is the static fitting limit, computed once."""
+        return self._fitting_limit_now(self.aberration.phase(np.array([self._last_frame]))[:, 0])
+
+    def _fitting_limit_now(self, incident: np.ndarray) -> np.ndarray:
+        # the projector (the mirror's pseudo-inverse) is built once per mirror and cached
+        # there; a frozen screen's limit is computed once per plant
+        static = isinstance(self.aberration, StaticAberration)
+        if static and self._static_limit is not None:
+            return self._static_limit
+        dm = self.mirror
+        residual = incident - dm.phase(dm.fit(incident))
+        limit = self.farfield.peak_strehl(residual)
+        if static:
+            self._static_limit = limit
+        return limit
 
     def command_modes(self, commands: np.ndarray) -> np.ndarray:
         """Zernike coefficients ``(B, M)`` of the mirror phase of commands ``(B, n_commands)``."""

@@ -52,6 +52,12 @@ PAPER_NAMES = _Labels()
 #: and in REPORT.md).
 FEW_REALIZATIONS = 10
 
+#: Colours of matplotlib's default cycle; further curves of a panel are dashed.
+_COLOURS = 10
+#: On the frames axis, curves whose frame budgets differ by more than this factor get a
+#: logarithmic axis (symlog, linear below 10 frames).
+_LOG_FRAMES = 8
+
 #: Output formats and their default resolution (dots per inch; vector formats ignore it).
 FORMATS = {"png": 300, "pdf": 300, "svg": 300}
 
@@ -62,6 +68,7 @@ _LABELS = {
     "residual_rms": "residual RMS (rad)",
     "eta": "correlation $\\eta_E$ (Eq. 15b)",
     "eta_step": "step correlation",
+    "fitting_limit_now": "instantaneous fitting limit",
 }
 
 
@@ -181,18 +188,29 @@ def _curves(ds: xr.Dataset, quantities: list[str], mode: str, plt, x: str):
     for r, q in enumerate(quantities):
         for c, (title, curves) in enumerate(panels):
             ax = axes[r, c]
-            for label, i, j in curves:
+            ends = []
+            for k, (label, i, j) in enumerate(curves):
                 sel = {mdim: i, cdim: j}
                 y = ds[q].isel(sel).values
                 t = ds["frames"].isel(sel).values if x == "frames" else it
+                ends.append(float(t[-1]))
                 with warnings.catch_warnings():  # eta is undefined (NaN) at iteration 0
                     warnings.simplefilter("ignore", RuntimeWarning)
                     mean = np.nanmean(y, axis=0)
                     lo, hi = np.nanpercentile(y, [10, 90], axis=0)
-                (line,) = ax.plot(t, mean, label=label, lw=1.4)
+                # past the 10 colours of the cycle, the same colours again, dashed
+                style = "-" if k < _COLOURS else "--"
+                (line,) = ax.plot(t, mean, label=label, lw=1.4, ls=style)
                 if n_real > 1:
                     ax.fill_between(t, lo, hi, color=line.get_color(), alpha=0.15, lw=0)
-            ax.set_xlabel("sensor frames (calibration included)" if x == "frames" else "iteration")
+            log = x == "frames" and min(ends) > 0 and max(ends) > _LOG_FRAMES * min(ends)
+            if log:  # frame budgets an order of magnitude apart: a log axis shows them all
+                ax.set_xscale("symlog", linthresh=10)
+            ax.set_xlabel(
+                ("sensor frames (calibration included)" + (", log scale above 10" if log else ""))
+                if x == "frames"
+                else "iteration"
+            )
             ax.set_ylabel(_LABELS.get(q, q))
             if q.startswith("strehl"):
                 ax.set_ylim(0, 1)

@@ -19,6 +19,7 @@ import xarray as xr
 from dspgd._compat import tomllib
 from dspgd.experiments.figures import few_note
 from dspgd.experiments.io import open_results
+from dspgd.experiments.ranking import LEVELS, ranking_lines
 from dspgd.experiments.registry import figure_order
 from dspgd.experiments.runner import STEP_AREA, STEP_WRAPPED_RMS, has_steps
 
@@ -85,6 +86,18 @@ class View:
         """Mean fitting limit (NaN for dynamic turbulence)."""
         lim = self.ds["fitting_limit"].isel(self._sel(method, conf)).values
         return float(lim.mean())
+
+    def limit_now(self, method: str, conf: int | str = 0) -> np.ndarray:
+        """Mean instantaneous fitting limit per iteration (NaN for results written before the
+        quantity existed)."""
+        if "fitting_limit_now" not in self.ds:
+            return np.full(self.iterations + 1, np.nan)
+        return self.curve(method, conf, q="fitting_limit_now")
+
+    def gap(self, method: str, conf: int | str = 0) -> tuple[float, float, float]:
+        """``(final mean true Strehl, final mean instantaneous fitting limit, their gap)``."""
+        final, lim = self.final(method, conf), float(self.limit_now(method, conf)[-1])
+        return final, lim, lim - final
 
     def frames_per_iteration(self, method: str, conf: int | str = 0) -> float:
         f = self.ds["frames"].isel(self._sel(method, conf)).values
@@ -391,6 +404,47 @@ def _fig13(v: View) -> list[Claim]:
     return out
 
 
+def _fig13_gap(v: View) -> list[str]:
+    """The gap between the final mean true Strehl and the final mean instantaneous fitting
+    limit, per method and wind speed (what holds the dynamic loop back: docs/experiments.md,
+    ``scripts/dynamic_gap.py``)."""
+    if "fitting_limit_now" not in v.ds:
+        return []
+    lines = [
+        "Gap to the instantaneous fitting limit (the true Strehl of the 8 x 8 mirror's "
+        "least-squares fit of the current AR(1) screen), at the last iteration, mean over "
+        "realizations; the factors behind it are measured in docs/experiments.md "
+        "(`scripts/dynamic_gap.py`):",
+        "",
+        "| method | configuration | final Strehl | instantaneous fitting limit | gap |",
+        "|---|---|---|---|---|",
+    ]
+    for m in v.methods:
+        for j, lab in enumerate(v.labels):
+            final, lim, gap = v.gap(m, j)
+            lines.append(f"| {m} | {lab} | {final:.3f} | {lim:.3f} | {gap:.3f} |")
+    return lines + [""]
+
+
+def _beyond(v: View) -> list[str]:
+    """The ranking tables of ``beyond`` (:mod:`dspgd.experiments.ranking`)."""
+    lv = " and ".join(f"{100 * x:.0f} %" for x in LEVELS)
+    lines = [
+        f"Ranking by sensor frames (the fair axis) to reach {lv} of the fitting limit "
+        "(per realization the first iteration with a true Strehl at or above that fraction of "
+        "its instantaneous fitting limit; frames include calibration). Each cell: median over "
+        "realizations [bootstrap 95 % interval]; a realization that never gets there counts "
+        'as beyond the run, so "not reached" means over half of them (or, for an interval '
+        "end, too many in a resample) did not. The Strehl at the common frame budget is the "
+        "mean true Strehl at each method's last iteration within the smallest final frame "
+        "count of the configuration.",
+        "",
+    ]
+    for j, lab in enumerate(v.labels):
+        lines += [f"**{lab}**", ""] + ranking_lines(v.ds, j) + [""]
+    return lines
+
+
 #: Claim checks by experiment name.
 CLAIMS: dict[str, Callable[[View], list[Claim]]] = {
     "fig4": _fig4, "fig6": _fig6, "fig7": _fig7, "fig8": _fig8, "fig9": _fig9,
@@ -514,10 +568,17 @@ def write_report(outdir: str | Path) -> Path:
                 "",
             ]
             few += 1
-        png = path.with_suffix(".png")
-        if png.exists():
-            lines += [f"![{exp['name']}]({png.name})", ""]
+        pngs = [path.with_suffix(".png")] + [
+            path.with_name(f"{path.stem}-{x}.png") for x in exp.get("figure_x", [])
+        ]
+        pngs = [p for p in pngs if p.exists()]
+        for png in pngs:
+            lines += [f"![{png.stem}]({png.name})", ""]
         lines += summary_lines(v) + [""]
+        if exp["name"] == "beyond":
+            lines += _beyond(v)
+        if exp["name"] == "fig13":
+            lines += _fig13_gap(v)
         claims = CLAIMS.get(exp["name"], lambda _v: [])(v)
         if exp["name"] == "fig11b":
             table, extra = _bandwidth(v, exp["frame_rate"])

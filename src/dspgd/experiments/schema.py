@@ -78,7 +78,9 @@ class Field:
         return ", ".join(parts)
 
 
-_QUANTITIES = ("strehl", "strehl_on_axis", "metric", "residual_rms", "eta", "eta_step")
+_QUANTITIES = (
+    "strehl", "strehl_on_axis", "metric", "residual_rms", "eta", "eta_step", "fitting_limit_now",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -112,6 +114,11 @@ class ExperimentParameters:
     plot: str = parameter(
         "curves", kind="str", choices=("curves", "residual-maps"), help="figure layout"
     )
+    figure_x: list = parameter(
+        kind="str-list", choices=("iteration", "frames"), default_factory=lambda: ["iteration"],
+        help="abscissae of the curve figures: the first is <name>.png (or --x), each other "
+        "<name>-<axis>.png",
+    )  # fmt: skip
 
 
 def _fields_of(cls: type) -> dict[str, Field]:

@@ -8,8 +8,9 @@ an executor runs and a store writes.
 
 :func:`point_key` digests only what changes a point's numbers: the method, the point config
 without the presentation fields of ``[experiment]`` (name, title, figure, the list of
-methods, the plotted quantities, panels and plot) and without other methods' gains, and the
-realizations. Editing a title, the panels, or adding a method recomputes nothing.
+methods, the plotted quantities, panels, plot and figure abscissae) and without other
+methods' gains, and the realizations. Editing a title, the panels, or adding a method
+recomputes nothing.
 """
 
 from __future__ import annotations
@@ -20,10 +21,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 #: Layout version of a task's result; part of every key, so a change recomputes.
-RESULT_FORMAT = 4
+RESULT_FORMAT = 5
 
 #: ``[experiment]`` fields that do not change a point's numbers.
-PRESENTATION = ("name", "title", "figure", "methods", "quantities", "panels", "plot")
+PRESENTATION = (
+    "name", "title", "figure", "methods", "quantities", "panels", "plot", "figure_x",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)

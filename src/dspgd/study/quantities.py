@@ -72,6 +72,9 @@ TABLE: tuple[Quantity, ...] = (
     Quantity("fitting_limit", ("realization",), "1",
              "Strehl of the mirror's least-squares fit of the static screen (NaN: dynamic)",
              source="point"),
+    Quantity("fitting_limit_now", RI, "1",
+             "instantaneous fitting limit: Strehl of the mirror's least-squares fit of the "
+             "current incident phase (the static fitting limit for a frozen screen)"),
     Quantity("final_wrapped_rms", ("realization",), "rad",
              "final residual RMS wrapped to (-pi, pi] about its median", source="point"),
     Quantity("final_step_fraction", ("realization",), "1",
