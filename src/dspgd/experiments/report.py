@@ -411,10 +411,12 @@ def _fig13_gap(v: View) -> list[str]:
     if "fitting_limit_now" not in v.ds:
         return []
     lines = [
-        "Gap to the instantaneous fitting limit (the true Strehl of the 8 x 8 mirror's "
-        "least-squares fit of the current AR(1) screen), at the last iteration, mean over "
-        "realizations; the factors behind it are measured in docs/experiments.md "
-        "(`scripts/dynamic_gap.py`):",
+        "Gap to the instantaneous fitting limit (the true Strehl of the least-squares fit of "
+        "the current AR(1) screen by the method's mirror: 8 x 8 for DSPGD2-PDI, the Fried "
+        "9 x 9 for the Shack-Hartmann methods), at the last iteration, mean over "
+        "realizations. On 10 screens at 1 m/s, DSPGD2-PDI's gap is unchanged with the "
+        "screen frozen, with 8 x 8 sensors or with scanned gains, and halves without "
+        "tip/tilt in the screens (docs/experiments.md, `scripts/dynamic_gap.py`):",
         "",
         "| method | configuration | final Strehl | instantaneous fitting limit | gap |",
         "|---|---|---|---|---|",
