@@ -39,6 +39,8 @@ name = "t"
 methods = ["dspgd2-pdi"]
 realizations = 2
 iterations = 3
+[pupil]
+n_pix = 64
 [aberration]
 kind = "{kind}"
 """
