@@ -8,10 +8,10 @@ an executor runs and a store writes.
 
 :func:`point_key` digests only what changes a point's numbers: the method, the point config
 without the presentation fields of ``[experiment]`` (name, title, figure, the list of
-methods, the plotted quantities, panels and plot) and without other methods' gains, and the
-realizations. Editing a title, the panels, or adding a method recomputes nothing. A
-``[diagnostics]`` section at its defaults is left out of the key, so that results written
-before the section existed are still found.
+methods, the plotted quantities, panels, plot and figure abscissae) and without other
+methods' gains, and the realizations. Editing a title, the panels, or adding a method
+recomputes nothing. A ``[diagnostics]`` section at its defaults is left out of the key, so
+that results written before the section existed are still found.
 """
 
 from __future__ import annotations
@@ -25,7 +25,9 @@ from dataclasses import dataclass, field
 RESULT_FORMAT = 5
 
 #: ``[experiment]`` fields that do not change a point's numbers.
-PRESENTATION = ("name", "title", "figure", "methods", "quantities", "panels", "plot")
+PRESENTATION = (
+    "name", "title", "figure", "methods", "quantities", "panels", "plot", "figure_x",
+)  # fmt: skip
 
 
 @dataclass(frozen=True)
