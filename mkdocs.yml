@@ -16,6 +16,7 @@ theme:
     - content.code.copy
 hooks:
   - docs/hooks/tutorials.py
+  - docs/hooks/sphinx_roles.py
 exclude_docs: |
   hooks/
   tutorials/*.py

@@ -3,6 +3,7 @@ docstrings that do not parse fail), and holds the tutorials and the API referenc
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -36,6 +37,9 @@ def test_docs_build_strict(tmp_path):
         "phase_to_opd",
     ):
         assert name in api
+    # the docstrings' Sphinx roles render as code, not as ":class:<code>...</code>"
+    assert re.search(r":(class|meth|func|mod|attr|data|exc):<code>", api) is None
+    assert "<code>Regions</code>" in api and "<code>~dspgd." not in api
     assert (site / "experiments" / "index.html").exists()  # the existing pages are pages
 
 
