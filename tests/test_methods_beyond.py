@@ -204,7 +204,7 @@ def test_wfc_map_reconstructor_reaches_the_fitting_limit(screens):
 
 TINY = """
 [experiment]
-name = "beyond"
+name = "new-methods"
 methods = ["momentum-spgd", "adam-spgd", "nadam-spgd", "coolmomentum-spgd", "modal-sensorless"]
 realizations = 2
 iterations = 3
@@ -232,7 +232,7 @@ def test_new_methods_run_through_dspgd_run(tmp_path):
     config.write_text(TINY)
     out = tmp_path / "out"
     assert main(["run", str(config), "-o", str(out), "-q", "--no-progress"]) == 0
-    with xr.open_dataset(out / "beyond.nc") as ds:
+    with xr.open_dataset(out / "new-methods.nc") as ds:
         assert list(ds.method_name.values) == list(METHODS)
         assert np.all(np.isfinite(ds.strehl.values))
         frames = np.diff(ds.frames.values, axis=-1)  # (method, configuration, realization, it)

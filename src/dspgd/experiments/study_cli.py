@@ -31,8 +31,8 @@ def is_study(path: Path) -> bool:
     an experiment config; False when it cannot be read (the experiment path reports that)."""
     try:
         return isinstance(tomllib.loads(path.read_text()).get("scaling"), dict)
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
-        return False
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError):
+        return False  # e.g. 5000-deep nesting: the experiment loader says so in one line
 
 
 def study_command(path: Path, args: argparse.Namespace, t0: float) -> int:
