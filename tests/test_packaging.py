@@ -5,6 +5,8 @@ install."""
 from __future__ import annotations
 
 import importlib.util
+import sys
+import types
 from pathlib import Path
 
 import pytest
@@ -54,10 +56,34 @@ def test_missing_extra_is_one_line_naming_the_install(monkeypatch, capsys, tmp_p
     monkeypatch.setattr(importlib.util, "find_spec", find_spec)
     assert missing_extra("run") is None
     line = missing_extra("sweep")
-    assert line.startswith("dspgd sweep needs dask, zarr: pip install 'dspgd[sweep]'")
+    # below Python 3.11 no install helps: zarr 3 needs 3.11 (the [sweep] extra has no zarr)
+    hint = "Python >= 3.11" if sys.version_info < (3, 11) else "pip install 'dspgd[sweep]'"
+    if sys.version_info < (3, 11):
+        assert line.startswith("dspgd sweep needs zarr >= 3, which needs Python >= 3.11")
+    else:
+        assert line.startswith("dspgd sweep needs dask, zarr: pip install 'dspgd[sweep]'")
     cfg = tmp_path / "s.toml"
     cfg.write_text("[experiment]\nname = 'x'\n")
     assert main(["sweep", str(cfg), "-o", str(tmp_path / "s.zarr")]) == 1
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "pip install 'dspgd[sweep]'" in err
+    assert err.count("\n") == 1 and hint in err
     assert not (tmp_path / "s.zarr").exists()  # nothing ran
+
+
+def test_missing_zarr_below_python_3_11_says_which_python(monkeypatch):
+    import collections
+
+    import dspgd._compat as compat
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "zarr" else real(name, *a))  # fmt: skip
+    version = collections.namedtuple("version", "major minor micro releaselevel serial")
+    monkeypatch.setattr(
+        compat, "sys", types.SimpleNamespace(version_info=version(3, 10, 13, "final", 0))
+    )
+    line = missing_extra("sweep")
+    assert line == (
+        "dspgd sweep needs zarr >= 3, which needs Python >= 3.11 (this is 3.10): run sweeps "
+        "with Python 3.11 or newer"
+    )
