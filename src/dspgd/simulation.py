@@ -268,7 +268,12 @@ class SimulatedPlant:
         numpy.ndarray, shape (B, K, P, P), float32
             Residual phase in rad, noiseless (the tip/tilt stage at its current tilt included).
         """
-        phase = self.aberration.phase(frames) + self.mirror.phase(self._actuator_commands(commands))
+        return self._residual(self.aberration.phase(frames), commands)
+
+    def _residual(self, incident: np.ndarray, commands: np.ndarray) -> np.ndarray:
+        """``incident`` ``(B, K, P, P)`` plus the mirror phase of ``commands``
+        ``(B, K, n_commands)`` and the tip/tilt stage's current tilt."""
+        phase = incident + self.mirror.phase(self._actuator_commands(commands))
         if self.tiptilt is not None:
             phase = phase + self.tiptilt.phase()[:, None]
         return phase
@@ -423,8 +428,8 @@ class SimulatedPlant:
             * if asked, ``strehl_peak``: the maximum of the sampled PSF (J4 as a camera
               sees it).
         """
-        phase = self._last_residual(commands)
-        incident = self.aberration.phase(np.array([self._last_frame]))
+        incident = self.aberration.phase(np.array([self._last_frame]))  # once: AR(1) costs
+        phase = self._last_residual(commands, incident)
         out = {
             "strehl": self.farfield.peak_strehl(phase),
             "strehl_on_axis": self.farfield.on_axis_strehl(phase),
@@ -454,11 +459,16 @@ class SimulatedPlant:
         phase = self._last_residual(commands)
         return self.diagnostic_basis.coefficients(phase).astype(np.float64)
 
-    def _last_residual(self, commands: np.ndarray) -> np.ndarray:
+    def _last_residual(
+        self, commands: np.ndarray, incident: np.ndarray | None = None
+    ) -> np.ndarray:
         """Noiseless residual phase ``(B, P, P)`` of commands ``(B, n_commands)`` at the last
-        measured frame."""
+        measured frame (:meth:`residual_phase`); ``incident`` ``(B, 1, P, P)``: that frame's
+        incident phase when the caller already has it."""
         c = np.asarray(commands, dtype=np.float32)[:, None]
-        return self.residual_phase(c, np.array([self._last_frame]))[:, 0]
+        if incident is None:
+            incident = self.aberration.phase(np.array([self._last_frame]))
+        return self._residual(incident, c)[:, 0]
 
     def fitting_limit_now(self) -> np.ndarray:
         """The instantaneous fitting limit at the last measured frame (costs no frame).
