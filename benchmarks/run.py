@@ -42,7 +42,7 @@ import numpy as np
 import scipy.fft
 
 sys.path.insert(0, str(Path(__file__).parent))
-# the package default (FFTW when installed, plans from wisdom; docs/benchmarks.md)
+# the package default (FFTW, heuristic plans; docs/benchmarks.md)
 os.environ.setdefault("DSPGD_FFT_BACKEND", "auto")
 
 from _timing import machine  # noqa: E402

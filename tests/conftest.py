@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
 #: The reduced run of every paper experiment that the reference test compares (3 screens,
@@ -12,14 +14,28 @@ REDUCED = {"realizations": 3, "iterations": 30}
 
 @pytest.fixture(scope="session")
 def paper_reduced(tmp_path_factory):
-    """Output folder of ``dspgd paper all --screens 3 --iterations 30 -j 2``."""
+    """Output folder of ``dspgd paper all --screens 3 --iterations 30 -j 2``, on scipy.fft.
+
+    The stored reference (tests/test_paper_reference.py) was made with scipy.fft: FFTW's other
+    rounding (~1e-7 of the peak) is amplified by the SPGD loops to ~1e-2 in the Strehl of a
+    screen, so the reference is checked on the FFT library that made it (the default FFTW
+    path is checked against it statistically, ``test_fftw_default_agrees_with_reference``).
+    """
     from dspgd.cli import main
 
     out = tmp_path_factory.mktemp("paper-reduced")
     screens, iterations = str(REDUCED["realizations"]), str(REDUCED["iterations"])
     argv = ["paper", "all", "-o", str(out), "--screens", screens, "--iterations", iterations,
             "-j", "2", "-q", "--no-progress"]  # fmt: skip
-    assert main(argv) == 0
+    saved = os.environ.get("DSPGD_FFT_BACKEND")
+    os.environ["DSPGD_FFT_BACKEND"] = "scipy"  # inherited by the -j 2 pool workers
+    try:
+        assert main(argv) == 0
+    finally:
+        if saved is None:
+            del os.environ["DSPGD_FFT_BACKEND"]
+        else:
+            os.environ["DSPGD_FFT_BACKEND"] = saved
     return out
 
 

@@ -136,9 +136,9 @@ def test_backend_is_chosen_in_one_place(monkeypatch):
     monkeypatch.setenv("DSPGD_FFT_BACKEND", "scipy")
     assert fourier.fft_backend() == "scipy"
     monkeypatch.delenv("DSPGD_FFT_BACKEND")
-    # the default stays scipy.fft, which made the stored paper reference
-    assert backend.DEFAULT_FFT_BACKEND == "scipy"
-    assert backend.fft_backend() == "scipy"
+    # the default is FFTW when installed (a core dependency), else scipy.fft
+    assert backend.DEFAULT_FFT_BACKEND == "auto"
+    assert backend.fft_backend() == ("pyfftw" if _has_pyfftw() else "scipy")
     monkeypatch.setenv("DSPGD_FFT_BACKEND", "auto")
     assert backend.fft_backend() == ("pyfftw" if _has_pyfftw() else "scipy")
     monkeypatch.setenv("DSPGD_FFT_BACKEND", "cuda")
@@ -148,21 +148,33 @@ def test_backend_is_chosen_in_one_place(monkeypatch):
 
 _CHILD = """
 import hashlib, sys, numpy as np
+if sys.argv[1] == "foreign":  # another FFTW user measured plans of the same shapes first
+    import pyfftw
+    a = pyfftw.empty_aligned((2, 64, 128), dtype=np.complex64)
+    pyfftw.FFTW(a, a.copy(), axes=(-1,), flags=("FFTW_PATIENT",))
+    b = pyfftw.empty_aligned((2, 128, 128), dtype=np.complex64)
+    pyfftw.FFTW(b, b.copy(), axes=(-1,), flags=("FFTW_PATIENT",))
+    lines = lambda w: [sorted(part.splitlines()) for part in w]
+    held = lines(pyfftw.export_wisdom())
 from dspgd.optics import fourier
 rng = np.random.default_rng(7)
 x = (rng.normal(size=(3, 64, 64)) + 1j * rng.normal(size=(3, 64, 64))).astype(np.complex64)
 print(hashlib.sha256(fourier.fft2_padded(x, 128, backend="pyfftw").tobytes()).hexdigest())
+if sys.argv[1] == "foreign":  # and keeps its wisdom
+    assert lines(pyfftw.export_wisdom()) == held
 """
 
 
 @pytest.mark.skipif(not _has_pyfftw(), reason="pyfftw not installed")
-def test_fftw_plans_from_wisdom_give_the_same_bits_in_every_process(tmp_path):
+def test_fftw_plans_give_the_same_bits_in_every_process(tmp_path):
+    """FFTW_ESTIMATE plans without wisdom: no timing, so every process (fresh, or one where
+    other code measured plans of the same shapes) gets the same bits; nothing is written."""
     path = os.pathsep.join([str(SRC.parent), os.environ.get("PYTHONPATH", "")])
-    env = dict(os.environ, DSPGD_FFTW_WISDOM=str(tmp_path / "wisdom"), PYTHONPATH=path)
+    env = dict(os.environ, PYTHONPATH=path, HOME=str(tmp_path), XDG_CACHE_HOME=str(tmp_path))
     runs = [
-        subprocess.run([sys.executable, "-c", _CHILD], env=env, capture_output=True, text=True,
-                       timeout=120, check=True).stdout.strip()
-        for _ in range(3)
+        subprocess.run([sys.executable, "-c", _CHILD, mode], env=env, capture_output=True,
+                       text=True, timeout=120, check=True, cwd=tmp_path).stdout.strip()
+        for mode in ("fresh", "fresh", "foreign", "fresh")
     ]  # fmt: skip
-    assert (tmp_path / "wisdom").stat().st_size > 0
     assert len(set(runs)) == 1 and len(runs[0]) == 64
+    assert list(tmp_path.iterdir()) == []  # no wisdom file, no cache

@@ -48,3 +48,43 @@ def test_paper_experiment_reproduces_reference(paper_reduced, name):
             np.testing.assert_allclose(a, b, rtol=0, atol=STREHL_ATOL, err_msg=f"{name}.{q}")
         else:
             np.testing.assert_allclose(a, b, rtol=OTHER_RTOL, atol=1e-12, err_msg=f"{name}.{q}")
+
+
+#: Experiments rerun on the default FFT library (FFTW) against the scipy.fft reference: the
+#: global-metric SPGD of fig4, whose loops amplify rounding the most, and fig11b (all
+#: decoupled methods and the WFC).
+FFTW_CHECKED = ("fig4", "fig11b")
+#: mean final Strehl of a point over the 3 screens; the final Strehl of one screen
+FFTW_MEAN_ATOL, FFTW_SCREEN_ATOL = 0.01, 0.03
+
+
+@pytest.mark.slow
+def test_fftw_default_agrees_with_reference(tmp_path, monkeypatch):
+    """The default FFT library is FFTW, whose rounding differs from scipy.fft's by ~1e-7 of
+    the peak per transform (tests/test_fast_paths.py); the SPGD loops amplify it (measured:
+    up to 1.2e-2 in a screen's Strehl in fig4, 2.6e-2 in fig10, 6e-5 in fig11b). On FFTW the
+    reduced runs must agree with the scipy.fft reference within these statistical bounds,
+    with the same frame counts, and fig11b (no global-metric loop) within 1e-3."""
+    from dspgd.cli import main
+    from dspgd.experiments.io import open_results
+
+    monkeypatch.delenv("DSPGD_FFT_BACKEND", raising=False)
+    from dspgd import backend
+
+    pytest.importorskip("pyfftw")
+    assert backend.fft_backend() == "pyfftw"
+    for name in FFTW_CHECKED:
+        argv = ["paper", name, "-o", str(tmp_path), "--screens", "3", "--iterations", "30",
+                "-q", "--no-progress"]  # fmt: skip
+        assert main(argv) == 0
+    for name in FFTW_CHECKED:
+        with xr.open_dataset(REF / f"{name}.nc") as ref:
+            ref = ref.load()
+        with open_results(tmp_path / f"{name}.nc") as ds:
+            new = flatten(ds.load())
+        np.testing.assert_array_equal(new["frames"].values, ref["frames"].values)
+        a, b = new["strehl"].values[..., -1], ref["strehl"].values[..., -1]
+        screen_atol = 1e-3 if name == "fig11b" else FFTW_SCREEN_ATOL
+        np.testing.assert_allclose(a, b, rtol=0, atol=screen_atol, err_msg=name)
+        np.testing.assert_allclose(a.mean(-1), b.mean(-1), rtol=0, atol=FFTW_MEAN_ATOL)
+        assert np.abs(a - b).max() > 0 or name == "fig11b"  # the FFT library did change

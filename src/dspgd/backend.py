@@ -12,28 +12,25 @@ the Shack-Hartmann and the PDI) takes its array namespace and its FFTs from here
 :func:`fft_backend`
     Which library does the zero-padded 2-D FFTs of the far field (``DSPGD_FFT_BACKEND``):
 
-    ``"scipy"`` (default)
-        scipy.fft (pocketfft). Plans cached per shape; bit-reproducible from process to
-        process; about 2x slower than FFTW at 256 x 256 (docs/benchmarks.md). It stays the
-        default because the stored paper reference was made with it: FFTW's other rounding
-        (~1e-7) is amplified by the SPGD loops to up to 1e-2 in Strehl over 30 iterations.
+    ``"auto"`` (default)
+        ``"pyfftw"`` when it is installed (it is a core dependency), else ``"scipy"``.
     ``"pyfftw"``
         FFTW through pyfftw, on fixed-shape blocks of images (:class:`FFTWBlockPlan`), with
-        plans measured once per machine and kept as FFTW *wisdom* in a file
-        (:func:`wisdom_path`): every later process (and every Dask worker) plans from the
-        same wisdom, so it gets the same plan and the same bits.
-    ``"auto"``
-        ``"pyfftw"`` when it is installed, else ``"scipy"``.
+        plans made by FFTW's heuristic planner (``FFTW_ESTIMATE``, no wisdom): the same plan
+        and the same bits in every process, nothing measured, no file written. About 2.5x
+        faster than scipy.fft at 256 x 256 (docs/benchmarks.md).
+    ``"scipy"``
+        scipy.fft (pocketfft). Plans cached per shape; bit-reproducible from process to
+        process. The stored paper reference (tests/test_paper_reference.py) was made with
+        it and is checked with it: FFTW's other rounding (~1e-7 of the peak) is amplified
+        by the SPGD loops to up to ~1e-2 in the Strehl of one screen over 30 iterations.
 
 BLAS threads are set here too (:class:`single_thread_blas`).
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
-import tempfile
-from pathlib import Path
 
 import numpy
 import scipy.fft
@@ -44,7 +41,7 @@ xp = numpy
 BACKENDS = ("auto", "scipy", "pyfftw")
 
 #: FFT backend when ``DSPGD_FFT_BACKEND`` is not set.
-DEFAULT_FFT_BACKEND = "scipy"
+DEFAULT_FFT_BACKEND = "auto"
 
 
 def array_namespace(*arrays) -> object:
@@ -217,80 +214,53 @@ def ifftshift(x, axes=None):
     return xp.fft.ifftshift(x, axes=axes)
 
 
-# --- FFTW: fixed-shape block plans from shared wisdom ---------------------------------------
+# --- FFTW: fixed-shape block plans, planned without timing ---------------------------------
 
 
-def wisdom_path() -> Path:
-    """File holding this machine's FFTW wisdom: ``DSPGD_FFTW_WISDOM`` if set, else
-    ``$XDG_CACHE_HOME/dspgd/fftw-wisdom`` (``~/.cache/dspgd/fftw-wisdom``).
-
-    Point ``DSPGD_FFTW_WISDOM`` at one shared file to give several machines the same plans."""
-    env = os.environ.get("DSPGD_FFTW_WISDOM")
-    if env:
-        return Path(env)
-    cache = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(cache) / "dspgd" / "fftw-wisdom"
-
-
-_WISDOM_LOADED: list[Path] = []
-
-
-@contextlib.contextmanager
-def _wisdom_lock(path: Path):
-    """Exclusive lock on ``path``'s lock file (one process plans at a time)."""
-    import fcntl
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with open(str(path) + ".lock", "a") as fh:
-        fcntl.flock(fh, fcntl.LOCK_EX)
-        try:
-            yield
-        finally:
-            fcntl.flock(fh, fcntl.LOCK_UN)
-
-
-def _read_wisdom(path: Path) -> tuple[bytes, ...] | None:
-    try:
-        parts = path.read_bytes().split(b"\n--dspgd-wisdom--\n")
-    except OSError:
-        return None
-    return tuple(parts) if len(parts) == 3 else None
-
-
-def _plan_with_wisdom(build):
-    """Run ``build(flags)`` under the machine's wisdom: import it, plan (measuring only what
-    the wisdom does not know), export the enlarged wisdom atomically, all under a file lock
-    so that concurrent processes never measure the same shape twice."""
+def _estimate_plans(build):
+    """Run ``build(flags)`` with FFTW_ESTIMATE and no wisdom in force, so that the plans (and
+    the bits of every transform) follow from the shapes alone: the same in every process on
+    a machine, however much the process has planned before and whatever other code (HCIPy,
+    a user's script) taught FFTW. The process's wisdom is exported first and imported back
+    after: other users of FFTW keep theirs."""
     import pyfftw
 
-    path = wisdom_path()
-    with _wisdom_lock(path):
-        stored = _read_wisdom(path)
-        if stored is not None:
-            pyfftw.import_wisdom(stored)
-        plans = build(("FFTW_MEASURE",))
-        new = pyfftw.export_wisdom()
-        if new != stored:
-            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".wisdom-")
-            with os.fdopen(fd, "wb") as fh:
-                fh.write(b"\n--dspgd-wisdom--\n".join(new))
-            os.replace(tmp, path)
+    saved = pyfftw.export_wisdom()
+    pyfftw.forget_wisdom()
+    try:
+        plans = build(("FFTW_ESTIMATE",))
+    finally:
+        pyfftw.forget_wisdom()
+        pyfftw.import_wisdom(saved)
     return plans
 
 
 class FFTWBlockPlan:
     """Pruned zero-padded 2-D FFT of ``block`` images ``(P, P)`` -> ``(Q, Q)`` with FFTW.
 
-    Three aligned ``(block, Q, Q)`` complex64 buffers and two out-of-place plans: the ``P``
-    non-zero rows of every image along x (``input -> middle``), then all the columns along y
-    (``middle -> output``). The zero padding is written once: nothing ever writes the
-    input's columns ``P:`` or the middle's rows ``P:`` (out-of-place c2c plans preserve
-    their input), so a block costs no zeroing pass. A stack of any length goes through in
-    blocks of this fixed shape, so an image sees the same plan and the same arithmetic
-    whatever the stack's length: results are batch-invariant (measured: an image gives the
-    same bits at every position of a block, and alone, tests/test_fourier.py). Plans come
-    from the machine's wisdom (:func:`_plan_with_wisdom`), so they are the same in every
-    process.
+    Both passes are batches of contiguous 1-D transforms, the layout FFTW's heuristic planner
+    does best (a pass along strided columns costs about 3x one along rows):
+
+    1. the ``P`` rows of every image, in the input buffer ``(block, P, Q)`` whose columns
+       ``P:`` stay zero, are transformed along x (``P`` length-``Q`` transforms);
+    2. the result is copied transposed into the middle buffer ``(block, Q, Q)`` (its columns
+       ``P:`` stay zero), whose ``Q`` rows are then transformed along y.
+
+    The output buffer thus holds the spectrum transposed (``[kx, ky]``); :meth:`execute`
+    returns it as a view in the natural orientation (``[ky, kx]``). ``P + Q`` transforms
+    instead of ``2 Q``: 3/4 of a full 2-D FFT at ``Q = 2 P``. The zero padding is written
+    once (out-of-place c2c plans preserve their input).
+
+    Reproducibility: the plans are made with ``FFTW_ESTIMATE`` and no wisdom
+    (:func:`_estimate_plans`), so they depend on nothing but the shapes and the CPU: every
+    process gets the same plan and the same bits, nothing is measured, and no wisdom file is
+    written. A stack of any length goes through in blocks of this fixed shape, so an image
+    sees the same plan and the same arithmetic whatever the stack's length: results are
+    batch-invariant (an image gives the same bits alone and at any position of a block,
+    tests/test_fourier.py). Measured interleaved on the project's 2-core machine (P = 128,
+    Q = 256, complex64, one thread; field from the phase, FFT and ``max |F|``): 0.77-0.83 ms
+    per image, against 1.06-1.10 ms for the former measured rows-then-columns plan
+    (docs/benchmarks.md).
 
     Parameters
     ----------
@@ -308,20 +278,23 @@ class FFTWBlockPlan:
         import pyfftw
 
         self.p, self.q, self.block = p, q, block
-        shape = (block, q, q)
-        self.input = pyfftw.zeros_aligned(shape, dtype=numpy.complex64)
-        self._middle = pyfftw.zeros_aligned(shape, dtype=numpy.complex64)
-        self.output = pyfftw.zeros_aligned(shape, dtype=numpy.complex64)
-        src, mid, out = self.input, self._middle, self.output
+        self.input = pyfftw.zeros_aligned((block, p, q), dtype=numpy.complex64)
+        rows = pyfftw.zeros_aligned((block, p, q), dtype=numpy.complex64)
+        mid = pyfftw.zeros_aligned((block, q, q), dtype=numpy.complex64)
+        self.output = pyfftw.zeros_aligned((block, q, q), dtype=numpy.complex64)
+        src, out = self.input, self.output
 
         def build(flags):
-            rows = pyfftw.FFTW(src[:, :p], mid[:, :p], axes=(-1,), threads=threads, flags=flags)
-            cols = pyfftw.FFTW(mid, out, axes=(-2,), threads=threads, flags=flags)
-            return rows, cols
+            first = pyfftw.FFTW(src, rows, axes=(-1,), threads=threads, flags=flags)
+            second = pyfftw.FFTW(mid, out, axes=(-1,), threads=threads, flags=flags)
+            return first, second
 
-        self._rows, self._cols = _plan_with_wisdom(build)
-        src[:] = 0  # planning with FFTW_MEASURE scribbles on the buffers
+        self._first, self._second = _estimate_plans(build)
+        src[:] = 0
         mid[:] = 0
+        self._rows_t = rows.transpose(0, 2, 1)  # (block, Q, P): the first pass, transposed
+        self._mid_left = mid[:, :, :p]
+        self._spectrum = self.output.transpose(0, 2, 1)  # (block, Q, Q) as [ky, kx]
 
     def images(self, k: int) -> numpy.ndarray:
         """The writable image slots of the input buffer.
@@ -336,7 +309,7 @@ class FFTWBlockPlan:
         numpy.ndarray, shape (k, P, P), complex64
             A view into the input buffer.
         """
-        return self.input[:k, : self.p, : self.p]
+        return self.input[:k, :, : self.p]
 
     def execute(self) -> numpy.ndarray:
         """Transform the images in the input slots.
@@ -344,17 +317,19 @@ class FFTWBlockPlan:
         Returns
         -------
         numpy.ndarray, shape (block, Q, Q), complex64
-            The output buffer (slots beyond those written hold stale values).
+            The spectra, zero frequency at ``[0, 0]``, indexed ``[ky, kx]``: a transposed
+            view of the output buffer (slots beyond those written hold stale values).
         """
-        self._rows.execute()
-        self._cols.execute()
-        return self.output
+        self._first.execute()
+        numpy.copyto(self._mid_left, self._rows_t)
+        self._second.execute()
+        return self._spectrum
 
 
-_FFTW_PLANS: dict[tuple[int, int, int, int], FFTWBlockPlan | None] = {}
+_FFTW_PLANS: dict[tuple[int, int, int, int], FFTWBlockPlan] = {}
 
 
-def fftw_block_plan(p: int, q: int, block: int, threads: int | None = None):
+def fftw_block_plan(p: int, q: int, block: int, threads: int | None = None) -> FFTWBlockPlan:
     """The cached :class:`FFTWBlockPlan` for ``(P, Q, block, threads)`` (built once per
     process).
 
@@ -371,17 +346,13 @@ def fftw_block_plan(p: int, q: int, block: int, threads: int | None = None):
 
     Returns
     -------
-    FFTWBlockPlan or None
-        None when the wisdom file cannot be read and written (the caller then uses
-        scipy.fft: plans measured in one process only would not be bit-reproducible).
+    FFTWBlockPlan
+        The plan.
     """
     t = fftw_threads() if threads is None else threads
     key = (p, q, block, t)
     if key not in _FFTW_PLANS:
-        try:
-            _FFTW_PLANS[key] = FFTWBlockPlan(p, q, block, t)
-        except OSError:
-            _FFTW_PLANS[key] = None
+        _FFTW_PLANS[key] = FFTWBlockPlan(p, q, block, t)
     return _FFTW_PLANS[key]
 
 

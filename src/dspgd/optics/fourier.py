@@ -20,7 +20,7 @@ use only these functions; the array and FFT libraries come from :mod:`dspgd.back
 
 Backends of :func:`fft2_padded` (:func:`~dspgd.backend.fft_backend`, ``DSPGD_FFT_BACKEND``):
 ``"scipy"`` (pocketfft) or ``"pyfftw"`` (FFTW, fixed-shape blocks of :data:`FFTW_BLOCK`
-images, plans from the machine's wisdom; :class:`~dspgd.backend.FFTWBlockPlan`). Both keep a
+images, plans by FFTW's heuristic planner; :class:`~dspgd.backend.FFTWBlockPlan`). Both keep a
 realization's bits independent of the batch it is in.
 """
 
@@ -111,9 +111,7 @@ def fft2_padded(
     name = backend or fft_backend()
     field = xp.asarray(field)
     if name == "pyfftw" and _fftw_usable(field, size):
-        out = _fftw_padded(field, size)
-        if out is not None:
-            return out
+        return _fftw_padded(field, size)
     w = default_workers() if workers is None else workers
     src = field.reshape((-1,) + field.shape[-2:])
     if src.shape[0] <= CHUNK_IMAGES:
@@ -130,11 +128,9 @@ def _scipy_padded(field: np.ndarray, size: int, workers: int) -> np.ndarray:
     return _be.fft(f, n=size, axis=-2, workers=workers, overwrite_x=True)
 
 
-def _fftw_padded(field: np.ndarray, q: int) -> np.ndarray | None:
+def _fftw_padded(field: np.ndarray, q: int) -> np.ndarray:
     p = field.shape[-1]
     plan = _be.fftw_block_plan(p, q, FFTW_BLOCK)
-    if plan is None:
-        return None
     src = field.reshape((-1, p, p))
     out = xp.empty((src.shape[0], q, q), dtype=np.complex64)
     for start in range(0, src.shape[0], FFTW_BLOCK):
@@ -287,7 +283,8 @@ def padded_intensity_argmax(
 
 
 def _abs_max(f: np.ndarray) -> np.ndarray:
-    return xp.abs(f).reshape(len(f), -1).max(axis=-1)
+    # over both axes, not a reshape: an FFTW spectrum is a transposed view (no copy)
+    return xp.abs(f).max(axis=(-2, -1))
 
 
 def _fftw_peaks(n: int, p: int, q: int, fill, backend: str | None) -> np.ndarray | None:
@@ -297,12 +294,10 @@ def _fftw_peaks(n: int, p: int, q: int, fill, backend: str | None) -> np.ndarray
 def _fftw_map(n: int, p: int, q: int, fill, reduce, backend: str | None, dtype=np.int64):
     """``reduce(spectra)`` over ``n`` images through FFTW blocks, ``fill(slots, start, k)``
     writing images ``start .. start + k`` into the plan's input slots: ``(n,)`` of ``dtype``;
-    None when FFTW is not in use (scipy backend, or no wisdom file)."""
+    None when FFTW is not in use (scipy backend, or an image larger than the grid)."""
     if (backend or fft_backend()) != "pyfftw" or p > q:
         return None
     plan = _be.fftw_block_plan(p, q, FFTW_BLOCK)
-    if plan is None:
-        return None
     out = xp.empty(n, dtype=dtype)
     for start in range(0, n, FFTW_BLOCK):
         k = min(FFTW_BLOCK, n - start)
