@@ -481,7 +481,14 @@ def _tiptilt(v: View) -> list[Claim]:
         "a separate tip/tilt stage, as real systems have, does not make any method worse "
         "(rule: final Strehl with the stage >= without it - 0.02 for every method)",
         "final Strehl with minus without the stage: "
-        + ", ".join(f"{m} {d:+.3f}" for m, d in drops),
+        + ", ".join(f"{m} {d:+.3f}" for m, d in drops)
+        + (
+            "; a method whose seen metric is the sampled PSF peak loses where the stage shifts "
+            "the image between samples (measured for modal sensorless: no loss at "
+            "metric.padding = 4; docs/experiments.md)"
+            if worst < -0.02
+            else ""
+        ),
         _verdict(worst >= -0.02),
     ))  # fmt: skip
     return out
