@@ -32,7 +32,7 @@ from dspgd.random import BatchRNG  # noqa: E402
 
 
 def profile(b: int, n: int) -> list[dict]:
-    system = System(n_actuators=n)
+    system = System().with_(n_actuators=n)
     screens = kolmogorov_screens(system.pupil, 6.0, batch=b, seed=1).astype(np.float32)
     plant, ctl = build("spgd", StaticAberration(screens), system, gamma=64.0, tau=0.1)
     ctl.start(plant, BatchRNG(0, b))

@@ -49,8 +49,10 @@ xp = _be.xp
 CHUNK_IMAGES = 64
 
 #: Images per FFTW block (:class:`~dspgd.backend.FFTWBlockPlan`): fixed, so that every image
-#: sees the same plan whatever the stack's length (the two frames of one SPGD iteration).
-FFTW_BLOCK = 2
+#: sees the same plan whatever the stack's length. One image: the buffers of a 256 x 256
+#: block (2.5 MB) then stay near a core's L2 cache; more images per block buy nothing at
+#: this size (the transforms are bound by memory, not by per-call overhead).
+FFTW_BLOCK = 1
 
 
 def pupil_field(phase: np.ndarray, amplitude: np.ndarray) -> np.ndarray:
@@ -218,10 +220,18 @@ def padded_peak_from_phase(
     lead, p = ph.shape[:-2], ph.shape[-1]
     stack = ph.reshape((-1,) + ph.shape[-2:])
 
+    amp = xp.asarray(amplitude, dtype=np.float32)
+    tmp = xp.empty((FFTW_BLOCK,) + ph.shape[-2:], dtype=np.float32)
+
     def fill(images, start, k):
-        xp.cos(stack[start : start + k], out=images.real)
-        xp.sin(stack[start : start + k], out=images.imag)
-        images *= amplitude
+        # cos, sin into a contiguous temporary (numpy's SIMD loops), times A into the
+        # strided real and imaginary views: the field's values, in fewer passes than
+        # writing cos/sin strided and multiplying the complex buffer
+        t = tmp[:k]
+        xp.cos(stack[start : start + k], out=t)
+        xp.multiply(t, amp, out=images.real)
+        xp.sin(stack[start : start + k], out=t)
+        xp.multiply(t, amp, out=images.imag)
 
     square = ph.shape[-2] == p and xp.ndim(amplitude) <= 2
     peak = _fftw_peaks(stack.shape[0], p, size, fill, backend) if square else None
