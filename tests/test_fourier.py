@@ -178,3 +178,32 @@ def test_fftw_plans_give_the_same_bits_in_every_process(tmp_path):
     ]  # fmt: skip
     assert len(set(runs)) == 1 and len(runs[0]) == 64
     assert list(tmp_path.iterdir()) == []  # no wisdom file, no cache
+
+
+@pytest.mark.skipif(not _has_pyfftw(), reason="pyfftw not installed")
+def test_fftw_threads_do_not_change_the_bits():
+    """The FFTW blocks of a stack shared among 1, 2 or 3 Python threads (each with its own
+    buffers and the same heuristic plan): the same bits for every image, as a stack and
+    alone, for the spectra, the fused peak from phases and the intensity argmax."""
+    rng = np.random.default_rng(11)
+    n = 3 * fourier.MIN_BLOCKS_PER_THREAD * fourier.FFTW_BLOCK + 1  # 3 threads' worth, odd
+    phase = rng.normal(scale=2.0, size=(n, 48, 48)).astype(np.float32)
+    amp = (np.hypot(*np.mgrid[-24:24, -24:24]) < 22).astype(np.float32)
+    field = fourier.pupil_field(phase, amp)
+    ref = {
+        "fft": fourier.fft2_padded(field, 96, 1, "pyfftw"),
+        "peak": fourier.padded_peak_from_phase(phase, amp, 96, 1, "pyfftw"),
+        "argmax": fourier.padded_intensity_argmax(field, 96, 1, "pyfftw"),
+    }
+    for w in (2, 3):
+        np.testing.assert_array_equal(fourier.fft2_padded(field, 96, w, "pyfftw"), ref["fft"])
+        peak = fourier.padded_peak_from_phase(phase, amp, 96, w, "pyfftw")
+        np.testing.assert_array_equal(peak, ref["peak"])
+        idx = fourier.padded_intensity_argmax(field, 96, w, "pyfftw")
+        np.testing.assert_array_equal(idx, ref["argmax"])
+    alone = np.stack([fourier.padded_peak_from_phase(phase[i], amp, 96, 2, "pyfftw")
+                      for i in range(n)])  # fmt: skip
+    np.testing.assert_array_equal(alone, ref["peak"])
+    # and the spectra are the padded DFT (float64 check)
+    exact = np.fft.fft2(field.astype(np.complex128), s=(96, 96))
+    assert np.abs(ref["fft"] - exact).max() <= 1e-6 * np.abs(exact).max()

@@ -31,6 +31,7 @@ BLAS threads are set here too (:class:`single_thread_blas`).
 from __future__ import annotations
 
 import os
+import threading
 
 import numpy
 import scipy.fft
@@ -260,8 +261,8 @@ class FFTWBlockPlan:
     sees the same plan and the same arithmetic whatever the stack's length: results are
     batch-invariant (an image gives the same bits alone and at any position of a block,
     tests/test_fourier.py). Measured interleaved on the project's 2-core machine (P = 128,
-    Q = 256, complex64, one thread; field from the phase, FFT and ``max |F|``): 0.77-0.83 ms
-    per image, against 1.06-1.10 ms for the former measured rows-then-columns plan
+    Q = 256, complex64, one thread; field from the phase, FFT and ``max |F|``): 0.77-0.89 ms
+    per image, against 0.88-1.10 ms for the former measured rows-then-columns plan
     (docs/benchmarks.md); at one image per block the three buffers (2.5 MB) stay within
     the 2 MB L2 cache of a core, ~10 % less again.
 
@@ -330,11 +331,14 @@ class FFTWBlockPlan:
         return self._spectrum
 
 
-_FFTW_PLANS: dict[tuple[int, int, int, int], FFTWBlockPlan] = {}
+_FFTW_PLANS: dict[tuple[int, int, int, int, int], FFTWBlockPlan] = {}
+_PLAN_LOCK = threading.Lock()
 
 
-def fftw_block_plan(p: int, q: int, block: int, threads: int | None = None) -> FFTWBlockPlan:
-    """The cached :class:`FFTWBlockPlan` for ``(P, Q, block, threads)`` (built once per
+def fftw_block_plan(
+    p: int, q: int, block: int, threads: int | None = None, slot: int = 0
+) -> FFTWBlockPlan:
+    """The cached :class:`FFTWBlockPlan` for ``(P, Q, block, threads, slot)`` (built once per
     process).
 
     Parameters
@@ -347,6 +351,9 @@ def fftw_block_plan(p: int, q: int, block: int, threads: int | None = None) -> F
         Images per block.
     threads : int, optional
         FFTW threads (default :func:`fftw_threads`).
+    slot : int, default 0
+        Which copy: each Python thread that transforms at the same time needs its own
+        buffers (:func:`dspgd.optics.fourier._fftw_blocks`); every copy has the same plan.
 
     Returns
     -------
@@ -354,10 +361,36 @@ def fftw_block_plan(p: int, q: int, block: int, threads: int | None = None) -> F
         The plan.
     """
     t = fftw_threads() if threads is None else threads
-    key = (p, q, block, t)
-    if key not in _FFTW_PLANS:
-        _FFTW_PLANS[key] = FFTWBlockPlan(p, q, block, t)
-    return _FFTW_PLANS[key]
+    key = (p, q, block, t, slot)
+    plan = _FFTW_PLANS.get(key)
+    if plan is None:
+        with _PLAN_LOCK:  # FFTW's planner is not thread-safe
+            plan = _FFTW_PLANS.get(key)
+            if plan is None:
+                plan = _FFTW_PLANS[key] = FFTWBlockPlan(p, q, block, t)
+    return plan
+
+
+_POOL: list = []
+
+
+def thread_pool():
+    """The process's thread pool for transforms on several cores (created on first use,
+    :func:`default_workers` threads; see :func:`dspgd.optics.fourier._fftw_blocks`).
+
+    Returns
+    -------
+    concurrent.futures.ThreadPoolExecutor
+        The pool.
+    """
+    if not _POOL or _POOL[0] != os.getpid():  # none yet, or a forked child's copy
+        with _PLAN_LOCK:
+            if not _POOL or _POOL[0] != os.getpid():
+                from concurrent.futures import ThreadPoolExecutor
+
+                pool = ThreadPoolExecutor(max(1, default_workers()), "dspgd-fft")
+                _POOL[:] = [os.getpid(), pool]
+    return _POOL[1]
 
 
 # --- BLAS threads ---------------------------------------------------------------------------

@@ -54,6 +54,12 @@ CHUNK_IMAGES = 64
 #: this size (the transforms are bound by memory, not by per-call overhead).
 FFTW_BLOCK = 1
 
+#: A stack is shared among threads only when each gets at least this many FFTW blocks: waking
+#: a second core costs ~0.1 ms on the project's VM, as much as the transform of one image
+#: saves (measured: the two frames of one SPGD iteration, 630 against 597 us per image on
+#: one and two threads; 100 images, 843 against 430 us).
+MIN_BLOCKS_PER_THREAD = 8
+
 
 def pupil_field(phase: np.ndarray, amplitude: np.ndarray) -> np.ndarray:
     """Complex field ``A exp(i phase)``.
@@ -113,7 +119,7 @@ def fft2_padded(
     name = backend or fft_backend()
     field = xp.asarray(field)
     if name == "pyfftw" and _fftw_usable(field, size):
-        return _fftw_padded(field, size)
+        return _fftw_padded(field, size, workers)
     w = default_workers() if workers is None else workers
     src = field.reshape((-1,) + field.shape[-2:])
     if src.shape[0] <= CHUNK_IMAGES:
@@ -130,16 +136,48 @@ def _scipy_padded(field: np.ndarray, size: int, workers: int) -> np.ndarray:
     return _be.fft(f, n=size, axis=-2, workers=workers, overwrite_x=True)
 
 
-def _fftw_padded(field: np.ndarray, q: int) -> np.ndarray:
+def _fftw_padded(field: np.ndarray, q: int, workers: int | None = None) -> np.ndarray:
     p = field.shape[-1]
-    plan = _be.fftw_block_plan(p, q, FFTW_BLOCK)
     src = field.reshape((-1, p, p))
     out = xp.empty((src.shape[0], q, q), dtype=np.complex64)
-    for start in range(0, src.shape[0], FFTW_BLOCK):
-        k = min(FFTW_BLOCK, src.shape[0] - start)
+
+    def body(plan, start, k):
         plan.images(k)[...] = src[start : start + k]
         out[start : start + k] = plan.execute()[:k]
+
+    _fftw_blocks(src.shape[0], p, q, body, workers)
     return out.reshape(field.shape[:-2] + (q, q))
+
+
+def _fftw_blocks(n: int, p: int, q: int, body, workers: int | None) -> None:
+    """Run ``body(plan, start, k)`` over the FFTW blocks of ``n`` images, on up to
+    ``workers`` threads (default :func:`~dspgd.backend.default_workers`: ``DSPGD_FFT_WORKERS``
+    or the usable cores; 1 in the workers of ``-j`` and of Dask), each with at least
+    :data:`MIN_BLOCKS_PER_THREAD` blocks.
+
+    Thread ``t`` takes a contiguous share of the blocks and its own plan of the same shape
+    (:func:`~dspgd.backend.fftw_block_plan` ``slot = t``): every image goes through the same
+    heuristic plan, on one FFTW thread, whichever thread runs it, so the bits do not depend
+    on the number of threads nor on the batch. FFTW and numpy release the GIL in their loops;
+    the threads block (never spin) while they wait, so a machine shared with other processes
+    slows them down gracefully, unlike FFTW's own threads (docs/benchmarks.md)."""
+    blocks = range(0, n, FFTW_BLOCK)
+    w = default_workers() if workers is None else workers
+    w = max(1, min(w, len(blocks) // MIN_BLOCKS_PER_THREAD))
+
+    def run(slot: int, share) -> None:
+        plan = _be.fftw_block_plan(p, q, FFTW_BLOCK, slot=slot)
+        for start in share:
+            body(plan, start, min(FFTW_BLOCK, n - start))
+
+    if w == 1:
+        run(0, blocks)
+        return
+    shares = [blocks[len(blocks) * t // w : len(blocks) * (t + 1) // w] for t in range(w)]
+    futures = [_be.thread_pool().submit(run, t, share) for t, share in enumerate(shares[1:], 1)]
+    run(0, shares[0])
+    for f in futures:
+        f.result()
 
 
 def padded_peak_intensity(
@@ -174,7 +212,7 @@ def padded_peak_intensity(
         images[...] = stack[start : start + k]
 
     usable = _fftw_usable(stack, size)
-    peak = _fftw_peaks(stack.shape[0], p, size, fill, backend) if usable else None
+    peak = _fftw_peaks(stack.shape[0], p, size, fill, backend, workers) if usable else None
     if peak is None:
         peak = xp.empty(stack.shape[0])
         for start in range(0, stack.shape[0], CHUNK_IMAGES):
@@ -220,21 +258,21 @@ def padded_peak_from_phase(
     lead, p = ph.shape[:-2], ph.shape[-1]
     stack = ph.reshape((-1,) + ph.shape[-2:])
 
-    amp = xp.asarray(amplitude, dtype=np.float32)
-    tmp = xp.empty((FFTW_BLOCK,) + ph.shape[-2:], dtype=np.float32)
+    amp = xp.asarray(amplitude)  # float64 A: the products in float64, as in pupil_field
 
     def fill(images, start, k):
         # cos, sin into a contiguous temporary (numpy's SIMD loops), times A into the
         # strided real and imaginary views: the field's values, in fewer passes than
-        # writing cos/sin strided and multiplying the complex buffer
-        t = tmp[:k]
+        # writing cos/sin strided and multiplying the complex buffer (one temporary per
+        # call: calls may run on several threads)
+        t = xp.empty((k,) + ph.shape[-2:], dtype=np.float32)
         xp.cos(stack[start : start + k], out=t)
         xp.multiply(t, amp, out=images.real)
         xp.sin(stack[start : start + k], out=t)
         xp.multiply(t, amp, out=images.imag)
 
     square = ph.shape[-2] == p and xp.ndim(amplitude) <= 2
-    peak = _fftw_peaks(stack.shape[0], p, size, fill, backend) if square else None
+    peak = _fftw_peaks(stack.shape[0], p, size, fill, backend, workers) if square else None
     if peak is None:
         peak = xp.empty(stack.shape[0])
         for start in range(0, stack.shape[0], CHUNK_IMAGES):
@@ -283,7 +321,11 @@ def padded_intensity_argmax(
         return psf.reshape(len(f), -1).argmax(axis=-1)
 
     usable = _fftw_usable(stack, size)
-    idx = _fftw_map(stack.shape[0], p, size, fill, argmax, backend, np.int64) if usable else None
+    idx = (
+        _fftw_map(stack.shape[0], p, size, fill, argmax, backend, np.int64, workers)
+        if usable
+        else None
+    )
     if idx is None:
         idx = xp.empty(stack.shape[0], dtype=np.int64)
         for start in range(0, stack.shape[0], CHUNK_IMAGES):
@@ -297,22 +339,29 @@ def _abs_max(f: np.ndarray) -> np.ndarray:
     return xp.abs(f).max(axis=(-2, -1))
 
 
-def _fftw_peaks(n: int, p: int, q: int, fill, backend: str | None) -> np.ndarray | None:
-    return _fftw_map(n, p, q, fill, _abs_max, backend, np.float64)
+def _fftw_peaks(
+    n: int, p: int, q: int, fill, backend: str | None, workers: int | None = None
+) -> np.ndarray | None:
+    return _fftw_map(n, p, q, fill, _abs_max, backend, np.float64, workers)
 
 
-def _fftw_map(n: int, p: int, q: int, fill, reduce, backend: str | None, dtype=np.int64):
+def _fftw_map(
+    n: int, p: int, q: int, fill, reduce, backend: str | None, dtype=np.int64,
+    workers: int | None = None,
+):  # fmt: skip
     """``reduce(spectra)`` over ``n`` images through FFTW blocks, ``fill(slots, start, k)``
-    writing images ``start .. start + k`` into the plan's input slots: ``(n,)`` of ``dtype``;
-    None when FFTW is not in use (scipy backend, or an image larger than the grid)."""
+    writing images ``start .. start + k`` into the plan's input slots (``fill`` may run on
+    several threads at once, each with its own slots): ``(n,)`` of ``dtype``; None when FFTW
+    is not in use (scipy backend, or an image larger than the grid)."""
     if (backend or fft_backend()) != "pyfftw" or p > q:
         return None
-    plan = _be.fftw_block_plan(p, q, FFTW_BLOCK)
     out = xp.empty(n, dtype=dtype)
-    for start in range(0, n, FFTW_BLOCK):
-        k = min(FFTW_BLOCK, n - start)
+
+    def body(plan, start, k):
         fill(plan.images(k), start, k)
         out[start : start + k] = reduce(plan.execute()[:k])
+
+    _fftw_blocks(n, p, q, body, workers)
     return out
 
 
