@@ -207,3 +207,25 @@ def test_fftw_threads_do_not_change_the_bits():
     # and the spectra are the padded DFT (float64 check)
     exact = np.fft.fft2(field.astype(np.complex128), s=(96, 96))
     assert np.abs(ref["fft"] - exact).max() <= 1e-6 * np.abs(exact).max()
+
+
+@pytest.mark.skipif(not _has_pyfftw(), reason="pyfftw not installed")
+def test_fftw_callers_on_several_threads_do_not_share_buffers():
+    """Four threads (as in a Dask worker with several) transform different stacks at the same
+    time, repeatedly: each gets exactly what it gets alone."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = np.random.default_rng(5)
+    phases = rng.normal(scale=2.0, size=(4, 3, 32, 32)).astype(np.float32)
+    amp = np.ones((32, 32), np.float32)
+    alone = [fourier.padded_peak_from_phase(ph, amp, 64, 1, "pyfftw") for ph in phases]
+
+    def work(i):
+        return [fourier.padded_peak_from_phase(phases[i], amp, 64, 1, "pyfftw")
+                for _ in range(50)]  # fmt: skip
+
+    with ThreadPoolExecutor(4) as pool:
+        results = list(pool.map(work, range(4)))
+    for i, runs in enumerate(results):
+        for r in runs:
+            np.testing.assert_array_equal(r, alone[i])

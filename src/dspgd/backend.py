@@ -331,15 +331,16 @@ class FFTWBlockPlan:
         return self._spectrum
 
 
-_FFTW_PLANS: dict[tuple[int, int, int, int, int], FFTWBlockPlan] = {}
+_PLANS = threading.local()  # each thread its own plans: a plan's buffers serve one caller
 _PLAN_LOCK = threading.Lock()
 
 
-def fftw_block_plan(
-    p: int, q: int, block: int, threads: int | None = None, slot: int = 0
-) -> FFTWBlockPlan:
-    """The cached :class:`FFTWBlockPlan` for ``(P, Q, block, threads, slot)`` (built once per
-    process).
+def fftw_block_plan(p: int, q: int, block: int, threads: int | None = None) -> FFTWBlockPlan:
+    """The calling thread's cached :class:`FFTWBlockPlan` for ``(P, Q, block, threads)``.
+
+    Built once per thread: a plan's buffers can serve one transform at a time, so every
+    thread that transforms (dspgd's pool threads, the threads of a Dask worker with several,
+    a user's) has its own copy, all with the same plan and the same bits.
 
     Parameters
     ----------
@@ -351,9 +352,6 @@ def fftw_block_plan(
         Images per block.
     threads : int, optional
         FFTW threads (default :func:`fftw_threads`).
-    slot : int, default 0
-        Which copy: each Python thread that transforms at the same time needs its own
-        buffers (:func:`dspgd.optics.fourier._fftw_blocks`); every copy has the same plan.
 
     Returns
     -------
@@ -361,13 +359,14 @@ def fftw_block_plan(
         The plan.
     """
     t = fftw_threads() if threads is None else threads
-    key = (p, q, block, t, slot)
-    plan = _FFTW_PLANS.get(key)
+    key = (p, q, block, t)
+    cache = getattr(_PLANS, "plans", None)
+    if cache is None:
+        cache = _PLANS.plans = {}
+    plan = cache.get(key)
     if plan is None:
         with _PLAN_LOCK:  # FFTW's planner is not thread-safe
-            plan = _FFTW_PLANS.get(key)
-            if plan is None:
-                plan = _FFTW_PLANS[key] = FFTWBlockPlan(p, q, block, t)
+            plan = cache[key] = FFTWBlockPlan(p, q, block, t)
     return plan
 
 

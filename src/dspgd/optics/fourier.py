@@ -155,27 +155,29 @@ def _fftw_blocks(n: int, p: int, q: int, body, workers: int | None) -> None:
     or the usable cores; 1 in the workers of ``-j`` and of Dask), each with at least
     :data:`MIN_BLOCKS_PER_THREAD` blocks.
 
-    Thread ``t`` takes a contiguous share of the blocks and its own plan of the same shape
-    (:func:`~dspgd.backend.fftw_block_plan` ``slot = t``): every image goes through the same
-    heuristic plan, on one FFTW thread, whichever thread runs it, so the bits do not depend
-    on the number of threads nor on the batch. FFTW and numpy release the GIL in their loops;
-    the threads block (never spin) while they wait, so a machine shared with other processes
-    slows them down gracefully, unlike FFTW's own threads (docs/benchmarks.md)."""
+    Each thread takes a contiguous share of the blocks and uses its own plan of the same
+    shape (:func:`~dspgd.backend.fftw_block_plan` keeps one per thread): every image goes
+    through the same heuristic plan, on one FFTW thread, whichever thread runs it, so the
+    bits do not depend on the number of threads nor on the batch, and callers on several
+    threads (a Dask worker with several) never share buffers. FFTW and numpy release the GIL
+    in their loops; the threads block (never spin) while they wait, so a machine shared with
+    other processes slows them down gracefully, unlike FFTW's own threads
+    (docs/benchmarks.md)."""
     blocks = range(0, n, FFTW_BLOCK)
     w = default_workers() if workers is None else workers
     w = max(1, min(w, len(blocks) // MIN_BLOCKS_PER_THREAD))
 
-    def run(slot: int, share) -> None:
-        plan = _be.fftw_block_plan(p, q, FFTW_BLOCK, slot=slot)
+    def run(share) -> None:
+        plan = _be.fftw_block_plan(p, q, FFTW_BLOCK)  # this thread's own buffers
         for start in share:
             body(plan, start, min(FFTW_BLOCK, n - start))
 
     if w == 1:
-        run(0, blocks)
+        run(blocks)
         return
     shares = [blocks[len(blocks) * t // w : len(blocks) * (t + 1) // w] for t in range(w)]
-    futures = [_be.thread_pool().submit(run, t, share) for t, share in enumerate(shares[1:], 1)]
-    run(0, shares[0])
+    futures = [_be.thread_pool().submit(run, share) for share in shares[1:]]
+    run(shares[0])
     for f in futures:
         f.result()
 
