@@ -71,7 +71,7 @@ RESULTS = [*runner.QUANTITIES, "frames", "fitting_limit", "final_wrapped_rms", "
 
 
 def _env() -> dict:
-    return os.environ | {"PYTHONPATH": SRC, "DSPGD_FFT_BACKEND": "scipy", "DSPGD_FFT_WORKERS": "1"}
+    return os.environ | {"PYTHONPATH": SRC, "DSPGD_FFT_WORKERS": "1"}
 
 
 def _cli(*args, **kw) -> subprocess.CompletedProcess:

@@ -15,6 +15,10 @@ from pathlib import Path
 
 from dspgd.experiments.schema import ConfigError
 
+#: Attempts to take a lock, :data:`LOCK_RETRY_S` apart while it is empty or half written.
+LOCK_ATTEMPTS = 40
+LOCK_RETRY_S = 0.05
+
 
 def _alive(pid: int) -> bool:
     try:
@@ -38,7 +42,9 @@ class StoreLock:
 
     def acquire(self) -> None:
         info = {"pid": os.getpid(), "host": socket.gethostname(), "since": time.time()}
-        for _ in range(3):
+        # a lock just created by another writer is empty until that writer has written its
+        # owner (microseconds, longer on a loaded machine): look again for up to ~2 s
+        for _ in range(LOCK_ATTEMPTS):
             try:
                 fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
             except FileExistsError:
@@ -70,12 +76,16 @@ class StoreLock:
         raise ConfigError(f"{self.what}: cannot take the lock {str(self.path)!r}")
 
     def _owner(self) -> dict | None:
+        """The owner written in the lock, or None (after a short wait) when the lock has
+        vanished or is still empty or half written."""
         try:
-            text = self.path.read_text()
-            return json.loads(text) if text else None
+            owner = json.loads(self.path.read_text())
+            if isinstance(owner, dict):
+                return owner
         except (OSError, ValueError):
-            time.sleep(0.05)
-            return None
+            pass
+        time.sleep(LOCK_RETRY_S)
+        return None
 
     def release(self) -> None:
         if self.held:
