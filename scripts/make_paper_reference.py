@@ -16,6 +16,10 @@ then this script on ``DIR``, which holds only that file), for a deliberate chang
 * ``fig11b.nc`` (issue #12, item 6): the ``wfc`` method's reconstructor is the MAP
   (minimum-variance) one with Kolmogorov priors (``wfc.reconstructor = "map"``), no longer
   the truncated SVD at ``rcond = 1e-3``; only the wfc point changed.
+* ``fig11b.nc`` again (session 5): the WFC measures its interaction matrix on the plant's
+  calibration source (no turbulence, ``SimulatedPlant.calibration_source``) instead of on the
+  aberrated wavefront; only the wfc point changed (Strehl by <= 5e-7: the diffractive
+  Shack-Hartmann's response to a push-pull poke depends slightly on the aberration).
 
 Every per-iteration and per-realization quantity is kept; the residual maps are not (their
 RMS is ``residual_rms``). Points are stored flat, one variable per

@@ -288,3 +288,41 @@ def test_dspgd1_perturbation_reading_from_a_config():
     assert ctl.weighting == "perturbation"
     np.testing.assert_array_equal(ctl.update_weights, np.ones(5))
     np.testing.assert_allclose(ctl.perturbation_weights, rho / rho.max())
+
+
+def _ar1(realizations=(0, 1)):
+    from dspgd.aberrations import ModalProcess
+    from dspgd.optics.turbulence import ZernikeAR1
+
+    model = ZernikeAR1(1.0, d_over_r0=6.0, diameter=SYSTEM.pupil.diameter, frame_rate=1000.0,
+                       max_radial_order=11, form="paper")  # fmt: skip
+    return ModalProcess(model, model.basis(SYSTEM.pupil), 1, list(realizations))
+
+
+def test_calibration_source_frames_see_no_turbulence_and_the_clock_runs():
+    """Inside ``calibration_source`` a frame is that of a plant without aberration (same
+    slopes, same metric), and the dynamic screen's clock advances as outside."""
+    plant = build_plant("wfc", _ar1(), SYSTEM, seed=3)
+    flat = build_plant("wfc", StaticAberration(np.zeros((2, 128, 128), np.float32)), SYSTEM)
+    u = np.random.default_rng(0).normal(scale=0.2, size=(2, 3, plant.n_commands))
+    with plant.calibration_source():
+        inside = plant.measure(u)
+    np.testing.assert_array_equal(inside.slopes, flat.measure(u).slopes)
+    np.testing.assert_array_equal(inside.metric, flat.measure(u).metric)
+    assert plant.frame == 3
+    after = plant.measure(u[:, :1])  # the turbulence is back, at frame 3
+    again = build_plant("wfc", _ar1(), SYSTEM, seed=3)
+    again.measure(u)
+    np.testing.assert_array_equal(after.slopes, again.measure(u[:, :1]).slopes)
+    assert np.abs(after.slopes - flat.measure(u[:, :1]).slopes).max() > 1.0
+
+
+@pytest.mark.slow
+def test_wfc_corrects_ar1_turbulence():
+    """The WFC baseline on the AR(1) screens of Fig. 13 at 1 m/s (radial orders <= 11, tilt
+    included): with its interaction matrix from the calibration source it reaches > 0.9 in
+    10 frames (measured on 4 screens: 0.93-0.95 after 10 iterations, against a start of 0.16;
+    calibrated on the turbulence instead, every screen diverged to ~0.001)."""
+    plant, ctl = build("wfc", _ar1(), SYSTEM)
+    h = run_loop(plant, ctl, 10, seed=1)
+    assert np.all(h.strehl[:, 0] < 0.3) and np.all(h.strehl[:, -1] > 0.9), h.strehl[:, [0, -1]]

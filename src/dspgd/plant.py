@@ -28,6 +28,10 @@ Optional, for methods that need them (a bench supplies them from its calibration
   at its limit stops integrating; :mod:`dspgd.control.base`). None or absent: unlimited.
 * ``max_step``: largest change of any command in one controller iteration (command units);
   None or absent: unlimited.
+* ``calibration_source()``: a context manager inside which frames are taken on the system's
+  calibration source, without the turbulence (as AO systems measure interaction matrices on
+  an internal source); the clock keeps running. The WFC baseline calibrates inside it when
+  the plant has it; a bench without one calibrates on whatever light it has.
 
 Example of a plant written outside the package (a bench driver)::
 

@@ -15,6 +15,8 @@ run recorder, without costing a frame.
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
@@ -208,6 +210,31 @@ class SimulatedPlant:
 
     # --- clock ---
 
+    #: True inside :meth:`calibration_source`.
+    _calibrating: bool = False
+
+    @contextlib.contextmanager
+    def calibration_source(self) -> Iterator[SimulatedPlant]:
+        """Frames taken inside are of the calibration source: the incident phase is zero
+        (no turbulence), everything else as usual (mirror, tip/tilt stage, sensors, noise;
+        the frame counter and a dynamic screen's clock keep running).
+
+        AO systems measure their interaction matrix on an internal source; on an evolving
+        screen a push-pull calibration would otherwise see the turbulence's change between
+        the push and the pull (an AR(1) screen at 1 m/s moves 0.17 rad RMS per frame, more
+        than a 0.1 rad poke's signal). Used by the WFC baseline (:mod:`dspgd.control.wfc`).
+
+        Yields
+        ------
+        SimulatedPlant
+            This plant.
+        """
+        self._calibrating = True
+        try:
+            yield self
+        finally:
+            self._calibrating = False
+
     def reset(self) -> None:
         """Back to frame 0; re-seeds the noise streams."""
         self.aberration.reset()
@@ -343,7 +370,11 @@ class SimulatedPlant:
                 self._noise_rng.standard_normal((k, act.shape[-1]))
                 * self._command_std[:, None, None]
             ).astype(np.float32)
-        incident = self.aberration.phase(frames)  # (B, K, P, P); a view for static screens
+        if self._calibrating:  # the calibration source: no turbulence, the clock still runs
+            p = self.pupil.n_pix
+            incident = np.broadcast_to(np.zeros((1, 1, p, p), np.float32), (b, k, p, p))
+        else:
+            incident = self.aberration.phase(frames)  # (B, K, P, P); a view if static
         metric, local, slopes = [], [], []
         for rows in self._row_blocks(b, k):
             m, lo, sl = self._frames_of_rows(rows, incident[rows] + self.mirror.phase(act[rows]))

@@ -2,14 +2,19 @@
 
 At :meth:`WFC.start` the interaction matrix ``D`` (``(2S, n)``, slopes per unit command) is
 measured by push-pull pokes of amplitude ``poke`` on every actuator, all ``2n`` frames in one
-``measure`` call (``K = 2n``: ``+poke e_0 .. +poke e_{n-1}``, then ``-poke e_0 ..
--poke e_{n-1}``)::
+``measure`` call (``K = 2n``: ``+poke e_0, -poke e_0, +poke e_1, -poke e_1, ...``: the push
+and the pull of an actuator in adjacent frames)::
 
     D[:, c] = (s(+poke e_c) - s(-poke e_c)) / (2 poke)
 
 where a slope vector is ``Reading.slopes`` flattened x then y (``(2, S) -> (2S,)``). The
 push-pull difference cancels the static aberration present during calibration and the
-second-order response. The reconstructor is
+second-order response; an aberration that evolves (AR(1) screens) would enter a column through
+its change between the push and the pull, so the calibration runs on the plant's calibration
+source when it has one (``plant.calibration_source()``, no turbulence, as AO systems calibrate
+on an internal source; :class:`~dspgd.simulation.SimulatedPlant` has it, a bench may not).
+On the AR(1) setup of ``beyond`` (0.17 rad RMS of change per frame against a 0.1 rad poke) a
+calibration on the turbulence made the loop diverge on every screen. The reconstructor is
 
 * zonal (default): ``R = pinv(D)``, shape ``(n, 2S)``;
 * modal (``modal_matrix=M``, ``(n, M_modes)``): ``R = M pinv(D M)``,
@@ -46,6 +51,8 @@ decays as ``(1 - gain)^k``. Every realization of the batch gets its own ``D`` an
 """
 
 from __future__ import annotations
+
+import contextlib
 
 import numpy as np
 
@@ -190,14 +197,20 @@ class WFC(Controller):
                 f"modal_matrix has shape {self.modal_matrix.shape}: expected ({n}, n_modes) "
                 f"for a plant with n_commands={n}"
             )
-        pokes = np.concatenate([np.eye(n), -np.eye(n)]) * self.poke  # (2n, n)
+        # push and pull of each actuator in adjacent frames (+e_0, -e_0, +e_1, -e_1, ...), so
+        # that an aberration that evolves during the calibration (a dynamic screen) enters a
+        # column only through its change over one frame, not over n frames
+        pokes = np.stack([np.eye(n), -np.eye(n)], axis=1).reshape(2 * n, n) * self.poke
         # pokes around u = 0 (the commands at start), passed as a read-only broadcast view:
         # no B copies of the (2n, n) pattern (B * 2n * n floats for a 32 x 32 mirror)
         commands = np.broadcast_to(pokes, (self.batch, 2 * n, n))
-        reading = measure(plant, commands, self.name, slopes=True)
+        # on the plant's calibration source when it has one (no turbulence: dspgd.plant)
+        source = getattr(plant, "calibration_source", None)
+        with source() if source is not None else contextlib.nullcontext():
+            reading = measure(plant, commands, self.name, slopes=True)
         slopes = reading.slopes.reshape(self.batch, 2 * n, -1)  # (B, 2n, 2S), x then y
         self.n_slopes = slopes.shape[2]
-        d = (slopes[:, :n] - slopes[:, n:]) / (2.0 * self.poke)  # (B, n, 2S)
+        d = (slopes[:, 0::2] - slopes[:, 1::2]) / (2.0 * self.poke)  # (B, n, 2S)
         self.interaction_matrix = np.ascontiguousarray(np.swapaxes(d, 1, 2))  # (B, 2S, n)
         d = self.interaction_matrix
         if self.modal_matrix is not None:
