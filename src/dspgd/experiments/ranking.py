@@ -8,7 +8,8 @@ Per method and configuration, from a results file:
   dynamic turbulence), in iterations and in sensor frames (``frames[i]``, calibration
   included). A realization that never gets there within the run is *censored*: its time is
   taken as infinite, so it sits above every reached one;
-* the **median** over realizations (``numpy.median``; with a censored realization in the
+* the **median** over realizations (:func:`~dspgd.experiments.censored.censored_median`, the
+  same values as ``numpy.median``; with a censored realization in the
   middle it is infinite: "not reached", i.e. over half the screens need more than the run),
   with a **bootstrap 95 % interval**: :data:`BOOTSTRAP` resamples of the realizations with
   replacement (generator ``numpy.random.default_rng(BOOTSTRAP_SEED)``), the median of each,
@@ -31,6 +32,8 @@ from dataclasses import dataclass
 import numpy as np
 import xarray as xr
 
+from dspgd.experiments.censored import bootstrap_indices, censored_median, first_reach, interval
+
 #: Fractions of the fitting limit the ranking times.
 LEVELS = (0.8, 0.9)
 #: Bootstrap resamples of the median's interval, and the seed of their generator.
@@ -38,46 +41,12 @@ BOOTSTRAP = 2000
 BOOTSTRAP_SEED = 0
 
 
-def first_reach(strehl: np.ndarray, limit: np.ndarray, level: float) -> np.ndarray:
-    """First iteration at which each realization reaches ``level`` of its fitting limit.
-
-    Parameters
-    ----------
-    strehl : numpy.ndarray
-        True Strehl, shape ``(R, I)`` (realization, iteration).
-    limit : numpy.ndarray
-        Fitting limit, shape ``(R, I)`` (instantaneous) or ``(R,)`` (static).
-    level : float
-        Fraction of the limit, in (0, 1].
-
-    Returns
-    -------
-    numpy.ndarray
-        Shape ``(R,)`` float64: the iteration index, ``inf`` where never reached.
-    """
-    s = np.asarray(strehl, dtype=np.float64)
-    lim = np.asarray(limit, dtype=np.float64)
-    if lim.ndim == 1:
-        lim = lim[:, None]
-    with np.errstate(invalid="ignore"):
-        hit = s >= level * lim
-    first = np.argmax(hit, axis=1).astype(np.float64)
-    first[~hit.any(axis=1)] = np.inf
-    return first
-
-
 def median_interval(values: np.ndarray) -> tuple[float, float, float]:
     """Median of ``values`` ``(R,)`` (``inf`` = censored) and its bootstrap 95 % interval
     (see the module docstring): ``(median, low, high)``."""
     v = np.asarray(values, dtype=np.float64)
-    rng = np.random.default_rng(BOOTSTRAP_SEED)
-    idx = rng.integers(0, v.size, size=(BOOTSTRAP, v.size))
-    with np.errstate(invalid="ignore"):
-        meds = np.median(v[idx], axis=1)
-        med = float(np.median(v))
-    low = float(np.percentile(meds, 2.5, method="lower"))
-    high = float(np.percentile(meds, 97.5, method="higher"))
-    return med, low, high
+    meds = censored_median(v[bootstrap_indices(v.size, BOOTSTRAP, BOOTSTRAP_SEED)])
+    return (float(censored_median(v)), *interval(meds))
 
 
 @dataclass(frozen=True)
@@ -127,7 +96,7 @@ def ranking(ds: xr.Dataset, configuration: int) -> list[Row]:
         frames = ds["frames"].isel(sel).values.astype(np.float64)
         its, frs, reached = {}, {}, {}
         for lvl in LEVELS:
-            k = first_reach(strehl, limit, lvl)
+            k = first_reach(strehl, lvl * np.asarray(limit, dtype=np.float64))
             ok = np.isfinite(k)
             f = np.full(k.shape, np.inf)
             f[ok] = frames[k[ok].astype(int)]

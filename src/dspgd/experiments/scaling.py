@@ -56,6 +56,12 @@ import numpy as np
 import tomli_w
 
 from dspgd._compat import tomllib
+from dspgd.experiments.censored import (  # noqa: F401 - re-exported for the study's users
+    bootstrap_indices,
+    censored_median,
+    first_reach,
+    interval,
+)
 from dspgd.experiments.schema import ConfigError
 
 #: Version of ``tuning.json`` and ``scaling.json``.
@@ -583,59 +589,6 @@ def tune_all(plan: Plan, out: Path, ex: Any, log: Callable[[str], None]) -> dict
 # --------------------------------------------------------------------------------------------
 # the statistics: first reach, censored medians, bootstrap, exponent, verdict
 # --------------------------------------------------------------------------------------------
-
-
-def first_reach(strehl: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """First iteration at which each curve reaches its target.
-
-    Parameters
-    ----------
-    strehl : ndarray, shape (R, I + 1)
-        True Strehl per realization, iteration 0 the initial state.
-    target : ndarray, shape (R,)
-        The level per realization (e.g. 0.8 x its fitting limit).
-
-    Returns
-    -------
-    ndarray, shape (R,), float
-        The iteration index, ``inf`` where the curve never reaches it (censored at the
-        budget ``I``).
-    """
-    s = np.asarray(strehl, dtype=float)
-    hit = s >= np.asarray(target, dtype=float)[:, None]
-    k = np.argmax(hit, axis=1).astype(float)
-    k[~hit.any(axis=1)] = np.inf
-    return k
-
-
-def censored_median(k: np.ndarray, axis: int = -1) -> np.ndarray:
-    """Median with censored values (``inf``) ordered above every observed one.
-
-    Exact for right-censored data: the median is finite when its middle order statistic(s)
-    are observed (fewer than half the values censored; for an even count both middle ones
-    observed) and ``inf`` ("> budget") otherwise."""
-    k = np.sort(np.asarray(k, dtype=float), axis=axis)
-    n = k.shape[axis]
-    lo = np.take(k, (n - 1) // 2, axis=axis)
-    hi = np.take(k, n // 2, axis=axis)
-    with np.errstate(invalid="ignore"):
-        return np.where(np.isinf(lo) | np.isinf(hi), np.inf, 0.5 * (lo + hi))
-
-
-def bootstrap_indices(n: int, replicates: int, seed: int) -> np.ndarray:
-    """``(replicates, n)`` resampled realization indices (with replacement)."""
-    return np.random.default_rng(seed).integers(0, n, size=(replicates, n))
-
-
-def interval(values: np.ndarray, q: float = 0.95) -> tuple[float, float]:
-    """Percentile interval of bootstrap ``values`` (may hold ``inf``): the lower and upper
-    ``(1 - q) / 2`` order statistics, without interpolation."""
-    v = np.asarray(values, dtype=float)
-    v = v[~np.isnan(v)]
-    if v.size == 0:
-        return (math.nan, math.nan)
-    a = (1 - q) / 2
-    return (float(np.quantile(v, a, method="lower")), float(np.quantile(v, 1 - a, method="higher")))
 
 
 @dataclass(frozen=True)
