@@ -71,16 +71,26 @@ def check_finite(name: str, array) -> None:
 
     Costs one ``np.isfinite(array).all()`` when the array is finite (the usual case); only a
     failing array is searched for its first non-finite entry."""
+    found = _first_non_finite(array)
+    if found is None:
+        return
+    first, value, count = found
+    raise ValueError(
+        f"{name}[{', '.join(map(str, first))}] = {value!r}: must be finite "
+        f"({count} non-finite value(s))"
+    )
+
+
+def _first_non_finite(array) -> tuple[tuple[int, ...], float | complex, int] | None:
+    """``(index, value, count)`` of the first non-finite entry of a float or complex array
+    and the number of them; None when there is none (one ``np.isfinite(a).all()``)."""
     a = np.asarray(array)
     if a.dtype.kind not in "fc" or np.isfinite(a).all():
-        return
+        return None
     bad = ~np.isfinite(a)
     first = tuple(int(i) for i in np.argwhere(bad)[0])
     value = complex(a[first]) if a.dtype.kind == "c" else float(a[first])
-    raise ValueError(
-        f"{name}[{', '.join(map(str, first))}] = {value!r}: must be finite "
-        f"({int(bad.sum())} non-finite value(s))"
-    )
+    return first, value, int(bad.sum())
 
 
 def finite_outside(array, mask) -> np.ndarray:
@@ -169,19 +179,15 @@ def check_reading(reading, batch: int, k: int, realizations=None, shape: bool = 
         )
     for field in ("metric", "local", "slopes"):
         value = getattr(reading, field, None)
-        if value is None:
+        found = None if value is None else _first_non_finite(value)
+        if found is None:
             continue
-        a = np.asarray(value)
-        if a.dtype.kind not in "fc" or np.isfinite(a).all():
-            continue
-        bad = ~np.isfinite(a)
-        first = tuple(int(i) for i in np.argwhere(bad)[0])
-        v = complex(a[first]) if a.dtype.kind == "c" else float(a[first])
+        first, v, count = found
         r = int(realizations[first[0]]) if realizations is not None else first[0]
         frame = f", frame {first[1]} of {k}" if len(first) > 1 else ""
         raise NonFiniteReadingError(
             f"reading.{field}[{', '.join(map(str, first))}] = {v!r}: must be finite "
-            f"(realization {r}{frame}; {int(bad.sum())} non-finite value(s))",
+            f"(realization {r}{frame}; {count} non-finite value(s))",
             field,
             first,
             r,
