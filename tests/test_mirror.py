@@ -97,3 +97,20 @@ def test_group_matrix():
 def test_rejects_bad_input(kw):
     with pytest.raises((ValueError, TypeError), match=next(iter(kw))):
         DeformableMirror(PUPIL, **({"n_actuators": 8} | kw))
+
+
+def test_fitting_residual_is_the_least_squares_residual():
+    """``fitting_residual`` against an independent least squares (numpy.linalg.lstsq of the
+    influence functions over the aperture): the same residual, orthogonal to every influence
+    function; a phase the mirror can make leaves (almost) nothing."""
+    dm = DeformableMirror(PUPIL, 8)
+    rng = np.random.default_rng(3)
+    phase = ZernikeBasis(PUPIL, 15).phase(rng.normal(size=(2, 15))).astype(np.float32)
+    res = dm.fitting_residual(phase, rcond=0.0)
+    a = dm.influence_matrix.astype(np.float64)  # (n_valid, N*N)
+    v = phase[:, PUPIL.mask].astype(np.float64).T
+    ref = v - a @ np.linalg.lstsq(a, v, rcond=None)[0]
+    np.testing.assert_allclose(res[:, PUPIL.mask], ref.T, atol=1e-4 * np.abs(v).max())
+    assert np.abs(a.T @ res[:, PUPIL.mask].T).max() < 1e-3 * np.abs(a.T @ v).max()
+    made = dm.phase(rng.normal(scale=0.3, size=(2, 64)).astype(np.float32))
+    assert np.abs(dm.fitting_residual(made, rcond=0.0)).max() < 1e-3 * np.abs(made).max()

@@ -522,9 +522,7 @@ class SimulatedPlant:
         static = isinstance(self.aberration, StaticAberration)
         if static and self._static_limit is not None:
             return self._static_limit
-        dm = self.mirror
-        residual = incident - dm.phase(dm.fit(incident))
-        limit = self.farfield.peak_strehl(residual)
+        limit = self.farfield.peak_strehl(self.mirror.fitting_residual(incident))
         if static:
             self._static_limit = limit
         return limit

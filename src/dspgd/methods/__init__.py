@@ -286,8 +286,7 @@ def fitting_limit(
         Peak Strehl ratio of the fitting residual (:meth:`FarField.peak_strehl`).
     """
     if not tiptilt:
-        residual = aberration_phase - dm.phase(dm.fit(aberration_phase))
-        return FarField(dm.pupil).peak_strehl(residual)
+        return FarField(dm.pupil).peak_strehl(dm.fitting_residual(aberration_phase))
     pupil = dm.pupil
     basis = np.concatenate([dm.influence_matrix, tilt_planes(pupil)], axis=1)  # (n_valid, n+2)
     v = np.asarray(aberration_phase)[..., pupil.mask].astype(np.float64)

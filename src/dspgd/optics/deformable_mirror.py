@@ -262,6 +262,26 @@ class DeformableMirror:
         v = np.asarray(phase)[..., self.pupil.mask].astype(np.float64)
         return (v @ self.fitting_matrix(rcond).T).astype(np.float32)
 
+    def fitting_residual(self, phase: np.ndarray, rcond: float = 1e-3) -> np.ndarray:
+        """What the mirror cannot correct: ``phase - phase_dm(fit(phase))``.
+
+        The residual whose Strehl is the fitting limit (the best any controller can hold with
+        this mirror).
+
+        Parameters
+        ----------
+        phase : numpy.ndarray, shape (..., P, P)
+            Incident phase in rad; any leading axes.
+        rcond : float, default 1e-3
+            Relative singular-value cut-off of :meth:`fitting_matrix`, in [0, 1].
+
+        Returns
+        -------
+        numpy.ndarray, shape (..., P, P)
+            The residual phase in rad.
+        """
+        return phase - self.phase(self.fit(phase, rcond))
+
     def modal_matrix(self, basis: ZernikeBasis, rcond: float = 1e-3) -> np.ndarray:
         """Commands for unit coefficient of each mode of ``basis``: ``(N*N, n_modes)`` float64.
 
