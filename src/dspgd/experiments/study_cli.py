@@ -87,13 +87,6 @@ def study_command(path: Path, args: argparse.Namespace, t0: float) -> int:
         f"{plan.name}: wrote {args.outdir / 'SCALING.md'}, scaling.json and "
         f"scaling.{args.format} ({time.perf_counter() - t0:.1f} s in all)"
     )
-    if failures:
-        for f in failures:
-            print(f"dspgd: {f}", file=sys.stderr)
-        print(
-            f"dspgd: {len(failures)} tasks failed; the others are written; run the same "
-            "command again to retry the failed ones",
-            file=sys.stderr,
-        )
-        return 1
-    return 0
+    from dspgd.sweep.commands import report_failures
+
+    return report_failures(failures)

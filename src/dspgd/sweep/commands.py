@@ -171,16 +171,36 @@ def _sweep(args: argparse.Namespace) -> int:
             f"{sweep.name}: {len(done.written)} tasks written, {done.skipped} done earlier, "
             f"{len(done.failed)} failed, {done.seconds:.1f} s {where}; store {args.store}"
         )
-    if done.failed:
-        for f in done.failed:
-            print(f"dspgd: {f}", file=sys.stderr)
-        print(
-            f"dspgd: {len(done.failed)} of {done.total} tasks failed; the others are "
-            "written; run the same command again to retry the failed ones",
-            file=sys.stderr,
-        )
-        return 1
-    return 0
+    return report_failures(done.failed, done.total)
+
+
+def report_failures(failures: list, total: int | None = None) -> int:
+    """Print each failed task and the rerun hint to stderr; the exit status (1, or 0 when
+    nothing failed). Shared by ``dspgd sweep`` and the studies (``dspgd paper scaling``).
+
+    Parameters
+    ----------
+    failures : list
+        The failed tasks (their printed form names the task and the error).
+    total : int, optional
+        All tasks of the run, named in the hint when given.
+
+    Returns
+    -------
+    int
+        1 when ``failures`` is not empty, else 0.
+    """
+    if not failures:
+        return 0
+    for f in failures:
+        print(f"dspgd: {f}", file=sys.stderr)
+    of = f" of {total}" if total is not None else ""
+    print(
+        f"dspgd: {len(failures)}{of} tasks failed; the others are written; run the same "
+        "command again to retry the failed ones",
+        file=sys.stderr,
+    )
+    return 1
 
 
 def _show(args: argparse.Namespace) -> int:
