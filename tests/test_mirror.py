@@ -114,3 +114,40 @@ def test_fitting_residual_is_the_least_squares_residual():
     assert np.abs(a.T @ res[:, PUPIL.mask].T).max() < 1e-3 * np.abs(a.T @ v).max()
     made = dm.phase(rng.normal(scale=0.3, size=(2, 64)).astype(np.float32))
     assert np.abs(dm.fitting_residual(made, rcond=0.0)).max() < 1e-3 * np.abs(made).max()
+
+
+@pytest.mark.parametrize("dense", [False, True])
+def test_normal_route_of_large_mirrors_is_the_truncated_svd(monkeypatch, dense):
+    """Above ``PINV_MAX_COMMANDS`` the fit comes from the eigenvectors of ``H^T H`` (built
+    separably for the Gaussian mirror, as ``H^T H`` for a dense influence cube). Forced on a
+    small mirror, it agrees with ``numpy.linalg.pinv``'s truncated SVD: the same kept rank
+    (corner actuators cut), the same projector to 1e-6 of its largest entry (``H`` itself is
+    float32-rounded on the pinv side), and the same fitting residual to 1e-6 of the phase
+    (float32 rounding)."""
+    import dspgd.optics.deformable_mirror as dmm
+
+    pupil = Pupil(48)
+    n = 12
+    gauss = DeformableMirror(pupil, n)
+    mirror = (
+        (lambda: DeformableMirror(pupil, n, influence=gauss.influence_functions()))
+        if (dense)
+        else (lambda: DeformableMirror(pupil, n))
+    )
+    rng = np.random.default_rng(5)
+    phase = ZernikeBasis(pupil, 20).phase(rng.normal(size=(3, 20))).astype(np.float32)
+    old = mirror()
+    f_old, r_old = old.fitting_matrix(), old.fitting_residual(phase)
+    s = np.linalg.svd(old.influence_matrix, compute_uv=False)
+    rank = int((s >= 1e-3 * s[0]).sum())
+    assert 0 < rank < n * n  # the cut matters here (corner actuators)
+    monkeypatch.setattr(dmm, "PINV_MAX_COMMANDS", 0)
+    new = mirror()
+    r_new = new.fitting_residual(phase)  # the factored route, no (N^2, n_valid) matrix
+    assert new._normal[1e-3].shape == (n * n, rank) and not new._fitting
+    scale = np.abs(phase).max()  # float32 results: a few ulp of the phase
+    np.testing.assert_allclose(r_new, r_old, rtol=0, atol=1e-6 * scale)
+    np.testing.assert_allclose(new.fitting_matrix(), f_old, rtol=0, atol=1e-6 * np.abs(f_old).max())
+    # the residual is orthogonal to every influence function (the least-squares condition)
+    h = new.influence_matrix
+    assert np.abs(r_new[:, pupil.mask] @ h).max() < 1e-4 * np.abs(phase[:, pupil.mask] @ h).max()

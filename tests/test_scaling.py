@@ -211,3 +211,48 @@ def test_quick_is_only_for_studies(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert err.startswith("dspgd: error: --quick: only for the studies (scaling)")
     assert "\n" not in err and not (tmp_path / "o").exists()
+
+
+@pytest.mark.slow
+def test_diagnostics_every_k_resolves_k_to_k(tmp_path):
+    """``scaling.evaluations`` sets each case's ``[diagnostics] every``: the loop the
+    controller sees is the same, the true Strehl at the evaluated iterations is
+    bit-identical to the every-iteration run's, and K is the first evaluated iteration at
+    the level (never below the every-iteration K; at most k - 1 above it where the curve
+    stays at the level). The tuning is not an input of it (same gains, same cache
+    identity)."""
+    pytest.importorskip("zarr")
+    from dspgd.experiments.censored import first_reach
+    from dspgd.experiments.scaling import load_plan, run_study, store_path, tuning_identity
+    from dspgd.loop import diagnosed_iterations
+    from dspgd.study.zarr_store import open_store
+
+    one = tmp_path / "one.toml"
+    one.write_text(STUDY)
+    few = tmp_path / "few.toml"
+    few.write_text(STUDY.replace("max_iterations = 40\n", "max_iterations = 40\nevaluations = 4\n"))
+    p1, pk = load_plan(one), load_plan(few)
+    assert [c.every for c in p1.cases] == [1, 1, 1, 1]
+    assert [c.every for c in pk.cases] == [2, 3, 2, 2]  # budgets 8, 15, 8, 8
+    for a, b in zip(p1.cases, pk.cases, strict=True):
+        assert tuning_identity(p1, a) == tuning_identity(pk, b)
+    r1, _ = run_study(p1, tmp_path / "a", scheduler="none")
+    rk, _ = run_study(pk, tmp_path / "b", scheduler="none")
+    assert [c["gain"] for c in r1["cases"]] == [c["gain"] for c in rk["cases"]]
+    reached = 0
+    for case, c1, ck in zip(pk.cases, r1["cases"], rk["cases"], strict=True):
+        assert ck["every"] == case.every and c1["every"] == 1
+        s1, sk = (
+            np.asarray(open_store(store_path(d, case))["strehl"].values)[0]
+            for d in (tmp_path / "a", tmp_path / "b")
+        )
+        seen = diagnosed_iterations(case.iterations, case.every)
+        assert np.array_equal(sk[:, seen], s1[:, seen]) and np.isnan(sk[:, ~seen]).all()
+        fl = np.asarray(open_store(store_path(tmp_path / "a", case))["fitting_limit"].values)[0]
+        for level in (0.5, 0.8):
+            k1, kk = first_reach(s1, level * fl), first_reach(sk, level * fl)
+            masked = np.where(seen, s1, np.nan)
+            assert np.array_equal(kk, first_reach(masked, level * fl))
+            assert (kk >= k1).all()  # never earlier; inf where the evaluated ones miss it
+            reached += int(np.isfinite(kk).sum())
+    assert reached > 0  # the comparison is not empty

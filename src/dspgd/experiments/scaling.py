@@ -95,6 +95,10 @@ class Case:
         Zernike modes M of the aberration and of the modal controllers (modes axis only).
     iterations : int
         The iteration budget of the case.
+    every : int, default 1
+        The honest diagnostics (the true Strehl that K is read from) are evaluated every
+        ``every`` iterations (``[diagnostics] every`` of the case's sweep), so K is resolved to
+        ``every`` iterations: ``max(1, iterations // scaling.evaluations)``.
     """
 
     axis: str
@@ -102,6 +106,7 @@ class Case:
     n_actuators: int
     modes: int | None
     iterations: int
+    every: int = 1
 
     @property
     def x(self) -> int:
@@ -314,6 +319,7 @@ def _check_settings(s: dict, names: Sequence[str]) -> None:
         _number("scaling.max_iterations", s.get("max_iterations", 20000), 1, True)
     )
     s["budget_scale"] = float(_number("quick.budget_scale", s.get("budget_scale", 1.0), 1e-6))
+    s["evaluations"] = int(_number("scaling.evaluations", s.get("evaluations", 1000), 1, True))
     t = s.setdefault("tuning", {})
     t["realizations"] = int(
         _number("scaling.tuning.realizations", t.get("realizations", 4), 1, True)
@@ -380,7 +386,7 @@ def _cases(base: dict, s: dict) -> tuple[list[Case], list[tuple[str, str, int, s
                 its = override or budget(
                     a["budget"][method], x, axis, s["budget_scale"], s["max_iterations"]
                 )
-                case = Case(axis, method, n, modes, its)
+                case = Case(axis, method, n, modes, its, max(1, its // s["evaluations"]))
                 try:
                     case_sweep(base, s, case, {})
                 except ConfigError as err:
@@ -390,9 +396,20 @@ def _cases(base: dict, s: dict) -> tuple[list[Case], list[tuple[str, str, int, s
     return cases, skipped
 
 
-def case_raw(base: dict, settings: dict, case: Case, gains: dict, seed: int | None = None) -> dict:
-    """The sweep config (as a TOML-ready dict) of ``case`` with ``gains`` of its method."""
+def case_raw(
+    base: dict,
+    settings: dict,
+    case: Case,
+    gains: dict,
+    seed: int | None = None,
+    diagnostics: bool = True,
+) -> dict:
+    """The sweep config (as a TOML-ready dict) of ``case`` with ``gains`` of its method;
+    ``diagnostics``: with the case's ``[diagnostics] every`` (False: the base's, for the
+    tuning, which never evaluates them)."""
     raw = copy.deepcopy(base)
+    if diagnostics and case.every > 1:
+        raw["diagnostics"] = dict(raw.get("diagnostics", {}), every=case.every)
     exp = raw["experiment"]
     exp.update(name=f"scaling-{case.key}", methods=[case.method], iterations=case.iterations)
     exp.pop("figure", None)
@@ -411,12 +428,20 @@ def case_raw(base: dict, settings: dict, case: Case, gains: dict, seed: int | No
     return raw
 
 
-def case_sweep(base: dict, settings: dict, case: Case, gains: dict, seed: int | None = None):
+def case_sweep(
+    base: dict,
+    settings: dict,
+    case: Case,
+    gains: dict,
+    seed: int | None = None,
+    diagnostics: bool = True,
+):
     """The checked :class:`~dspgd.sweep.config.Sweep` of ``case`` (one line
-    :class:`ConfigError` if its method cannot run there)."""
+    :class:`ConfigError` if its method cannot run there); ``diagnostics`` as in
+    :func:`case_raw`."""
     from dspgd.sweep.config import parse_sweep
 
-    raw = case_raw(base, settings, case, gains, seed)
+    raw = case_raw(base, settings, case, gains, seed, diagnostics)
     return parse_sweep(tomli_w.dumps(raw), f"scaling:{case.key}")
 
 
@@ -512,7 +537,8 @@ def _tuning_inputs(plan: Plan, case: Case) -> tuple[dict, list[float], int, int]
     """``(point config, grid, iterations, realizations)`` of the tuning of ``case``."""
     t = plan.settings["tuning"]
     seed = plan.seed + t["seed_offset"]
-    sweep = case_sweep(plan.base, plan.settings, case, {}, seed=seed)
+    # the tuning scores the seen metric only: the case's diagnostics rate is not an input
+    sweep = case_sweep(plan.base, plan.settings, case, {}, seed=seed, diagnostics=False)
     cfg = sweep.points[0].config
     grid = tuning_grid(case.method, t["factors"])
     its = max(1, math.ceil(t["horizon"] * case.iterations - 1e-9))
@@ -827,6 +853,7 @@ def analyse(plan: Plan, out: Path, tuned: dict) -> dict:
             "modes": case.modes,
             "channels": channels[case.key],
             "budget": case.iterations,
+            "every": case.every,
             "screens": int(len(strehl)),
             "gain": {tuned[case.key]["gain"]: tuned[case.key]["value"]},
             "gain_grid": tuned[case.key]["values"],
@@ -932,7 +959,11 @@ def report_text(results: dict) -> str:
         "Strehl reaches the level times the screen's own fitting limit (the least-squares "
         "mirror fit); median over screens with the bootstrap 95 % interval "
         f"({results['bootstrap']} replicates); a screen that never reaches it is censored "
-        "at the budget, and a median over at least half censored screens reads '> budget'.",
+        "at the budget, and a median over at least half censored screens reads '> budget'. "
+        "A budget marked '(every k)': the true Strehl was evaluated every k iterations (and at "
+        "the last), so K is the first evaluated iteration at the level: never below the "
+        "first iteration that reached it, and at most k - 1 above it where the curve stays "
+        "there.",
         "",
         "## Verdict on the paper's statement (§1: convergence velocity falls as √N)",
         "",
@@ -998,7 +1029,7 @@ def report_text(results: dict) -> str:
                 c["method"],
                 str(c["n_actuators"]),
                 str(c["channels"] if axis == "mirror" else c["modes"]),
-                str(c["budget"]),
+                str(c["budget"]) + (f" (every {c['every']})" if c.get("every", 1) > 1 else ""),
                 f"{g} {v:.4g}{edge}",
                 f"{c['strehl_start']:.3f} -> {c['strehl_final']:.3f}",
                 f"{c['fitting_limit']:.3f}",

@@ -30,6 +30,17 @@ from dspgd.optics.pupil import Pupil
 from dspgd.optics.zernike import ZernikeBasis
 from dspgd.parameters import check_parameter, check_parameters, default_of, parameter
 
+#: Above this many commands the least-squares fit (:meth:`DeformableMirror.fit`) takes its
+#: truncated SVD from the normal matrix ``H^T H`` (``N^2 x N^2``, built from the separable
+#: influence functions without forming ``H``) instead of ``numpy.linalg.pinv`` of the
+#: ``(n_valid, N^2)`` influence matrix ``H``: the same projector (a singular value
+#: ``s >= rcond s_max`` is an eigenvalue ``s^2 >= rcond^2 s_max^2`` of ``H^T H``), about 1e-10
+#: relative apart (tested), at a fraction of the cost. Measured on the project's 2-core
+#: machine, one thread, N = 64 on a 192 x 192 pupil (29 000 aperture pixels): ``pinv`` 297 s
+#: and 3.5 GB; the normal route: see docs/scaling.md. Mirrors up to 40 x 40 (every paper
+#: figure) keep ``pinv``, so their stored results do not move.
+PINV_MAX_COMMANDS = 1600
+
 
 @dataclass(frozen=True)
 class MirrorParameters:
@@ -144,6 +155,7 @@ class DeformableMirror:
             self._dense = influence.reshape(n * n, -1).T.copy()  # (P*P, N*N)
         self._influence_matrix: np.ndarray | None = None
         self._fitting: dict[float, np.ndarray] = {}
+        self._normal: dict[float, np.ndarray] = {}
 
     @property
     def n_commands(self) -> int:
@@ -225,7 +237,9 @@ class DeformableMirror:
         """Least-squares projector from aperture phase to commands, ``(N*N, n_valid)``.
 
         Truncated SVD: singular values below ``rcond`` times the largest are discarded (the
-        corner actuators outside the aperture are otherwise nearly unconstrained).
+        corner actuators outside the aperture are otherwise nearly unconstrained). Above
+        :data:`PINV_MAX_COMMANDS` commands the same projector comes from the eigenvectors of
+        the normal matrix ``H^T H`` (see there).
 
         Parameters
         ----------
@@ -239,8 +253,49 @@ class DeformableMirror:
         """
         rcond = check_real("rcond", rcond, minimum=0.0, maximum=1.0)
         if rcond not in self._fitting:
-            self._fitting[rcond] = np.linalg.pinv(self.influence_matrix, rcond=rcond)
+            if self.n_commands > PINV_MAX_COMMANDS:
+                q = self._normal_factor(rcond)
+                self._fitting[rcond] = q @ (q.T @ self.influence_matrix.T)
+            else:
+                self._fitting[rcond] = np.linalg.pinv(self.influence_matrix, rcond=rcond)
         return self._fitting[rcond]
+
+    def _normal_matrix(self) -> np.ndarray:
+        """``H^T H`` ``(N^2, N^2)`` float64 over the aperture pixels.
+
+        Separable mirror: ``(H^T H)[(i, j), (k, l)] = sum_y g_i(y) g_k(y) A_y[j, l]`` with
+        ``A_y[j, l] = sum_x m(y, x) g_j(x) g_l(x)`` (``m`` the aperture mask), one
+        ``(N^2, P) @ (P, N^2)`` product instead of the ``(N^2, n_valid) @ (n_valid, N^2)``
+        one of the dense ``H``."""
+        if not self.separable:
+            h = self.influence_matrix
+            return h.T @ h
+        g = self._g.astype(np.float64)  # (P, N)
+        m = self.pupil.mask.astype(np.float64)  # (P, P) [y, x]
+        n, p = self.n_actuators, self.pupil.n_pix
+        a = np.einsum("yx,xj,xl->yjl", m, g, g, optimize=True).reshape(p, n * n)
+        b = (g[:, :, None] * g[:, None, :]).reshape(p, n * n)  # [y, (i, k)]
+        c = (b.T @ a).reshape(n, n, n, n)  # [i, k, j, l]
+        return np.ascontiguousarray(c.transpose(0, 2, 1, 3)).reshape(n * n, n * n)
+
+    def _normal_factor(self, rcond: float) -> np.ndarray:
+        """``Q`` ``(N^2, r)`` with ``Q Q^T = V_r S_r^-2 V_r^T``: the kept right singular
+        vectors of ``H`` over their squared singular values, from the eigenvectors of
+        ``H^T H`` whose eigenvalues are at least ``rcond^2`` times the largest (cached)."""
+        if rcond not in self._normal:
+            lam, v = np.linalg.eigh(self._normal_matrix())
+            keep = lam >= (rcond**2) * lam[-1]
+            self._normal[rcond] = v[:, keep] / np.sqrt(lam[keep])
+        return self._normal[rcond]
+
+    def _adjoint(self, phase: np.ndarray) -> np.ndarray:
+        """``H^T v`` ``(..., N^2)`` float64 of phases ``(..., P, P)`` (aperture pixels only)."""
+        v = np.where(self.pupil.mask, np.asarray(phase, dtype=np.float64), 0.0)
+        if not self.separable:
+            return v[..., self.pupil.mask] @ self.influence_matrix
+        g = self._g.astype(np.float64)
+        t = np.matmul(np.matmul(g.T, v), g)  # (..., N, N): [i, j] = sum g_i(y) v(y, x) g_j(x)
+        return t.reshape(t.shape[:-2] + (self.n_commands,))
 
     def fit(self, phase: np.ndarray, rcond: float = 1e-3) -> np.ndarray:
         """Least-squares commands reproducing ``phase`` (``(..., P, P)``): ``(..., N*N)``.
@@ -259,6 +314,9 @@ class DeformableMirror:
         numpy.ndarray, shape (..., N*N), float32
             The least-squares commands.
         """
+        if self.n_commands > PINV_MAX_COMMANDS:  # the normal route: H^T v, then Q Q^T
+            q = self._normal_factor(check_real("rcond", rcond, minimum=0.0, maximum=1.0))
+            return ((self._adjoint(phase) @ q) @ q.T).astype(np.float32)
         v = np.asarray(phase)[..., self.pupil.mask].astype(np.float64)
         return (v @ self.fitting_matrix(rcond).T).astype(np.float32)
 
