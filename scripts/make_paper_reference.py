@@ -20,6 +20,11 @@ then this script on ``DIR``, which holds only that file), for a deliberate chang
   calibration source (no turbulence, ``SimulatedPlant.calibration_source``) instead of on the
   aberrated wavefront; only the wfc point changed (Strehl by <= 5e-7: the diffractive
   Shack-Hartmann's response to a push-pull poke depends slightly on the aberration).
+* ``fig6.nc`` and ``fig13.nc`` (session 6, issue #13): the Shack-Hartmann's spots of small
+  lenslets are one product with the 2-D DFT matrix ``kron(Wy, Wx)`` instead of two
+  separable products (``MatrixFourierTransform.stacked_by_kron``); only the points with
+  16 x 16 or 32 x 32 lenslets on 128 x 128 (fig6 dspgd2-sh, fig13 dspgd4) changed, by
+  <= 4.7e-7 in Strehl and <= 9.5e-7 in eta (rounding, ~1e-7 of a spot).
 
 Every per-iteration and per-realization quantity is kept; the residual maps are not (their
 RMS is ``residual_rms``). Points are stored flat, one variable per

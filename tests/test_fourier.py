@@ -59,6 +59,24 @@ def test_mft_forward_matches_the_float64_padded_fft_on_selected_bins(shape):
     np.testing.assert_array_equal(op.forward(x[1:2])[0], out[1])
 
 
+@pytest.mark.parametrize("ratio", [0.0, np.inf])
+def test_mft_stacks_by_kron_or_separably_give_the_same_transform(monkeypatch, ratio):
+    """Stacks of small images (the Shack-Hartmann's spots: 4 x 4 pixels onto 8 x 8) by one
+    product with kron(Wy, Wx) or by the two separable products: both the float64 FFT's bins
+    to 1e-6 of the peak, each frame's bits the same alone and in a batch."""
+    monkeypatch.setattr(fourier, "KRON_MAX_FLOP_RATIO", ratio)
+    x = _fields((3, 40, 4, 4))
+    b = np.arange(-4, 4)
+    op = fourier.MatrixFourierTransform.padded_fft_bins(4, 16, b, b)
+    assert op.stacked_by_kron == (ratio > 0)
+    full = np.fft.fft2(x.astype(np.complex128), s=(16, 16))
+    ref = full[..., b % 16, :][..., b % 16]
+    out = op.forward(x)
+    assert out.shape == (3, 40, 8, 8) and out.dtype == np.complex64 and out.flags.c_contiguous
+    assert np.abs(out - ref).max() <= 1e-6 * np.abs(full).max()
+    np.testing.assert_array_equal(op.forward(x[2:3])[0], out[2])
+
+
 def test_mft_adjoint_is_the_adjoint_and_the_cache_returns_one_object():
     op = fourier.MatrixFourierTransform.padded_fft_bins(10, 20, np.arange(-3, 4), np.arange(5))
     assert (

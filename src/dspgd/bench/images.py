@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dspgd.optics.pupil import Pupil
+from dspgd.sensors.centroids import centre_of_gravity, spot_sharpness  # noqa: F401 - re-exported
 from dspgd.sensors.regions import block_regions
 
 
@@ -210,55 +211,6 @@ def diffraction_references(psf: np.ndarray) -> tuple[float, float]:
 
 
 # ----------------------------------------------------------------------------- Shack-Hartmann
-def centre_of_gravity(
-    spots: np.ndarray, wx: np.ndarray, wy: np.ndarray, threshold: float = 0.0
-) -> np.ndarray:
-    """Centres of gravity of spot images (the simulation's ``ShackHartmann._cog``).
-
-    Parameters
-    ----------
-    spots : numpy.ndarray, shape (..., S, L*L), float32
-        Spot images, flattened.
-    wx, wy : numpy.ndarray, shape (L*L,), float32
-        Pixel coordinates along x and y.
-    threshold : float, default 0.0
-        In [0, 1): pixels below that fraction of each spot's maximum count as 0.
-
-    Returns
-    -------
-    numpy.ndarray, shape (..., 2, S)
-        Centroids in pixels (row 0: x, row 1: y); 0 for a dark spot.
-    """
-    flat = spots
-    if threshold > 0.0:
-        peak = flat.max(axis=-1, keepdims=True)
-        flat = np.where(flat >= np.float32(threshold) * peak, flat, np.float32(0.0))
-    tot = np.einsum("...k->...", flat)
-    sx = np.einsum("...k,k->...", flat, wx)
-    sy = np.einsum("...k,k->...", flat, wy)
-    inv = np.divide(np.float32(1.0), tot, out=np.zeros_like(tot), where=tot > 0)
-    return np.stack([sx * inv, sy * inv], axis=-2)
-
-
-def spot_sharpness(spots: np.ndarray) -> np.ndarray:
-    """``sum I^2 / (sum I)^2`` per spot.
-
-    Parameters
-    ----------
-    spots : numpy.ndarray, shape (..., S, L*L)
-        Spot images, flattened.
-
-    Returns
-    -------
-    numpy.ndarray, shape (..., S)
-        The sharpness (0 for a dark spot).
-    """
-    s1 = np.einsum("...k->...", spots)
-    s2 = np.einsum("...k,...k->...", spots, spots)
-    den = np.square(s1)
-    return np.divide(s2, den, out=np.zeros_like(s2), where=den > 0)
-
-
 def _periodic_fit(profile: np.ndarray, n: int) -> tuple[float, float]:
     """Period ``p`` and the position of the first of ``n`` periodic peaks of a 1-D profile."""
     width = profile.size

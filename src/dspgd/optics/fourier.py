@@ -60,6 +60,11 @@ FFTW_BLOCK = 1
 #: one and two threads; 100 images, 843 against 430 us).
 MIN_BLOCKS_PER_THREAD = 8
 
+#: :meth:`MatrixFourierTransform.forward` transforms stacks of small images by one product
+#: with ``kron(Wy, Wx)`` when that costs at most this many times the multiplications of the
+#: two separable products (measured faster up to a ratio of 5.3, docs/benchmarks.md).
+KRON_MAX_FLOP_RATIO = 6.0
+
 
 def pupil_field(phase: np.ndarray, amplitude: np.ndarray) -> np.ndarray:
     """Complex field ``A exp(i phase)``.
@@ -451,6 +456,7 @@ class MatrixFourierTransform:
         self._wy_t = xp.ascontiguousarray(self.wy.T)  # (Py, Sy)
         self._wy_h = xp.ascontiguousarray(self.wy.conj().T)  # (Py, Sy)
         self._wx_c = xp.ascontiguousarray(self.wx.conj())  # (Sx, Px)
+        self._kron: np.ndarray | None = None
 
     @property
     def input_shape(self) -> tuple[int, int]:
@@ -525,10 +531,34 @@ class MatrixFourierTransform:
                 return xp.matmul(xp.matmul(self.wy, x), self._wx_t)
             return xp.matmul(self.wy, xp.matmul(x, self._wx_t))
         f, n = x.shape[0], x.shape[1]
+        if self.stacked_by_kron:  # one (n, Py Px) @ (Py Px, Sy Sx) product per frame
+            return xp.matmul(x.reshape(f, n, py * px), self._kron_t()).reshape(f, n, sy, sx)
         t = xp.matmul(x.reshape(f, n * py, px), self._wx_t)  # (F, n Py, Sx): x bins
         t = t.reshape(f, n, py, sx).transpose(0, 1, 3, 2).reshape(f, n * sx, py)
         out = xp.matmul(t, self._wy_t)  # (F, n Sx, Sy)
         return xp.ascontiguousarray(out.reshape(f, n, sx, sy).transpose(0, 1, 3, 2))
+
+    @property
+    def stacked_by_kron(self) -> bool:
+        """bool: stacks of images (:meth:`forward` of ``(F, n, Py, Px)``) are transformed by
+        one product with the 2-D DFT matrix ``kron(Wy, Wx)`` instead of two separable ones.
+
+        True when the Kronecker product costs at most :data:`KRON_MAX_FLOP_RATIO` times the
+        multiplications of the separable pair: it does more arithmetic, but as one
+        well-shaped matrix product per frame, without the two transposed copies of the
+        separable route (measured for the Shack-Hartmann's spots, one frame, 2-core machine:
+        4 x 4 -> 8 x 8 pixels, 812 spots, 548 -> 159 us; 3 x 3 -> 6 x 6, 3228 spots, 1082 ->
+        205 us; 8 x 8 -> 16 x 16, 208 spots, flop ratio 5.3, 488 -> 392 us)."""
+        py, px = self.input_shape
+        sy, sx = self.output_shape
+        return py * px * sy * sx <= KRON_MAX_FLOP_RATIO * (py * px * sx + sx * py * sy)
+
+    def _kron_t(self) -> np.ndarray:
+        """``kron(Wy, Wx).T`` ``(Py Px, Sy Sx)`` complex64, built once."""
+        if self._kron is None:
+            k = xp.kron(self.wy.astype(np.complex128), self.wx.astype(np.complex128))
+            self._kron = xp.ascontiguousarray(k.T.astype(np.complex64))
+        return self._kron
 
     def adjoint(self, f: np.ndarray) -> np.ndarray:
         """``Wy^H F conj(Wx)``: the adjoint of :meth:`forward` (the inverse up to scale for a

@@ -80,6 +80,7 @@ from dspgd.optics.fourier import (
 )
 from dspgd.optics.pupil import Pupil
 from dspgd.random import BatchRNG
+from dspgd.sensors.centroids import centre_of_gravity, spot_sharpness
 from dspgd.sensors.detector import Detector
 
 MODELS = ("diffractive", "geometric")
@@ -377,27 +378,14 @@ class ShackHartmann:
         return self.detector.noiseless(img, frame_ndim=3)
 
     def _cog(self, img: np.ndarray) -> np.ndarray:
-        """Raw centres of gravity ``(..., 2, n_valid)`` in detector pixels from the optical axis.
-
-        ``img``: ``(..., n_valid, L, L)``. Per-spot contractions run through ``einsum``'s own
-        loops (no BLAS), so each spot's result is independent of the batch size."""
+        """Raw centres of gravity ``(..., 2, n_valid)`` in detector pixels from the optical axis
+        of ``(..., n_valid, L, L)`` images (:func:`~dspgd.sensors.centroids.centre_of_gravity`)."""
         flat = img.reshape(img.shape[:-2] + (-1,))
-        if self.threshold > 0.0:
-            peak = flat.max(axis=-1, keepdims=True)
-            flat = np.where(flat >= np.float32(self.threshold) * peak, flat, np.float32(0.0))
-        tot = np.einsum("...k->...", flat)
-        sx = np.einsum("...k,k->...", flat, self._wx)
-        sy = np.einsum("...k,k->...", flat, self._wy)
-        inv = np.divide(np.float32(1.0), tot, out=np.zeros_like(tot), where=tot > 0)
-        return np.stack([sx * inv, sy * inv], axis=-2)
+        return centre_of_gravity(flat, self._wx, self._wy, self.threshold)
 
     def _sharpness(self, img: np.ndarray) -> np.ndarray:
         """``sum I^2 / (sum I)^2`` per spot, ``(..., n_valid)`` float32 (unnormalised)."""
-        flat = img.reshape(img.shape[:-2] + (-1,))
-        s1 = np.einsum("...k->...", flat)
-        s2 = np.einsum("...k,...k->...", flat, flat)
-        den = np.square(s1)
-        return np.divide(s2, den, out=np.zeros_like(s2), where=den > 0)
+        return spot_sharpness(img.reshape(img.shape[:-2] + (-1,)))
 
     def _raw_centroids_noiseless(
         self, phase: np.ndarray, detector: bool = True
