@@ -293,8 +293,8 @@ class ShackHartmann:
 
     @property
     def n_valid(self) -> int:
-        """int: number of valid subapertures."""
-        return int(self.valid.sum())
+        """int: number of valid subapertures (of ``valid_indices``, fixed at construction)."""
+        return int(self.valid_indices.size)
 
     @property
     def n_subapertures(self) -> int:
