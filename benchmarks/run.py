@@ -119,14 +119,20 @@ def _available(names: list[str]) -> list[str]:
     return out
 
 
-def spgd_workload(screens, n, names, rounds, chunk, label, loop_batch=5) -> list[dict]:
+def spgd_workload(screens, n, names, rounds, chunk, label, loop_batch=5, apart=()) -> list[dict]:
+    """SPGD loops of every implementation in ``names`` on the same screens, interleaved round
+    by round; those in ``apart`` are timed after the others, on their own (see the batched
+    workload in ``main``)."""
     loops, batch = {}, {}
     for name in names:
         s = screens if name in ("dspgd", "numpy") else screens[:loop_batch]
         batch[name] = len(s)
         loops[name] = PEERS[name].spgd(s, n, GAMMA, TAU, seed=0)
     start = {k: float(np.mean(lp.strehl())) for k, lp in loops.items()}
-    t = _interleaved({k: lp.step for k, lp in loops.items()}, chunk, rounds, 3)
+    t = _interleaved({k: lp.step for k, lp in loops.items() if k not in apart}, chunk, rounds, 3)
+    for k in apart:
+        if k in loops:
+            t |= _interleaved({k: loops[k].step}, chunk, rounds, 3)
     end = {k: float(np.mean(lp.strehl())) for k, lp in loops.items()}
     mem = peak_array_mb(loops["dspgd"].step)
     rows = []
@@ -266,9 +272,13 @@ def main(argv: list[str] | None = None) -> None:
         res["spgd"] += spgd_workload(screens[:1], n, names, rounds, 5, "SPGD-128")
     for n in ns:
         print(f"SPGD-128 batched N={n} ...", flush=True)
+        # OOPAO's loop slows the dspgd rounds interleaved with it: the batched N = 8 rate
+        # of dspgd was 518-658 screen-it/s with OOPAO's rounds between its own and 956-979
+        # without (HCIPy's: 938), measured in one process (docs/benchmarks.md); so OOPAO's
+        # rounds run after the others'
         res["spgd"] += spgd_workload(
             screens, n, [k for k in names if k != "oopao"] if n > 8 else names,
-            max(2, rounds // 2), 1, "SPGD-128 batched",
+            max(2, rounds // 2), 1, "SPGD-128 batched", apart=("oopao",),
         )  # fmt: skip
     print("DSPGD-PDI / DSPGD-SH ...", flush=True)
     res["dspgd_loops"] = dspgd_loops(
