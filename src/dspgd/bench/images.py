@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dspgd.optics.pupil import Pupil
-from dspgd.sensors.centroids import centre_of_gravity, spot_sharpness  # noqa: F401 - re-exported
+from dspgd.sensors.centroids import centre_of_gravity, spot_sharpness
 from dspgd.sensors.regions import block_regions
 
 

@@ -428,20 +428,13 @@ def case_raw(
     return raw
 
 
-def case_sweep(
-    base: dict,
-    settings: dict,
-    case: Case,
-    gains: dict,
-    seed: int | None = None,
-    diagnostics: bool = True,
-):
+def case_sweep(base: dict, settings: dict, case: Case, gains: dict, **options: Any):
     """The checked :class:`~dspgd.sweep.config.Sweep` of ``case`` (one line
-    :class:`ConfigError` if its method cannot run there); ``diagnostics`` as in
-    :func:`case_raw`."""
+    :class:`ConfigError` if its method cannot run there); ``options`` (``seed``,
+    ``diagnostics``) as in :func:`case_raw`."""
     from dspgd.sweep.config import parse_sweep
 
-    raw = case_raw(base, settings, case, gains, seed, diagnostics)
+    raw = case_raw(base, settings, case, gains, **options)
     return parse_sweep(tomli_w.dumps(raw), f"scaling:{case.key}")
 
 

@@ -34,11 +34,12 @@ from dspgd.parameters import check_parameter, check_parameters, default_of, para
 #: truncated SVD from the normal matrix ``H^T H`` (``N^2 x N^2``, built from the separable
 #: influence functions without forming ``H``) instead of ``numpy.linalg.pinv`` of the
 #: ``(n_valid, N^2)`` influence matrix ``H``: the same projector (a singular value
-#: ``s >= rcond s_max`` is an eigenvalue ``s^2 >= rcond^2 s_max^2`` of ``H^T H``), about 1e-10
-#: relative apart (tested), at a fraction of the cost. Measured on the project's 2-core
+#: ``s >= rcond s_max`` is an eigenvalue ``s^2 >= rcond^2 s_max^2`` of ``H^T H``), within
+#: 1e-6 of the largest projector entry and of the phase (``pinv`` works on the float32-rounded
+#: ``H``; tests/test_mirror.py), at a fraction of the cost. Measured on the project's 2-core
 #: machine, one thread, N = 64 on a 192 x 192 pupil (29 000 aperture pixels): ``pinv`` 297 s
-#: and 3.5 GB; the normal route: see docs/scaling.md. Mirrors up to 40 x 40 (every paper
-#: figure) keep ``pinv``, so their stored results do not move.
+#: and 3.5 GB, the normal route 29 s and 0.86 GB (docs/scaling.md). Mirrors up to 40 x 40
+#: (every paper figure) keep ``pinv``, so their stored results do not move.
 PINV_MAX_COMMANDS = 1600
 
 
