@@ -538,6 +538,14 @@ def _tuning_inputs(plan: Plan, case: Case) -> tuple[dict, list[float], int, int]
     return cfg, grid, its, t["realizations"]
 
 
+def tuning_cost(case: Case, iterations: int) -> float:
+    """A proxy of the cost of tuning ``case`` over ``iterations``: sensor frames per grid
+    value, times 4 on the Shack-Hartmann methods (their step costs about 4x spgd's on the
+    192 x 192 pupil, docs/scaling.md). Only orders the tuning tasks."""
+    frames = iterations * (2 * (case.modes or 0) + 1 if case.method == "modal-sensorless" else 2)
+    return float(frames) * (4.0 if case.method in ("dspgd2-sh", "dspgd4") else 1.0)
+
+
 def tuning_identity(plan: Plan, case: Case) -> str:
     """Digest of everything the tuning of ``case`` depends on (the cache key)."""
     from dspgd.study.points import digest, numbers_config
@@ -590,6 +598,10 @@ def tune_all(plan: Plan, out: Path, ex: Any, log: Callable[[str], None]) -> dict
         result[case.key] = {"identity": ident}
     if len(calls) < len(plan.cases):
         log(f"{plan.name}: {len(plan.cases) - len(calls)} tuned gains read from {path}")
+    # longest first (iterations x frames per iteration, a cost proxy), so that the last
+    # tunings to finish are short ones and no worker idles at the end; the results do not
+    # depend on the order
+    calls.sort(key=lambda c: -tuning_cost(plan.cases[c[0].point], c[1][3]))
     for outcome in ex.run(calls, tune_task):
         case = plan.cases[outcome.task.point]
         if outcome.error is not None:
