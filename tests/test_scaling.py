@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 
 import numpy as np
 import pytest
@@ -149,7 +150,8 @@ factors = [0.25, 1.0]
 
 def _numbers(path):
     doc = json.loads((path / "scaling.json").read_text())
-    doc.pop("seconds")
+    doc.pop("seconds")  # wall times
+    doc.pop("cost")
     return doc
 
 
@@ -190,18 +192,40 @@ def test_reduced_study_through_the_cli(tmp_path, capsys):
     assert channels["mirror-spgd-N04"] == 16 and channels["modes-sspgd-M07"] == 7
     budgets = {c["key"]: c["budget"] for c in first["cases"]}
     assert budgets["mirror-spgd-N04"] == 8 and budgets["mirror-spgd-N08"] == 15
-    # a rerun resumes: no retuning, no task recomputed, the same numbers
+    # a rerun resumes: no retuning, no case recomputed (their summaries), the same numbers
     stamp = (out / "tuning.json").stat().st_mtime_ns
     capsys.readouterr()
     assert main(["run", str(cfg), "-o", str(out), "--scheduler", "none"]) == 0
     said = capsys.readouterr().out
-    assert "4 tuned gains read" in said and "tasks done earlier" in said
+    assert "4 tuned gains read" in said and "4 cases read from their summaries" in said
     assert "tuned mirror" not in said
     assert (out / "tuning.json").stat().st_mtime_ns == stamp and _numbers(out) == first
     # same seed, fresh folder: the same numbers (tuning included)
     again = tmp_path / "b"
     assert main(["run", str(cfg), "-o", str(again), "--scheduler", "none", "-q"]) == 0
     assert _numbers(again) == first
+    # the case summaries carry a finished study without its stores (a folder moved to
+    # another machine keeps only tuning.json and cases/): nothing is computed, the same
+    # numbers; a tampered summary fails its checksum, and that case alone is recomputed
+    shutil.rmtree(again / "stores")
+    bad = again / "cases" / "modes-sspgd-M03.json"
+    doc = json.loads(bad.read_text())
+    assert len(doc["levels"]["0.8"]["iterations"]) == 3 and doc["run"]["tasks_written"] == 2
+    doc["fitting_limit"][0] *= 0.5
+    bad.write_text(json.dumps(doc))
+    capsys.readouterr()
+    assert main(["run", str(cfg), "-o", str(again), "--scheduler", "none"]) == 0
+    said = capsys.readouterr().out
+    assert "3 cases read from their summaries" in said and "tuned mirror" not in said
+    assert sorted(p.name for p in (again / "stores").iterdir()) == ["modes-sspgd-M03.zarr"]
+    assert json.loads(bad.read_text())["fitting_limit"][0] != doc["fitting_limit"][0]
+    assert _numbers(again) == first
+    runs = json.loads((again / "tuning.json").read_text())["runs"]
+    assert [r["tuned"] for r in runs] == [4] and runs[0]["seconds"] > 0
+    cost = json.loads((again / "scaling.json").read_text())["cost"]
+    assert cost["tuning_runs"] == 1 and not cost["not_timed"] and not cost["partial"]
+    assert abs(cost["total_seconds"] - cost["tuning_seconds"] - cost["sweep_seconds"]) < 0.11
+    assert "Measured duration of the whole study" in (again / "SCALING.md").read_text()
 
 
 def test_quick_is_only_for_studies(tmp_path, capsys):

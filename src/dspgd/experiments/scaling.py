@@ -583,7 +583,9 @@ def tune_all(plan: Plan, out: Path, ex: Any, log: Callable[[str], None]) -> dict
     from dspgd.study.points import Task
 
     path = out / "tuning.json"
-    cache = _read_json(path).get("cases", {})
+    doc = _read_json(path)
+    cache = doc.get("cases", {})
+    runs = list(doc.get("runs", []))  # wall time of every run that tuned (the measured cost)
     result: dict[str, dict] = {}
     calls = []
     for i, case in enumerate(plan.cases):
@@ -602,6 +604,7 @@ def tune_all(plan: Plan, out: Path, ex: Any, log: Callable[[str], None]) -> dict
     # tunings to finish are short ones and no worker idles at the end; the results do not
     # depend on the order
     calls.sort(key=lambda c: -tuning_cost(plan.cases[c[0].point], c[1][3]))
+    t0, tuned_here = time.perf_counter(), 0
     for outcome in ex.run(calls, tune_task):
         case = plan.cases[outcome.task.point]
         if outcome.error is not None:
@@ -613,7 +616,9 @@ def tune_all(plan: Plan, out: Path, ex: Any, log: Callable[[str], None]) -> dict
             f"{' (grid edge)' if r['edge'] else ''} ({r['seconds']:.0f} s)"
         )
         cache = {k: v for k, v in result.items() if "value" in v}
-        _write_json(path, {"format": FORMAT, "cases": cache})
+        tuned_here += 1
+        now = {"tuned": tuned_here, "seconds": round(time.perf_counter() - t0, 3)}
+        _write_json(path, {"format": FORMAT, "cases": cache, "runs": [*runs, now]})
     return result
 
 
@@ -772,7 +777,11 @@ def run_study(
     def body(sched: Any) -> dict:
         with executor(sched, name=plan.name, log=log) as ex:
             tuned = tune_all(plan, out, ex, log)
+        kept = 0
         for case in plan.cases:
+            if read_summary(plan, out, case, tuned) is not None:
+                kept += 1
+                continue
             t = tuned[case.key]
             sweep = case_sweep(plan.base, plan.settings, case, {t["gain"]: t["value"]})
             tc = time.perf_counter()
@@ -791,6 +800,20 @@ def run_study(
                     f"{plan.name}: {case.key}: {len(done.written)} tasks written "
                     f"({case.iterations} iterations, {seconds[case.key]:.0f} s)"
                 )
+            if not done.failed:
+                write_summary(
+                    plan,
+                    out,
+                    case,
+                    tuned,
+                    run={
+                        "seconds": seconds[case.key],
+                        "tasks_written": len(done.written),
+                        "tasks": len(sweep.tasks()),
+                    },
+                )
+        if kept:
+            log(f"{plan.name}: {kept} cases read from their summaries in {out / 'cases'}")
         return tuned
 
     if isinstance(scheduler, str) and scheduler not in IN_PROCESS:
@@ -800,6 +823,7 @@ def run_study(
         tuned = body(scheduler)
     results = analyse(plan, out, tuned)
     results["seconds"] = {"total": round(time.perf_counter() - t0, 1), "cases": seconds}
+    results["cost"] = study_cost(plan, out, tuned)
     _write_json(out / "scaling.json", results)
     write_report(results, out)
     plot(results, out / f"scaling.{figure_format}")
@@ -820,6 +844,137 @@ def _case_arrays(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     finally:
         ds.close()
     return s, fl, frames
+
+
+def summarize(
+    strehl: np.ndarray, fl: np.ndarray, frames: np.ndarray, levels: Sequence[float]
+) -> dict:
+    """The numbers of one case that the report needs, per screen: the true Strehl at the
+    first and last iteration, the fitting limit, and per level the first iteration reaching
+    ``level x`` the fitting limit and the frames consumed up to it (None: censored).
+
+    Parameters
+    ----------
+    strehl : ndarray, shape (R, I+1)
+        True Strehl per screen and iteration (NaN where not evaluated).
+    fl : ndarray, shape (R,)
+        Fitting limit (Strehl) of each screen.
+    frames : ndarray, shape (I+1,)
+        Sensor frames consumed up to each iteration, calibration included.
+    levels : sequence of float
+        Fractions of the fitting limit.
+    """
+    doc: dict = {
+        "screens": int(len(strehl)),
+        "dtype": str(strehl.dtype),
+        "strehl_start": [float(v) for v in strehl[:, 0]],
+        "strehl_final": [float(v) for v in strehl[:, -1]],
+        "fitting_limit": [float(v) for v in fl],
+        "fitting_limit_dtype": str(fl.dtype),
+        "frames_budget": int(frames[-1]),
+        "levels": {},
+    }
+    for level in levels:
+        k = first_reach(strehl, level * fl)
+        fr = np.where(np.isfinite(k), frames[np.minimum(k, len(frames) - 1).astype(int)], np.inf)
+        doc["levels"][f"{level:g}"] = {
+            "iterations": [None if np.isinf(v) else int(v) for v in k],
+            "frames": [None if np.isinf(v) else int(v) for v in fr],
+        }
+    return doc
+
+
+def _reached(values: Sequence[int | None]) -> np.ndarray:
+    """A summary's per-screen K (None: censored) as floats, +inf where censored."""
+    return np.array([np.inf if v is None else float(v) for v in values])
+
+
+def summary_path(out: Path, case: Case) -> Path:
+    """The summary of ``case`` under ``out`` (``cases/<case>.json``)."""
+    return out / "cases" / f"{case.key}.json"
+
+
+def summary_identity(plan: Plan, case: Case, tuned: dict) -> str:
+    """Digest of everything the summary of ``case`` depends on: its sweep's numbers (tuned
+    gain, budget, diagnostics rate, seed, screens) and the levels."""
+    from dspgd.study.points import digest, numbers_config
+
+    t = tuned[case.key]
+    point = case_sweep(plan.base, plan.settings, case, {t["gain"]: t["value"]}).points[0]
+    return digest(
+        {
+            "format": FORMAT,
+            "method": case.method,
+            "config": numbers_config(case.method, point.config),
+            "realizations": plan.realizations,
+            "levels": [float(v) for v in plan.settings["levels"]],
+        }
+    )
+
+
+def _checksum(doc: dict) -> str:
+    from dspgd.study.points import digest
+
+    return digest({k: v for k, v in doc.items() if k != "checksum"})
+
+
+def write_summary(plan: Plan, out: Path, case: Case, tuned: dict, run: dict) -> dict | None:
+    """Summarize the store of ``case`` into ``out/cases/<case>.json`` (atomically, with its
+    identity and a checksum) when every screen is in it; ``run`` (seconds, tasks written)
+    is recorded beside the numbers. Returns the summary, or None (store incomplete)."""
+    strehl, fl, frames = _case_arrays(store_path(out, case))
+    if len(strehl) != plan.realizations:
+        return None
+    doc = summarize(strehl, fl, frames, plan.settings["levels"])
+    doc |= {
+        "format": FORMAT,
+        "case": case.key,
+        "identity": summary_identity(plan, case, tuned),
+        "run": run,
+    }
+    doc["checksum"] = _checksum(doc)
+    path = summary_path(out, case)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _write_json(path, doc)
+    return doc
+
+
+def read_summary(plan: Plan, out: Path, case: Case, tuned: dict) -> dict | None:
+    """The summary of ``case`` when it is intact (checksum) and of this case (identity),
+    else None: the case is then computed, or resumed from its store."""
+    doc = _read_json(summary_path(out, case))
+    if not doc or doc.get("checksum") != _checksum(doc):
+        return None
+    if doc.get("identity") != summary_identity(plan, case, tuned):
+        return None
+    return doc
+
+
+def study_cost(plan: Plan, out: Path, tuned: dict) -> dict:
+    """The measured wall time of the whole study, over every run that computed part of it:
+    the tuning runs (``tuning.json``) and the sweep of each case in the run that finished it
+    (its summary). ``partial``: cases whose sweep was finished from tasks written by an
+    earlier run, whose earlier part is not counted."""
+    runs = _read_json(out / "tuning.json").get("runs", [])
+    sweeps, partial, missing = 0.0, [], []
+    for case in plan.cases:
+        doc = read_summary(plan, out, case, tuned)
+        run = (doc or {}).get("run", {})
+        if "seconds" not in run:
+            missing.append(case.key)
+            continue
+        sweeps += float(run["seconds"])
+        if run.get("tasks_written", 0) < run.get("tasks", 0):
+            partial.append(case.key)
+    tuning = sum(float(r.get("seconds", 0.0)) for r in runs)
+    return {
+        "tuning_seconds": round(tuning, 1),
+        "tuning_runs": len(runs),
+        "sweep_seconds": round(sweeps, 1),
+        "total_seconds": round(tuning + sweeps, 1),
+        "partial": partial,
+        "not_timed": missing,
+    }
 
 
 def _channels(plan: Plan, case: Case, tuned: dict) -> int:
@@ -847,7 +1002,13 @@ def analyse(plan: Plan, out: Path, tuned: dict) -> dict:
     idx = bootstrap_indices(n, s["bootstrap"], s["bootstrap_seed"])
     cases, per_k, channels = [], {}, {}
     for case in plan.cases:
-        strehl, fl, frames = _case_arrays(store_path(out, case))
+        summ = read_summary(plan, out, case, tuned) or summarize(
+            *_case_arrays(store_path(out, case)), levels
+        )
+        strehl_start, strehl_final = (
+            np.asarray(summ[k], dtype=summ["dtype"]) for k in ("strehl_start", "strehl_final")
+        )
+        fl = np.asarray(summ["fitting_limit"], dtype=summ["fitting_limit_dtype"])
         channels[case.key] = _channels(plan, case, tuned[case.key])
         row = {
             "key": case.key,
@@ -859,23 +1020,20 @@ def analyse(plan: Plan, out: Path, tuned: dict) -> dict:
             "channels": channels[case.key],
             "budget": case.iterations,
             "every": case.every,
-            "screens": int(len(strehl)),
+            "screens": int(summ["screens"]),
             "gain": {tuned[case.key]["gain"]: tuned[case.key]["value"]},
             "gain_grid": tuned[case.key]["values"],
             "gain_scores": tuned[case.key]["scores"],
             "gain_at_grid_edge": tuned[case.key]["edge"],
-            "strehl_start": float(np.mean(strehl[:, 0])),
-            "strehl_final": float(np.mean(strehl[:, -1])),
+            "strehl_start": float(np.mean(strehl_start)),
+            "strehl_final": float(np.mean(strehl_final)),
             "fitting_limit": float(np.mean(fl)),
-            "frames_budget": int(frames[-1]),
+            "frames_budget": int(summ["frames_budget"]),
             "levels": {},
         }
-        complete = len(strehl) == n
+        complete = summ["screens"] == n
         for level in levels:
-            k = first_reach(strehl, level * fl)
-            fr = np.where(
-                np.isfinite(k), frames[np.minimum(k, len(frames) - 1).astype(int)], np.inf
-            )
+            k, fr = (_reached(summ["levels"][f"{level:g}"][q]) for q in ("iterations", "frames"))
             per_k[case.key, level] = (k, fr, complete)
             med = float(censored_median(k))
             boot = censored_median(k[idx]) if complete else np.array([np.nan])
@@ -1053,6 +1211,23 @@ def report_text(results: dict) -> str:
         for axis, method, x, reason in results["skipped"]:
             lines.append(f"* {method} at {'N' if axis == 'mirror' else 'M'} = {x}: {reason}")
         lines.append("")
+    cost = results.get("cost")
+    if cost:
+        hours = cost["total_seconds"] / 3600
+        text = (
+            f"Measured duration of the whole study: {cost['total_seconds']:.0f} s ({hours:.2f} h)"
+            f" of wall time, summed over the runs that computed it: the tuning"
+            f" {cost['tuning_seconds']:.0f} s in {cost['tuning_runs']} run(s), the case sweeps"
+            f" {cost['sweep_seconds']:.0f} s (each case in the run that finished it)."
+        )
+        if cost["partial"]:
+            text += (
+                f" {len(cost['partial'])} case(s) were finished from tasks of an earlier run"
+                f" whose time is not counted: {', '.join(cost['partial'])}."
+            )
+        if cost["not_timed"]:
+            text += f" Not timed (summaries without a run record): {len(cost['not_timed'])}."
+        lines += [text, ""]
     sec = results.get("seconds", {})
     if sec:
         lines += [
