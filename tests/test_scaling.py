@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,9 +21,14 @@ from dspgd.experiments.scaling import (
     fit_with_interval,
     interval,
     load_plan,
+    read_summary,
+    tuning_identity,
     verdict,
 )
 from dspgd.experiments.schema import ConfigError
+
+#: The project's own run of the full study, carried from session to session (its README).
+STATE = Path(__file__).resolve().parents[1] / "results" / "scaling-full"
 
 CHANNELS = np.array([64.0, 144.0, 256.0, 576.0, 1024.0])
 
@@ -280,3 +286,22 @@ def test_diagnostics_every_k_resolves_k_to_k(tmp_path):
             assert (kk >= k1).all()  # never earlier; inf where the evaluated ones miss it
             reached += int(np.isfinite(kk).sum())
     assert reached > 0  # the comparison is not empty
+
+
+def test_the_committed_state_of_the_full_study_is_intact():
+    """``results/scaling-full`` holds the project's run of the full study (``tuning.json``
+    and ``cases/``): every tuned gain and every case summary is of a case of the built-in
+    plan, with the identity the code computes for it today and an intact checksum, so that
+    ``dspgd paper scaling`` started from a copy of that state computes only what is missing.
+    A change of the study's config or code that changes a number fails here: the state is
+    then stale and must be recomputed, not reused."""
+    plan = load_plan()
+    cases = {c.key: c for c in plan.cases}
+    tuned = json.loads((STATE / "tuning.json").read_text())["cases"]
+    assert tuned and set(tuned) <= set(cases)
+    for key, t in tuned.items():
+        assert t["identity"] == tuning_identity(plan, cases[key]), key
+    for path in sorted((STATE / "cases").glob("*.json")):
+        doc = read_summary(plan, STATE, cases[path.stem], tuned)
+        assert doc is not None, f"{path.name}: checksum or identity does not match"
+        assert doc["screens"] == plan.realizations and doc["run"]["seconds"] > 0
