@@ -863,6 +863,15 @@ def summarize(
         Sensor frames consumed up to each iteration, calibration included.
     levels : sequence of float
         Fractions of the fitting limit.
+
+    Returns
+    -------
+    dict
+        JSON-ready: ``screens``, ``dtype`` (of the Strehl values), ``strehl_start`` and
+        ``strehl_final`` (R,), ``fitting_limit`` (R,) with ``fitting_limit_dtype``,
+        ``frames_budget``, and ``levels[f"{level:g}"]`` with ``iterations`` and ``frames``
+        (R,) (None where censored). Floats are exact (JSON keeps every float64 bit), so a
+        report from summaries equals one from the stores.
     """
     doc: dict = {
         "screens": int(len(strehl)),
