@@ -26,6 +26,16 @@ then this script on ``DIR``, which holds only that file), for a deliberate chang
   16 x 16 or 32 x 32 lenslets on 128 x 128 (fig6 dspgd2-sh, fig13 dspgd4) changed, by
   <= 4.7e-7 in Strehl and <= 9.5e-7 in eta (rounding, ~1e-7 of a spot).
 
+A second CPU type (session 7, 2026-12-17: an AMD EPYC VM, x86-64-v3, no AVX-512, OpenBLAS's
+Haswell kernels) rounds the setup differently in the last bits (fitting limits by ~1e-11
+to 1e-7, the uncorrected Strehl by ~2e-7: CPU dispatch of OpenBLAS, numpy's SIMD loops and
+libm), which the 30 SPGD iterations amplify to 3.3e-3 in a screen's Strehl in fig4 and
+5.4e-2 in fig10. Its reduced run of the same code (commit of that session, scipy.fft, the
+command above) is stored in ``tests/data/paper_reference/x86-64-v3-epyc/``; the test passes
+when a run reproduces one of the references whole, and
+``test_machine_references_differ_only_by_rounding`` bounds how far apart they are. A change
+of numbers regenerates both (or drops the machine it cannot be run on, saying so).
+
 Every per-iteration and per-realization quantity is kept; the residual maps are not (their
 RMS is ``residual_rms``). Points are stored flat, one variable per
 ``<quantity>`` with a ``point`` dimension named ``<method>|<configuration label>``, so that

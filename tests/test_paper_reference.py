@@ -29,25 +29,70 @@ STREHL_LIKE = ("strehl", "strehl_on_axis", "fitting_limit")
 STRICT = ("frames",)
 
 
+#: The same reduced runs made on another CPU type (sub-folder named after it): CPU dispatch
+#: (OpenBLAS's kernels, numpy's SIMD loops, libm) rounds the setup differently in the last
+#: bits (the fitting limits by ~1e-11, the initial Strehl by ~2e-7), which 30 SPGD iterations
+#: amplify to ~3e-3. A run must reproduce one of the references whole, at the tolerances.
+MACHINES = sorted(p for p in REF.iterdir() if p.is_dir())
+
+
+def _mismatch(new: xr.Dataset, ref: xr.Dataset, name: str) -> str | None:
+    """The first quantity of ``new`` outside the tolerances of ``ref`` (its message), or
+    None when every quantity is within them."""
+    if list(new["point"].values) != list(ref["point"].values):
+        return f"{name}: points {list(new['point'].values)} != {list(ref['point'].values)}"
+    for q in ref.data_vars:
+        a, b = np.asarray(new[q].values), np.asarray(ref[q].values)
+        try:
+            assert a.shape == b.shape, (name, q, a.shape, b.shape)
+            if q in STRICT:
+                np.testing.assert_array_equal(a, b, err_msg=f"{name}.{q}")
+            elif q in STREHL_LIKE:
+                np.testing.assert_allclose(a, b, rtol=0, atol=STREHL_ATOL, err_msg=f"{name}.{q}")
+            else:
+                np.testing.assert_allclose(a, b, rtol=OTHER_RTOL, atol=1e-12, err_msg=f"{name}.{q}")
+        except AssertionError as exc:
+            return str(exc)
+    return None
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(p.stem for p in REF.glob("*.nc")))
 def test_paper_experiment_reproduces_reference(paper_reduced, name):
-    with xr.open_dataset(REF / f"{name}.nc") as ref:
-        ref = ref.load()
     from dspgd.experiments.io import open_results
 
     with open_results(paper_reduced / f"{name}.nc") as ds:
         new = flatten(ds.load())
-    assert list(new["point"].values) == list(ref["point"].values)
-    for q in ref.data_vars:
-        a, b = np.asarray(new[q].values), np.asarray(ref[q].values)
-        assert a.shape == b.shape, (name, q)
-        if q in STRICT:
-            np.testing.assert_array_equal(a, b, err_msg=f"{name}.{q}")
-        elif q in STREHL_LIKE:
-            np.testing.assert_allclose(a, b, rtol=0, atol=STREHL_ATOL, err_msg=f"{name}.{q}")
-        else:
-            np.testing.assert_allclose(a, b, rtol=OTHER_RTOL, atol=1e-12, err_msg=f"{name}.{q}")
+    failures = []
+    for folder in [REF, *MACHINES]:
+        if not (folder / f"{name}.nc").exists():
+            continue
+        with xr.open_dataset(folder / f"{name}.nc") as ref:
+            why = _mismatch(new, ref.load(), name)
+        if why is None:
+            return
+        failures.append(f"against {folder.name}: {why}")
+    pytest.fail("\n".join(failures))
+
+
+def test_machine_references_differ_only_by_rounding():
+    """Every other CPU type's reference has the same points and frame counts as the main one,
+    the same setup to float32 rounding (fitting limits and the uncorrected Strehl at
+    iteration 0 within 1e-6), and Strehl curves apart only by what the loops amplify
+    (measured between the two machines: <= 3.3e-3 per screen in fig4, 5.4e-2 in fig10's
+    dspgd1, whose gain sits next to divergence; <= 2.5e-5 in every other figure)."""
+    assert MACHINES, "no second CPU type's reference"
+    for folder in MACHINES:
+        for path in sorted(REF.glob("*.nc")):
+            with xr.open_dataset(path) as a, xr.open_dataset(folder / path.name) as b:
+                assert list(a["point"].values) == list(b["point"].values), path.name
+                np.testing.assert_array_equal(a["frames"].values, b["frames"].values)
+                fa, fb = a["fitting_limit"].values, b["fitting_limit"].values
+                np.testing.assert_allclose(fa, fb, rtol=0, atol=1e-6, err_msg=path.name)
+                sa, sb = a["strehl"].values, b["strehl"].values
+                np.testing.assert_allclose(sa[..., 0], sb[..., 0], rtol=0, atol=1e-6)
+                bound = {"fig10": 0.06, "fig4": 5e-3}.get(path.stem, 5e-5)
+                np.testing.assert_allclose(sa, sb, rtol=0, atol=bound, err_msg=path.name)
 
 
 #: Experiments rerun on the default FFT library (FFTW) against the scipy.fft reference: the
