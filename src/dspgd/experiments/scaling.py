@@ -821,9 +821,10 @@ def run_study(
             tuned = body(client)
     else:
         tuned = body(scheduler)
-    results = analyse(plan, out, tuned)
+    summaries = read_summaries(plan, out, tuned)
+    results = analyse(plan, out, tuned, summaries)
     results["seconds"] = {"total": round(time.perf_counter() - t0, 1), "cases": seconds}
-    results["cost"] = study_cost(plan, out, tuned)
+    results["cost"] = study_cost(plan, out, summaries)
     _write_json(out / "scaling.json", results)
     write_report(results, out)
     plot(results, out / f"scaling.{figure_format}")
@@ -959,16 +960,23 @@ def read_summary(plan: Plan, out: Path, case: Case, tuned: dict) -> dict | None:
     return doc
 
 
-def study_cost(plan: Plan, out: Path, tuned: dict) -> dict:
+def read_summaries(plan: Plan, out: Path, tuned: dict) -> dict[str, dict]:
+    """The intact, current summary of every case that has one (:func:`read_summary`), by
+    case key: read once per run, for :func:`analyse` and :func:`study_cost`."""
+    found = {c.key: read_summary(plan, out, c, tuned) for c in plan.cases}
+    return {k: v for k, v in found.items() if v is not None}
+
+
+def study_cost(plan: Plan, out: Path, summaries: dict[str, dict]) -> dict:
     """The measured wall time of the whole study, over every run that computed part of it:
     the tuning runs (``tuning.json``) and the sweep of each case in the run that finished it
-    (its summary). ``partial``: cases whose sweep was finished from tasks written by an
-    earlier run, whose earlier part is not counted."""
+    (its summary in ``summaries``, from :func:`read_summaries`). ``partial``: cases whose
+    sweep was finished from tasks written by an earlier run, whose earlier part is not
+    counted; ``not_timed``: cases without a summary that records its run."""
     runs = _read_json(out / "tuning.json").get("runs", [])
     sweeps, partial, missing = 0.0, [], []
     for case in plan.cases:
-        doc = read_summary(plan, out, case, tuned)
-        run = (doc or {}).get("run", {})
+        run = summaries.get(case.key, {}).get("run", {})
         if "seconds" not in run:
             missing.append(case.key)
             continue
@@ -1002,7 +1010,7 @@ def _channels(plan: Plan, case: Case, tuned: dict) -> int:
     return int(build_plant(case.method, StaticAberration(flat), system).n_commands)
 
 
-def analyse(plan: Plan, out: Path, tuned: dict) -> dict:
+def analyse(plan: Plan, out: Path, tuned: dict, summaries: dict | None = None) -> dict:
     """Per case and level the median iterations and frames with their bootstrap intervals
     and censored counts; per axis, method and level the fitted exponent and the verdict."""
     s = plan.settings
@@ -1011,7 +1019,7 @@ def analyse(plan: Plan, out: Path, tuned: dict) -> dict:
     idx = bootstrap_indices(n, s["bootstrap"], s["bootstrap_seed"])
     cases, per_k, channels = [], {}, {}
     for case in plan.cases:
-        summ = read_summary(plan, out, case, tuned) or summarize(
+        summ = (summaries or {}).get(case.key) or summarize(
             *_case_arrays(store_path(out, case)), levels
         )
         strehl_start, strehl_final = (
@@ -1235,7 +1243,10 @@ def report_text(results: dict) -> str:
                 f" whose time is not counted: {', '.join(cost['partial'])}."
             )
         if cost["not_timed"]:
-            text += f" Not timed (summaries without a run record): {len(cost['not_timed'])}."
+            text += (
+                f" Not timed (no summary recording the run that finished the case):"
+                f" {len(cost['not_timed'])} case(s)."
+            )
         lines += [text, ""]
     sec = results.get("seconds", {})
     if sec:
