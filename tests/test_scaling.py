@@ -13,15 +13,19 @@ import pytest
 
 from dspgd.experiments.scaling import (
     Fit,
+    best_gain,
     bootstrap_indices,
     budget,
     censored_median,
+    extended_tuning,
     first_reach,
     fit_exponent,
     fit_with_interval,
     interval,
     load_plan,
+    next_gain,
     read_summary,
+    tune_task,
     tuning_identity,
     verdict,
 )
@@ -109,6 +113,63 @@ def test_bad_study_is_one_line(tmp_path):
     )
     with pytest.raises(ConfigError, match=r"^scaling.mirror.methods = 'nope': unknown method"):
         load_plan(bad)
+
+
+def test_a_best_gain_on_the_grid_edge_is_followed_beyond_it():
+    """The grid (spgd's default gamma 64 times 1/4, 1, 4) is extended by its end ratio (x4
+    above, /4 below) while the best score is on an edge, at most ``limit`` times per side,
+    never past the gain's declared maximum; a diverged value (None) ends the extension."""
+    grid = [16.0, 64.0, 256.0]
+    assert next_gain("spgd", grid, grid, [0.3, 0.5, 0.4], 2) is None  # interior
+    assert next_gain("spgd", grid, grid, [0.3, 0.4, 0.5], 2) == 1024.0
+    assert next_gain("spgd", grid, grid, [0.5, 0.4, 0.3], 2) == 4.0
+    assert next_gain("spgd", grid, grid, [0.3, 0.4, 0.5], 0) is None
+    up = [*grid, 1024.0, 4096.0]
+    assert next_gain("spgd", grid, up, [0.1, 0.2, 0.3, 0.4, 0.5], 2) is None  # limit reached
+    assert next_gain("spgd", grid, [*grid, 1024.0], [0.3, 0.4, 0.5, None], 2) is None
+    assert next_gain("spgd", grid, grid, [0.1, 0.2, 0.3], 2, maximize=False) == 4.0
+    assert best_gain(grid, [0.5, 0.5, None]) == 16.0 and best_gain(grid, [None] * 3) is None
+    # a gain with a declared maximum (modal-sensorless' gain, a fraction of the fitted
+    # correction, <= 2) is clipped at it and stops there
+    ms = [0.25, 1.0]
+    assert next_gain("modal-sensorless", ms, ms, [0.1, 0.2], 2) == 2.0
+    assert next_gain("modal-sensorless", ms, [*ms, 2.0], [0.1, 0.2, 0.3], 2) is None
+    # the replay of a cached record: continued where it needs values, cut back where a lower
+    # limit would not have reached its extensions
+    rec = {"values": up, "scores": [0.1, 0.2, 0.3, 0.4, 0.5]}
+    assert extended_tuning("spgd", grid, rec, 2) == (up, [])
+    assert extended_tuning("spgd", grid, rec, 1) == ([*grid, 1024.0], [])
+    assert extended_tuning("spgd", grid, rec, 3) == ([*up, 16384.0], [16384.0])
+    assert extended_tuning("spgd", grid, {}, 2) == (grid, grid)
+
+
+@pytest.mark.slow
+def test_extended_tuning_equals_the_tuning_of_the_extended_grid(tmp_path):
+    """A study whose grid is far below the optimum (gamma 0.64 and 2.56 on spgd) extends it
+    twice (x4 each); the merged scores are exactly those of one tuning over the whole
+    extended grid (same screens, same perturbations), and the tuned gain is its best."""
+    from dspgd.cli import main
+
+    cfg = tmp_path / "tiny.toml"
+    cfg.write_text(
+        STUDY.replace("factors = [0.25, 1.0]", "factors = [0.01, 0.04]\nextend = 2")
+        .replace("last_modes = [6, 10]", "last_modes = [6]")
+        .replace("n_actuators = [4, 8]", "n_actuators = [4]")
+    )
+    out = tmp_path / "a"
+    assert main(["run", str(cfg), "-o", str(out), "--scheduler", "none", "-q"]) == 0
+    doc = json.loads((out / "tuning.json").read_text())
+    rec = doc["cases"]["mirror-spgd-N04"]
+    assert rec["values"] == [0.64, 2.56, 10.24, 40.96] and rec["extended"] == [10.24, 40.96]
+    plan = load_plan(cfg)
+    case = next(c for c in plan.cases if c.key == "mirror-spgd-N04")
+    from dspgd.experiments.scaling import _tuning_inputs
+
+    pcfg, _, its, reals = _tuning_inputs(plan, case)
+    whole = tune_task("spgd", pcfg, rec["values"], its, reals)
+    assert whole["scores"] == rec["scores"] and whole["value"] == rec["value"]
+    assert rec["edge"] == (rec["value"] == 40.96)
+    assert doc["runs"][0]["tuned"] == 2 and doc["runs"][0]["extended"] >= 2
 
 
 STUDY = """

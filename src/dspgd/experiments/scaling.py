@@ -328,6 +328,7 @@ def _check_settings(s: dict, names: Sequence[str]) -> None:
         _number("scaling.tuning.seed_offset", t.get("seed_offset", 1000), 1, True)
     )
     t["horizon"] = float(_number("scaling.tuning.horizon", t.get("horizon", 1.0), 1e-6))
+    t["extend"] = int(_number("scaling.tuning.extend", t.get("extend", 2), 0, True))
     factors = t.get("factors", [0.25, 1.0, 4.0])
     if (
         not isinstance(factors, list)
@@ -504,26 +505,111 @@ def tune_task(
             gains = {name: a} if name == second else {name: a, second: b}
             return build_controller(method, plant, system, **gains)
 
-        res = tune_gains(
-            lambda: plant,
-            make_controller,
-            list(values),
-            [other],
-            iterations,
-            seed=seed,
-            score="mean",
-        )
-    scores = [None if not np.isfinite(v) else float(v) for v in res.scores[:, 0]]
-    best = list(values).index(res.gamma)
+        try:
+            res = tune_gains(
+                lambda: plant,
+                make_controller,
+                list(values),
+                [other],
+                iterations,
+                seed=seed,
+                score="mean",
+            )
+        except RuntimeError as exc:  # every value diverged
+            if "diverged" not in str(exc):
+                raise
+            res = None
+    if res is None:  # every value diverged (an extension of the grid may only see that)
+        scores: list[float | None] = [None] * len(values)
+        value = None
+    else:
+        scores = [None if not np.isfinite(v) else float(v) for v in res.scores[:, 0]]
+        value = float(res.gamma)
     return {
         "gain": name,
-        "value": float(res.gamma),
+        "value": value,
         "values": [float(v) for v in values],
         "scores": scores,
-        "edge": len(values) > 1 and best in (0, len(values) - 1),
+        "edge": value is not None and _at_edge(list(values), value),
+        "maximize": bool(getattr(plant, "metric_maximize", True)),
         "commands": int(plant.n_commands),
         "seconds": round(time.perf_counter() - t0, 2),
     }
+
+
+def _at_edge(values: Sequence[float], value: float) -> bool:
+    return len(values) > 1 and value in (min(values), max(values))
+
+
+def best_gain(values: Sequence[float], scores: Sequence[float | None], maximize: bool = True):
+    """The value of the best finite score (the lowest value on a tie), or None when every
+    score is None (diverged); as :func:`dspgd.control.tune_gains` ranks them."""
+    best, top = None, -math.inf
+    for v, sc in sorted(zip(values, scores, strict=True)):
+        if sc is None:
+            continue
+        r = sc if maximize else -sc
+        if r > top:
+            best, top = float(v), r
+    return best
+
+
+def next_gain(
+    method: str,
+    grid: Sequence[float],
+    values: Sequence[float],
+    scores: Sequence[float | None],
+    limit: int,
+    maximize: bool = True,
+) -> float | None:
+    """The value to add to a tuning whose best value is at an edge of ``values``, or None.
+
+    The grid ``grid`` is extended beyond its end by its own end ratio (e.g. x4 above its
+    largest value, /4 below its smallest) while the best value sits on the edge, at most
+    ``limit`` times on each side, and never past the gain's declared limits: a best gain on
+    the edge of the searched range is otherwise an untested guess of the optimum. A
+    diverged value (score None) ends the extension on its side, being the divergence the
+    search looks for."""
+    from dspgd.methods import get_method
+
+    best = best_gain(values, scores, maximize)
+    if best is None or len(grid) < 2 or not _at_edge(values, best):
+        return None
+    g = get_method(method).gain(tuned_gain_name(method)[0])
+    lo, hi = sorted(grid)[:2], sorted(grid)[-2:]
+    if best == max(values):
+        if sum(v > max(grid) for v in values) >= limit:
+            return None
+        v = best * hi[1] / hi[0]
+        if g.maximum is not None and v >= float(g.maximum):
+            if g.exclusive_max:
+                return None
+            v = float(g.maximum)
+    else:
+        if sum(v < min(grid) for v in values) >= limit:
+            return None
+        v = best * lo[0] / lo[1]  # > 0: never below a lower limit of 0
+    return None if v in values else float(v)
+
+
+def extended_tuning(
+    method: str, grid: Sequence[float], record: dict, limit: int
+) -> tuple[list[float], list[float]]:
+    """Replay the tuning procedure (``grid``, then :func:`next_gain` while at an edge) on
+    the scores already in ``record`` (``values``, ``scores``): ``(values reached, values
+    that still need a score)``. A record extended further than ``limit`` allows is cut back
+    to what the procedure reaches, so the outcome depends only on ``grid`` and ``limit``."""
+    known = dict(zip(record.get("values", []), record.get("scores", []), strict=False))
+    maximize = bool(record.get("maximize", True))
+    values = [float(v) for v in grid]
+    while True:
+        missing = [v for v in values if v not in known]
+        if missing:
+            return values, missing
+        nxt = next_gain(method, grid, values, [known[v] for v in values], limit, maximize)
+        if nxt is None:
+            return sorted(values), []
+        values.append(nxt)
 
 
 def _tuning_inputs(plan: Plan, case: Case) -> tuple[dict, list[float], int, int]:
@@ -579,47 +665,99 @@ def _write_json(path: Path, doc: dict) -> None:
 
 def tune_all(plan: Plan, out: Path, ex: Any, log: Callable[[str], None]) -> dict[str, dict]:
     """The tuned gain of every case: read from ``out/tuning.json`` where its identity
-    matches, else tuned on the executor ``ex`` (and written there as each one finishes)."""
+    matches, else tuned on the executor ``ex`` (and written there as each one finishes).
+
+    A best value on an edge of the grid is followed by further values beyond that edge
+    (:func:`next_gain`, ``scaling.tuning.extend`` times at most per side), each scored on
+    the same held-out screens and perturbations, so the scores merge with the grid's; a
+    cached record is continued the same way (:func:`extended_tuning`), without rerunning
+    the values it holds."""
     from dspgd.study.points import Task
 
     path = out / "tuning.json"
     doc = _read_json(path)
     cache = doc.get("cases", {})
     runs = list(doc.get("runs", []))  # wall time of every run that tuned (the measured cost)
+    limit = int(plan.settings["tuning"]["extend"])
     result: dict[str, dict] = {}
-    calls = []
-    for i, case in enumerate(plan.cases):
+    inputs = {case.key: _tuning_inputs(plan, case) for case in plan.cases}
+    for case in plan.cases:
         ident = tuning_identity(plan, case)
         hit = cache.get(case.key)
-        if isinstance(hit, dict) and hit.get("identity") == ident:
-            result[case.key] = hit
-            continue
-        cfg, grid, its, reals = _tuning_inputs(plan, case)
-        task = Task(i, i, 0, range(reals))
-        calls.append((task, (case.method, cfg, grid, its, reals)))
-        result[case.key] = {"identity": ident}
-    if len(calls) < len(plan.cases):
-        log(f"{plan.name}: {len(plan.cases) - len(calls)} tuned gains read from {path}")
-    # longest first (iterations x frames per iteration, a cost proxy), so that the last
-    # tunings to finish are short ones and no worker idles at the end; the results do not
-    # depend on the order
-    calls.sort(key=lambda c: -tuning_cost(plan.cases[c[0].point], c[1][3]))
-    t0, tuned_here = time.perf_counter(), 0
-    for outcome in ex.run(calls, tune_task):
-        case = plan.cases[outcome.task.point]
-        if outcome.error is not None:
-            raise ConfigError(f"scaling: tuning of {case.key} failed: {outcome.error}")
-        result[case.key] |= outcome.result
-        r = outcome.result
-        log(
-            f"{plan.name}: tuned {case.key}: {r['gain']} = {r['value']:.4g}"
-            f"{' (grid edge)' if r['edge'] else ''} ({r['seconds']:.0f} s)"
+        result[case.key] = (
+            hit if isinstance(hit, dict) and hit.get("identity") == ident else {"identity": ident}
         )
+    t0, tuned_here, extended_here, read, ran = time.perf_counter(), 0, 0, None, False
+    while True:
+        calls = []
+        for i, case in enumerate(plan.cases):
+            cfg, grid, its, reals = inputs[case.key]
+            values, missing = extended_tuning(case.method, grid, result[case.key], limit)
+            if missing:
+                calls.append((Task(i, i, 0, range(reals)), (case.method, cfg, missing, its, reals)))
+            else:
+                _settle(result[case.key], case, grid, values)
+        if read is None:
+            read = len(plan.cases) - len(calls)
+            if read:
+                log(f"{plan.name}: {read} tuned gains read from {path}")
+        if not calls:
+            break
+        ran = True
+        # longest first (iterations x frames per iteration, a cost proxy), so that the last
+        # tunings to finish are short ones and no worker idles at the end; the results do
+        # not depend on the order
+        calls.sort(key=lambda c: -tuning_cost(plan.cases[c[0].point], c[1][3]) * len(c[1][2]))
+        for outcome in ex.run(calls, tune_task):
+            case = plan.cases[outcome.task.point]
+            if outcome.error is not None:
+                raise ConfigError(f"scaling: tuning of {case.key} failed: {outcome.error}")
+            r, rec = outcome.result, result[case.key]
+            first = "values" not in rec
+            known = dict(zip(rec.get("values", []), rec.get("scores", []), strict=False))
+            known.update(zip(r["values"], r["scores"], strict=True))
+            rec.update(
+                {k: r[k] for k in ("gain", "maximize", "commands")},
+                values=sorted(known),
+                scores=[known[v] for v in sorted(known)],
+                seconds=round(float(rec.get("seconds", 0.0)) + r["seconds"], 2),
+            )
+            best = best_gain(rec["values"], rec["scores"], rec["maximize"])
+            if best is None:
+                raise ConfigError(
+                    f"scaling: tuning of {case.key} failed: every {r['gain']} of "
+                    f"{rec['values']} diverged"
+                )
+            rec["value"] = best
+            tried = ", ".join(f"{v:.4g}" for v in r["values"])
+            log(
+                f"{plan.name}: tuned {case.key}: {r['gain']} = {best:.4g}"
+                + ("" if first else f" (grid extended by {tried})")
+                + f" ({r['seconds']:.0f} s)"
+            )
+            tuned_here += first
+            extended_here += not first
+            cache = {k: v for k, v in result.items() if "value" in v}
+            now = {"tuned": tuned_here, "seconds": round(time.perf_counter() - t0, 3)}
+            if extended_here:
+                now["extended"] = extended_here
+            _write_json(path, {"format": FORMAT, "cases": cache, "runs": [*runs, now]})
+    if ran:  # the records as settled (edge flags, extensions), with this run's time
+        now["seconds"] = round(time.perf_counter() - t0, 3)
         cache = {k: v for k, v in result.items() if "value" in v}
-        tuned_here += 1
-        now = {"tuned": tuned_here, "seconds": round(time.perf_counter() - t0, 3)}
         _write_json(path, {"format": FORMAT, "cases": cache, "runs": [*runs, now]})
     return result
+
+
+def _settle(rec: dict, case: Case, grid: Sequence[float], values: Sequence[float]) -> None:
+    """Set the outcome of a finished tuning record from its scores over ``values`` (the
+    values the procedure reached; a record extended further is cut back to them)."""
+    known = dict(zip(rec["values"], rec["scores"], strict=True))
+    rec["values"] = sorted(values)
+    rec["scores"] = [known[v] for v in rec["values"]]
+    rec["value"] = best_gain(rec["values"], rec["scores"], rec.get("maximize", True))
+    rec["edge"] = _at_edge(rec["values"], rec["value"])
+    rec["extended"] = [v for v in rec["values"] if v not in grid]
 
 
 # --------------------------------------------------------------------------------------------
@@ -1307,7 +1445,8 @@ def plot(results: dict, path: Path) -> Path:
             )
             cens = ~fin
             if cens.any():
-                top = np.array([c["budget"] if what == "iterations" else np.nan for c in mine])
+                budget_key = "budget" if what == "iterations" else "frames_budget"
+                top = np.array([c[budget_key] for c in mine], float)
                 ax.plot(x[cens], top[cens], "^", color=line.get_color(), ms=6, mfc="none")
             f = next(
                 (
@@ -1326,10 +1465,11 @@ def plot(results: dict, path: Path) -> Path:
             ref = np.nanmin(
                 [c["levels"][lv]["iterations"] for c in rows if c["channels"] == x0] or [1]
             )
-            for a, st in ((0.5, "--"), (1.0, "-.")):
+            for a, st in ((0.5, "--"), (1.0, "-.")) if np.isfinite(ref) else ():
                 ax.plot(xs, ref * (xs / x0) ** a, st, color="grey", lw=0.8, label=f"∝ n^{a:g}")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
+        if ax.has_data():  # every case censored and no budget known: nothing on a log axis
+            ax.set_xscale("log")
+            ax.set_yscale("log")
         ax.grid(alpha=0.3, which="both")
         ax.set_xlabel("control channels n (commands)" if axis == "mirror" else "corrected modes M")
         ax.set_ylabel(f"median {what} to {float(lv) * 100:.0f} % of the fitting limit")
