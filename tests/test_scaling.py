@@ -113,6 +113,9 @@ def test_bad_study_is_one_line(tmp_path):
     )
     with pytest.raises(ConfigError, match=r"^scaling.mirror.methods = 'nope': unknown method"):
         load_plan(bad)
+    bad.write_text(STUDY.replace("factors = [0.25, 1.0]", "factors = [0.25, 1.0]\nextend = 1.5"))
+    with pytest.raises(ConfigError, match=r"^scaling.tuning.extend = 1.5: must be a whole number"):
+        load_plan(bad)
 
 
 def test_a_best_gain_on_the_grid_edge_is_followed_beyond_it():

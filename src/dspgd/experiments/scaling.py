@@ -1180,6 +1180,7 @@ def analyse(plan: Plan, out: Path, tuned: dict, summaries: dict | None = None) -
             "gain_grid": tuned[case.key]["values"],
             "gain_scores": tuned[case.key]["scores"],
             "gain_at_grid_edge": tuned[case.key]["edge"],
+            "gain_grid_extended": tuned[case.key].get("extended", []),
             "strehl_start": float(np.mean(strehl_start)),
             "strehl_final": float(np.mean(strehl_final)),
             "fitting_limit": float(np.mean(fl)),
@@ -1343,6 +1344,8 @@ def report_text(results: dict) -> str:
         for c in rows:
             ((g, v),) = c["gain"].items()
             edge = " (edge)" if c["gain_at_grid_edge"] else ""
+            if c.get("gain_grid_extended"):
+                edge += " (grid extended)"
             cells = [
                 c["method"],
                 str(c["n_actuators"]),
