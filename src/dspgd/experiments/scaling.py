@@ -624,12 +624,30 @@ def _tuning_inputs(plan: Plan, case: Case) -> tuple[dict, list[float], int, int]
     return cfg, grid, its, t["realizations"]
 
 
-def tuning_cost(case: Case, iterations: int) -> float:
-    """A proxy of the cost of tuning ``case`` over ``iterations``: sensor frames per grid
-    value, times 4 on the Shack-Hartmann methods (their step costs about 4x spgd's on the
-    192 x 192 pupil, docs/scaling.md). Only orders the tuning tasks."""
-    frames = iterations * (2 * (case.modes or 0) + 1 if case.method == "modal-sensorless" else 2)
-    return float(frames) * (4.0 if case.method in ("dspgd2-sh", "dspgd4") else 1.0)
+#: The cost of one iteration's step relative to spgd's (two frames), per method, on the full
+#: study's 192 x 192 pupil at N = 32 (``benchmarks/bench_scaling_cases.py``, docs/scaling.md:
+#: spgd 2.8-3.1 ms, dspgd2-pdi 5.3-5.8 ms, dspgd2-sh and dspgd4 12.6-12.9 ms per
+#: realization-iteration); the Shack-Hartmann ones grow about as N beyond N = 32 (24-25 ms at
+#: N = 64). Only orders work: no result depends on it.
+STEP_WEIGHT = {"dspgd2-pdi": 1.9, "dspgd2-sh": 4.2, "dspgd4": 4.2}
+#: One evaluation of the honest diagnostics relative to spgd's step (5.5-6.0 ms, same source).
+EVALUATION_WEIGHT = 2.0
+
+
+def tuning_cost(case: Case, iterations: int, evaluations: bool = False) -> float:
+    """A proxy of the cost of running ``case`` for ``iterations``, in spgd steps: sensor
+    frames per iteration (2, or 2M + 1 per modal-sensorless sweep) over spgd's 2, times the
+    method's :data:`STEP_WEIGHT`; with ``evaluations``, plus the honest diagnostics every
+    ``case.every`` iterations (:data:`EVALUATION_WEIGHT` each). Only orders the tuning
+    tasks (longest first) and the case sweeps (shortest first)."""
+    frames = 2 * (case.modes or 0) + 1 if case.method == "modal-sensorless" else 2
+    weight = STEP_WEIGHT.get(case.method, 1.0)
+    if case.method in ("dspgd2-sh", "dspgd4"):
+        weight *= max(1.0, case.n_actuators / 32)
+    cost = iterations * frames / 2 * weight
+    if evaluations:
+        cost += math.ceil(iterations / case.every) * EVALUATION_WEIGHT
+    return float(cost)
 
 
 def tuning_identity(plan: Plan, case: Case) -> str:
@@ -916,7 +934,9 @@ def run_study(
         with executor(sched, name=plan.name, log=log) as ex:
             tuned = tune_all(plan, out, ex, log)
         kept = 0
-        for case in plan.cases:
+        # shortest first (a cost proxy): an interrupted run has finished the most cases, and
+        # the long ones start where there is time for them; the results do not depend on it
+        for case in sorted(plan.cases, key=lambda c: tuning_cost(c, c.iterations, True)):
             if read_summary(plan, out, case, tuned) is not None:
                 kept += 1
                 continue
