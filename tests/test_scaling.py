@@ -13,6 +13,7 @@ import pytest
 
 from dspgd.experiments.scaling import (
     Fit,
+    _tuning_inputs,
     best_gain,
     bootstrap_indices,
     budget,
@@ -166,8 +167,6 @@ def test_extended_tuning_equals_the_tuning_of_the_extended_grid(tmp_path):
     assert rec["values"] == [0.64, 2.56, 10.24, 40.96] and rec["extended"] == [10.24, 40.96]
     plan = load_plan(cfg)
     case = next(c for c in plan.cases if c.key == "mirror-spgd-N04")
-    from dspgd.experiments.scaling import _tuning_inputs
-
     pcfg, _, its, reals = _tuning_inputs(plan, case)
     whole = tune_task("spgd", pcfg, rec["values"], its, reals)
     assert whole["scores"] == rec["scores"] and whole["value"] == rec["value"]
@@ -363,8 +362,14 @@ def test_the_committed_state_of_the_full_study_is_intact():
     cases = {c.key: c for c in plan.cases}
     tuned = json.loads((STATE / "tuning.json").read_text())["cases"]
     assert tuned and set(tuned) <= set(cases)
+    limit = plan.settings["tuning"]["extend"]
     for key, t in tuned.items():
         assert t["identity"] == tuning_identity(plan, cases[key]), key
+        # settled by today's procedure: no grid extension pending, the best value kept
+        grid = _tuning_inputs(plan, cases[key])[1]
+        values, missing = extended_tuning(cases[key].method, grid, t, limit)
+        assert not missing and values == t["values"], key
+        assert t["value"] == best_gain(t["values"], t["scores"], t.get("maximize", True)), key
     for path in sorted((STATE / "cases").glob("*.json")):
         doc = read_summary(plan, STATE, cases[path.stem], tuned)
         assert doc is not None, f"{path.name}: checksum or identity does not match"
