@@ -22,6 +22,7 @@ from dspgd.experiments.scaling import (
     first_reach,
     fit_exponent,
     fit_with_interval,
+    held_gain_fits,
     interval,
     load_plan,
     next_gain,
@@ -79,6 +80,26 @@ def test_censored_point_drops_out_of_the_fit():
     ks = [np.full(5, 10.0), np.full(5, 20.0), np.array([1e3, np.inf, np.inf, np.inf, 1.0])]
     f = fit_with_interval([64, 256, 1024], ks, bootstrap_indices(5, 50, 3))
     assert f.used == [64, 256] and abs(f.alpha - 0.5) < 1e-9
+
+
+def test_a_gain_switch_leaves_the_held_gain_exponents_free_of_it():
+    # K = 2 n^0.5 while the tuned gain is 64, then 4x slower after a switch to 16 (a step
+    # of the grid): the whole-axis fit carries the jump, each held-gain run does not
+    gains = [64.0, 64.0, 64.0, 16.0, 16.0]
+    k = 2 * CHANNELS**0.5 * np.array([1, 1, 1, 4, 4])
+    ks = [np.full(10, v) for v in k]
+    idx = bootstrap_indices(10, 100, 5)
+    whole = fit_with_interval(CHANNELS, ks, idx)
+    assert whole.alpha > 0.8
+    held = held_gain_fits(list(CHANNELS), gains, ks, idx)
+    assert [g for g, _ in held] == [64.0, 16.0]
+    assert [f.used for _, f in held] == [[64, 144, 256], [576, 1024]]
+    for _, f in held:
+        assert abs(f.alpha - 0.5) < 1e-9 and abs(f.low - 0.5) < 1e-9 and abs(f.high - 0.5) < 1e-9
+    # a run of one value gives no fit; one gain throughout gives the whole-axis fit
+    assert held_gain_fits(list(CHANNELS), [1, 4, 1, 4, 1], ks, idx) == []
+    ((g, same),) = held_gain_fits(list(CHANNELS), [8.0] * 5, ks, idx)
+    assert g == 8.0 and same == whole
 
 
 def test_verdict_rule():
@@ -261,6 +282,12 @@ def test_reduced_study_through_the_cli(tmp_path, capsys):
     assert channels["mirror-spgd-N04"] == 16 and channels["modes-sspgd-M07"] == 7
     budgets = {c["key"]: c["budget"] for c in first["cases"]}
     assert budgets["mirror-spgd-N04"] == 8 and budgets["mirror-spgd-N08"] == 15
+    # a held-gain fit covers only cases tuned to its gain, two at least
+    for h in first["held_gain_fits"]:
+        at = [c for c in first["cases"] if c["method"] == h["method"] and c["axis"] == h["axis"]]
+        on = [c for c in at if (c["channels"] if c["axis"] == "mirror" else c["x"]) in h["used"]]
+        assert len(on) == len(h["used"]) and all(c["gain"] == h["gain"] for c in on)
+        assert len(on) >= 2 or not math.isfinite(h["alpha"])
     # a rerun resumes: no retuning, no case recomputed (their summaries), the same numbers
     stamp = (out / "tuning.json").stat().st_mtime_ns
     capsys.readouterr()

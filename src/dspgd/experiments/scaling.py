@@ -846,6 +846,44 @@ def fit_with_interval(x: Sequence[float], ks: Sequence[np.ndarray], idx: np.ndar
     return Fit(alpha, c, low, high, [int(v) for v in x[used]], int((~ok).sum()), len(ok))
 
 
+def held_gain_fits(
+    x: Sequence[float],
+    gains: Sequence[float],
+    ks: Sequence[np.ndarray],
+    idx: np.ndarray | None,
+) -> list[tuple[float, Fit]]:
+    """The fit of :func:`fit_with_interval` over each run of consecutive grid values that
+    share one tuned gain, the runs of at least two values only.
+
+    The tuned gain moves in grid steps (a factor of 4); where it switches between two
+    neighbouring grid values, K jumps with it and the fit over the whole axis carries the
+    jump. Over a run of values at one gain the exponent is free of it.
+
+    Parameters
+    ----------
+    x : sequence of float, length G
+        The grid values (channels or modes), in the order of the axis.
+    gains : sequence of float, length G
+        The tuned gain at each value.
+    ks : sequence of numpy.ndarray, each shape (R,)
+        Per-screen K at each value (``inf`` censored).
+    idx : numpy.ndarray, shape (replicates, R), or None
+        The bootstrap's resampled screen indices (None: no interval).
+
+    Returns
+    -------
+    list of (float, Fit)
+        ``(gain, fit)`` per run of two or more values, in axis order.
+    """
+    out, start = [], 0
+    for i in range(1, len(x) + 1):
+        if i == len(x) or gains[i] != gains[start]:
+            if i - start >= 2:
+                out.append((float(gains[start]), fit_with_interval(x[start:i], ks[start:i], idx)))
+            start = i
+    return out
+
+
 def verdict(fit: Fit, claim: float = 0.5, other: float = 1.0) -> str:
     """The verdict on ``K ∝ n^claim`` against ``K ∝ n^other`` (the rule is in the text)."""
     if not np.isfinite(fit.alpha):
@@ -1223,7 +1261,7 @@ def analyse(plan: Plan, out: Path, tuned: dict, summaries: dict | None = None) -
                 "censored": int(np.isinf(k).sum()),
             }
         cases.append(row)
-    fits = []
+    fits, held = [], []
     for axis in ("mirror", "modes"):
         methods = list(dict.fromkeys(c.method for c in plan.cases if c.axis == axis))
         for method in methods:
@@ -1248,6 +1286,20 @@ def analyse(plan: Plan, out: Path, tuned: dict, summaries: dict | None = None) -
                         "verdict": verdict(f) if axis == "mirror" else None,
                     }
                 )
+                gains = [tuned[c.key]["value"] for c in mine]
+                for gain, h in held_gain_fits(xs, gains, ks, idx if ok else None):
+                    held.append(
+                        {
+                            "axis": axis,
+                            "method": method,
+                            "level": level,
+                            "gain": {tuned[mine[0].key]["gain"]: gain},
+                            "alpha": h.alpha,
+                            "alpha_ci": [h.low, h.high],
+                            "used": h.used,
+                            "dropped": h.dropped,
+                        }
+                    )
     return {
         "format": FORMAT,
         "study": plan.name,
@@ -1260,6 +1312,7 @@ def analyse(plan: Plan, out: Path, tuned: dict, summaries: dict | None = None) -
         "bootstrap": s["bootstrap"],
         "cases": cases,
         "fits": fits,
+        "held_gain_fits": held,
         "skipped": [list(v) for v in plan.skipped],
         "rule": VERDICT_RULE,
     }
@@ -1337,6 +1390,26 @@ def report_text(results: dict) -> str:
             f"{across} | {f['used']} | {f['dropped']} |"
         )
     lines += ["", "(*left out*: bootstrap replicates in which a fitted median was censored.)", ""]
+    held = [h for h in results.get("held_gain_fits", []) if np.isfinite(h["alpha"])]
+    if held:
+        lines += [
+            "### Exponents at a held gain",
+            "",
+            "The tuned gain moves in steps of the tuning grid (a factor of 4). Where it "
+            "switches between neighbouring grid values, K jumps with it and the exponent "
+            "above carries the jump. These fits are over the runs of consecutive grid values "
+            "that kept the same tuned gain (two values or more), and are free of it.",
+            "",
+            "| axis | method | level | gain | alpha [95 %] | fitted on | left out |",
+            "|---|---|---|---|---|---|---|",
+        ]
+        for h in held:
+            ((g, v),) = h["gain"].items()
+            lines.append(
+                f"| {h['axis']} | {h['method']} | {h['level']:g} | {g} {v:.4g} | "
+                f"{_fmt_alpha(h)} | {h['used']} | {h['dropped']} |"
+            )
+        lines.append("")
     lines += [
         "On the mirror axis only the mirror changes (the same 17-mode screens at every N). On "
         "the modes axis the mirror is fixed: spgd drives all its actuators whatever M, so its "
@@ -1435,6 +1508,7 @@ def plot(results: dict, path: Path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import NullFormatter
 
     levels = [f"{v:g}" for v in results["levels"]]
     has_modes = any(c["axis"] == "modes" for c in results["cases"])
@@ -1493,6 +1567,10 @@ def plot(results: dict, path: Path) -> Path:
         if ax.has_data():  # every case censored and no budget known: nothing on a log axis
             ax.set_xscale("log")
             ax.set_yscale("log")
+            if axis == "modes":  # a decade at most: label the grid's own M, not 3 x 10^0
+                ms = sorted({c["modes"] for c in rows})
+                ax.set_xticks(ms, [str(m) for m in ms])
+                ax.xaxis.set_minor_formatter(NullFormatter())
         ax.grid(alpha=0.3, which="both")
         ax.set_xlabel("control channels n (commands)" if axis == "mirror" else "corrected modes M")
         ax.set_ylabel(f"median {what} to {float(lv) * 100:.0f} % of the fitting limit")
