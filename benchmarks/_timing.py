@@ -25,12 +25,32 @@ def median_time(fn: Callable[[], object], min_time: float = 0.3, warmup: int = 2
     return float(np.median(times))
 
 
+def cpu_model() -> str:
+    """The CPU's model name and whether it has AVX-512 (``/proc/cpuinfo``; else the platform's
+    processor string): the peers' ratios depend on it through their BLAS and FFT kernels."""
+    try:
+        info = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.processor() or platform.machine()
+    first = info.split("\n\n", 1)[0]  # the first processor's block
+    fields = {
+        k.strip(): v.strip()
+        for k, v in (ln.split(":", 1) for ln in first.splitlines() if ":" in ln)
+    }
+    name = fields.get("model name") or platform.processor() or platform.machine()
+    flags = fields.get("flags", "").split()
+    if not flags:
+        return name
+    return f"{name} ({'avx512f' if 'avx512f' in flags else 'no avx512f'})"
+
+
 def machine() -> dict:
     """What the numbers were measured on."""
     return {
         "python": platform.python_version(),
         "numpy": np.__version__,
         "processor": platform.processor() or platform.machine(),
+        "cpu": cpu_model(),
         "cores": len(os.sched_getaffinity(0))
         if hasattr(os, "sched_getaffinity")
         else os.cpu_count(),

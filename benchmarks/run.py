@@ -300,9 +300,18 @@ def main(argv: list[str] | None = None) -> None:
         BASELINE.write_text(json.dumps(res, indent=2))
         print(f"written {BASELINE}")
     if args.check:
-        failures = check(res["ratios"], json.loads(BASELINE.read_text())["ratios"])
+        base = json.loads(BASELINE.read_text())
+        failures = check(res["ratios"], base["ratios"])
         for line in failures:
             print(line)
+        then = base["machine"].get("cpu", "a CPU it does not name")
+        if failures and then != res["machine"]["cpu"]:
+            print(
+                f"--check: the baseline was measured on {then}, "
+                f"this run on {res['machine']['cpu']}: the ratios to the peers depend on the CPU "
+                "(their BLAS and FFT kernels), so a drop may be the machine's, not dspgd's; "
+                "run --save-baseline on this kind of machine to guard dspgd here"
+            )
         print(f"--check: {len(failures)} ratio(s) dropped by more than 30 % against {BASELINE}")
         if failures:
             sys.exit(1)
