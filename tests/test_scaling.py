@@ -282,7 +282,14 @@ def test_reduced_study_through_the_cli(tmp_path, capsys):
     assert channels["mirror-spgd-N04"] == 16 and channels["modes-sspgd-M07"] == 7
     budgets = {c["key"]: c["budget"] for c in first["cases"]}
     assert budgets["mirror-spgd-N04"] == 8 and budgets["mirror-spgd-N08"] == 15
-    # a held-gain fit covers only cases tuned to its gain, two at least
+    # a held-gain fit covers only cases tuned to its gain, two at least, and there is one
+    # per run of neighbouring cases with one tuned gain (counted here from the cases)
+    runs = 0
+    for axis, method in {(c["axis"], c["method"]) for c in first["cases"]}:
+        g = [c["gain"] for c in first["cases"] if (c["axis"], c["method"]) == (axis, method)]
+        starts = [i for i in range(len(g) - 1) if g[i] == g[i + 1] and (i == 0 or g[i - 1] != g[i])]
+        runs += len(starts)
+    assert runs >= 1 and len(first["held_gain_fits"]) == runs * len(first["levels"])
     for h in first["held_gain_fits"]:
         at = [c for c in first["cases"] if c["method"] == h["method"] and c["axis"] == h["axis"]]
         on = [c for c in at if (c["channels"] if c["axis"] == "mirror" else c["x"]) in h["used"]]

@@ -44,6 +44,7 @@ Outputs in ``OUT``: ``stores/`` (one Zarr store per case), ``tuning.json``, ``sc
 from __future__ import annotations
 
 import copy
+import itertools
 import json
 import math
 import time
@@ -876,11 +877,11 @@ def held_gain_fits(
         ``(gain, fit)`` per run of two or more values, in axis order.
     """
     out, start = [], 0
-    for i in range(1, len(x) + 1):
-        if i == len(x) or gains[i] != gains[start]:
-            if i - start >= 2:
-                out.append((float(gains[start]), fit_with_interval(x[start:i], ks[start:i], idx)))
-            start = i
+    for gain, run in itertools.groupby(gains):
+        stop = start + len(list(run))
+        if stop - start >= 2:
+            out.append((float(gain), fit_with_interval(x[start:stop], ks[start:stop], idx)))
+        start = stop
     return out
 
 
@@ -1206,6 +1207,11 @@ def _channels(plan: Plan, case: Case, tuned: dict) -> int:
     return int(build_plant(case.method, StaticAberration(flat), system).n_commands)
 
 
+def _fit_row(f: Fit) -> dict:
+    """The numbers of a fit as ``scaling.json`` holds them."""
+    return {"alpha": f.alpha, "alpha_ci": [f.low, f.high], "used": f.used, "dropped": f.dropped}
+
+
 def analyse(plan: Plan, out: Path, tuned: dict, summaries: dict | None = None) -> dict:
     """Per case and level the median iterations and frames with their bootstrap intervals
     and censored counts; per axis, method and level the fitted exponent and the verdict."""
@@ -1270,36 +1276,22 @@ def analyse(plan: Plan, out: Path, tuned: dict, summaries: dict | None = None) -
             for level in levels:
                 ks = [per_k[c.key, level][0] for c in mine]
                 ok = all(per_k[c.key, level][2] for c in mine)
+                where = {"axis": axis, "method": method, "level": level}
                 f = fit_with_interval(xs, ks, idx if ok else None)
                 fits.append(
-                    {
-                        "axis": axis,
-                        "method": method,
-                        "level": level,
+                    where
+                    | _fit_row(f)
+                    | {
                         "x": "channels n (commands)" if axis == "mirror" else "modes M",
-                        "alpha": f.alpha,
                         "c": f.c,
-                        "alpha_ci": [f.low, f.high],
-                        "used": f.used,
-                        "dropped": f.dropped,
                         "alpha_across": 2 * f.alpha if axis == "mirror" else None,
                         "verdict": verdict(f) if axis == "mirror" else None,
                     }
                 )
+                name = tuned[mine[0].key]["gain"]
                 gains = [tuned[c.key]["value"] for c in mine]
                 for gain, h in held_gain_fits(xs, gains, ks, idx if ok else None):
-                    held.append(
-                        {
-                            "axis": axis,
-                            "method": method,
-                            "level": level,
-                            "gain": {tuned[mine[0].key]["gain"]: gain},
-                            "alpha": h.alpha,
-                            "alpha_ci": [h.low, h.high],
-                            "used": h.used,
-                            "dropped": h.dropped,
-                        }
-                    )
+                    held.append(where | {"gain": {name: gain}} | _fit_row(h))
     return {
         "format": FORMAT,
         "study": plan.name,
