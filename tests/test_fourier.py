@@ -204,7 +204,7 @@ def test_fftw_threads_do_not_change_the_bits():
     buffers and the same heuristic plan): the same bits for every image, as a stack and
     alone, for the spectra, the fused peak from phases and the intensity argmax."""
     rng = np.random.default_rng(11)
-    n = 3 * fourier.MIN_BLOCKS_PER_THREAD * fourier.FFTW_BLOCK + 1  # 3 threads' worth, odd
+    n = 3 * fourier.MIN_BLOCKS_PER_THREAD * fourier.fftw_block(96) + 1  # 3 threads' worth, odd
     phase = rng.normal(scale=2.0, size=(n, 48, 48)).astype(np.float32)
     amp = (np.hypot(*np.mgrid[-24:24, -24:24]) < 22).astype(np.float32)
     field = fourier.pupil_field(phase, amp)

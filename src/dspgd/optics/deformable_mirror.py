@@ -293,7 +293,7 @@ class DeformableMirror:
         """``H^T v`` ``(..., N^2)`` float64 of phases ``(..., P, P)`` (aperture pixels only)."""
         v = np.where(self.pupil.mask, np.asarray(phase, dtype=np.float64), 0.0)
         if not self.separable:
-            return v[..., self.pupil.mask] @ self.influence_matrix
+            return self.pupil.aperture_values(v) @ self.influence_matrix
         g = self._g.astype(np.float64)
         t = np.matmul(np.matmul(g.T, v), g)  # (..., N, N): [i, j] = sum g_i(y) v(y, x) g_j(x)
         return t.reshape(t.shape[:-2] + (self.n_commands,))
@@ -318,7 +318,7 @@ class DeformableMirror:
         if self.n_commands > PINV_MAX_COMMANDS:  # the normal route: H^T v, then Q Q^T
             q = self._normal_factor(check_real("rcond", rcond, minimum=0.0, maximum=1.0))
             return ((self._adjoint(phase) @ q) @ q.T).astype(np.float32)
-        v = np.asarray(phase)[..., self.pupil.mask].astype(np.float64)
+        v = self.pupil.aperture_values(phase).astype(np.float64)
         return (v @ self.fitting_matrix(rcond).T).astype(np.float32)
 
     def fitting_residual(self, phase: np.ndarray, rcond: float = 1e-3) -> np.ndarray:

@@ -177,7 +177,8 @@ class FarField:
         amp = self.amplitude if amplitude is None else amplitude
         mask = self.pupil.mask
         a = np.broadcast_to(amp, np.shape(phase)[-2:])[mask]
-        total = pupil_field(np.asarray(phase)[..., mask], a).sum(axis=-1, dtype=np.complex128)
+        v = self.pupil.aperture_values(phase)
+        total = pupil_field(v, a).sum(axis=-1, dtype=np.complex128)
         return (total.real**2 + total.imag**2) / self._amp_sum**2
 
     def peak_strehl(

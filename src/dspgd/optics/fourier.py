@@ -19,7 +19,7 @@ use only these functions; the array and FFT libraries come from :mod:`dspgd.back
   ``make_fourier_transform``).
 
 Backends of :func:`fft2_padded` (:func:`~dspgd.backend.fft_backend`, ``DSPGD_FFT_BACKEND``):
-``"scipy"`` (pocketfft) or ``"pyfftw"`` (FFTW, fixed-shape blocks of :data:`FFTW_BLOCK`
+``"scipy"`` (pocketfft) or ``"pyfftw"`` (FFTW, fixed-shape blocks of :func:`fftw_block`
 images, plans by FFTW's heuristic planner; :class:`~dspgd.backend.FFTWBlockPlan`). Both keep a
 realization's bits independent of the batch it is in.
 """
@@ -48,11 +48,30 @@ xp = _be.xp
 #: the result does not depend on the chunking.
 CHUNK_IMAGES = 64
 
-#: Images per FFTW block (:class:`~dspgd.backend.FFTWBlockPlan`): fixed, so that every image
-#: sees the same plan whatever the stack's length. One image: the buffers of a 256 x 256
-#: block (2.5 MB) then stay near a core's L2 cache; more images per block buy nothing at
-#: this size (the transforms are bound by memory, not by per-call overhead).
-FFTW_BLOCK = 1
+#: Spectrum pixels per FFTW block (:class:`~dspgd.backend.FFTWBlockPlan`; :func:`fftw_block`).
+#: A block's shape is fixed by the image size alone, so that every image sees the same plan
+#: whatever the stack's length. From ``Q = 128`` up a block is one image: the buffers of a
+#: 256 x 256 block (2.5 MB) then stay near a core's L2 cache, and more images per block buy
+#: nothing (the transforms are bound by memory, not by per-call overhead). Smaller spectra
+#: (the 32 x 32 spots of an 8 x 8 Shack-Hartmann on 128 x 128) go ``128^2 / Q^2`` to a block,
+#: so that a block is not one Python call per image.
+FFTW_BLOCK_PIXELS = 128 * 128
+
+
+def fftw_block(q: int) -> int:
+    """Images per FFTW block for ``Q x Q`` spectra: ``max(1, FFTW_BLOCK_PIXELS // Q^2)``.
+
+    Parameters
+    ----------
+    q : int
+        Padded FFT side ``Q``.
+
+    Returns
+    -------
+    int
+        Images per block (1 for ``Q >= 128``; 16 for ``Q = 32``).
+    """
+    return max(1, FFTW_BLOCK_PIXELS // (q * q))
 
 #: A stack is shared among threads only when each gets at least this many FFTW blocks: waking
 #: a second core costs ~0.1 ms on the project's VM, as much as the transform of one image
@@ -168,14 +187,15 @@ def _fftw_blocks(n: int, p: int, q: int, body, workers: int | None) -> None:
     in their loops; the threads block (never spin) while they wait, so a machine shared with
     other processes slows them down gracefully, unlike FFTW's own threads
     (docs/benchmarks.md)."""
-    blocks = range(0, n, FFTW_BLOCK)
+    size = fftw_block(q)
+    blocks = range(0, n, size)
     w = default_workers() if workers is None else workers
     w = max(1, min(w, len(blocks) // MIN_BLOCKS_PER_THREAD))
 
     def run(share) -> None:
-        plan = _be.fftw_block_plan(p, q, FFTW_BLOCK)  # this thread's own buffers
+        plan = _be.fftw_block_plan(p, q, size)  # this thread's own buffers
         for start in share:
-            body(plan, start, min(FFTW_BLOCK, n - start))
+            body(plan, start, min(size, n - start))
 
     if w == 1:
         run(blocks)

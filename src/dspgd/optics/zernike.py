@@ -207,7 +207,7 @@ class ZernikeBasis:
         numpy.ndarray, shape (..., n_modes), float32
             Coefficients in rad RMS.
         """
-        v = np.asarray(phase)[..., self.pupil.mask]
+        v = self.pupil.aperture_values(phase)
         return rowwise_matmul(v.astype(np.float32), self._projector32.T)
 
     def remove(self, phase: np.ndarray) -> np.ndarray:
