@@ -73,6 +73,7 @@ def fftw_block(q: int) -> int:
     """
     return max(1, FFTW_BLOCK_PIXELS // (q * q))
 
+
 #: A stack is shared among threads only when each gets at least this many FFTW blocks: waking
 #: a second core costs ~0.1 ms on the project's VM, as much as the transform of one image
 #: saves (measured: the two frames of one SPGD iteration, 630 against 597 us per image on
