@@ -8,7 +8,14 @@ import xarray as xr
 from conftest import REDUCED
 
 import dspgd.experiments.runner as runner
-from dspgd.experiments import load_config, open_results, parse_config, run_experiment, run_point
+from dspgd.experiments import (
+    load_config,
+    open_results,
+    parse_config,
+    run_experiment,
+    run_experiments,
+    run_point,
+)
 from dspgd.experiments.figures import plot_experiment
 from dspgd.experiments.registry import builtin_path, paper_names
 from dspgd.experiments.report import View, write_report
@@ -165,3 +172,33 @@ def test_parallel_points_give_the_same_results(tmp_path):
         np.testing.assert_array_equal(parallel[q].values, serial[q].values, err_msg=q)
     again = run_experiment(cfg, tmp_path / "parallel", jobs=2)  # resumes from the parts
     xr.testing.assert_identical(again, parallel)
+
+
+def test_experiments_on_one_pool_give_each_its_own_results(tmp_path):
+    """Two experiments whose points share one pool of 2 processes (``dspgd paper all -j 2``)
+    give, file for file, what each gives alone in this process; each is combined (and
+    reported to ``on_complete``) once, when its last point is in; a rerun after one part is
+    lost recomputes that point only."""
+    first = parse_config(SMALL_TOML)
+    second = parse_config(SMALL_TOML.replace('name = "small"', 'name = "other"').replace(
+        "iterations = 4", "iterations = 4\nseed = 4"))  # fmt: skip
+    assert second["experiment"]["name"] == "other" and second["experiment"]["seed"] == 4
+    alone = [run_experiment(cfg, tmp_path / "alone") for cfg in (first, second)]
+    completed = []
+    pooled = run_experiments([first, second], tmp_path / "pool", jobs=2,
+                             on_complete=lambda e, ds: completed.append((e, ds)))  # fmt: skip
+    assert sorted(e for e, _ in completed) == [0, 1]
+    for a, b, (_, c) in zip(alone, pooled, sorted(completed, key=lambda x: x[0]), strict=True):
+        assert b is c
+        for q in (*runner.QUANTITIES, "fitting_limit", "residual", "frames"):
+            np.testing.assert_array_equal(b[q].values, a[q].values, err_msg=q)
+    assert not np.array_equal(pooled[0]["strehl"].values, pooled[1]["strehl"].values)
+    lost = sorted((tmp_path / "pool" / "other.parts").glob("*.nc"))[0]
+    lost.unlink()
+    lines = []
+    again = run_experiments([first, second], tmp_path / "pool", jobs=2, log=lines.append)
+    n_points = len(pooled[0]["method_name"]) * len(pooled[0]["configuration"])
+    assert sum("done earlier" in line for line in lines) == 2 * n_points - 1
+    for a, b in zip(again, pooled, strict=True):
+        xr.testing.assert_identical(a.drop_vars(["point_seconds", "peak_rss"]),
+                                    b.drop_vars(["point_seconds", "peak_rss"]))  # fmt: skip

@@ -214,7 +214,7 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
     from dspgd.experiments.figures import plot_experiment
     from dspgd.experiments.io import load_config
     from dspgd.experiments.report import write_report
-    from dspgd.experiments.runner import run_experiment
+    from dspgd.experiments.runner import run_experiments
     from dspgd.loop import LoopInterrupted
     from dspgd.study.console import Console
     from dspgd.study.engine import Interrupted
@@ -233,32 +233,10 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
     progress = False if args.no_progress else None
     unhealthy = []
     peaks: list[tuple[float, str]] = []  # (bytes, "experiment method [label]") per point
-    for cfg in resolved:
+
+    def finished(cfg: dict, ds, t: float) -> None:
+        """Draw the figures of one finished experiment and collect its warnings."""
         name = cfg["experiment"]["name"]
-        t = time.perf_counter()
-        try:
-            ds = run_experiment(cfg, out, progress=progress, log=log, jobs=args.jobs,
-                                scheduler=args.scheduler)  # fmt: skip
-        except LoopInterrupted as err:  # a plant fault (a non-finite reading): one line
-            print(f"dspgd: error: {name}: {str(err).splitlines()[0]}; the finished points are "
-                  f"kept in {out / (name + '.parts')}", file=sys.stderr)  # fmt: skip
-            return 1
-        except Interrupted as err:
-            lost = err.lost_text()
-            print(
-                f"dspgd: interrupted; {len(err.kept)} curves finished this run, kept with the "
-                f"earlier ones in {out / (name + '.parts')}{lost}; run the same command again "
-                "to resume",
-                file=sys.stderr,
-            )
-            return 130
-        except KeyboardInterrupt:
-            print(
-                f"dspgd: interrupted; finished curves are kept in {out / (name + '.parts')}; "
-                "run the same command again to resume",
-                file=sys.stderr,
-            )
-            return 130
         axes = cfg["experiment"]["figure_x"]
         if args.x_axis is not None:
             axes = [args.x_axis] + [a for a in axes if a != args.x_axis]
@@ -276,12 +254,48 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
             f"{name}: wrote {out / (name + '.nc')} and .{args.format} "
             f"({time.perf_counter() - t:.1f} s)"
         )
-        peaks += _point_peaks(ds, name)
+        peaks.extend(_point_peaks(ds, name))
         where = _first_non_finite(ds)
         if where is not None:
             unhealthy.append((name, where))
         for line in _diverged_lines(ds):
             print(f"dspgd: {name}: {line}", file=sys.stderr)
+
+    names = [cfg["experiment"]["name"] for cfg in resolved]
+    # several experiments on a pool or a scheduler: all their points on one executor, so that
+    # no worker idles at the end of each experiment (in this process it would change nothing)
+    together = len(names) > 1 and len(set(names)) == len(names) and (
+        args.jobs > 1 or args.scheduler not in (None, "none"))  # fmt: skip
+    batches = [resolved] if together else [[cfg] for cfg in resolved]
+    for batch in batches:
+        t = time.perf_counter()
+        label = batch[0]["experiment"]["name"] if len(batch) == 1 else None
+        kept = (f"{out / (label + '.parts')}" if label else
+                f"the .parts folders of {out}")  # fmt: skip
+        try:
+            run_experiments(batch, out, progress=progress, log=log, jobs=args.jobs,
+                            scheduler=args.scheduler,
+                            on_complete=lambda e, ds, b=batch, t=t: finished(b[e], ds, t),
+                            )  # fmt: skip
+        except LoopInterrupted as err:  # a plant fault (a non-finite reading): one line
+            print(f"dspgd: error: {label or 'experiments'}: {str(err).splitlines()[0]}; the "
+                  f"finished points are kept in {kept}", file=sys.stderr)  # fmt: skip
+            return 1
+        except Interrupted as err:
+            lost = err.lost_text()
+            print(
+                f"dspgd: interrupted; {len(err.kept)} curves finished this run, kept with the "
+                f"earlier ones in {kept}{lost}; run the same command again to resume",
+                file=sys.stderr,
+            )
+            return 130
+        except KeyboardInterrupt:
+            print(
+                f"dspgd: interrupted; finished curves are kept in {kept}; run the same "
+                "command again to resume",
+                file=sys.stderr,
+            )
+            return 130
     try:
         report = write_report(out)
     except OSError as err:

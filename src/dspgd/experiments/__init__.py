@@ -16,6 +16,7 @@ _EXPORTS = {
     "Point": "runner",
     "points": "runner",
     "run_experiment": "runner",
+    "run_experiments": "runner",
     "run_point": "runner",
     "SCHEMA": "schema",
     "ConfigError": "schema",

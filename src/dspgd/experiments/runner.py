@@ -19,6 +19,9 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable, Sequence
+from contextlib import ExitStack
+from dataclasses import dataclass
+from dataclasses import field as dc_field
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +35,7 @@ from dspgd.study.compute import STEP_AREA, STEP_WRAPPED_RMS, has_steps, run_poin
 from dspgd.study.engine import executor, run_tasks
 from dspgd.study.names import check_name
 from dspgd.study.netcdf_store import METHOD_DIM, NetCDFStore, atomic_write_text
-from dspgd.study.points import Point, Task, chunked, experiment_points, point_key
+from dspgd.study.points import Point, Task, experiment_points, point_key
 from dspgd.study.quantities import QUANTITIES, annotate
 
 __all__ = [
@@ -46,6 +49,7 @@ __all__ = [
     "point_key",
     "points",
     "run_experiment",
+    "run_experiments",
     "run_point",
     "wrap_statistics",
 ]
@@ -101,43 +105,108 @@ def run_experiment(
     that cannot be a file name, a second run on the same experiment and folder, or a failed
     write; :class:`~dspgd.study.engine.Interrupted` on Ctrl-C.
     """
+    return run_experiments([resolved], outdir, progress, log, jobs, scheduler)[0]
+
+
+@dataclass
+class _Run:
+    """One experiment of :func:`run_experiments`: its points, their keys and finished parts."""
+
+    resolved: dict
+    store: NetCDFStore
+    name: str = ""
+    pts: list[Point] = dc_field(default_factory=list)
+    keys: list[str] = dc_field(default_factory=list)
+    realizations: list[int] = dc_field(default_factory=list)
+    parts: dict[int, xr.Dataset] = dc_field(default_factory=dict)
+
+
+def run_experiments(
+    resolved: Sequence[dict],
+    outdir: str | Path,
+    progress: bool | None = None,
+    log: Callable[[str], None] | None = None,
+    jobs: int = 1,
+    scheduler: Any = None,
+    on_complete: Callable[[int, xr.Dataset], None] | None = None,
+) -> list[xr.Dataset]:
+    """Run the points of several experiments on one executor: :func:`run_experiment` for each,
+    without a pause between them.
+
+    The points of all experiments go to one pool of ``jobs`` processes (or one Dask
+    scheduler) in the experiments' order, so that no worker waits for the last point of one
+    experiment before it starts the next (``dspgd paper all -j 2``: each experiment's last
+    point used to run alone). Each experiment has its own store, parts and results, written as
+    with :func:`run_experiment` (the same files, the same bits), and is combined as soon as
+    its last point is in: then ``on_complete(index, dataset)`` is called (the CLI draws its
+    figure there). Returns the combined Datasets in the order of ``resolved``.
+    """
     log = log or (lambda msg: None)
-    exp = resolved["experiment"]
-    name = check_name("experiment.name", exp["name"])
-    its = exp["iterations"]
-    pts = points(resolved)
-    tasks = chunked(len(pts), exp["realizations"])
-    realizations = list(range(exp["realizations"]))
-    keys = [point_key(pt, realizations) for pt in pts]
-    parts: dict[int, xr.Dataset] = {}
-    with NetCDFStore(outdir, name) as store:
-        for t in tasks:
-            pt = pts[t.point]
-            ds = store.read(pt.method, keys[t.point], log)
-            if ds is not None:
-                log(f"{name}: {pt.method} [{pt.label}] done earlier")
-                parts[t.point] = ds
+    with ExitStack() as stack:
+        runs: list[_Run] = []
+        for cfg in resolved:
+            exp = cfg["experiment"]
+            name = check_name("experiment.name", exp["name"])
+            run = _Run(cfg, stack.enter_context(NetCDFStore(outdir, name)), name)
+            run.pts = points(cfg)
+            run.realizations = list(range(exp["realizations"]))
+            run.keys = [point_key(pt, run.realizations) for pt in run.pts]
+            for k, pt in enumerate(run.pts):
+                ds = run.store.read(pt.method, run.keys[k], log)
+                if ds is not None:
+                    log(f"{name}: {pt.method} [{pt.label}] done earlier")
+                    run.parts[k] = ds
+            runs.append(run)
+        # one task per point of every experiment; where[id] = (experiment, its point)
+        where = [(e, k) for e, run in enumerate(runs) for k in range(len(run.pts))]
+        tasks = [Task(i, i, 0, range(len(runs[e].realizations))) for i, (e, _) in enumerate(where)]
+        done = {i for i, (e, k) in enumerate(where) if k in runs[e].parts}
+        results: list[xr.Dataset | None] = [None] * len(runs)
+
+        def finish(e: int) -> None:
+            run = runs[e]
+            combined = combine(run.resolved, run.pts, [run.parts[k] for k in range(len(run.pts))])
+            run.store.write_results(combined)
+            atomic_write_text(run.store.outdir / f"{run.name}.resolved.toml",
+                              combined.attrs["config"], run.store.kept())  # fmt: skip
+            results[e] = combined
+            if on_complete is not None:
+                on_complete(e, combined)
+
+        for e, run in enumerate(runs):  # finished in an earlier run
+            if len(run.parts) == len(run.pts):
+                finish(e)
 
         def write(task: Task, ds: xr.Dataset) -> None:
-            pt = pts[task.point]
-            store.write(pt.method, keys[task.point], ds)
-            _log_point(log, name, pt, ds, its)
-            parts[task.point] = ds
+            e, k = where[task.id]
+            run = runs[e]
+            pt = run.pts[k]
+            run.store.write(pt.method, run.keys[k], ds)
+            _log_point(log, run.name, pt, ds, run.resolved["experiment"]["iterations"])
+            run.parts[k] = ds
+            if len(run.parts) == len(run.pts):
+                finish(e)
 
+        def describe(task: Task) -> str:
+            e, k = where[task.id]
+            pt = runs[e].pts[k]
+            return f"{pt.method} [{pt.label}]" if len(runs) == 1 else (
+                f"{runs[e].name} {pt.method} [{pt.label}]")  # fmt: skip
+
+        def args(task: Task) -> tuple:
+            e, k = where[task.id]
+            return runs[e].pts[k].method, runs[e].pts[k].config, runs[e].realizations
+
+        name = runs[0].name if len(runs) == 1 else "experiments"
+        its = {run.resolved["experiment"]["iterations"] for run in runs}
+        stores = ", ".join(repr(str(run.store.parts)) for run in runs)
         with executor(scheduler, jobs, fail_fast=True, name=name, log=log) as ex:
             run_tasks(
-                tasks, set(parts), write,
-                args=lambda t: (pts[t.point].method, pts[t.point].config, realizations),
-                fn=experiment_task, ex=ex,
-                describe=lambda t: f"{pts[t.point].method} [{pts[t.point].label}]",
-                name=name, progress=progress, unit="it", iterations=its,
-                store=repr(str(store.parts)),
+                tasks, done, write, args=args, fn=experiment_task, ex=ex, describe=describe,
+                name=name, progress=progress, unit="it" if len(its) == 1 else "task",
+                iterations=its.pop() if len(its) == 1 else 1, store=stores,
             )  # fmt: skip
-        combined = combine(resolved, pts, [parts[k] for k in range(len(pts))])
-        store.write_results(combined)
-        atomic_write_text(store.outdir / f"{name}.resolved.toml", combined.attrs["config"],
-                          store.kept())  # fmt: skip
-    return combined
+    return [r for r in results if r is not None]
 
 
 def combine(resolved: dict, pts: list[Point], parts: list[xr.Dataset]) -> xr.Dataset:
