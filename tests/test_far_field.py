@@ -105,3 +105,23 @@ def test_peak_strehl_ignores_tilt_and_two_pi_steps():
     s = FF.strehl(FF.psf(ph))
     assert FF.peak_strehl(ph)[0] >= s[0] - 1e-6
     assert FF.peak_strehl(ph)[0] == pytest.approx(s[0], rel=0.05)
+
+
+def test_peak_and_on_axis_share_one_field():
+    """The diagnostics' pair: the peak bit for bit that of ``peak_strehl``; the on-axis value
+    against the float64 sum ``|sum A exp(i phi)|^2 / (sum A)^2`` (and ``on_axis_strehl``),
+    from a nearly flat wavefront to one whose on-axis Strehl is ~2e-4."""
+    from dspgd.optics.turbulence import kolmogorov_screens
+
+    base = kolmogorov_screens(PUPIL, 6.0, batch=6, seed=2)
+    mask = PUPIL.mask
+    for scale in (0.1, 1.0, 3.0):
+        ph = (base * scale).astype(np.float32)
+        peak, on_axis = FF.peak_and_on_axis_strehl(ph)
+        np.testing.assert_array_equal(peak, FF.peak_strehl(ph))
+        exact = np.abs(np.exp(1j * ph[:, mask].astype(np.float64)).sum(axis=-1)) ** 2
+        exact /= mask.sum() ** 2
+        np.testing.assert_allclose(on_axis, exact, rtol=2e-7, atol=1e-10)
+        np.testing.assert_allclose(on_axis, FF.on_axis_strehl(ph), rtol=2e-7, atol=1e-10)
+        assert on_axis.shape == (6,) and peak.shape == (6,)
+    assert on_axis.min() < 1e-3  # the strongest case does reach a faint axis

@@ -151,3 +151,16 @@ def test_normal_route_of_large_mirrors_is_the_truncated_svd(monkeypatch, dense):
     # the residual is orthogonal to every influence function (the least-squares condition)
     h = new.influence_matrix
     assert np.abs(r_new[:, pupil.mask] @ h).max() < 1e-4 * np.abs(phase[:, pupil.mask] @ h).max()
+
+
+def test_influence_functions_ignore_a_stroke_below_one_radian():
+    """The influence functions (and the fits built on them) are the linear response to a
+    unit command: a stroke limit of 0.3 rad clips commands, not the unit pokes (it used to
+    scale every influence function, and so every fit and fitting limit, by 0.3)."""
+    free = DeformableMirror(PUPIL, 8)
+    limited = DeformableMirror(PUPIL, 8, stroke=0.3)
+    np.testing.assert_array_equal(limited.influence_functions(), free.influence_functions())
+    u = np.random.default_rng(2).uniform(-0.25, 0.25, size=(2, 64)).astype(np.float32)
+    phase = limited.phase(u)  # inside the stroke: nothing clipped
+    np.testing.assert_allclose(limited.fit(phase), u, atol=1e-4)
+    assert limited.fitting_residual(phase).std() < 1e-5 * phase.std()

@@ -1,11 +1,15 @@
 """Every paper experiment, reduced (3 screens, 30 iterations), against the stored reference
 made before the middle-layer redesign (issue #10; ``scripts/make_paper_reference.py``).
 
-The rule: the true Strehl (peak and on-axis) and the fitting limit within ``1e-6`` absolute,
-every other recorded quantity within ``1e-6`` relative (the metric a controller saw, the
-residual RMS, eta) and the frame counts exact. Where the arithmetic is unchanged the results
-are bit-identical; ``STRICT`` lists the quantities that must still be, and
-``docs/design.md`` ("Same numbers") says why the others may move in the last bits.
+The rule: the true Strehl (peak and on-axis), the fitting limit and the correlation
+coefficients eta and eta_step (dimensionless, in [-1, 1]) within ``1e-6`` absolute, every
+other recorded quantity within ``1e-6`` relative (the metric a controller saw, the residual
+RMS) and the frame counts exact. eta is absolute since session 10 (issue #13): its modes
+are now one float64 product of the commands instead of the float32 projection of a float32
+mirror phase, which moves eta by up to 1.0e-7 (fig10); a relative bound on a correlation
+that crosses zero would fail on such rounding (2.9e-5 relative there). Where the arithmetic
+is unchanged the results are bit-identical; ``STRICT`` lists the quantities that must still
+be, and docs/benchmarks.md says which changes moved the others in the last bits.
 """
 
 from __future__ import annotations
@@ -21,10 +25,10 @@ REF = Path(__file__).parent / "data" / "paper_reference"
 sys.path.insert(0, str(Path(__file__).parents[1] / "scripts"))
 from make_paper_reference import flatten  # noqa: E402
 
-#: absolute tolerance on Strehl-like quantities, relative on the others
-STREHL_ATOL = 1e-6
+#: absolute tolerance on the Strehl-like and correlation quantities, relative on the others
+ABSOLUTE_ATOL = 1e-6
 OTHER_RTOL = 1e-6
-STREHL_LIKE = ("strehl", "strehl_on_axis", "fitting_limit")
+ABSOLUTE = ("strehl", "strehl_on_axis", "fitting_limit", "eta", "eta_step")
 #: must stay bit-identical (integers: frames consumed by a method never change)
 STRICT = ("frames",)
 
@@ -47,8 +51,8 @@ def _mismatch(new: xr.Dataset, ref: xr.Dataset, name: str) -> str | None:
             assert a.shape == b.shape, (name, q, a.shape, b.shape)
             if q in STRICT:
                 np.testing.assert_array_equal(a, b, err_msg=f"{name}.{q}")
-            elif q in STREHL_LIKE:
-                np.testing.assert_allclose(a, b, rtol=0, atol=STREHL_ATOL, err_msg=f"{name}.{q}")
+            elif q in ABSOLUTE:
+                np.testing.assert_allclose(a, b, rtol=0, atol=ABSOLUTE_ATOL, err_msg=f"{name}.{q}")
             else:
                 np.testing.assert_allclose(a, b, rtol=OTHER_RTOL, atol=1e-12, err_msg=f"{name}.{q}")
         except AssertionError as exc:

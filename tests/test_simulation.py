@@ -244,3 +244,27 @@ def test_decoupled_control_tracks_ar1_turbulence():
         finals.append(np.nanmean(h.strehl[:, 40:]))
     assert finals[0] > np.nanmean(h.strehl[:, 0]) + 0.15
     assert finals[0] > finals[1]
+
+
+def test_command_modes_are_the_fit_of_the_mirror_phase():
+    """``command_modes`` (one product with the per-actuator mode matrix) against an
+    independent least-squares Zernike fit of the mirror phase in float64, and against the
+    projection of the float32 phase (the former per-call path), with a stroke limit that
+    clips some commands."""
+    dm = DeformableMirror(PUPIL, 8, stroke=0.8)
+    plant = SimulatedPlant(StaticAberration(screens(3)), dm)
+    rng = np.random.default_rng(4)
+    u = rng.normal(scale=0.5, size=(3, 64))
+    assert (np.abs(u) > 0.8).any()
+    modes = plant.command_modes(u)
+    basis = plant.diagnostic_basis
+    clipped = np.clip(u.astype(np.float32), -0.8, 0.8).astype(np.float64)  # commands: float32
+    ifs = dm.influence_functions().astype(np.float64)[:, PUPIL.mask]  # (64, n_valid)
+    phase = clipped @ ifs
+    exact = np.linalg.lstsq(basis.matrix, phase.T, rcond=None)[0].T
+    assert modes.shape == (3, basis.n_modes) and modes.dtype == np.float64
+    np.testing.assert_allclose(modes, exact, rtol=0, atol=1e-9 * np.abs(exact).max())
+    former = basis.coefficients(dm.phase(u)).astype(np.float64)
+    np.testing.assert_allclose(modes, former, rtol=0, atol=2e-6 * np.abs(exact).max())
+    # one realization alone gives the same bits as in the batch
+    np.testing.assert_array_equal(plant.command_modes(u[1:2])[0], modes[1])

@@ -206,6 +206,7 @@ class SimulatedPlant:
         self.seed = int(seed)
         self.diagnostic_basis = ZernikeBasis(self.pupil, diagnostic_modes, first=2)
         self._static_limit: np.ndarray | None = None
+        self._mode_matrix: np.ndarray | None = None
         self.reset()
 
     # --- clock ---
@@ -461,9 +462,10 @@ class SimulatedPlant:
         """
         incident = self.aberration.phase(np.array([self._last_frame]))  # once: AR(1) costs
         phase = self._last_residual(commands, incident)
+        peak, on_axis = self.farfield.peak_and_on_axis_strehl(phase)  # one field for both
         out = {
-            "strehl": self.farfield.peak_strehl(phase),
-            "strehl_on_axis": self.farfield.on_axis_strehl(phase),
+            "strehl": peak,
+            "strehl_on_axis": on_axis,
             "residual_rms": self.pupil.rms(phase),
             "residual_modes": self.diagnostic_basis.coefficients(phase).astype(np.float64),
             "fitting_limit_now": self._fitting_limit_now(incident[:, 0]),
@@ -540,5 +542,17 @@ class SimulatedPlant:
         numpy.ndarray, shape (B, M), float64
             Coefficients in rad RMS, ``M = diagnostic_modes``.
         """
-        ph = self.mirror.phase(self._actuator_commands(commands))
-        return self.diagnostic_basis.coefficients(ph).astype(np.float64)
+        act, _ = self.mirror.clip(self._actuator_commands(commands))
+        return rowwise_matmul(act.astype(np.float64), self._command_mode_matrix())
+
+    def _command_mode_matrix(self) -> np.ndarray:
+        """``(n_actuators, M)`` float64: the Zernike coefficients of each actuator's influence
+        function, so that the modes of a mirror phase are one small product of its commands
+        (the mirror is linear after its stroke limit); built once per plant, in float64 from
+        the float32 influence functions (the phase and its projection formed per call agreed
+        with it to float32 rounding: 2 x 4 ms per iteration at B = 50, N = 8, for eta)."""
+        if self._mode_matrix is None:
+            ifs = self.pupil.aperture_values(self.mirror.influence_functions())
+            basis = self.diagnostic_basis
+            self._mode_matrix = ifs.astype(np.float64) @ basis.projector.T
+        return self._mode_matrix

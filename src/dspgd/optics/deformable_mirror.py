@@ -207,6 +207,10 @@ class DeformableMirror:
             Mirror phase in rad.
         """
         c, _ = self.clip(commands)
+        return self._linear_phase(c)
+
+    def _linear_phase(self, c: np.ndarray) -> np.ndarray:
+        """The phase of float32 commands ``(..., N*N)`` without the stroke limit."""
         n, p = self.n_actuators, self.pupil.n_pix
         if c.shape[-1] != n * n:
             raise ValueError(f"commands has shape {c.shape}: expected (..., {n * n})")
@@ -221,9 +225,10 @@ class DeformableMirror:
         Returns
         -------
         numpy.ndarray, shape (N*N, P, P), float32
-            Phase (rad) of a unit command on each actuator.
+            Phase (rad) of a unit command on each actuator (the linear response: a stroke
+            limit below 1 rad does not clip it).
         """
-        return self.phase(np.eye(self.n_commands, dtype=np.float32))
+        return self._linear_phase(np.eye(self.n_commands, dtype=np.float32))
 
     @property
     def influence_matrix(self) -> np.ndarray:

@@ -89,6 +89,8 @@ class FarField:
         self._refine: dict[int, tuple[np.ndarray, MatrixFourierTransform]] = {}
         # amplitude scaled so that |FFT|^2 is directly in units of the diffraction-limited peak
         self._amp_scaled = (self.amplitude / self._amp_sum).astype(np.float32)
+        # its sum: 1 up to the float32 rounding of A / sum(A) (removed from the on-axis value)
+        self._amp_scaled_sum = float(self._amp_scaled.sum(dtype=np.float64))
         self._sharpness_dl: float | None = None
         self._dl_psf: np.ndarray | None = None
 
@@ -209,11 +211,54 @@ class FarField:
             Strehl ratio at the refined peak.
         """
         refine = check_int("refine", refine, minimum=1)
+        lead, field = self._scaled_field(phase, amplitude)
+        return self._refined_peak(field, refine).reshape(lead)
+
+    def peak_and_on_axis_strehl(
+        self, phase: np.ndarray, refine: int = 16
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`peak_strehl` and the on-axis Strehl of the same phases, from one field.
+
+        The peak is :meth:`peak_strehl`'s, bit for bit. The on-axis value is the sum of the
+        field that the peak is found from, ``A / sum(A) exp(i phi)`` (complex64, summed in
+        complex128), squared and divided by the squared sum of that amplitude (1 but for
+        the float32 rounding of ``A / sum(A)``): :meth:`on_axis_strehl`'s value, rounded
+        differently (its field is ``A exp(i phi)``; agreement within 2e-7 relative, checked
+        in tests/test_far_field.py), without forming a second field.
+
+        Parameters
+        ----------
+        phase : numpy.ndarray, shape (..., P, P)
+            Pupil phase in rad; any leading axes (e.g. the batch axis ``B``).
+        refine : int, default 16
+            Refine steps per PSF pixel of the peak (see :meth:`peak_strehl`).
+
+        Returns
+        -------
+        peak : numpy.ndarray, shape (...), float64
+            Strehl ratio at the refined peak.
+        on_axis : numpy.ndarray, shape (...), float64
+            On-axis intensity over its diffraction-limited value.
+        """
+        refine = check_int("refine", refine, minimum=1)
+        lead, field = self._scaled_field(phase, None)
+        total = field.reshape(field.shape[0], -1).sum(axis=-1, dtype=np.complex128)
+        on_axis = (total.real**2 + total.imag**2) / self._amp_scaled_sum**2
+        return self._refined_peak(field, refine).reshape(lead), on_axis.reshape(lead)
+
+    def _scaled_field(
+        self, phase: np.ndarray, amplitude: np.ndarray | None
+    ) -> tuple[tuple[int, ...], np.ndarray]:
+        """The leading shape of ``phase`` and its field ``(n, P, P)`` complex64 with the
+        amplitude over its sum (so that ``|FFT|^2`` is the PSF in Strehl units)."""
         amp = self._amp_scaled if amplitude is None else amplitude / np.float32(self._amp_sum)
         ph = np.asarray(phase, dtype=np.float32)
-        lead = ph.shape[:-2]
-        p, q = self.pupil.n_pix, self.size
-        field = pupil_field(ph.reshape((-1, p, p)), amp)  # |FFT|^2 is the PSF
+        p = self.pupil.n_pix
+        return ph.shape[:-2], pupil_field(ph.reshape((-1, p, p)), amp)
+
+    def _refined_peak(self, field: np.ndarray, refine: int) -> np.ndarray:
+        """:meth:`peak_strehl` of scaled fields ``(n, P, P)`` (modified in place): ``(n,)``."""
+        q = self.size
         iy, ix = np.divmod(padded_intensity_argmax(field, q, self.workers), q)
         xn, steps = self._refine_grid(refine)
         # move the coarse peak to zero frequency, then one fixed MFT around it
@@ -222,10 +267,9 @@ class FarField:
         field *= ry[:, :, None]
         field *= rx[:, None, :]
         local = steps.forward(field, first="y")  # (B, S, S)
-        peak = (local.real.astype(np.float64) ** 2 + local.imag.astype(np.float64) ** 2).max(
+        return (local.real.astype(np.float64) ** 2 + local.imag.astype(np.float64) ** 2).max(
             axis=(-2, -1)
         )
-        return peak.reshape(lead)
 
     def _refine_grid(self, refine: int) -> tuple[np.ndarray, MatrixFourierTransform]:
         """Pupil coordinate (units of D) ``(P,)`` and the matrix Fourier transform onto the
