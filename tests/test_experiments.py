@@ -199,6 +199,9 @@ def test_experiments_on_one_pool_give_each_its_own_results(tmp_path):
     again = run_experiments([first, second], tmp_path / "pool", jobs=2, log=lines.append)
     n_points = len(pooled[0]["method_name"]) * len(pooled[0]["configuration"])
     assert sum("done earlier" in line for line in lines) == 2 * n_points - 1
+
+    def numbers(ds):  # what the rerun measured of itself (time, memory) differs, by design
+        return ds.drop_vars(["point_seconds", "peak_rss"]).assign_attrs(peak_rss_mb=None)
+
     for a, b in zip(again, pooled, strict=True):
-        xr.testing.assert_identical(a.drop_vars(["point_seconds", "peak_rss"]),
-                                    b.drop_vars(["point_seconds", "peak_rss"]))  # fmt: skip
+        xr.testing.assert_identical(numbers(a), numbers(b))
