@@ -247,3 +247,28 @@ def test_fftw_callers_on_several_threads_do_not_share_buffers():
     for i, runs in enumerate(results):
         for r in runs:
             np.testing.assert_array_equal(r, alone[i])
+
+
+@pytest.mark.parametrize("backend", ["scipy", "pyfftw"])
+def test_padded_intensity_is_the_spectra_squared(backend):
+    """``padded_intensity`` (the Shack-Hartmann's spots; on FFTW formed from each block's
+    output): the same bits as ``re^2 + im^2`` of ``fft2_padded``, on 1 and 2 threads, for a
+    stack and for each image alone, and the float64 padded DFT's intensity within 1e-6 of
+    the brightest bin."""
+    if backend == "pyfftw" and not _has_pyfftw():
+        pytest.skip("pyfftw not installed")
+    rng = np.random.default_rng(8)
+    field = fourier.pupil_field(rng.normal(scale=2.0, size=(2, 70, 16, 16)).astype(np.float32),
+                                np.ones((16, 16), np.float32))  # fmt: skip
+    f = fourier.fft2_padded(field, 32, 1, backend)
+    ref = np.square(f.real)
+    ref += np.square(f.imag)
+    for w in (1, 2):
+        img = fourier.padded_intensity(field, 32, w, backend)
+        assert img.shape == (2, 70, 32, 32) and img.dtype == np.float32
+        np.testing.assert_array_equal(img, ref)
+    for i in (0, 33, 69):
+        np.testing.assert_array_equal(fourier.padded_intensity(field[1, i], 32, 1, backend),
+                                      ref[1, i])  # fmt: skip
+    exact = np.abs(np.fft.fft2(field.astype(np.complex128), s=(32, 32))) ** 2
+    assert np.abs(ref - exact).max() <= 1e-6 * exact.max()

@@ -208,6 +208,54 @@ def _fftw_blocks(n: int, p: int, q: int, body, workers: int | None) -> None:
         f.result()
 
 
+def padded_intensity(
+    field: np.ndarray, size: int, workers: int | None = None, backend: str | None = None
+) -> np.ndarray:
+    """``|F|^2`` of the ``size x size`` zero-padded FFT ``F`` of each field ``(..., P, P)``:
+    ``(..., Q, Q)`` float32, ``re^2 + im^2`` (the Shack-Hartmann's spot images).
+
+    Bit-identical to ``f = fft2_padded(field); f.real**2 + f.imag**2``; on FFTW the intensity
+    is formed from each block's output buffer, so the complex spectra (8 bytes a bin) are
+    never copied out.
+
+    Parameters
+    ----------
+    field : numpy.ndarray, shape (..., P, P), complex64
+        Pupil fields; any leading axes (e.g. ``B``).
+    size : int
+        Side ``Q`` of the zero-padded FFT grid (>= P).
+    workers : int, optional
+        FFT threads (None: all usable cores).
+    backend : {"scipy", "pyfftw"}, optional
+        FFT backend (default :func:`~dspgd.backend.fft_backend`).
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., Q, Q), float32
+        The intensities, zero frequency at ``[0, 0]``.
+    """
+    field = xp.asarray(field)
+    name = backend or fft_backend()
+    if name != "pyfftw" or not _fftw_usable(field, size):
+        f = fft2_padded(field, size, workers, name)
+        img = xp.square(f.real)
+        img += xp.square(f.imag)
+        return img
+    p = field.shape[-1]
+    src = field.reshape((-1, p, p))
+    out = xp.empty((src.shape[0], size, size), dtype=np.float32)
+
+    def body(plan, start, k):
+        plan.images(k)[...] = src[start : start + k]
+        f = plan.execute()[:k]
+        img = out[start : start + k]
+        xp.square(f.real, out=img)
+        img += xp.square(f.imag)
+
+    _fftw_blocks(src.shape[0], p, size, body, workers)
+    return out.reshape(field.shape[:-2] + (size, size))
+
+
 def padded_peak_intensity(
     field: np.ndarray, size: int, workers: int | None = None, backend: str | None = None
 ) -> np.ndarray:

@@ -73,7 +73,7 @@ from dspgd._validation import check_choice, check_int, check_real, check_shape
 from dspgd.optics.fourier import (
     MatrixFourierTransform,
     default_workers,
-    fft2_padded,
+    padded_intensity,
     plan_transform,
     pupil_field,
     single_thread_blas,
@@ -358,13 +358,14 @@ class ShackHartmann:
         if self.transform == "mft":
             with single_thread_blas():  # one small product per frame: bound by memory
                 f = self._mft_op.forward(field)
+            img = np.square(f.real)
+            img += np.square(f.imag)
         else:
             # rows first on the m non-zero rows only, then columns: padded rows cost nothing;
             # the FFT library of the backend (FFTW by default: blocks of 16 spots of
-            # 32 x 32 for 8 x 8 lenslets on 128 x 128, 2.4x faster than scipy.fft's loop)
-            f = fft2_padded(field, self.fft_size, self.workers)
-        img = np.square(f.real)
-        img += np.square(f.imag)
+            # 32 x 32 for 8 x 8 lenslets on 128 x 128, 2.4x faster than scipy.fft's loop),
+            # the intensity formed from each block's output (no complex copy)
+            img = padded_intensity(field, self.fft_size, self.workers)
         b = self.binning
         if b > 1:
             s = img.shape[:-2] + (self.pixels_per_lenslet, b, self.pixels_per_lenslet, b)
