@@ -205,3 +205,23 @@ def test_experiments_on_one_pool_give_each_its_own_results(tmp_path):
 
     for a, b in zip(again, pooled, strict=True):
         xr.testing.assert_identical(numbers(a), numbers(b))
+
+
+def test_a_plant_fault_among_several_experiments_names_its_experiment(tmp_path, monkeypatch):
+    """On a shared executor the error of a faulty point says which experiment it is in; the
+    finished points of the others are kept."""
+    from dspgd.loop import LoopInterrupted
+
+    first = parse_config(SMALL_TOML)
+    second = parse_config(SMALL_TOML.replace('name = "small"', 'name = "other"'))
+    real = runner.run_point
+
+    def faulty(method, cfg, realizations, callback=None):
+        if cfg["experiment"]["name"] == "other":
+            raise LoopInterrupted("iteration 2 of 4: the plant failed", None, 2)
+        return real(method, cfg, realizations, callback=callback)
+
+    monkeypatch.setattr(runner, "run_point", faulty)
+    with pytest.raises(LoopInterrupted, match=r"^other: iteration 2 of 4: the plant failed$"):
+        run_experiments([first, second], tmp_path)
+    assert len(list((tmp_path / "small.parts").glob("*.nc"))) == 4

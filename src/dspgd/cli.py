@@ -278,8 +278,9 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
                             on_complete=lambda e, ds, b=batch, t=t: finished(b[e], ds, t),
                             )  # fmt: skip
         except LoopInterrupted as err:  # a plant fault (a non-finite reading): one line
-            print(f"dspgd: error: {label or 'experiments'}: {str(err).splitlines()[0]}; the "
-                  f"finished points are kept in {kept}", file=sys.stderr)  # fmt: skip
+            where = f"{label}: " if label else ""  # else the message names the experiment
+            print(f"dspgd: error: {where}{str(err).splitlines()[0]}; the finished points are "
+                  f"kept in {kept}", file=sys.stderr)  # fmt: skip
             return 1
         except Interrupted as err:
             lost = err.lost_text()

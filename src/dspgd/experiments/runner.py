@@ -31,6 +31,7 @@ import xarray as xr
 from dspgd import __version__
 from dspgd.experiments import io
 from dspgd.experiments.resources import measured_peak
+from dspgd.loop import LoopInterrupted
 from dspgd.study.compute import STEP_AREA, STEP_WRAPPED_RMS, has_steps, run_point, wrap_statistics
 from dspgd.study.engine import executor, run_tasks
 from dspgd.study.names import check_name
@@ -71,6 +72,17 @@ def experiment_task(method: str, cfg: dict, realizations: Sequence[int], callbac
         peak_rss=used["peak_rss"], peak_rss_scope=used["scope"], point_seconds=used["seconds"]
     )
     return ds
+
+
+def named_task(name: str, method: str, cfg: dict, realizations: Sequence[int], callback=None):
+    """:func:`experiment_task` for one of several experiments sharing an executor
+    (:func:`run_experiments`): a plant fault's message (:class:`~dspgd.loop.LoopInterrupted`)
+    starts with the experiment's name, which the executor's error alone would not give."""
+    try:
+        return experiment_task(method, cfg, realizations, callback=callback)
+    except LoopInterrupted as err:
+        err.args = (f"{name}: {err}",)  # both fault classes pickle their message from str()
+        raise
 
 
 def _log_point(log, name: str, pt: Point, ds: xr.Dataset, iterations: int) -> None:
@@ -195,14 +207,16 @@ def run_experiments(
 
         def args(task: Task) -> tuple:
             e, k = where[task.id]
-            return runs[e].pts[k].method, runs[e].pts[k].config, runs[e].realizations
+            point = (runs[e].pts[k].method, runs[e].pts[k].config, runs[e].realizations)
+            return point if len(runs) == 1 else (runs[e].name, *point)
 
         name = runs[0].name if len(runs) == 1 else "experiments"
         its = {run.resolved["experiment"]["iterations"] for run in runs}
         stores = ", ".join(repr(str(run.store.parts)) for run in runs)
         with executor(scheduler, jobs, fail_fast=True, name=name, log=log) as ex:
             run_tasks(
-                tasks, done, write, args=args, fn=experiment_task, ex=ex, describe=describe,
+                tasks, done, write, args=args, ex=ex, describe=describe,
+                fn=experiment_task if len(runs) == 1 else named_task,
                 name=name, progress=progress, unit="it" if len(its) == 1 else "task",
                 iterations=its.pop() if len(its) == 1 else 1, store=stores,
             )  # fmt: skip
