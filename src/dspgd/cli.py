@@ -218,6 +218,7 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
     from dspgd.loop import LoopInterrupted
     from dspgd.study.console import Console
     from dspgd.study.engine import Interrupted
+    from dspgd.study.executors import IN_PROCESS
 
     overrides = {}
     if args.screens is not None:
@@ -265,7 +266,7 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
     # several experiments on a pool or a scheduler: all their points on one executor, so that
     # no worker idles at the end of each experiment (in this process it would change nothing)
     together = len(names) > 1 and len(set(names)) == len(names) and (
-        args.jobs > 1 or args.scheduler not in (None, "none"))  # fmt: skip
+        args.jobs > 1 or args.scheduler not in (None, *IN_PROCESS))  # fmt: skip
     batches = [resolved] if together else [[cfg] for cfg in resolved]
     for batch in batches:
         t = time.perf_counter()
@@ -278,8 +279,8 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
                             on_complete=lambda e, ds, b=batch, t=t: finished(b[e], ds, t),
                             )  # fmt: skip
         except LoopInterrupted as err:  # a plant fault (a non-finite reading): one line
-            where = f"{label}: " if label else ""  # else the message names the experiment
-            print(f"dspgd: error: {where}{str(err).splitlines()[0]}; the finished points are "
+            # the message starts with the experiment's name (runner.named_task)
+            print(f"dspgd: error: {str(err).splitlines()[0]}; the finished points are "
                   f"kept in {kept}", file=sys.stderr)  # fmt: skip
             return 1
         except Interrupted as err:

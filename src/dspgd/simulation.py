@@ -548,11 +548,10 @@ class SimulatedPlant:
     def _command_mode_matrix(self) -> np.ndarray:
         """``(n_actuators, M)`` float64: the Zernike coefficients of each actuator's influence
         function, so that the modes of a mirror phase are one small product of its commands
-        (the mirror is linear after its stroke limit); built once per plant, in float64 from
-        the float32 influence functions (the phase and its projection formed per call agreed
-        with it to float32 rounding: 2 x 4 ms per iteration at B = 50, N = 8, for eta)."""
+        (the mirror is linear after its stroke limit); built once per plant from the mirror's
+        ``influence_matrix`` (the phase and its projection formed per call agreed with it to
+        float32 rounding: 2 x 4 ms per iteration at B = 50, N = 8, for eta)."""
         if self._mode_matrix is None:
-            ifs = self.pupil.aperture_values(self.mirror.influence_functions())
-            basis = self.diagnostic_basis
-            self._mode_matrix = ifs.astype(np.float64) @ basis.projector.T
+            h = self.mirror.influence_matrix  # (n_valid, N^2) float64, cached by the mirror
+            self._mode_matrix = h.T @ self.diagnostic_basis.projector.T
         return self._mode_matrix

@@ -75,9 +75,10 @@ def experiment_task(method: str, cfg: dict, realizations: Sequence[int], callbac
 
 
 def named_task(name: str, method: str, cfg: dict, realizations: Sequence[int], callback=None):
-    """:func:`experiment_task` for one of several experiments sharing an executor
-    (:func:`run_experiments`): a plant fault's message (:class:`~dspgd.loop.LoopInterrupted`)
-    starts with the experiment's name, which the executor's error alone would not give."""
+    """:func:`experiment_task` of a point of the experiment ``name`` (the task function of
+    :func:`run_experiments`): a plant fault's message (:class:`~dspgd.loop.LoopInterrupted`)
+    starts with the experiment's name, which an executor shared by several experiments
+    would not give."""
     try:
         return experiment_task(method, cfg, realizations, callback=callback)
     except LoopInterrupted as err:
@@ -126,11 +127,16 @@ class _Run:
 
     resolved: dict
     store: NetCDFStore
-    name: str = ""
-    pts: list[Point] = dc_field(default_factory=list)
-    keys: list[str] = dc_field(default_factory=list)
-    realizations: list[int] = dc_field(default_factory=list)
+    name: str
+    pts: list[Point]
+    realizations: list[int]
+    keys: list[str]
     parts: dict[int, xr.Dataset] = dc_field(default_factory=dict)
+
+    @property
+    def complete(self) -> bool:
+        """Every point has its part."""
+        return len(self.parts) == len(self.pts)
 
 
 def run_experiments(
@@ -159,11 +165,11 @@ def run_experiments(
         for cfg in resolved:
             exp = cfg["experiment"]
             name = check_name("experiment.name", exp["name"])
-            run = _Run(cfg, stack.enter_context(NetCDFStore(outdir, name)), name)
-            run.pts = points(cfg)
-            run.realizations = list(range(exp["realizations"]))
-            run.keys = [point_key(pt, run.realizations) for pt in run.pts]
-            for k, pt in enumerate(run.pts):
+            pts, realizations = points(cfg), list(range(exp["realizations"]))
+            keys = [point_key(pt, realizations) for pt in pts]
+            store = stack.enter_context(NetCDFStore(outdir, name))
+            run = _Run(cfg, store, name, pts, realizations, keys)
+            for k, pt in enumerate(pts):
                 ds = run.store.read(pt.method, run.keys[k], log)
                 if ds is not None:
                     log(f"{name}: {pt.method} [{pt.label}] done earlier")
@@ -186,7 +192,7 @@ def run_experiments(
                 on_complete(e, combined)
 
         for e, run in enumerate(runs):  # finished in an earlier run
-            if len(run.parts) == len(run.pts):
+            if run.complete:
                 finish(e)
 
         def write(task: Task, ds: xr.Dataset) -> None:
@@ -196,31 +202,34 @@ def run_experiments(
             run.store.write(pt.method, run.keys[k], ds)
             _log_point(log, run.name, pt, ds, run.resolved["experiment"]["iterations"])
             run.parts[k] = ds
-            if len(run.parts) == len(run.pts):
+            if run.complete:
                 finish(e)
+
+        single = len(runs) == 1
 
         def describe(task: Task) -> str:
             e, k = where[task.id]
             pt = runs[e].pts[k]
-            return f"{pt.method} [{pt.label}]" if len(runs) == 1 else (
-                f"{runs[e].name} {pt.method} [{pt.label}]")  # fmt: skip
+            return ("" if single else f"{runs[e].name} ") + f"{pt.method} [{pt.label}]"
 
         def args(task: Task) -> tuple:
             e, k = where[task.id]
-            point = (runs[e].pts[k].method, runs[e].pts[k].config, runs[e].realizations)
-            return point if len(runs) == 1 else (runs[e].name, *point)
+            return runs[e].name, runs[e].pts[k].method, runs[e].pts[k].config, runs[e].realizations
 
-        name = runs[0].name if len(runs) == 1 else "experiments"
         its = {run.resolved["experiment"]["iterations"] for run in runs}
+        same = len(its) == 1  # the bar counts iterations when every point has as many
+        name = runs[0].name if single else "experiments"
         stores = ", ".join(repr(str(run.store.parts)) for run in runs)
         with executor(scheduler, jobs, fail_fast=True, name=name, log=log) as ex:
             run_tasks(
-                tasks, done, write, args=args, ex=ex, describe=describe,
-                fn=experiment_task if len(runs) == 1 else named_task,
-                name=name, progress=progress, unit="it" if len(its) == 1 else "task",
-                iterations=its.pop() if len(its) == 1 else 1, store=stores,
+                tasks, done, write, args=args, fn=named_task, ex=ex, describe=describe,
+                name=name, progress=progress, unit="it" if same else "task",
+                iterations=min(its) if same else 1, store=stores,
             )  # fmt: skip
-    return [r for r in results if r is not None]
+    missing = [run.name for run, ds in zip(runs, results, strict=True) if ds is None]
+    if missing:  # run_tasks fails fast, so every experiment is complete here
+        raise RuntimeError(f"experiments {missing} did not finish")
+    return results
 
 
 def combine(resolved: dict, pts: list[Point], parts: list[xr.Dataset]) -> xr.Dataset:

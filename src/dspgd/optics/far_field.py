@@ -177,8 +177,7 @@ class FarField:
             On-axis intensity over its diffraction-limited value.
         """
         amp = self.amplitude if amplitude is None else amplitude
-        mask = self.pupil.mask
-        a = np.broadcast_to(amp, np.shape(phase)[-2:])[mask]
+        a = self.pupil.aperture_values(np.broadcast_to(amp, np.shape(phase)[-2:]))
         v = self.pupil.aperture_values(phase)
         total = pupil_field(v, a).sum(axis=-1, dtype=np.complex128)
         return (total.real**2 + total.imag**2) / self._amp_sum**2

@@ -235,25 +235,16 @@ def padded_intensity(
         The intensities, zero frequency at ``[0, 0]``.
     """
     field = xp.asarray(field)
-    name = backend or fft_backend()
-    if name != "pyfftw" or not _fftw_usable(field, size):
-        f = fft2_padded(field, size, workers, name)
-        img = xp.square(f.real)
-        img += xp.square(f.imag)
-        return img
-    p = field.shape[-1]
-    src = field.reshape((-1, p, p))
-    out = xp.empty((src.shape[0], size, size), dtype=np.float32)
-
-    def body(plan, start, k):
-        plan.images(k)[...] = src[start : start + k]
-        f = plan.execute()[:k]
-        img = out[start : start + k]
-        xp.square(f.real, out=img)
-        img += xp.square(f.imag)
-
-    _fftw_blocks(src.shape[0], p, size, body, workers)
-    return out.reshape(field.shape[:-2] + (size, size))
+    lead, p = field.shape[:-2], field.shape[-1]
+    stack = field.reshape((-1,) + field.shape[-2:])
+    img = None
+    if _fftw_usable(stack, size):
+        fill = _copy_fill(stack)
+        img = _fftw_map(stack.shape[0], p, size, fill, _intensity, backend, np.float32, workers,
+                        shape=(size, size))  # fmt: skip
+    if img is None:
+        img = _intensity(fft2_padded(stack, size, workers, "scipy"))
+    return img.reshape(lead + (size, size))
 
 
 def padded_peak_intensity(
@@ -283,10 +274,7 @@ def padded_peak_intensity(
     field = xp.asarray(field)
     lead, p = field.shape[:-2], field.shape[-1]
     stack = field.reshape((-1,) + field.shape[-2:])
-
-    def fill(images, start, k):
-        images[...] = stack[start : start + k]
-
+    fill = _copy_fill(stack)
     usable = _fftw_usable(stack, size)
     peak = _fftw_peaks(stack.shape[0], p, size, fill, backend, workers) if usable else None
     if peak is None:
@@ -388,17 +376,12 @@ def padded_intensity_argmax(
     lead, p = field.shape[:-2], field.shape[-1]
     stack = field.reshape((-1,) + field.shape[-2:])
 
-    def fill(images, start, k):
-        images[...] = stack[start : start + k]
-
     def argmax(f):
-        psf = xp.square(f.real)
-        psf += xp.square(f.imag)
-        return psf.reshape(len(f), -1).argmax(axis=-1)
+        return _intensity(f).reshape(len(f), -1).argmax(axis=-1)
 
     usable = _fftw_usable(stack, size)
     idx = (
-        _fftw_map(stack.shape[0], p, size, fill, argmax, backend, np.int64, workers)
+        _fftw_map(stack.shape[0], p, size, _copy_fill(stack), argmax, backend, np.int64, workers)
         if usable
         else None
     )
@@ -408,6 +391,22 @@ def padded_intensity_argmax(
             f = fft2_padded(stack[start : start + CHUNK_IMAGES], size, workers, "scipy")
             idx[start : start + CHUNK_IMAGES] = argmax(f)
     return idx.reshape(lead)
+
+
+def _intensity(f: np.ndarray) -> np.ndarray:
+    """``re^2 + im^2`` of spectra (complex64 -> float32): every intensity of this module."""
+    img = xp.square(f.real)
+    img += xp.square(f.imag)
+    return img
+
+
+def _copy_fill(stack: np.ndarray):
+    """The ``fill`` of :func:`_fftw_map` that copies images of ``stack`` ``(n, P, P)``."""
+
+    def fill(images, start, k):
+        images[...] = stack[start : start + k]
+
+    return fill
 
 
 def _abs_max(f: np.ndarray) -> np.ndarray:
@@ -423,15 +422,16 @@ def _fftw_peaks(
 
 def _fftw_map(
     n: int, p: int, q: int, fill, reduce, backend: str | None, dtype=np.int64,
-    workers: int | None = None,
+    workers: int | None = None, shape: tuple[int, ...] = (),
 ):  # fmt: skip
     """``reduce(spectra)`` over ``n`` images through FFTW blocks, ``fill(slots, start, k)``
     writing images ``start .. start + k`` into the plan's input slots (``fill`` may run on
-    several threads at once, each with its own slots): ``(n,)`` of ``dtype``; None when FFTW
-    is not in use (scipy backend, or an image larger than the grid)."""
+    several threads at once, each with its own slots): ``(n, *shape)`` of ``dtype`` (``shape``
+    what ``reduce`` gives per image); None when FFTW is not in use (scipy backend, or an
+    image larger than the grid)."""
     if (backend or fft_backend()) != "pyfftw" or p > q:
         return None
-    out = xp.empty(n, dtype=dtype)
+    out = xp.empty((n, *shape), dtype=dtype)
 
     def body(plan, start, k):
         fill(plan.images(k), start, k)
