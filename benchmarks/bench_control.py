@@ -11,9 +11,9 @@ from __future__ import annotations
 
 from _timing import median_time, write_results
 
-from dspgd.aberrations import StaticAberration
 from dspgd.methods import System, build
 from dspgd.optics.turbulence import zernike_screens
+from dspgd.plant.aberrations import StaticAberration
 from dspgd.random import BatchRNG
 
 

@@ -28,7 +28,7 @@ from _timing import write_results  # noqa: E402
 
 
 def _config(every: int, screens: int, iterations: int) -> str:
-    from dspgd.experiments.registry import builtin_path
+    from dspgd.paper.registry import builtin_path
 
     text = builtin_path("fig11b").read_text()
     text = text.replace('name = "fig11b"', f'name = "fig11b_every{every}"')

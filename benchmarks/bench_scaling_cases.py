@@ -2,7 +2,7 @@
 
 Run: ``python benchmarks/bench_scaling_cases.py [CASE ...] [--screens 10] [--iterations 5]``
 (default: the cases of the table in docs/scaling.md). For each case of the built-in study
-(``dspgd.experiments.scaling.load_plan()``) it builds the plant and controller of one task
+(``dspgd.paper.scaling.load_plan()``) it builds the plant and controller of one task
 (``--screens`` screens as one batch, the study's chunk) on one BLAS thread, and times the
 plant's first ``evaluate`` (which builds the fitting limit: the mirror's least-squares
 projector), then ``controller.step`` and ``plant.evaluate`` apart, per realization. Writes
@@ -37,10 +37,10 @@ CASES = [
 
 
 def measure(key: str, screens: int, iterations: int) -> dict:
-    from dspgd.experiments import scaling
-    from dspgd.experiments.build import aberration_from, system_from
+    from dspgd.config.build import aberration_from, system_from
     from dspgd.methods import build
     from dspgd.optics.fourier import single_thread_blas
+    from dspgd.paper import scaling
     from dspgd.random import BatchRNG
 
     plan = scaling.load_plan()

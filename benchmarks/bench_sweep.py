@@ -5,7 +5,7 @@
 
 (a) **Overhead per task.** ``--tasks`` tasks whose function returns a precomputed result at
 once, so only the machinery is timed: submission, scheduling, transfer of the result, the
-Zarr region write and the ``done`` flag, through :func:`dspgd.sweep.run_sweep` on the local
+Zarr region write and the ``done`` flag, through :func:`dspgd.study.run_sweep` on the local
 cluster, and the same in this process (the write alone); plus a bare ``client.submit`` of a
 no-op for the Dask floor.
 
@@ -31,10 +31,11 @@ import time
 from pathlib import Path
 
 from dspgd import __version__
-from dspgd.experiments.runner import run_point
-from dspgd.sweep import parse_sweep, run_sweep
-from dspgd.sweep.execute import local_cluster
-from dspgd.sweep.task import run_task
+from dspgd.config.sweep import parse_sweep
+from dspgd.study.executors import local_cluster
+from dspgd.study.experiment import run_point
+from dspgd.study.sweep import run_sweep
+from dspgd.study.task import run_task
 
 REALISTIC = """
 [experiment]

@@ -24,10 +24,10 @@ os.environ.setdefault("DSPGD_FFT_BACKEND", "auto")
 
 from _timing import median_time, write_results  # noqa: E402
 
-from dspgd.aberrations import StaticAberration  # noqa: E402
 from dspgd.methods import System, build  # noqa: E402
 from dspgd.optics import fourier  # noqa: E402
 from dspgd.optics.turbulence import kolmogorov_screens  # noqa: E402
+from dspgd.plant.aberrations import StaticAberration  # noqa: E402
 from dspgd.random import BatchRNG  # noqa: E402
 
 

@@ -22,12 +22,12 @@ import time
 
 import numpy as np
 
-from dspgd.aberrations import StaticAberration
 from dspgd.control import SoftDecoupledSPGD, tune_gains
 from dspgd.loop import run_loop
 from dspgd.methods import System, build_plant
 from dspgd.optics.turbulence import zernike_screens
 from dspgd.optics.zernike import ZernikeBasis, noll_variances
+from dspgd.plant.aberrations import StaticAberration
 
 READINGS = ("variance", "rms", "perturbation")
 MODES = {"2-10": (2, 9), "4-10": (4, 7)}

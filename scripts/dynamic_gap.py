@@ -30,15 +30,15 @@ import time
 
 import numpy as np
 
-from dspgd.aberrations import ModalProcess, StaticAberration
+from dspgd.config.build import aberration_from, system_from
+from dspgd.config.io import load_config
+from dspgd.config.schema import apply, check_point
 from dspgd.control import tune_gains
-from dspgd.experiments import load_config
-from dspgd.experiments.build import aberration_from, system_from
-from dspgd.experiments.registry import builtin_path
-from dspgd.experiments.schema import apply, check_point
 from dspgd.loop import run_loop
 from dspgd.methods import build, build_controller
 from dspgd.optics.fourier import single_thread_blas
+from dspgd.paper.registry import builtin_path
+from dspgd.plant.aberrations import ModalProcess, StaticAberration
 
 METHOD = "dspgd2-pdi"
 GAMMAS = (16.0, 32.0, 64.0, 128.0)

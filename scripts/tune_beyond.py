@@ -14,10 +14,10 @@ import time
 
 import numpy as np
 
-from dspgd.aberrations import StaticAberration
 from dspgd.control import tune_gains
 from dspgd.methods import DEFAULT_GAINS, System, build, build_controller
 from dspgd.optics.turbulence import zernike_screens
+from dspgd.plant.aberrations import StaticAberration
 
 G = (4, 8, 16, 32, 64, 128, 256, 512)
 A = (0.005, 0.01, 0.02, 0.04, 0.08, 0.16)

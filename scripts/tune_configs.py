@@ -17,11 +17,12 @@ from __future__ import annotations
 
 import argparse
 
+from dspgd.config.build import aberration_from, system_from
+from dspgd.config.io import load_config
 from dspgd.control import tune_gains
-from dspgd.experiments import load_config, points
-from dspgd.experiments.build import aberration_from, system_from
-from dspgd.experiments.registry import builtin_path
 from dspgd.methods import DEFAULT_GAINS, build, build_controller
+from dspgd.paper.registry import builtin_path
+from dspgd.study.experiment import points
 
 TAUS = (0.1, 0.2, 0.4)
 STEPS = (4.0, 1.0, 0.25, 0.0625)

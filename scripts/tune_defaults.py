@@ -13,10 +13,10 @@ from __future__ import annotations
 import argparse
 import time
 
-from dspgd.aberrations import StaticAberration
 from dspgd.control import tune_gains
 from dspgd.methods import DEFAULT_GAINS, System, build, build_controller
 from dspgd.optics.turbulence import zernike_screens
+from dspgd.plant.aberrations import StaticAberration
 
 G = (1, 2, 4, 8, 16, 32, 64, 128, 256)
 GRIDS = {

@@ -28,10 +28,10 @@ import argparse
 
 import numpy as np
 
-from dspgd.aberrations import StaticAberration
 from dspgd.loop import run_loop
 from dspgd.methods import System, build_controller, build_plant, fitting_limit
 from dspgd.optics.turbulence import kolmogorov_screens, zernike_screens
+from dspgd.plant.aberrations import StaticAberration
 from dspgd.random import BatchRNG
 
 

@@ -21,7 +21,7 @@ def paper_reduced(tmp_path_factory):
     screen, so the reference is checked on the FFT library that made it (the default FFTW
     path is checked against it statistically, ``test_fftw_default_agrees_with_reference``).
     """
-    from dspgd.cli import main
+    from dspgd.cli.main import main
 
     out = tmp_path_factory.mktemp("paper-reduced")
     screens, iterations = str(REDUCED["realizations"]), str(REDUCED["iterations"])
@@ -64,7 +64,7 @@ set = { "mirror.n_actuators" = 8, "noise.metric" = 0.1 }
 def tiny_results(tmp_path_factory):
     """Results file of ``dspgd run`` on :data:`TINY_EXPERIMENT` (made once per session and
     shared by the export and results-layout tests)."""
-    from dspgd.cli import main
+    from dspgd.cli.main import main
 
     out = tmp_path_factory.mktemp("tiny")
     (out / "tiny.toml").write_text(TINY_EXPERIMENT)

@@ -9,10 +9,8 @@ import netCDF4
 import numpy as np
 import pytest
 
-from dspgd.aberrations import StaticAberration
 from dspgd.bench.calibration import Calibration
 from dspgd.bench.devices import CallableCamera, CallableMirror
-from dspgd.bench.errors import ConfigError, SafetyError
 from dspgd.bench.images import (
     FocalMetric,
     LensletGrid,
@@ -24,11 +22,13 @@ from dspgd.bench.plant import BenchPlant
 from dspgd.bench.runlog import RunLog, last_commands, save_fits
 from dspgd.bench.safety import CommandUnits, Watchdog
 from dspgd.control import SPGD
+from dspgd.errors import ConfigError, SafetyError
 from dspgd.methods import System, build
 from dspgd.optics.deformable_mirror import DeformableMirror
 from dspgd.optics.far_field import FarField
 from dspgd.optics.pupil import Pupil
 from dspgd.optics.turbulence import zernike_screens
+from dspgd.plant.aberrations import StaticAberration
 from dspgd.random import BatchRNG
 from dspgd.sensors.point_diffraction import PointDiffractionInterferometer
 from dspgd.sensors.regions import block_regions
@@ -355,7 +355,7 @@ actuators = 64
     ],
 )
 def test_bad_bench_configs_exit_2_in_one_line(tmp_path, capsys, extra, match):
-    from dspgd.cli import main
+    from dspgd.cli.main import main
 
     path = tmp_path / "b.toml"
     path.write_text(BENCH.format(port=_free_port(), extra=extra))
@@ -366,7 +366,7 @@ def test_bad_bench_configs_exit_2_in_one_line(tmp_path, capsys, extra, match):
 
 
 def test_unreachable_uri_exits_2_naming_the_device(tmp_path, capsys):
-    from dspgd.cli import main
+    from dspgd.cli.main import main
 
     path = tmp_path / "b.toml"
     port = _free_port()  # nothing listens there

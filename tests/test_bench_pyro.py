@@ -186,10 +186,10 @@ def test_registration_by_pokes_matches_the_simulation(pdi_server, tmp_path):
     within half a cell of its own (checked: the largest distance is printed). The four corner
     actuators sit over unlit regions, whose simulated metric is identically 0: the simulation's
     column there carries no information and the bench assigns them to the nearest lit region."""
-    from dspgd.aberrations import StaticAberration
     from dspgd.bench.calibration import Calibration
     from dspgd.bench.images import PDIImage
     from dspgd.methods import System, build_plant
+    from dspgd.plant.aberrations import StaticAberration
 
     path = tmp_path / "bench.toml"
     path.write_text(bench_toml(pdi_server, "dspgd2-pdi", 64, "pdi"))
@@ -263,7 +263,7 @@ def test_dspgd2_sh_with_the_grid_found_on_the_camera(tmp_path):
     from dspgd.bench.calibration import Calibration
     from dspgd.methods import System
     from dspgd.methods.parts import shack_hartmann
-    from dspgd.simulation import SubapertureRadius
+    from dspgd.plant.simulation import SubapertureRadius
 
     server = Server(tmp_path, VIRTUAL_SH)
     try:

@@ -7,7 +7,7 @@
   fitting limit at every iteration;
 * ``dspgd paper beyond`` reduced (2 screens, 3 iterations) through the CLI: both figures, the
   REPORT section and its ranking table, whose numbers are recomputed here from the results
-  file by loops written apart from :mod:`dspgd.experiments.ranking`; ``paper all`` does not
+  file by loops written apart from :mod:`dspgd.paper.ranking`; ``paper all`` does not
   run it.
 """
 
@@ -19,19 +19,20 @@ import re
 import numpy as np
 import pytest
 
-from dspgd.aberrations import ModalProcess
-from dspgd.cli import main
-from dspgd.experiments import registry
-from dspgd.experiments.build import aberration_from, system_from
-from dspgd.experiments.io import open_results, parse_config
-from dspgd.experiments.ranking import BOOTSTRAP, BOOTSTRAP_SEED
-from dspgd.experiments.schema import point_config
+from dspgd.cli.main import main
+from dspgd.config.build import aberration_from, system_from
+from dspgd.config.io import parse_config
+from dspgd.config.schema import point_config
 from dspgd.loop import run_loop
 from dspgd.methods import build
 from dspgd.optics.far_field import FarField
 from dspgd.optics.fourier import single_thread_blas
 from dspgd.optics.turbulence import ZernikeAR1
+from dspgd.paper import registry
+from dspgd.paper.ranking import BOOTSTRAP, BOOTSTRAP_SEED
+from dspgd.plant.aberrations import ModalProcess
 from dspgd.study.compute import run_point
+from dspgd.study.netcdf_store import open_results
 
 _AR1 = """
 [experiment]

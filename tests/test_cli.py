@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
-import dspgd.experiments.runner as runner
-from dspgd.cli import build_parser, main
-from dspgd.experiments import open_results
+import dspgd.study.experiment as runner
+from dspgd.cli.main import build_parser, main
+from dspgd.study.netcdf_store import open_results
 
 CONFIG = """
 [experiment]

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import pytest
 
-from dspgd.cli import main
-from dspgd.experiments import ConfigError, config_to_toml, parse_config
-from dspgd.experiments.registry import (
+from dspgd.cli.main import main
+from dspgd.config.io import config_to_toml, parse_config
+from dspgd.errors import ConfigError
+from dspgd.paper.registry import (
     builtin_names,
     builtin_path,
     paper_names,
@@ -146,7 +147,7 @@ def test_cli_list_and_config(capsys):
 def test_docs_list_every_key():
     from pathlib import Path
 
-    from dspgd.experiments.schema import schema_markdown
+    from dspgd.config.schema import schema_markdown
 
     doc = (Path(__file__).parent.parent / "docs" / "experiments.md").read_text()
     start, end = doc.index("<!-- schema:start -->\n"), doc.index("\n<!-- schema:end -->")

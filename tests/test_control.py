@@ -27,7 +27,7 @@ from dspgd.control import (
     mode_weights,
     tune_gains,
 )
-from dspgd.plant import Reading
+from dspgd.plant.protocol import Reading
 from dspgd.random import BatchRNG
 
 # Kolmogorov proportions of the paper's Table 1 (Noll modes 2..10).

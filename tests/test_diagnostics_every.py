@@ -7,8 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dspgd.experiments.io import parse_config
-from dspgd.experiments.schema import ConfigError, point_config
+from dspgd.config.io import parse_config
+from dspgd.config.schema import point_config
+from dspgd.errors import ConfigError
 from dspgd.loop import diagnosed_iterations, run_loop
 from dspgd.study.compute import run_point
 
@@ -68,11 +69,11 @@ def test_every_5_sees_and_commands_bit_identically_to_every_1(every_1_and_5):
 
 
 def test_final_commands_peak_strehl_and_history_attribute(tmp_path):
-    from dspgd.aberrations import StaticAberration
     from dspgd.loop import History
     from dspgd.methods import System, build
     from dspgd.optics.pupil import Pupil
     from dspgd.optics.turbulence import zernike_screens
+    from dspgd.plant.aberrations import StaticAberration
 
     system = System(pupil=Pupil(n_pix=64))
     screens = zernike_screens(system.pupil, 6.0, batch=2, seed=1, target_rms=1.2)[0]

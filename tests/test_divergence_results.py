@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
-from dspgd.cli import main
+from dspgd.cli.main import main
 
 CONFIG = """
 [experiment]

@@ -7,18 +7,14 @@ import pytest
 import xarray as xr
 from conftest import REDUCED
 
-import dspgd.experiments.runner as runner
-from dspgd.experiments import (
-    load_config,
-    open_results,
-    parse_config,
-    run_experiment,
-    run_experiments,
-    run_point,
-)
-from dspgd.experiments.figures import plot_experiment
-from dspgd.experiments.registry import builtin_path, paper_names
-from dspgd.experiments.report import View, write_report
+import dspgd.study.experiment as runner
+from dspgd.config.io import load_config, parse_config
+from dspgd.paper.figures import plot_experiment
+from dspgd.paper.registry import builtin_path, paper_names
+from dspgd.paper.report import View, write_report
+from dspgd.study.compute import run_point
+from dspgd.study.experiment import run_experiment, run_experiments
+from dspgd.study.netcdf_store import open_results
 
 SMALL = {"realizations": 2, "iterations": 3}
 

@@ -8,10 +8,10 @@ import pytest
 
 fits = pytest.importorskip("astropy.io.fits")
 
-from dspgd.cli import main  # noqa: E402
-from dspgd.experiments.io import open_results, parse_config  # noqa: E402
+from dspgd.cli.main import main  # noqa: E402
+from dspgd.config.io import parse_config  # noqa: E402
 from dspgd.optics.pupil import Pupil  # noqa: E402
-from dspgd.study.netcdf_store import atomic_to_netcdf, netcdf_encoding  # noqa: E402
+from dspgd.study.netcdf_store import atomic_to_netcdf, netcdf_encoding, open_results  # noqa: E402
 
 #: The results variables of the final mirror commands (absent from files of older versions).
 COMMAND_VARIABLES = ["final_commands", "actuator_x", "actuator_y"]

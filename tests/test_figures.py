@@ -14,11 +14,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-from dspgd.experiments import figures  # noqa: E402
-from dspgd.experiments.figures import PAPER_NAMES, plot_experiment  # noqa: E402
-from dspgd.experiments.io import load_config, open_results  # noqa: E402
-from dspgd.experiments.registry import builtin_path, paper_names  # noqa: E402
-from dspgd.experiments.runner import run_experiment  # noqa: E402
+from dspgd.config.io import load_config  # noqa: E402
+from dspgd.paper import figures  # noqa: E402
+from dspgd.paper.figures import PAPER_NAMES, plot_experiment  # noqa: E402
+from dspgd.paper.registry import builtin_path, paper_names  # noqa: E402
+from dspgd.study.experiment import run_experiment  # noqa: E402
+from dspgd.study.netcdf_store import open_results
 
 TINY = """
 [experiment]
@@ -133,8 +134,8 @@ def test_every_builtin_figure_renders_unclipped(paper_tiny, tmp_path, name):
 
 
 def test_report_warns_under_ten_realizations(tiny, tmp_path):
-    from dspgd.experiments.io import write_results
-    from dspgd.experiments.report import write_report
+    from dspgd.paper.report import write_report
+    from dspgd.study.netcdf_store import write_results
 
     ds = tiny.copy()
     ds.attrs = {

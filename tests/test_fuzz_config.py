@@ -2,7 +2,7 @@
 is either run (tiny sizes) or refused with exit status 2 and exactly one line naming a key;
 never a traceback, never a NaN true Strehl with exit status 0.
 
-The keys come from :func:`dspgd.experiments.schema.settable_keys` (so the test follows the
+The keys come from :func:`dspgd.config.schema.settable_keys` (so the test follows the
 schema); the values are of every kind: in range, out of range, huge, negative, non-finite,
 wrong type. Bounded: ``max_examples`` x ~1 s.
 """
@@ -20,9 +20,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dspgd._compat import tomllib
-from dspgd.cli import main
-from dspgd.experiments import open_results
-from dspgd.experiments.schema import settable_keys
+from dspgd.cli.main import main
+from dspgd.config.schema import settable_keys
+from dspgd.study.netcdf_store import open_results
 
 BASE = """
 [experiment]
@@ -80,7 +80,7 @@ def _set(doc: dict, key: str, value) -> None:
 def test_the_fuzzed_base_config_is_valid():
     """The config the fuzz test changes runs as it is (it held ``mirror.actuators``, an
     unknown key, so every fuzzed config was refused for that one reason)."""
-    from dspgd.experiments import parse_config
+    from dspgd.config.io import parse_config
 
     cfg = parse_config(BASE)
     assert cfg["mirror"]["n_actuators"] == 4 and cfg["pupil"]["n_pix"] == 16

@@ -11,16 +11,17 @@ import pytest
 from toy_plants import ToyPlant, full_rank_slopes
 
 from dspgd._validation import NonFiniteReadingError, check_reading
-from dspgd.aberrations import StaticAberration
+from dspgd.config.io import parse_config
+from dspgd.config.schema import SCHEMA, SECTION_CLASSES
 from dspgd.control import SPGD, WFC, DecoupledSPGD
-from dspgd.experiments import ConfigError, parse_config
-from dspgd.experiments.schema import SCHEMA, SECTION_CLASSES
+from dspgd.errors import ConfigError
 from dspgd.loop import LoopInterrupted, NonFiniteReading, run_loop
 from dspgd.methods import System, build
 from dspgd.optics.deformable_mirror import DeformableMirror
 from dspgd.optics.pupil import Pupil
-from dspgd.plant import Reading
-from dspgd.simulation import NoiseModel
+from dspgd.plant.aberrations import StaticAberration
+from dspgd.plant.protocol import Reading
+from dspgd.plant.simulation import NoiseModel
 
 BASE = '[experiment]\nname = "t"\nmethods = ["spgd"]\nrealizations = 2\niterations = 3\n'
 
@@ -205,7 +206,7 @@ def test_noise_model_shares_the_bound():
 def test_largest_allowed_modes_are_computable():
     """The bounds sit below where the covariances fail (measured: Noll J = 229, AR(1) radial
     order 20): the largest allowed values build."""
-    from dspgd.experiments.build import MAX_AR1_RADIAL_ORDER, MAX_NOLL_MODE
+    from dspgd.config.build import MAX_AR1_RADIAL_ORDER, MAX_NOLL_MODE
     from dspgd.optics.turbulence import ZernikeAR1, zernike_screens
 
     zernike_screens(Pupil(16), 6.0, n_modes=MAX_NOLL_MODE, first=4, batch=1, seed=0)
@@ -263,8 +264,8 @@ def test_residual_maps_of_the_results_fed_back_in_run_finite():
 
 
 def test_memory_estimate_is_linear_in_realizations():
-    from dspgd.experiments.build import system_from
-    from dspgd.experiments.resources import per_realization_bytes, point_memory
+    from dspgd.config.build import system_from
+    from dspgd.config.resources import per_realization_bytes, point_memory
 
     cfg = parse_config(BASE)
     system = system_from(cfg)

@@ -48,7 +48,7 @@ GROUND = ("dspgd._validation", "dspgd._linalg", "dspgd.random", "dspgd.geometry"
     [
         ("optics", (*GROUND, "dspgd.optics")),
         ("sensors", (*GROUND, "dspgd.optics", "dspgd.sensors")),
-        ("control", (*GROUND, "dspgd.control", "dspgd.plant")),
+        ("control", (*GROUND, "dspgd.control", "dspgd.plant.protocol")),
     ],
 )
 def test_physics_folders_import_only_downward(folder, allowed):
@@ -78,8 +78,8 @@ def test_stream_ids_are_unique_and_the_only_ones():
     for path in SRC.rglob("*.py"):
         for i, line in enumerate(path.read_text().splitlines(), 1):
             assert not literal.search(line), f"{path.relative_to(SRC)}:{i}: {line.strip()}"
+    from dspgd.config.build import SCREEN_STREAM
     from dspgd.control.base import CONTROLLER_STREAM
-    from dspgd.experiments.build import SCREEN_STREAM
     from dspgd.sensors.detector import DETECTOR_STREAM
 
     assert (SCREEN_STREAM, DETECTOR_STREAM, CONTROLLER_STREAM) == (
@@ -90,11 +90,11 @@ def test_stream_ids_are_unique_and_the_only_ones():
 def test_tuner_draws_the_loops_streams():
     """The best pair's run in tune_gains is the run run_loop makes with those gains on the
     same seed: the same perturbations, hence the same metric trajectory, bit for bit."""
-    from dspgd.aberrations import StaticAberration
     from dspgd.control import SPGD, tune_gains
     from dspgd.loop import run_loop
     from dspgd.methods import System, build_plant
     from dspgd.optics.turbulence import zernike_screens
+    from dspgd.plant.aberrations import StaticAberration
 
     system = System().with_({"pupil.n_pix": 32, "mirror.n_actuators": 4})
     screens = zernike_screens(system.pupil, 6.0, batch=3, seed=4, target_rms=1.0)[0]

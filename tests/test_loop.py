@@ -7,12 +7,12 @@ import numpy as np
 import pytest
 from toy_plants import ToyPlant
 
-from dspgd.aberrations import StaticAberration
 from dspgd.control import SPGD
 from dspgd.control.base import Controller, StepInfo, measure
 from dspgd.loop import LoopInterrupted, run_loop
 from dspgd.methods import System, build
 from dspgd.optics.turbulence import zernike_screens
+from dspgd.plant.aberrations import StaticAberration
 
 
 class ScaledToy(ToyPlant):

@@ -8,14 +8,14 @@ default gains of :mod:`dspgd.methods`.
 import numpy as np
 import pytest
 
-from dspgd.aberrations import StaticAberration
 from dspgd.control import SPGD, DecoupledSPGD
 from dspgd.loop import correlation, run_loop
 from dspgd.methods import METHODS, System, build, fitting_limit, mirror
 from dspgd.optics.far_field import FarField
 from dspgd.optics.turbulence import zernike_screens
-from dspgd.plant import Reading
-from dspgd.simulation import NoiseModel
+from dspgd.plant.aberrations import StaticAberration
+from dspgd.plant.protocol import Reading
+from dspgd.plant.simulation import NoiseModel
 
 SYSTEM = System()
 ITERATIONS = {"spgd": 200, "sspgd": 100, "dspgd1": 100, "m-dspgd2": 100}

@@ -10,7 +10,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dspgd.aberrations import StaticAberration
 from dspgd.control import ModalSensorless
 from dspgd.loop import run_loop
 from dspgd.methods import (
@@ -25,6 +24,7 @@ from dspgd.methods import (
     modal_matrix,
 )
 from dspgd.optics.turbulence import zernike_screens
+from dspgd.plant.aberrations import StaticAberration
 
 SYSTEM = System()
 #: The methods beyond the paper, in registry order (after the paper's ten).
@@ -226,7 +226,7 @@ def test_new_methods_run_through_dspgd_run(tmp_path):
     """A tiny ``dspgd run`` of every new method by name, gains from ``[gains.<method>]``."""
     import xarray as xr
 
-    from dspgd.cli import main
+    from dspgd.cli.main import main
 
     config = tmp_path / "beyond.toml"
     config.write_text(TINY)
@@ -257,8 +257,8 @@ def test_new_methods_run_through_dspgd_run(tmp_path):
 )  # fmt: skip
 def test_new_methods_gains_are_refused_by_the_schema(table, key, rule):
     from dspgd._compat import tomllib
-    from dspgd.experiments import ConfigError
-    from dspgd.experiments.schema import resolve
+    from dspgd.config.schema import resolve
+    from dspgd.errors import ConfigError
 
     text = '[experiment]\nname = "t"\nmethods = ["spgd"]\nrealizations = 2\niterations = 3\n'
     with pytest.raises(ConfigError) as err:
@@ -270,9 +270,9 @@ def test_new_methods_gains_are_refused_by_the_schema(table, key, rule):
 def test_dspgd1_perturbation_reading_from_a_config():
     """``modal.weighting = "perturbation"``: the config accepts it and dspgd1 is built with
     unsplit updates (jr = 1) and perturbations weighted by rho_j / max(rho)."""
-    from dspgd.experiments import parse_config
-    from dspgd.experiments.build import system_from
-    from dspgd.experiments.schema import point_config
+    from dspgd.config.build import system_from
+    from dspgd.config.io import parse_config
+    from dspgd.config.schema import point_config
     from dspgd.optics.zernike import noll_variances
 
     cfg = parse_config(
@@ -291,8 +291,8 @@ def test_dspgd1_perturbation_reading_from_a_config():
 
 
 def _ar1(realizations=(0, 1)):
-    from dspgd.aberrations import ModalProcess
     from dspgd.optics.turbulence import ZernikeAR1
+    from dspgd.plant.aberrations import ModalProcess
 
     model = ZernikeAR1(1.0, d_over_r0=6.0, diameter=SYSTEM.pupil.diameter, frame_rate=1000.0,
                        max_radial_order=11, form="paper")  # fmt: skip

@@ -13,7 +13,7 @@ import pytest
 
 import dspgd
 from dspgd._compat import missing_extra, tomllib
-from dspgd.cli import main
+from dspgd.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 PYPROJECT = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]

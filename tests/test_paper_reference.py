@@ -63,7 +63,7 @@ def _mismatch(new: xr.Dataset, ref: xr.Dataset, name: str) -> str | None:
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(p.stem for p in REF.glob("*.nc")))
 def test_paper_experiment_reproduces_reference(paper_reduced, name):
-    from dspgd.experiments.io import open_results
+    from dspgd.study.netcdf_store import open_results
 
     with open_results(paper_reduced / f"{name}.nc") as ds:
         new = flatten(ds.load())
@@ -114,8 +114,8 @@ def test_fftw_default_agrees_with_reference(tmp_path, monkeypatch):
     up to 1.2e-2 in a screen's Strehl in fig4, 2.6e-2 in fig10, 6e-5 in fig11b). On FFTW the
     reduced runs must agree with the scipy.fft reference within these statistical bounds,
     with the same frame counts, and fig11b (no global-metric loop) within 1e-3."""
-    from dspgd.cli import main
-    from dspgd.experiments.io import open_results
+    from dspgd.cli.main import main
+    from dspgd.study.netcdf_store import open_results
 
     monkeypatch.delenv("DSPGD_FFT_BACKEND", raising=False)
     from dspgd import backend

@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 import xarray as xr
 
+from dspgd.config.io import parse_config
 from dspgd.control import WFC
-from dspgd.experiments import ConfigError, parse_config
+from dspgd.errors import ConfigError
 from dspgd.methods import DEFAULT_GAINS, METHODS, get_method, method_names
 
 ROOT = Path(__file__).parents[1]
@@ -92,7 +93,7 @@ def test_third_party_method_runs_through_dspgd_run(tmp_path):
         "[gains.toy-spgd]\ngamma = 32.0\n"
     )
     out = tmp_path / "out"
-    cmd = [sys.executable, "-c", "import sys; from dspgd.cli import main; sys.exit(main())",
+    cmd = [sys.executable, "-c", "import sys; from dspgd.cli.main import main; sys.exit(main())",
            "run", str(config), "-o", str(out), "-q", "--no-progress"]  # fmt: skip
     env = _plugin_env(tmp_path)
     done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)

@@ -23,10 +23,14 @@ import numpy as np
 import pytest
 import xarray as xr
 
-import dspgd.experiments.runner as runner
-from dspgd.cli import main
-from dspgd.experiments import open_results, parse_config, run_experiment
-from dspgd.sweep import open_store, parse_sweep, run_sweep
+import dspgd.study.experiment as runner
+from dspgd.cli.main import main
+from dspgd.config.io import parse_config
+from dspgd.config.sweep import parse_sweep
+from dspgd.study.experiment import run_experiment
+from dspgd.study.netcdf_store import open_results
+from dspgd.study.sweep import run_sweep
+from dspgd.study.zarr_store import open_store
 
 #: Sweep stores are Zarr 3, which needs Python >= 3.11 (the [sweep] extra has no zarr on 3.10).
 needs_zarr = pytest.mark.skipif(
@@ -135,8 +139,8 @@ def test_bad_part_is_detected_and_recomputed(clean_run, tmp_path, kind, monkeypa
 
 
 def test_results_file_has_checksums_units_and_cf(clean_run):
+    from dspgd.quantities import TABLE
     from dspgd.study.netcdf_store import verify_netcdf
-    from dspgd.study.quantities import TABLE
 
     clean, out = clean_run
     ds = open_results(out / "tiny.nc")
@@ -292,7 +296,7 @@ def test_two_sweeps_creating_one_new_store_at_once(tmp_path):
     and fills it, the other is refused in one line naming the lock (or, when it comes after,
     finds the store complete); never a crash or a broken store (main before #15: both
     crashed and could leave a half-made store)."""
-    from dspgd.experiments.schema import ConfigError
+    from dspgd.errors import ConfigError
     from dspgd.study.zarr_store import verify
 
     path = tmp_path / "s.zarr"
@@ -325,7 +329,7 @@ def test_lock_is_exclusive_between_real_processes(tmp_path):
     """Two processes race for one lock many times: never both hold it."""
     lock = tmp_path / "x.lock"
     code = ("import sys; from dspgd.study.lock import StoreLock\n"
-            "from dspgd.experiments.schema import ConfigError\n"
+            "from dspgd.config.schema import ConfigError\n"
             "got = 0\nfor i in range(40):\n"
             f"    l = StoreLock({str(lock)!r}, 'x')\n"
             "    try:\n        l.acquire()\n    except ConfigError:\n        continue\n"

@@ -8,10 +8,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dspgd.experiments.build import aberration_from, system_from
-from dspgd.experiments.io import open_results, parse_config
-from dspgd.experiments.schema import point_config
+from dspgd.config.build import aberration_from, system_from
+from dspgd.config.io import parse_config
+from dspgd.config.schema import point_config
 from dspgd.optics.deformable_mirror import DeformableMirror
+from dspgd.study.netcdf_store import open_results
 
 #: Actuators of each method's mirror, by configuration: N x N centred (spgd, dspgd2-pdi),
 #: (N + 1) x (N + 1) Fried (wfc), N = 4 and 8.
@@ -88,8 +89,8 @@ def test_cf_xarray_finds_the_axes_and_the_realization(ds):
 def test_cf_xarray_reads_a_sweep_store(tmp_path):
     pytest.importorskip("cf_xarray", minversion="0.10")
     pytest.importorskip("zarr")
-    from dspgd.sweep import open_store, parse_sweep
-    from dspgd.sweep.store import prepare
+    from dspgd.config.sweep import parse_sweep
+    from dspgd.study.zarr_store import open_store, prepare
 
     sweep = parse_sweep(
         '[experiment]\nname = "s"\nmethods = ["spgd"]\niterations = 3\n[pupil]\nn_pix = 32\n'
@@ -104,4 +105,4 @@ def test_cf_xarray_reads_a_sweep_store(tmp_path):
         assert axis.startswith("mirror.n_actuators: actuators across")
         for name in store.data_vars:
             assert store[name].attrs.get("units") and store[name].attrs.get("long_name"), name
-        assert "final_commands" not in store  # not swept: see dspgd.study.quantities
+        assert "final_commands" not in store  # not swept: see dspgd.quantities

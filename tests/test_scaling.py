@@ -11,7 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from dspgd.experiments.scaling import (
+from dspgd.errors import ConfigError
+from dspgd.paper.scaling import (
     Fit,
     _tuning_inputs,
     best_gain,
@@ -31,7 +32,6 @@ from dspgd.experiments.scaling import (
     tuning_identity,
     verdict,
 )
-from dspgd.experiments.schema import ConfigError
 
 #: The project's own run of the full study, carried from session to session (its README).
 STATE = Path(__file__).resolve().parents[1] / "results" / "scaling-full"
@@ -173,7 +173,7 @@ def test_extended_tuning_equals_the_tuning_of_the_extended_grid(tmp_path):
     """A study whose grid is far below the optimum (gamma 0.64 and 2.56 on spgd) extends it
     twice (x4 each); the merged scores are exactly those of one tuning over the whole
     extended grid (same screens, same perturbations), and the tuned gain is its best."""
-    from dspgd.cli import main
+    from dspgd.cli.main import main
 
     cfg = tmp_path / "tiny.toml"
     cfg.write_text(
@@ -252,7 +252,7 @@ def test_reduced_study_through_the_cli(tmp_path, capsys):
     fresh folder (tuning included). About 20 s of CPU (three runs; most of it is the Zarr
     stores' creation and the figure)."""
     pytest.importorskip("zarr")
-    from dspgd.cli import main
+    from dspgd.cli.main import main
     from dspgd.study.zarr_store import done_mask, open_store
 
     cfg = tmp_path / "tiny.toml"
@@ -332,7 +332,7 @@ def test_reduced_study_through_the_cli(tmp_path, capsys):
 
 
 def test_quick_is_only_for_studies(tmp_path, capsys):
-    from dspgd.cli import main
+    from dspgd.cli.main import main
 
     assert main(["paper", "fig4", "--quick", "-o", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
@@ -349,9 +349,9 @@ def test_diagnostics_every_k_resolves_k_to_k(tmp_path):
     stays at the level). The tuning is not an input of it (same gains, same cache
     identity)."""
     pytest.importorskip("zarr")
-    from dspgd.experiments.censored import first_reach
-    from dspgd.experiments.scaling import load_plan, run_study, store_path, tuning_identity
     from dspgd.loop import diagnosed_iterations
+    from dspgd.paper.censored import first_reach
+    from dspgd.paper.scaling import load_plan, run_study, store_path, tuning_identity
     from dspgd.study.zarr_store import open_store
 
     one = tmp_path / "one.toml"

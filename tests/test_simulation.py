@@ -3,23 +3,23 @@
 import numpy as np
 import pytest
 
-from dspgd.aberrations import ModalProcess, StaticAberration
 from dspgd.optics.deformable_mirror import DeformableMirror
 from dspgd.optics.far_field import FarField, evaluate_metric
 from dspgd.optics.pupil import Pupil
 from dspgd.optics.turbulence import ZernikeAR1, zernike_screens
 from dspgd.optics.zernike import ZernikeBasis
-from dspgd.plant import Plant
-from dspgd.sensors.point_diffraction import PointDiffractionInterferometer
-from dspgd.sensors.regions import block_regions
-from dspgd.sensors.shack_hartmann import ShackHartmann
-from dspgd.simulation import (
+from dspgd.plant.aberrations import ModalProcess, StaticAberration
+from dspgd.plant.protocol import Plant
+from dspgd.plant.simulation import (
     NoiseModel,
     PDIIntensity,
     SimulatedPlant,
     SubapertureRadius,
     registration_matrix,
 )
+from dspgd.sensors.point_diffraction import PointDiffractionInterferometer
+from dspgd.sensors.regions import block_regions
+from dspgd.sensors.shack_hartmann import ShackHartmann
 
 PUPIL = Pupil(64, 0.8)
 DM = DeformableMirror(PUPIL, 8)
@@ -175,7 +175,7 @@ def test_large_calls_run_in_row_blocks_with_the_same_bits(monkeypatch):
     """A call whose phase stack exceeds MAX_STACK_BYTES runs in blocks of realizations: the
     metric (with noise), the noisy-detector local metric and the slopes are bit-identical to
     one block, and the clock advances alike."""
-    import dspgd.simulation as simulation
+    import dspgd.plant.simulation as simulation
     from dspgd.sensors.detector import Detector
 
     ph = screens(3)
@@ -215,8 +215,8 @@ def test_dynamic_aberration_advances_per_frame():
 
 
 def test_frozen_flow_through_the_plant():
-    from dspgd.aberrations import FrameFunction
     from dspgd.optics.turbulence import FrozenFlow
+    from dspgd.plant.aberrations import FrameFunction
 
     flow = FrozenFlow(PUPIL, d_over_r0=6.0, wind_speed=10.0, frame_rate=1000.0, batch=2, seed=4)
     plant = SimulatedPlant(FrameFunction(flow.phase, 2), DM, metric="on_axis_strehl")

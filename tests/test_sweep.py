@@ -17,16 +17,17 @@ import xarray as xr
 # sweeps store in Zarr 3, which needs Python >= 3.11 (on 3.10 the [sweep] extra has no zarr)
 pytest.importorskip("zarr", reason="sweeps need zarr 3 (Python >= 3.11)")
 
-import dspgd.sweep.execute as execute
-import dspgd.sweep.task as task_module
-from dspgd.cli import main
-from dspgd.experiments.runner import QUANTITIES, run_point
-from dspgd.experiments.schema import ConfigError
-from dspgd.sweep import load_sweep, open_store, parse_sweep, run_sweep
-from dspgd.sweep.execute import local_cluster
-from dspgd.sweep.show import point_rows, summary
-from dspgd.sweep.store import STORE_FORMAT, realization_mask
-from dspgd.sweep.task import run_task
+import dspgd.study.executors as execute
+import dspgd.study.task as task_module
+from dspgd.cli.main import main
+from dspgd.config.sweep import load_sweep, parse_sweep
+from dspgd.errors import ConfigError
+from dspgd.study.executors import local_cluster
+from dspgd.study.experiment import QUANTITIES, run_point
+from dspgd.study.show import point_rows, summary
+from dspgd.study.sweep import run_sweep
+from dspgd.study.task import run_task
+from dspgd.study.zarr_store import STORE_FORMAT, open_store, realization_mask
 
 # the failing task functions below are defined here: ship them to the workers by value
 cloudpickle.register_pickle_by_value(sys.modules[__name__])
@@ -354,7 +355,7 @@ def test_cli_sweep_and_show(tmp_path, capsys, monkeypatch):
 
 
 def test_example_config_is_valid():
-    from dspgd.experiments.registry import config_dir
+    from dspgd.paper.registry import config_dir
 
     s = load_sweep(config_dir() / "sweeps" / "example.toml")
     assert len(s.axes) >= 3 and len(s.tasks()) > 1
@@ -363,7 +364,7 @@ def test_example_config_is_valid():
 def test_store_of_another_format_is_refused(tmp_path):
     import zarr
 
-    from dspgd.sweep.store import prepare
+    from dspgd.study.zarr_store import prepare
 
     s = parse_sweep(TINY)
     path = tmp_path / "old.zarr"
@@ -376,7 +377,8 @@ def test_store_of_another_format_is_refused(tmp_path):
 def test_experiment_on_dask_matches_in_process(client, tmp_path):
     """The one executor choice: an experiment's points on the Dask cluster give the numbers
     of the serial run, bit for bit."""
-    from dspgd.experiments import parse_config, run_experiment
+    from dspgd.config.io import parse_config
+    from dspgd.study.experiment import run_experiment
 
     text = TINY.split("[sweep]")[0].replace("iterations = 3", "iterations = 3\nrealizations = 2")
     text += '[[configuration]]\nlabel = "a"\n[[configuration]]\nlabel = "b"\n'

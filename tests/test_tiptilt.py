@@ -1,4 +1,4 @@
-"""The tip/tilt stage (dspgd.tiptilt) against known answers, the tilt of the ``tiptilt``
+"""The tip/tilt stage (dspgd.plant.tiptilt) against known answers, the tilt of the ``tiptilt``
 experiment's screens against Noll (1976), and the experiment run reduced through the CLI."""
 
 from __future__ import annotations
@@ -8,10 +8,10 @@ import re
 import numpy as np
 import pytest
 
-from dspgd.aberrations import StaticAberration
 from dspgd.methods import System, build, fitting_limit
 from dspgd.optics.zernike import ZernikeBasis
-from dspgd.tiptilt import TipTiltParameters, TipTiltStage
+from dspgd.plant.aberrations import StaticAberration
+from dspgd.plant.tiptilt import TipTiltParameters, TipTiltStage
 
 SMALL = System().with_({"pupil.n_pix": 32, "mirror.n_actuators": 4})
 
@@ -103,9 +103,9 @@ def test_tiptilt_screens_carry_noll_tilt():
     (tests/test_turbulence.py). Tolerance 15 % (3 sigma + bias). The paper's screens
     (Noll 4-20) carry none."""
     from dspgd._compat import tomllib
-    from dspgd.experiments.build import static_screens, system_from
-    from dspgd.experiments.registry import builtin_path
-    from dspgd.experiments.schema import point_config, resolve
+    from dspgd.config.build import static_screens, system_from
+    from dspgd.config.schema import point_config, resolve
+    from dspgd.paper.registry import builtin_path
 
     raw = tomllib.loads(builtin_path("tiptilt").read_text())
     raw["pupil"] = {"n_pix": 64}
@@ -126,8 +126,8 @@ def test_tiptilt_experiment_runs_reduced_through_the_cli(tmp_path):
     and the joint fitting limit is not below the mirror's."""
     import xarray as xr
 
-    from dspgd.cli import main
-    from dspgd.experiments.registry import builtin_path, select
+    from dspgd.cli.main import main
+    from dspgd.paper.registry import builtin_path, select
 
     assert select("tiptilt") == ["tiptilt"] and "tiptilt" not in select("all")
     text = builtin_path("tiptilt").read_text()

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from dspgd.plant import Reading
+from dspgd.plant.protocol import Reading
 from dspgd.random import BatchRNG
 
 TARGET_STREAM = 1

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from dspgd.aberrations import StaticAberration
 from dspgd.methods import System, build
+from dspgd.plant.aberrations import StaticAberration
 from dspgd.random import BatchRNG
 from dspgd.sensors.shack_hartmann import ShackHartmann
 

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import xarray as xr
 
-from dspgd.cli import main
+from dspgd.cli.main import main
 
 STUDY = """
 [experiment]

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import xarray as xr
 
-from dspgd.cli import main
+from dspgd.cli.main import main
 
 out = Path(tempfile.mkdtemp()) / "paper-out"
 status = main(["paper", "fig11b", "-o", str(out), "--screens", "2", "--iterations", "10", "-q"])
@@ -58,8 +58,8 @@ ds.close()
 # The figure itself, as PDF for a paper, and against sensor frames:
 
 # %%
-from dspgd.experiments.figures import plot_experiment
-from dspgd.experiments.io import open_results
+from dspgd.paper.figures import plot_experiment
+from dspgd.study.netcdf_store import open_results
 
 results = open_results(out / "fig11b.nc")
 print(plot_experiment(results, out / "fig11b.pdf"))

@@ -34,7 +34,7 @@ from __future__ import annotations
 import importlib
 from typing import TYPE_CHECKING, Any
 
-__version__ = "0.1.0"
+from dspgd._version import __version__
 
 #: public name -> module that defines it
 _API = {
@@ -50,7 +50,7 @@ _API = {
     "ShackHartmann": "dspgd.sensors.shack_hartmann",
     "PointDiffractionInterferometer": "dspgd.sensors.point_diffraction",
     "Detector": "dspgd.sensors.detector",
-    "StaticAberration": "dspgd.aberrations",
+    "StaticAberration": "dspgd.plant.aberrations",
     "System": "dspgd.methods",
     "build": "dspgd.methods",
     "run_loop": "dspgd.loop",
@@ -83,7 +83,6 @@ __all__ = [
 ]
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
-    from dspgd.aberrations import StaticAberration
     from dspgd.control.tuning import tune_gains
     from dspgd.loop import History, run_loop
     from dspgd.methods import System, build
@@ -98,6 +97,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         zernike_screens,
     )
     from dspgd.optics.zernike import ZernikeBasis
+    from dspgd.plant.aberrations import StaticAberration
     from dspgd.sensors.detector import Detector
     from dspgd.sensors.point_diffraction import PointDiffractionInterferometer
     from dspgd.sensors.shack_hartmann import ShackHartmann

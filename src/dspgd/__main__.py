@@ -1,7 +1,7 @@
-"""``python -m dspgd``: the command line (:func:`dspgd.cli.main`)."""
+"""``python -m dspgd``: the command line (:func:`dspgd.cli.main.main`)."""
 
 import sys
 
-from dspgd.cli import main
+from dspgd.cli.main import main
 
 sys.exit(main())

@@ -153,7 +153,7 @@ def check_reading(reading, batch: int, k: int, realizations=None, shape: bool = 
 
     Parameters
     ----------
-    reading : dspgd.plant.Reading
+    reading : dspgd.plant.protocol.Reading
         What ``plant.measure`` returned.
     batch, k : int
         Rows (realizations) and frames the commands held.

@@ -2,7 +2,7 @@
 
 The ground floor of the package: the mirror (:mod:`dspgd.optics.deformable_mirror`), the
 region sensors (:mod:`dspgd.sensors.regions`) and the local-metric adapters
-(:mod:`dspgd.local_metrics`) all lay square grids of cells over the same ``D x D`` pupil
+(:mod:`dspgd.plant.local_metrics`) all lay square grids of cells over the same ``D x D`` pupil
 square, and this module says how those grids relate. Cells of an ``n x n`` grid are indexed
 row-major, ``row * n + col`` (row = y).
 

@@ -98,7 +98,7 @@ from dspgd.parameters import check_parameter, check_parameters, default_of, para
 from dspgd.random import BatchRNG, Stream
 
 #: ``units`` and ``long_name`` of what :class:`History` holds beyond the recorded quantities
-#: of :data:`dspgd.study.quantities.TABLE` (which names the others, once for every store)
+#: of :data:`dspgd.quantities.TABLE` (which names the others, once for every store)
 _EXTRA_ATTRS = {
     "strehl_peak": {"long_name": "Strehl ratio at the sampled PSF maximum (J4)", "units": "1"},
 }
@@ -147,7 +147,7 @@ def diagnosed_iterations(iterations: int, every: int) -> np.ndarray:
 
 def _attrs(name: str) -> dict[str, str]:
     """CF ``units`` and ``long_name`` of the History field ``name`` (empty if unknown)."""
-    from dspgd.study.quantities import BY_NAME
+    from dspgd.quantities import BY_NAME
 
     return dict(BY_NAME[name].attrs) if name in BY_NAME else dict(_EXTRA_ATTRS.get(name, {}))
 

@@ -6,7 +6,7 @@ serves three readers:
 
 * the object itself checks its arguments with :func:`check_parameters` (one-line
   ``ValueError``/``TypeError`` naming the field, the value and what is allowed);
-* the experiment config (:mod:`dspgd.experiments.schema`) is generated from these
+* the experiment config (:mod:`dspgd.config.schema`) is generated from these
   dataclasses: a TOML key is the field's name, its limits are the field's limits;
 * the docs' key table (``docs/experiments.md``) is printed from the same fields.
 

@@ -9,7 +9,7 @@ mirror, one frame each, after one reference frame at flat (``2 n + 1`` frames):
   The registration ``local_to_command`` assigns each actuator to the lit region nearest the
   response-weighted centroid of the regions that answer it at least ``threshold`` times as
   strongly as the strongest (0/1 columns, the matched convention of
-  :func:`dspgd.simulation.registration_matrix`; a sensor finer than the mirror gets one
+  :func:`dspgd.plant.simulation.registration_matrix`; a sensor finer than the mirror gets one
   region per actuator, not the Eq. 28 overlap weights).
 * Shack-Hartmann (spot centroids ``c``): the interaction matrix
   ``D = (c+ - c-) / (2 poke)``, ``(2 n_valid, n)`` pixels per radian (x rows then y rows),
@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dspgd.bench.errors import ConfigError
+from dspgd.errors import ConfigError
 
 
 @dataclass

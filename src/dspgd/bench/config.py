@@ -36,8 +36,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dspgd.bench.errors import ConfigError
 from dspgd.bench.schema import REQUIRED, Key, load
+from dspgd.errors import ConfigError
 
 WFS_KINDS = ("none", "pdi", "shack-hartmann")
 

@@ -25,7 +25,7 @@ second client connection (another thread) blocks forever (found on the virtual b
 ``dspgd bench run`` against the same server hung on its first frame).
 
 Transport errors (``Pyro4.errors.CommunicationError``: closed connection, refused, timeout) are
-turned into :class:`~dspgd.bench.errors.DeviceLost` naming the device.
+turned into :class:`~dspgd.errors.DeviceLost` naming the device.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from dspgd.bench.errors import DeviceLost
+from dspgd.errors import DeviceLost
 
 
 def _transport_errors() -> tuple[type[BaseException], ...]:

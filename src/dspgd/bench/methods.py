@@ -8,8 +8,8 @@ modal matrix, which a bench would have to measure).
 
 from __future__ import annotations
 
-from dspgd.bench.errors import ConfigError
 from dspgd.control.base import Controller
+from dspgd.errors import ConfigError
 
 #: Methods that run on a bench, and the wavefront sensor each needs.
 BENCH_METHODS: tuple[str, ...] = ("spgd", "dspgd2-pdi", "dspgd2-sh", "dspgd3", "dspgd4", "wfc")

@@ -21,10 +21,10 @@ import time
 import numpy as np
 import scipy.sparse as sparse
 
-from dspgd.bench.errors import SafetyError
 from dspgd.bench.images import FocalMetric, ImagePipeline, PDIImage, ShackHartmannImage
 from dspgd.bench.safety import CommandUnits, Watchdog
-from dspgd.plant import Reading
+from dspgd.errors import SafetyError
+from dspgd.plant.protocol import Reading
 
 
 class PDILocal:

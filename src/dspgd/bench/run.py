@@ -20,7 +20,6 @@ import numpy as np
 from dspgd.bench import methods as bench_methods
 from dspgd.bench.calibration import Calibration
 from dspgd.bench.devices import MicroscopeCamera, MicroscopeMirror, connect, release
-from dspgd.bench.errors import ConfigError, DeviceLost
 from dspgd.bench.images import (
     FocalMetric,
     ImagePipeline,
@@ -31,6 +30,7 @@ from dspgd.bench.images import (
 from dspgd.bench.plant import BenchPlant, PDILocal, ShackHartmannLocal
 from dspgd.bench.runlog import RunLog, save_fits
 from dspgd.bench.safety import CommandUnits, Watchdog, load_vector
+from dspgd.errors import ConfigError, DeviceLost
 from dspgd.random import BatchRNG, Stream
 
 LOG_NAME = "run.nc"

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dspgd.bench.errors import SafetyError
+from dspgd.errors import SafetyError
 
 
 def load_vector(path: str | Path, size: int, name: str) -> np.ndarray:

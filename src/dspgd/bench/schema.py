@@ -1,7 +1,7 @@
 """A small TOML schema: every key declared with its kind, default and what is allowed.
 
 :func:`resolve` turns a parsed TOML document into a complete dict of sections, or raises
-:class:`~dspgd.bench.errors.ConfigError` with ONE line naming the key, the value and what is
+:class:`~dspgd.errors.ConfigError` with ONE line naming the key, the value and what is
 allowed (the style of the experiment configs). Used by the bench and the virtual-bench configs.
 """
 
@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from dspgd._compat import tomllib
-from dspgd.bench.errors import ConfigError
+from dspgd.errors import ConfigError
 
 REQUIRED = object()
 

@@ -37,13 +37,13 @@ import microscope._utils
 import microscope.abc
 import numpy as np
 
-from dspgd.aberrations import ModalProcess, StaticAberration
 from dspgd.bench.images import diffraction_references
 from dspgd.bench.schema import REQUIRED, Key, load
 from dspgd.optics.deformable_mirror import DeformableMirror
 from dspgd.optics.far_field import FarField
 from dspgd.optics.pupil import Pupil
 from dspgd.optics.turbulence import ZernikeAR1, zernike_screens
+from dspgd.plant.aberrations import ModalProcess, StaticAberration
 from dspgd.random import BatchRNG, Stream
 from dspgd.sensors.detector import Detector
 from dspgd.sensors.point_diffraction import PointDiffractionInterferometer

@@ -56,7 +56,7 @@ import numpy as np
 from dspgd._validation import check_int, check_real
 from dspgd.control.base import Controller, StepInfo, measure, metric_sense
 from dspgd.control.perturbations import draw_perturbation
-from dspgd.plant import Plant
+from dspgd.plant.protocol import Plant
 
 
 def _coefficient(name: str, value: float) -> float:

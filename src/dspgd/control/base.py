@@ -46,7 +46,7 @@ import numpy as np
 from dspgd._linalg import rowwise_matmul  # noqa: F401 - re-exported for the controllers
 from dspgd._validation import check_choice, check_int, check_real
 from dspgd.control.perturbations import PERTURBATION_KINDS
-from dspgd.plant import Plant, Reading
+from dspgd.plant.protocol import Plant, Reading
 from dspgd.random import BatchRNG, Stream, as_batch_rng
 
 #: Sub-stream used when :meth:`Controller.start` is given an integer seed instead of a

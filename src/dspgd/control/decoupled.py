@@ -57,7 +57,7 @@ from dspgd.control.base import (
     rowwise_matmul,
 )
 from dspgd.control.perturbations import draw_perturbation
-from dspgd.plant import Plant
+from dspgd.plant.protocol import Plant
 
 
 def _registration(controller: Controller, plant: Plant, override, size: int) -> np.ndarray | None:

@@ -40,7 +40,7 @@ from dspgd.control.base import (
     rowwise_matmul,
 )
 from dspgd.control.perturbations import draw_perturbation
-from dspgd.plant import Plant
+from dspgd.plant.protocol import Plant
 
 #: Accepted values of ``SoftDecoupledSPGD(weighting=...)``.
 WEIGHTINGS = ("variance", "rms", "perturbation")

@@ -54,7 +54,7 @@ from dspgd.control.base import (
     rowwise_matmul,
 )
 from dspgd.control.modal import ModalController, _modal_matrix
-from dspgd.plant import Plant
+from dspgd.plant.protocol import Plant
 
 #: Accepted values of ``ModalSensorless(scheme=...)``.
 SCHEMES = ("2n+1", "n+1")

@@ -27,7 +27,7 @@ import numpy as np
 from dspgd._validation import check_choice
 from dspgd.control.base import Controller, StepInfo, measure, metric_sense
 from dspgd.control.perturbations import draw_perturbation
-from dspgd.plant import Plant
+from dspgd.plant.protocol import Plant
 
 #: Accepted values of ``SPGD(scheme=...)``.
 SCHEMES = ("two-sided", "one-sided")

@@ -20,7 +20,7 @@ import numpy as np
 
 from dspgd._validation import check_choice, check_int
 from dspgd.control.base import Controller, check_gain
-from dspgd.plant import Plant
+from dspgd.plant.protocol import Plant
 from dspgd.random import BatchRNG, Stream
 
 #: Accepted values of ``tune_gains(score=...)``.

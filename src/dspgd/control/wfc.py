@@ -12,7 +12,7 @@ push-pull difference cancels the static aberration present during calibration an
 second-order response; an aberration that evolves (AR(1) screens) would enter a column through
 its change between the push and the pull, so the calibration runs on the plant's calibration
 source when it has one (``plant.calibration_source()``, no turbulence, as AO systems calibrate
-on an internal source; :class:`~dspgd.simulation.SimulatedPlant` has it, a bench may not).
+on an internal source; :class:`~dspgd.plant.simulation.SimulatedPlant` has it, a bench may not).
 On the AR(1) setup of ``beyond`` (0.17 rad RMS of change per frame against a 0.1 rad poke) a
 calibration on the turbulence made the loop diverge on every screen. The reconstructor is
 
@@ -59,7 +59,7 @@ import numpy as np
 from dspgd._validation import check_choice, check_real
 from dspgd.control.base import Controller, StepInfo, check_gain, measure
 from dspgd.control.modal import _modal_matrix
-from dspgd.plant import Plant
+from dspgd.plant.protocol import Plant
 
 #: Accepted values of ``WFC(reconstructor=...)``.
 RECONSTRUCTORS = ("tsvd", "map")
@@ -204,7 +204,7 @@ class WFC(Controller):
         # pokes around u = 0 (the commands at start), passed as a read-only broadcast view:
         # no B copies of the (2n, n) pattern (B * 2n * n floats for a 32 x 32 mirror)
         commands = np.broadcast_to(pokes, (self.batch, 2 * n, n))
-        # on the plant's calibration source when it has one (no turbulence: dspgd.plant)
+        # on the plant's calibration source when it has one (no turbulence: dspgd.plant.protocol)
         source = getattr(plant, "calibration_source", None)
         with source() if source is not None else contextlib.nullcontext():
             reading = measure(plant, commands, self.name, slopes=True)

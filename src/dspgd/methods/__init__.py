@@ -36,7 +36,6 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from dspgd.aberrations import AberrationSource
 from dspgd.control.base import Controller
 from dspgd.methods import (
     accelerated,
@@ -69,8 +68,9 @@ from dspgd.methods.system import (
 from dspgd.methods.wfc import wfc_map_priors
 from dspgd.optics.deformable_mirror import DeformableMirror, MirrorParameters
 from dspgd.optics.far_field import FarField
-from dspgd.simulation import NoiseModel, SimulatedPlant
-from dspgd.tiptilt import tilt_planes
+from dspgd.plant.aberrations import AberrationSource
+from dspgd.plant.simulation import NoiseModel, SimulatedPlant
+from dspgd.plant.tiptilt import tilt_planes
 
 for _family in (spgd, decoupled, mismatched, wfc, accelerated, modal_sensorless):
     for _spec in _family.SPECS:
@@ -178,7 +178,7 @@ def build_plant(
     method : str
         A registered method name (see :func:`method_names`).
     aberration : AberrationSource
-        Incident phase source with ``B`` realizations (:mod:`dspgd.aberrations`).
+        Incident phase source with ``B`` realizations (:mod:`dspgd.plant.aberrations`).
     system : System
         The system spec (pupil, mirror, sensor, metric, noise sections).
     seed : int, default 0
@@ -239,7 +239,7 @@ def build(
     method : str
         A registered method name (see :func:`method_names`), e.g. ``"dspgd2-pdi"``.
     aberration : AberrationSource
-        Incident phase source with ``B`` realizations (:mod:`dspgd.aberrations`).
+        Incident phase source with ``B`` realizations (:mod:`dspgd.plant.aberrations`).
     system : System, optional
         The system spec; None: ``System()``, the paper's static setup.
     seed : int, default 0
@@ -277,7 +277,7 @@ def fitting_limit(
         The mirror that corrects it.
     tiptilt : bool, default False
         Fit with the mirror and a tip/tilt stage together (the influence functions and the
-        two planes ``x``, ``y`` of :mod:`dspgd.tiptilt` in one least-squares fit over the
+        two planes ``x``, ``y`` of :mod:`dspgd.plant.tiptilt` in one least-squares fit over the
         aperture, truncated SVD at the mirror's ``rcond = 1e-3``).
 
     Returns

@@ -9,17 +9,17 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 
-from dspgd.aberrations import AberrationSource
-from dspgd.local_metrics import PDIIntensity, SubapertureRadius, SubapertureSharpness
 from dspgd.methods.registry import GainSpec, Violation
 from dspgd.methods.system import System
 from dspgd.optics.deformable_mirror import DeformableMirror
 from dspgd.optics.zernike import ZernikeBasis
+from dspgd.plant.aberrations import AberrationSource
+from dspgd.plant.local_metrics import PDIIntensity, SubapertureRadius, SubapertureSharpness
+from dspgd.plant.simulation import SimulatedPlant
+from dspgd.plant.tiptilt import TipTiltStage
 from dspgd.sensors.point_diffraction import PointDiffractionInterferometer
 from dspgd.sensors.regions import block_regions
 from dspgd.sensors.shack_hartmann import ShackHartmann
-from dspgd.simulation import SimulatedPlant
-from dspgd.tiptilt import TipTiltStage
 
 #: Largest gradient gain: the paper's gains are <= 128; a step ``gamma * dJ * du`` must stay
 #: far inside float32 (3.4e38) even for metric changes of order 1e3 and perturbations of
@@ -180,7 +180,7 @@ def local_metric(
     Returns
     -------
     PDIIntensity or SubapertureRadius or SubapertureSharpness
-        The adapter (:mod:`dspgd.local_metrics`).
+        The adapter (:mod:`dspgd.plant.local_metrics`).
     """
     if kind == "pdi":
         return PDIIntensity(pdi(system, n_sensor), n_sensor, n_mirror)

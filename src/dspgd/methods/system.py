@@ -11,10 +11,10 @@ section         dataclass                                    builds
 ``mirror``      :class:`~dspgd.optics.deformable_mirror.MirrorParameters`  the mirror
 ``sensor``      :class:`SensorParameters`                    Shack-Hartmann, PDI, detector
 ``metric``      :class:`MetricParameters`                    the global far-field metric
-``noise``       :class:`~dspgd.simulation.NoiseModel`        the measurement noise
+``noise``       :class:`~dspgd.plant.simulation.NoiseModel`        the measurement noise
 ``modal``       :class:`ModalParameters`                     the modes of sspgd/dspgd1
 ``wfc``         :class:`WFCParameters`                       the WFC baseline's layout
-``tiptilt``     :class:`~dspgd.tiptilt.TipTiltParameters`    the tip/tilt stage (or none)
+``tiptilt``     :class:`~dspgd.plant.tiptilt.TipTiltParameters`    the tip/tilt stage (or none)
 ==============  ===========================================  ===============================
 
 Python API: ``System()`` is the paper's bench; ``System(mirror=MirrorParameters(16))`` or
@@ -33,11 +33,11 @@ from dspgd.optics.deformable_mirror import MirrorParameters
 from dspgd.optics.far_field import METRICS, FarField
 from dspgd.optics.pupil import Pupil
 from dspgd.parameters import check_parameters, limits_of, parameter
+from dspgd.plant.simulation import NoiseModel
+from dspgd.plant.tiptilt import TipTiltParameters
 from dspgd.sensors.detector import Detector
 from dspgd.sensors.point_diffraction import PointDiffractionInterferometer
 from dspgd.sensors.shack_hartmann import ShackHartmann
-from dspgd.simulation import NoiseModel
-from dspgd.tiptilt import TipTiltParameters
 
 
 def _default(func, name: str) -> Any:

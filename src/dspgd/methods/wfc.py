@@ -26,8 +26,8 @@ from dspgd.control import WFC
 from dspgd.methods.parts import fried_mirror, mirror, shack_hartmann, simulated_plant
 from dspgd.methods.registry import GainSpec, MethodSpec
 from dspgd.optics.turbulence import kolmogorov_screens
+from dspgd.plant.simulation import SimulatedPlant
 from dspgd.random import BatchRNG, Stream
-from dspgd.simulation import SimulatedPlant
 
 #: The reconstructor's SVD threshold has one default: :class:`~dspgd.control.WFC`'s own.
 RCOND = inspect.signature(WFC).parameters["rcond"].default

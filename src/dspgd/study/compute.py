@@ -2,7 +2,7 @@
 
 :func:`run_point` is what every executor runs, for experiments (all realizations of a point
 at once) and sweeps (one chunk of realizations). Its result holds the variables of
-:data:`dspgd.study.quantities.TABLE`.
+:data:`dspgd.quantities.TABLE`.
 """
 
 from __future__ import annotations
@@ -12,12 +12,12 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import xarray as xr
 
-from dspgd.aberrations import StaticAberration
-from dspgd.experiments.build import aberration_from, system_from
+from dspgd.config.build import aberration_from, system_from
 from dspgd.loop import run_loop
 from dspgd.methods import build, fitting_limit
 from dspgd.optics.fourier import single_thread_blas
-from dspgd.study.quantities import TABLE
+from dspgd.plant.aberrations import StaticAberration
+from dspgd.quantities import TABLE
 
 #: A final residual with more than this fraction of the aperture over pi from its median, while
 #: its wrapped RMS stays below :data:`STEP_WRAPPED_RMS` rad, holds 2 pi steps (Fig. 12).
@@ -52,7 +52,7 @@ def run_point(
     initial state) and, for the saved residual maps, ``map_realization`` (the realizations
     with index below ``experiment.residual_maps``), ``y``, ``x`` and, for the final mirror
     commands, ``actuator`` (this mirror's ``N*N``); its variables are those of
-    :data:`~dspgd.study.quantities.TABLE`, with their ``units`` and ``long_name``. Strehl is
+    :data:`~dspgd.quantities.TABLE`, with their ``units`` and ``long_name``. Strehl is
     the true peak Strehl of the noiseless residual, ``metric`` what the controller saw. The
     honest diagnostics are evaluated every ``diagnostics.every`` iterations (NaN at the
     others; :mod:`dspgd.loop`), recorded as the attribute ``diagnostics_every``.

@@ -1,7 +1,7 @@
 """The study engine: run the tasks a store is missing, with one executor, one progress bar.
 
-Experiments (:func:`dspgd.experiments.runner.run_experiment`) and sweeps
-(:func:`dspgd.sweep.run.run_sweep`) both call :func:`run_tasks`: they differ only in their
+Experiments (:func:`dspgd.study.experiment.run_experiment`) and sweeps
+(:func:`dspgd.study.sweep.run_sweep`) both call :func:`run_tasks`: they differ only in their
 points (a labelled configuration axis x methods, or a grid), their chunking (all
 realizations of a point at once, or chunks) and their store (NetCDF parts, or one Zarr
 store). The store says which tasks are done (verified: see the stores) and writes each
@@ -18,6 +18,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
+from dspgd.config.points import Task
 from dspgd.study.executors import (
     IN_PROCESS,
     OnDask,
@@ -27,7 +28,6 @@ from dspgd.study.executors import (
     check_workers,
     dask_client,
 )
-from dspgd.study.points import Task
 
 
 @dataclass(frozen=True)

@@ -26,8 +26,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
-from dspgd import __version__
-from dspgd.study.points import Task
+from dspgd._version import __version__
+from dspgd.config.points import Task
 
 #: ``--scheduler`` values that run every task in this process (no Dask).
 IN_PROCESS = ("none", "in-process")
@@ -303,10 +303,10 @@ class OnDask:
 
 
 def _worker_info() -> tuple[str, str | None, str | None]:
-    import dspgd
+    from dspgd._version import __version__
 
     env = os.environ
-    return dspgd.__version__, env.get("MALLOC_TRIM_THRESHOLD_"), env.get("MALLOC_MMAP_THRESHOLD_")
+    return __version__, env.get("MALLOC_TRIM_THRESHOLD_"), env.get("MALLOC_MMAP_THRESHOLD_")
 
 
 def local_workers() -> int:
@@ -358,7 +358,7 @@ def local_cluster(workers: int | None = None, env: dict[str, str] | None = None)
         return LocalCluster(
             n_workers=workers or local_workers(), threads_per_worker=1, processes=True,
             dashboard_address=":0", env=WORKER_ENV | (env or {}),
-            preload=["dspgd.sweep._worker"],  # the workers ignore Ctrl-C
+            preload=["dspgd.study._worker"],  # the workers ignore Ctrl-C
             silence_logs=logging.ERROR,  # failures are reported by the study itself
         )  # fmt: skip
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dspgd.experiments.schema import ConfigError
+from dspgd.errors import ConfigError, StoreWriteError
 
 
 def file_digest(path: str | Path) -> str:
@@ -29,11 +29,6 @@ def array_digest(arrays) -> int:
         h.update(f"{a.dtype.str}{a.shape}".encode())
         h.update(a.tobytes())
     return int.from_bytes(h.digest()[:8], "little") >> 1
-
-
-class StoreWriteError(ConfigError):
-    """A write into the output folder failed (disk full, permission): one line naming the
-    path and what is kept."""
 
 
 #: Short names of the write errors a user can act on.

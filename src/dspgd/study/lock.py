@@ -1,7 +1,7 @@
 """One writer per store: a lock file holding the writer's PID and host.
 
 A second writer on the same store is refused in one line while the first holds the lock
-(:class:`~dspgd.experiments.schema.ConfigError`). A lock left by a process that no longer
+(:class:`~dspgd.errors.ConfigError`). A lock left by a process that no longer
 runs on this host is taken over; one from another host is not (remove it by hand).
 """
 
@@ -13,7 +13,7 @@ import socket
 import time
 from pathlib import Path
 
-from dspgd.experiments.schema import ConfigError
+from dspgd.errors import ConfigError
 
 #: Attempts to take a lock, :data:`LOCK_RETRY_S` apart while it is empty or half written.
 LOCK_ATTEMPTS = 40

@@ -3,7 +3,7 @@
 Layout in the output folder ``OUTDIR``:
 
 * ``<name>.parts/<method>-<key>.nc``: one finished point (all its realizations), written as
-  soon as it finishes; ``<key>`` is :func:`dspgd.study.points.point_key` (only what changes
+  soon as it finishes; ``<key>`` is :func:`dspgd.config.points.point_key` (only what changes
   the numbers), so a part is found again after a cosmetic edit, a reordering, or another
   method added;
 * ``<name>.parts/<method>-<key>.nc.sha256``: the SHA-256 of the part file, written after it;
@@ -24,9 +24,10 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from dspgd.errors import ConfigError
+from dspgd.quantities import annotate
 from dspgd.study.integrity import file_digest, hdf_write_failure, write_error
 from dspgd.study.lock import StoreLock
-from dspgd.study.quantities import annotate
 
 #: The method dimension of the results (``method`` collides with ``Dataset.sel(method=...)``).
 METHOD_DIM = "method_name"
@@ -45,7 +46,7 @@ def atomic_to_netcdf(
     ds: xr.Dataset, path: Path, encoding: dict | None = None, kept: str = ""
 ) -> None:
     """Write ``ds`` to ``path`` through a temporary file renamed into place; a failed write
-    raises :class:`~dspgd.study.integrity.StoreWriteError` (one line naming ``path``)."""
+    raises :class:`~dspgd.errors.StoreWriteError` (one line naming ``path``)."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -187,3 +188,19 @@ def verify_netcdf(path: str | Path) -> str | None:
     except (OSError, ValueError, RuntimeError, IndexError) as err:
         return f"unreadable ({type(err).__name__}: {str(err)[:80]})"
     return None
+
+
+def write_results(path: Path, ds: xr.Dataset) -> None:
+    """Write the combined results of an experiment (NetCDF-4, zlib, fletcher32 checksums)."""
+    atomic_to_netcdf(ds, Path(path), netcdf_encoding(ds))
+
+
+def open_results(path: str | Path) -> xr.Dataset:
+    """Load a results file into memory (an old file's ``method`` dim renamed to
+    ``method_name``); one :class:`ConfigError` if it is not a readable NetCDF file."""
+    try:
+        return open_netcdf(path)
+    except (OSError, ValueError, RuntimeError) as err:
+        raise ConfigError(
+            f"results {str(path)!r}: not a readable NetCDF file ({type(err).__name__})"
+        ) from None

@@ -5,7 +5,7 @@ Layout (dims in this order):
 * one dim per axis (coordinate: the axis values; the ``method`` axis is the dim
   ``method_name``, as strings), then
   ``realization`` and ``iteration`` (0 = before the first iteration);
-* every variable of :data:`dspgd.study.quantities.SWEPT` with the axes in front: the
+* every variable of :data:`dspgd.quantities.SWEPT` with the axes in front: the
   per-iteration quantities ``(*axes, realization, iteration)``, the per-realization ones
   ``(*axes, realization)``, ``frames`` ``(*axes, iteration)``;
   ``frames`` is 0 until a task of the point is written;
@@ -19,7 +19,7 @@ Layout (dims in this order):
 
 Zarr chunks: one per task for the data (``chunk`` realizations, every iteration), one per
 flag for ``done``; each task writes exactly its own chunks. Attributes: ``config`` (the
-resolved sweep as TOML, loads back with :func:`dspgd.sweep.config.parse_sweep`),
+resolved sweep as TOML, loads back with :func:`dspgd.config.sweep.parse_sweep`),
 ``sweep_digest``, ``dspgd_version``, ``seed``, ``experiment``, ``title``, ``axes`` (JSON list
 of the axis keys), ``realizations``, ``chunk``, ``store_format``.
 
@@ -27,10 +27,10 @@ Only the process that runs the sweep writes (the client, as results arrive). The
 created under a temporary name and renamed (it exists only complete); a second sweep on the
 same store is refused while the first holds its lock ``<store>.lock``
 (:class:`dspgd.study.lock.StoreLock`). Every variable carries ``units`` and ``long_name``
-from :data:`dspgd.study.quantities.TABLE`, every coordinate its CF attributes
-(:data:`dspgd.study.quantities.COORDINATES`; a swept key's: a ``long_name`` from the config
+from :data:`dspgd.quantities.TABLE`, every coordinate its CF attributes
+(:data:`dspgd.quantities.COORDINATES`; a swept key's: a ``long_name`` from the config
 schema); ``Conventions = "CF-1.10"``. The final mirror commands are not stored (see
-:mod:`dspgd.study.quantities`).
+:mod:`dspgd.quantities`).
 """
 
 from __future__ import annotations
@@ -44,11 +44,11 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from dspgd import __version__
-from dspgd.experiments.schema import ConfigError
+from dspgd._version import __version__
+from dspgd.config.points import Task
+from dspgd.errors import ConfigError
+from dspgd.quantities import BY_NAME, SWEPT, annotate
 from dspgd.study.integrity import array_digest
-from dspgd.study.points import Task
-from dspgd.study.quantities import BY_NAME, SWEPT, annotate
 
 #: Layout version of the store.
 STORE_FORMAT = 3
@@ -71,7 +71,7 @@ def _coord(sweep, i: int) -> np.ndarray:
 
 def _axis_long_name(key: str) -> str:
     """``long_name`` of a swept config key's coordinate: the key and its help (with units)."""
-    from dspgd.experiments.schema import SCHEMA
+    from dspgd.config.schema import SCHEMA
 
     section, _, name = key.partition(".")
     f = SCHEMA.get(section, {}).get(name)
@@ -158,9 +158,9 @@ def open_store(path: str | Path) -> xr.Dataset:
 
 
 def store_sweep(ds: xr.Dataset):
-    """The :class:`~dspgd.sweep.config.Sweep` a store was created for (from its ``config``
+    """The :class:`~dspgd.config.sweep.Sweep` a store was created for (from its ``config``
     attribute)."""
-    from dspgd.sweep.config import parse_sweep
+    from dspgd.config.sweep import parse_sweep
 
     return parse_sweep(ds.attrs["config"], "<store>")
 
@@ -191,7 +191,7 @@ def prepare(path: str | Path, sweep) -> bool:
                 f"writes format {STORE_FORMAT}; choose another -o (or delete the old store)"
             )
         if attrs["sweep_digest"] != sweep.digest():
-            from dspgd.sweep.config import parse_sweep
+            from dspgd.config.sweep import parse_sweep
 
             old = parse_sweep(attrs["config"], "<store>")
             diff = _first_difference(old.identity(), sweep.identity()) or "stored format"
@@ -222,7 +222,7 @@ def done_mask(ds: xr.Dataset) -> np.ndarray:
 
 
 def done_tasks(path: str | Path) -> set[int]:
-    """Ids of the tasks whose results are in the store (see :class:`~dspgd.sweep.Task`)."""
+    """Ids of the tasks whose results are in the store (see :class:`~dspgd.config.sweep.Task`)."""
     with open_store(path) as ds:
         return {int(i) for i in np.flatnonzero(done_mask(ds).ravel())}
 
@@ -301,7 +301,7 @@ class Writer:
         return good
 
     def write(self, task: Task, result: xr.Dataset) -> None:
-        """Write one task's ``result`` (from :func:`dspgd.sweep.task.run_task`) into its
+        """Write one task's ``result`` (from :func:`dspgd.study.task.run_task`) into its
         region, then its checksum, then its ``done`` flag."""
         sweep = self.sweep
         r = task.realizations

@@ -1,12 +1,13 @@
 """The simulated plant: turbulence + deformable mirror + far-field detector + wavefront sensors.
 
-:class:`SimulatedPlant` implements the :mod:`dspgd.plant` interface for ``B`` realizations at
-once. The residual wavefront of a frame is ``phi_turbulence(frame) + phi_mirror(u)``; the
-controller learns ``u`` such that the mirror cancels the turbulence.
+:class:`SimulatedPlant` implements the :class:`dspgd.plant.Plant` interface for ``B``
+realizations at once. The residual wavefront of a frame is
+``phi_turbulence(frame) + phi_mirror(u)``; the controller learns ``u`` such that the mirror
+cancels the turbulence.
 
 What the controller gets per frame: the global far-field metric (any of
 :data:`dspgd.optics.far_field.METRICS`), optionally local metrics from a sensor adapter
-(:mod:`dspgd.local_metrics`) and the
+(:mod:`dspgd.plant.local_metrics`) and the
 Shack-Hartmann slopes, all with the measurement noise of :class:`NoiseModel` added.
 What the controller never gets: :meth:`SimulatedPlant.evaluate` computes the honest
 diagnostics (true Strehl of the residual wavefront, residual RMS, its Zernike content) for the
@@ -23,15 +24,15 @@ import numpy as np
 
 from dspgd._linalg import rowwise_matmul
 from dspgd._validation import check_real
-from dspgd.aberrations import AberrationSource, StaticAberration
 from dspgd.geometry import normalize_columns, registration_matrix
-from dspgd.local_metrics import PDIIntensity, SubapertureRadius, SubapertureSharpness
 from dspgd.optics.deformable_mirror import DeformableMirror
 from dspgd.optics.far_field import FarField, get_metric
 from dspgd.optics.fourier import single_thread_blas
 from dspgd.optics.zernike import ZernikeBasis
 from dspgd.parameters import check_parameters, parameter
-from dspgd.plant import Reading
+from dspgd.plant.aberrations import AberrationSource, StaticAberration
+from dspgd.plant.local_metrics import PDIIntensity, SubapertureRadius, SubapertureSharpness
+from dspgd.plant.protocol import Reading
 from dspgd.random import BatchRNG, Stream
 
 #: Largest noise ratio R_noise of :class:`NoiseModel` (noise std = the initial signal).
@@ -105,7 +106,7 @@ class SimulatedPlant:
     Parameters
     ----------
     aberration : AberrationSource
-        Incident phase source with ``batch`` realizations (:mod:`dspgd.aberrations`).
+        Incident phase source with ``batch`` realizations (:mod:`dspgd.plant.aberrations`).
     mirror : DeformableMirror
         The deformable mirror.
     metric : str, default "strehl"
@@ -134,7 +135,7 @@ class SimulatedPlant:
         Number of Zernike modes (from tip, j = 2) in which the residual is decomposed by
         :meth:`evaluate` (for the correlation coefficient eta_E, Eq. 15b).
     tiptilt : TipTiltStage, optional
-        A :class:`~dspgd.tiptilt.TipTiltStage` in front of the mirror loop, or None. Each
+        A :class:`~dspgd.plant.tiptilt.TipTiltStage` in front of the mirror loop, or None. Each
         :meth:`measure` call first lets it correct the tilt of the residual averaged over the
         call's frames, then forms the frames with its new tilt; its phase is part of every
         residual (:meth:`residual_phase`, :meth:`evaluate`). Its sensor costs no frame.
@@ -336,7 +337,7 @@ class SimulatedPlant:
         return self._metric.evaluate(self.farfield, phase, **self.metric_options)
 
     def measure(self, commands: np.ndarray) -> Reading:
-        """Apply ``K`` command vectors, one frame each; see :mod:`dspgd.plant`.
+        """Apply ``K`` command vectors, one frame each; see :mod:`dspgd.plant.protocol`.
 
         The small matrix products of a frame (mirror, sensors) run with BLAS on one thread
         (:class:`~dspgd.optics.fourier.single_thread_blas`); FFTs keep their workers.

@@ -3,7 +3,7 @@
 A study is a list of :class:`Point` (a method on a checked point config, at a position of
 the study's axes) times chunks of realizations. An experiment's axes are ``method_name`` x
 ``configuration`` (the labelled configurations; :func:`experiment_points`), a sweep's are its
-grid (:mod:`dspgd.sweep.config`). A :class:`Task` is one point and one chunk: the unit that
+grid (:mod:`dspgd.config.sweep`). A :class:`Task` is one point and one chunk: the unit that
 an executor runs and a store writes.
 
 :func:`point_key` digests only what changes a point's numbers: the method, the point config
@@ -57,7 +57,7 @@ class Task:
 
 def experiment_points(resolved: dict) -> list[Point]:
     """The (method, configuration) points of a resolved experiment config, method-major."""
-    from dspgd.experiments.schema import point_config
+    from dspgd.config.schema import point_config
 
     out = []
     for m, method in enumerate(resolved["experiment"]["methods"]):

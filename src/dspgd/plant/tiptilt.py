@@ -14,7 +14,7 @@ Model
   geometric Shack-Hartmann (a tip/tilt loop driven from the SH mean slope). Both read a plane
   exactly: the finite differences of ``t_x x`` are ``t_x dx``.
 * **Loop.** Before each measurement of the deformable-mirror loop (each
-  :meth:`~dspgd.simulation.SimulatedPlant.measure` call, one per controller iteration for
+  :meth:`~dspgd.plant.simulation.SimulatedPlant.measure` call, one per controller iteration for
   every built-in method) the stage reads its sensor on the residual averaged over the frames
   of that call (their commands are ``u +- du`` or ``u``: the perturbations cancel, and a
   gradient is linear in the phase) and integrates ``t <- t - gain * s``. The frames of the

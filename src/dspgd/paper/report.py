@@ -18,12 +18,12 @@ import numpy as np
 import xarray as xr
 
 from dspgd._compat import tomllib
-from dspgd.experiments.figures import few_note
-from dspgd.experiments.io import open_results
-from dspgd.experiments.ranking import LEVELS, ranking_lines
-from dspgd.experiments.registry import figure_order
-from dspgd.experiments.runner import STEP_AREA, STEP_WRAPPED_RMS, has_steps
 from dspgd.loop import diagnosed_iterations
+from dspgd.paper.figures import few_note
+from dspgd.paper.ranking import LEVELS, ranking_lines
+from dspgd.paper.registry import figure_order
+from dspgd.study.experiment import STEP_AREA, STEP_WRAPPED_RMS, has_steps
+from dspgd.study.netcdf_store import open_results
 
 
 @dataclass(frozen=True)
@@ -519,7 +519,7 @@ def _fig13_gap(v: View) -> list[str]:
 
 
 def _beyond(v: View) -> list[str]:
-    """The ranking tables of ``beyond`` (:mod:`dspgd.experiments.ranking`)."""
+    """The ranking tables of ``beyond`` (:mod:`dspgd.paper.ranking`)."""
     lv = " and ".join(f"{100 * x:.0f} %" for x in LEVELS)
     lines = [
         f"Ranking by sensor frames (the fair axis) to reach {lv} of the fitting limit "

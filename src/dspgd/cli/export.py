@@ -8,7 +8,7 @@ written into the output folder (by default the folder of the results file), with
   config as ``HIERARCH DSPGD <SECTION> <KEY>`` cards, with the configuration's own settings
   applied (e.g. ``HIERARCH DSPGD MIRROR ACTUATORS = 16``);
 * ``CONFIG``: a table with one column ``LINE``, the resolved config as TOML, line by line
-  (``"\\n".join(lines)`` is re-loadable with :func:`dspgd.experiments.io.parse_config`);
+  (``"\\n".join(lines)`` is re-loadable with :func:`dspgd.config.io.parse_config`);
 * one image per recorded quantity (``STREHL``, ``METRIC``, ``RESIDUAL_RMS``, ...), shape
   ``(realization, iteration)`` (``FRAMES``: ``(iteration,)``), ``BUNIT`` from the results file;
 * ``RESIDUAL``: the final residual maps of the saved realizations, ``(map, y, x)``, in radians
@@ -116,8 +116,8 @@ def export_fits(
     """
     from astropy.io import fits
 
-    from dspgd.experiments.io import open_results
-    from dspgd.experiments.schema import ConfigError
+    from dspgd.errors import ConfigError
+    from dspgd.study.netcdf_store import open_results
     from dspgd.units import Wavelength
 
     results = Path(results)
@@ -348,7 +348,7 @@ def add_export_parser(subparsers) -> None:
 
 def export_command(args: argparse.Namespace) -> int:
     """Run ``dspgd export``; returns the exit status (bad input raises ``ConfigError``)."""
-    from dspgd.experiments.schema import ConfigError
+    from dspgd.errors import ConfigError
 
     if not args.fits:
         raise ConfigError("export: no format chosen; allowed: --fits")

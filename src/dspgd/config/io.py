@@ -2,10 +2,9 @@
 
 * :func:`load_config`: a TOML experiment file, parsed and resolved (validated, defaults in);
 * :func:`config_to_toml`: the resolved config as TOML (saved with the results, re-loadable);
-* results are NetCDF-4 files written through xarray, atomically (a temporary file renamed into
-  place), so an interrupted write never leaves a half file that a rerun would trust
-  (:mod:`dspgd.study.netcdf_store`); :func:`open_results` reads old files too (their
-  ``method`` dim renamed to ``method_name``).
+* :func:`parse_toml`, :func:`read_config_text`: the bounded reading of a TOML file.
+
+Results files are written and read by :mod:`dspgd.study.netcdf_store`.
 """
 
 from __future__ import annotations
@@ -14,11 +13,11 @@ import copy
 from pathlib import Path
 
 import tomli_w
-import xarray as xr
 
 from dspgd._compat import tomllib
-from dspgd.experiments.schema import ConfigError, resolve
-from dspgd.study.names import check_name
+from dspgd.config.names import check_name
+from dspgd.config.schema import resolve
+from dspgd.errors import ConfigError
 
 #: Largest config file read (bytes): a config is a few kB.
 MAX_CONFIG_BYTES = 1 << 20
@@ -62,7 +61,7 @@ def read_config_text(path: str | Path) -> str:
 def parse_config(text: str, source: str = "<config>", experiment: dict | None = None) -> dict:
     """Resolve the TOML ``text`` (errors name ``source``); ``experiment`` replaces fields of
     its ``[experiment]`` table first (e.g. ``{"realizations": 4}`` from the command line).
-    ``experiment.name`` must be a safe file-name stem (:func:`dspgd.study.names.check_name`)."""
+    ``experiment.name`` must be a safe file-name stem (:func:`dspgd.config.names.check_name`)."""
     raw = parse_toml(text, source)
     if experiment:
         section = raw.setdefault("experiment", {})
@@ -97,23 +96,3 @@ def config_to_toml(resolved: dict) -> str:
     if not doc.get("overrides"):
         doc.pop("overrides", None)
     return tomli_w.dumps(doc)
-
-
-def write_results(path: Path, ds: xr.Dataset) -> None:
-    """Write the combined results of an experiment (NetCDF-4, zlib, fletcher32 checksums)."""
-    from dspgd.study.netcdf_store import atomic_to_netcdf, netcdf_encoding
-
-    atomic_to_netcdf(ds, Path(path), netcdf_encoding(ds))
-
-
-def open_results(path: str | Path) -> xr.Dataset:
-    """Load a results file into memory (an old file's ``method`` dim renamed to
-    ``method_name``); one :class:`ConfigError` if it is not a readable NetCDF file."""
-    from dspgd.study.netcdf_store import open_netcdf
-
-    try:
-        return open_netcdf(path)
-    except (OSError, ValueError, RuntimeError) as err:
-        raise ConfigError(
-            f"results {str(path)!r}: not a readable NetCDF file ({type(err).__name__})"
-        ) from None

@@ -7,7 +7,7 @@ from importlib import resources
 from pathlib import Path
 
 from dspgd._compat import tomllib
-from dspgd.experiments.schema import ConfigError
+from dspgd.errors import ConfigError
 
 
 def config_dir() -> Path:

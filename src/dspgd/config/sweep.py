@@ -13,11 +13,11 @@ tables, plus a ``[sweep]`` table::
     "mirror.n_actuators" = [8, 16, 32]
     "noise.metric" = [0.0, 0.05, 0.15]
 
-An axis is ``method`` or any key of :func:`dspgd.experiments.schema.settable_keys` that may
+An axis is ``method`` or any key of :func:`dspgd.config.schema.settable_keys` that may
 change between points (``experiment.*`` fields other than ``frame_rate`` may not). ``method``
 is always an axis (the first, when it is not listed). :func:`parse_sweep` checks everything,
 every grid point with the cross-field rules of its method included, before anything runs; a
-problem raises :class:`~dspgd.experiments.schema.ConfigError` with one line naming the axis,
+problem raises :class:`~dspgd.errors.ConfigError` with one line naming the axis,
 the value and the rule.
 
 Each point's config is the base, then the point's axis values, then
@@ -35,9 +35,10 @@ from typing import Any
 
 import tomli_w
 
-from dspgd.experiments.io import drop_none, parse_toml, read_config_text
-from dspgd.experiments.schema import (
-    ConfigError,
+from dspgd.config.io import drop_none, parse_toml, read_config_text
+from dspgd.config.names import check_name
+from dspgd.config.points import PRESENTATION, Task, chunked, default_diagnostics
+from dspgd.config.schema import (
     Field,
     apply,
     check_overrides,
@@ -46,9 +47,8 @@ from dspgd.experiments.schema import (
     check_value,
     settable_keys,
 )
+from dspgd.errors import ConfigError
 from dspgd.methods import METHODS
-from dspgd.study.names import check_name
-from dspgd.study.points import PRESENTATION, Task, chunked, default_diagnostics
 
 #: Version of the sweep layout; part of :meth:`Sweep.digest`, so a change starts a new study.
 SWEEP_FORMAT = 1

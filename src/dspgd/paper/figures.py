@@ -25,8 +25,8 @@ import numpy as np
 import xarray as xr
 
 from dspgd._compat import tomllib
-from dspgd.experiments.runner import has_steps
 from dspgd.methods import get_method, method_names
+from dspgd.study.experiment import has_steps
 
 
 class _Labels(Mapping):
@@ -131,7 +131,7 @@ def plot_experiment(
     Parameters
     ----------
     ds : xarray.Dataset
-        Results of :func:`dspgd.experiments.run_experiment` (or read by ``open_results``).
+        Results of :func:`dspgd.run_experiment` (or read by ``open_results``).
     path : str or pathlib.Path
         Output file. Its suffix is replaced by the format's (``fig9.png`` -> ``fig9.pdf``).
     format : {"png", "pdf", "svg"}, optional

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import re
 
-from dspgd.experiments.schema import ConfigError
+from dspgd.errors import ConfigError
 
 #: Allowed: a letter or digit, then letters, digits, ``.``, ``_``, ``-``; at most 100.
 SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,99}")

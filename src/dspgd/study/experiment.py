@@ -28,16 +28,16 @@ from typing import Any
 import numpy as np
 import xarray as xr
 
-from dspgd import __version__
-from dspgd.experiments import io
-from dspgd.experiments.resources import measured_peak
+from dspgd._version import __version__
+from dspgd.config import io
+from dspgd.config.names import check_name
+from dspgd.config.points import Point, Task, experiment_points, point_key
+from dspgd.config.resources import measured_peak
 from dspgd.loop import LoopInterrupted
+from dspgd.quantities import QUANTITIES, annotate
 from dspgd.study.compute import STEP_AREA, STEP_WRAPPED_RMS, has_steps, run_point, wrap_statistics
 from dspgd.study.engine import executor, run_tasks
-from dspgd.study.names import check_name
 from dspgd.study.netcdf_store import METHOD_DIM, NetCDFStore, atomic_write_text
-from dspgd.study.points import Point, Task, experiment_points, point_key
-from dspgd.study.quantities import QUANTITIES, annotate
 
 __all__ = [
     "METHOD_DIM",
@@ -65,7 +65,7 @@ def experiment_task(method: str, cfg: dict, realizations: Sequence[int], callbac
     """The task function of an experiment (``run_point`` looked up here, so that it can be
     replaced): the point's Dataset, with the peak resident memory of the process that ran it
     (``peak_rss``, bytes; ``peak_rss_scope``: see
-    :func:`dspgd.experiments.resources.measured_peak`) and its wall time (``point_seconds``)
+    :func:`dspgd.config.resources.measured_peak`) and its wall time (``point_seconds``)
     as attributes."""
     ds, used = measured_peak(run_point, method, cfg, realizations, callback=callback)
     ds.attrs.update(
@@ -110,11 +110,11 @@ def run_experiment(
     finishes, then ``outdir/<name>.nc`` (dims ``method_name, configuration, realization,
     iteration``; the resolved config, package version and seed as attributes) and
     ``outdir/<name>.resolved.toml``. A point whose verified part exists with the same key
-    (:func:`dspgd.study.points.point_key`: only what changes its numbers) is not recomputed.
+    (:func:`dspgd.config.points.point_key`: only what changes its numbers) is not recomputed.
     ``progress``: a progress bar (None: only when stderr is a terminal). ``jobs``: points run
     at once in separate processes (one FFT thread each); ``scheduler``: a Dask scheduler
     (``"local"``, an address or a ``distributed.Client``) instead. The results do not depend
-    on either. Raises :class:`~dspgd.experiments.schema.ConfigError` (one line) for a name
+    on either. Raises :class:`~dspgd.errors.ConfigError` (one line) for a name
     that cannot be a file name, a second run on the same experiment and folder, or a failed
     write; :class:`~dspgd.study.engine.Interrupted` on Ctrl-C.
     """

@@ -39,7 +39,7 @@ def study_command(path: Path, args: argparse.Namespace, t0: float) -> int:
     """Run the study at ``path`` with the options of ``dspgd paper`` / ``dspgd run``; returns
     the exit status."""
     from dspgd._compat import missing_extra
-    from dspgd.experiments.scaling import load_plan, run_study
+    from dspgd.paper.scaling import load_plan, run_study
     from dspgd.study.console import Console
     from dspgd.study.engine import Interrupted
 
@@ -87,6 +87,6 @@ def study_command(path: Path, args: argparse.Namespace, t0: float) -> int:
         f"{plan.name}: wrote {args.outdir / 'SCALING.md'}, scaling.json and "
         f"scaling.{args.format} ({time.perf_counter() - t0:.1f} s in all)"
     )
-    from dspgd.sweep.commands import report_failures
+    from dspgd.cli.sweep import report_failures
 
     return report_failures(failures)

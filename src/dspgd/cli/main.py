@@ -19,11 +19,11 @@ import sys
 import time
 from pathlib import Path
 
-from dspgd import __version__
 from dspgd._compat import missing_extra
-from dspgd.bench.cli import add_bench_parser, bench_command
-from dspgd.export import add_export_parser, export_command
-from dspgd.sweep.commands import add_sweep_parsers, is_experiment_output, sweep_command
+from dspgd._version import __version__
+from dspgd.cli.bench import add_bench_parser, bench_command
+from dspgd.cli.export import add_export_parser, export_command
+from dspgd.cli.sweep import add_sweep_parsers, is_experiment_output, sweep_command
 
 
 def _int_at_least(minimum: int):
@@ -170,11 +170,11 @@ def build_parser() -> argparse.ArgumentParser:
 def _preflight(resolved: list[dict], out: Path) -> None:
     """Checks before any work: names, the output folder, stray files that REPORT.md would
     read, and configs named like a built-in experiment but holding another study."""
-    from dspgd.experiments import registry
-    from dspgd.experiments.io import load_config
-    from dspgd.experiments.schema import ConfigError
+    from dspgd.config.io import load_config
+    from dspgd.config.names import check_name
+    from dspgd.errors import ConfigError
+    from dspgd.paper import registry
     from dspgd.study.integrity import check_writable_folder
-    from dspgd.study.names import check_name
 
     names = [check_name("experiment.name", cfg["experiment"]["name"]) for cfg in resolved]
     if len(set(names)) != len(names):
@@ -211,14 +211,14 @@ def _preflight(resolved: list[dict], out: Path) -> None:
 
 
 def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
-    from dspgd.experiments.figures import plot_experiment
-    from dspgd.experiments.io import load_config
-    from dspgd.experiments.report import write_report
-    from dspgd.experiments.runner import run_experiments
+    from dspgd.config.io import load_config
     from dspgd.loop import LoopInterrupted
+    from dspgd.paper.figures import plot_experiment
+    from dspgd.paper.report import write_report
     from dspgd.study.console import Console
     from dspgd.study.engine import Interrupted
     from dspgd.study.executors import IN_PROCESS
+    from dspgd.study.experiment import run_experiments
 
     overrides = {}
     if args.screens is not None:
@@ -306,7 +306,7 @@ def _run(configs: list[tuple[str, Path]], args, t0: float) -> int:
         raise write_error(out / "REPORT.md", err, "the results and figures are kept") from None
     log(f"wrote {report} ({time.perf_counter() - t0:.1f} s in all)")
     if peaks:
-        from dspgd.experiments.resources import children_peak_rss, peak_rss
+        from dspgd.config.resources import children_peak_rss, peak_rss
 
         top, where = max(peaks)
         # this process's peak is reset when a point starts in it (docs/benchmarks.md)
@@ -386,8 +386,8 @@ def main(argv: list[str] | None = None) -> int:
     if not verifies_results and (missing := missing_extra(args.command)) is not None:
         print(f"dspgd: error: {missing}", file=sys.stderr)
         return 1
-    from dspgd.experiments import registry
-    from dspgd.experiments.schema import ConfigError
+    from dspgd.errors import ConfigError
+    from dspgd.paper import registry
     from dspgd.study.executors import ClusterError
 
     try:
@@ -404,7 +404,7 @@ def main(argv: list[str] | None = None) -> int:
             print(path.read_text(), end="")
             return 0
         if args.command == "run":
-            from dspgd.experiments.study_cli import is_study, study_command
+            from dspgd.cli.paper import is_study, study_command
 
             if is_study(args.config):
                 return study_command(args.config, args, t0)
@@ -420,7 +420,7 @@ def main(argv: list[str] | None = None) -> int:
             return bench_command(args)
         names = registry.select(args.figure)
         if names[0] in registry.study_names():
-            from dspgd.experiments.study_cli import study_command
+            from dspgd.cli.paper import study_command
 
             return study_command(registry.study_path(names[0]), args, t0)
         if args.quick:

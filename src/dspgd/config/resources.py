@@ -29,6 +29,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from dspgd.errors import ConfigError
 from dspgd.methods import System, get_method
 
 #: Environment variable overriding the memory limit (GB = 1e9 bytes).
@@ -51,7 +52,7 @@ def memory_limit() -> tuple[float, str]:
         except ValueError:
             value = -1.0
         if not value > 0:
-            from dspgd.experiments.schema import ConfigError
+            from dspgd.errors import ConfigError
 
             raise ConfigError(f"{MEMORY_ENV} = {text!r}: must be a positive number of GB")
         return value * 1e9, f"{MEMORY_ENV} = {text}"
@@ -104,13 +105,11 @@ def point_memory(method: str, cfg: dict, system: System) -> float:
 
 
 def check_memory(method: str, cfg: dict, system: System, where: str = "") -> None:
-    """Refuse (one-line :class:`~dspgd.experiments.schema.ConfigError`) a point whose
+    """Refuse (one-line :class:`~dspgd.errors.ConfigError`) a point whose
     estimated peak memory exceeds :func:`memory_limit`. Names ``experiment.realizations``
     when one realization fits, else the key of the largest term of one realization
     (:func:`realization_terms`): ``experiment.iterations`` for a huge history, a padding
     above its default for a huge padded field, else ``pupil.n_pix``."""
-    from dspgd.experiments.schema import ConfigError
-
     need = point_memory(method, cfg, system)
     limit, source = memory_limit()
     if need <= limit:

@@ -1,7 +1,7 @@
-"""The ``dspgd sweep`` and ``dspgd show`` commands (wired into :mod:`dspgd.cli`).
+"""The ``dspgd sweep`` and ``dspgd show`` commands (wired into :mod:`dspgd.cli.main`).
 
 Imports nothing heavy at module level, so ``dspgd --help`` stays quick. ``ConfigError`` (bad
-input) propagates to :func:`dspgd.cli.main` (exit status 2, one line).
+input) propagates to :func:`dspgd.cli.main.main` (exit status 2, one line).
 """
 
 from __future__ import annotations
@@ -133,13 +133,13 @@ def add_sweep_parsers(
 
 
 def _sweep(args: argparse.Namespace) -> int:
-    from dspgd.sweep.config import load_sweep
-    from dspgd.sweep.execute import ClusterError, SchedulerLost
-    from dspgd.sweep.run import run_sweep
+    from dspgd.config.sweep import load_sweep
+    from dspgd.study.executors import ClusterError, SchedulerLost
+    from dspgd.study.sweep import run_sweep
 
     names = ("realizations", "chunk", "retries", "iterations", "seed")
     overrides = {k: getattr(args, k) for k in names if getattr(args, k) is not None}
-    from dspgd.experiments.schema import ConfigError
+    from dspgd.errors import ConfigError
     from dspgd.study.console import Console
     from dspgd.study.engine import Interrupted
 
@@ -204,10 +204,10 @@ def report_failures(failures: list, total: int | None = None) -> int:
 
 
 def _show(args: argparse.Namespace) -> int:
-    from dspgd.experiments.schema import ConfigError
+    from dspgd.errors import ConfigError
     from dspgd.study.integrity import check_writable_folder
+    from dspgd.study.show import PLOT_FORMATS, plot, summary
     from dspgd.study.zarr_store import open_store, verify
-    from dspgd.sweep.show import PLOT_FORMATS, plot, summary
 
     if args.plot is not None:  # checked before any work
         if args.plot.suffix.lower() not in PLOT_FORMATS:

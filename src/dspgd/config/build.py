@@ -1,4 +1,4 @@
-"""From a resolved point config (see :mod:`dspgd.experiments.schema`) to simulation objects.
+"""From a resolved point config (see :mod:`dspgd.config.schema`) to simulation objects.
 
 Realization ``i`` of a point always gets the same screen, perturbations and noise, whatever
 other realizations run beside it: the screens come from ``BatchRNG(seed, realizations,
@@ -12,10 +12,10 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from dspgd.aberrations import AberrationSource, ModalProcess, StaticAberration
 from dspgd.methods import SECTIONS, System
 from dspgd.optics.turbulence import ZernikeAR1, kolmogorov_screens, zernike_screens
 from dspgd.parameters import check_parameters, parameter
+from dspgd.plant.aberrations import AberrationSource, ModalProcess, StaticAberration
 from dspgd.random import BatchRNG, Stream
 
 #: Random sub-stream of the static phase screens (:class:`dspgd.random.Stream`).

@@ -8,7 +8,7 @@ Per method and configuration, from a results file:
   dynamic turbulence), in iterations and in sensor frames (``frames[i]``, calibration
   included). A realization that never gets there within the run is *censored*: its time is
   taken as infinite, so it sits above every reached one;
-* the **median** over realizations (:func:`~dspgd.experiments.censored.censored_median`, the
+* the **median** over realizations (:func:`~dspgd.paper.censored.censored_median`, the
   same values as ``numpy.median``; with a censored realization in the
   middle it is infinite: "not reached", i.e. over half the screens need more than the run),
   with a **bootstrap 95 % interval**: :data:`BOOTSTRAP` resamples of the realizations with
@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 import xarray as xr
 
-from dspgd.experiments.censored import bootstrap_indices, censored_median, first_reach, interval
+from dspgd.paper.censored import bootstrap_indices, censored_median, first_reach, interval
 
 #: Fractions of the fitting limit the ranking times.
 LEVELS = (0.8, 0.9)

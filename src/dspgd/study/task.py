@@ -10,8 +10,8 @@ from collections.abc import Sequence
 
 import xarray as xr
 
+from dspgd.quantities import PER_REALIZATION, QUANTITIES, SWEPT
 from dspgd.study.compute import run_point
-from dspgd.study.quantities import PER_REALIZATION, QUANTITIES, SWEPT
 
 #: Every stored variable of a task's result (``frames`` is per point and iteration).
 VARIABLES = SWEPT
@@ -39,7 +39,7 @@ def run_task(method: str, config: dict, realizations: Sequence[int]) -> xr.Datas
     -------
     xarray.Dataset
         The Dataset of :func:`dspgd.study.compute.run_point` without the residual maps: the
-        variables of :data:`dspgd.study.quantities.SWEPT`.
+        variables of :data:`dspgd.quantities.SWEPT`.
     """
     ds = run_point(method, config, list(realizations))
     return ds[list(VARIABLES)].drop_vars(["map_realization", "y", "x", "actuator"], errors="ignore")

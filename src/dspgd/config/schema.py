@@ -30,16 +30,13 @@ import copy
 from dataclasses import MISSING, dataclass, fields
 from typing import Any
 
-from dspgd.experiments.build import AberrationParameters, system_from
-from dspgd.experiments.resources import check_memory
+from dspgd.config.build import AberrationParameters, system_from
+from dspgd.config.resources import check_memory
+from dspgd.errors import ConfigError
 from dspgd.geometry import max_actuators
 from dspgd.loop import DiagnosticsParameters
 from dspgd.methods import METHODS, SECTIONS, System, get_method, method_names, violations
 from dspgd.parameters import Limits, limits_of, parameter
-
-
-class ConfigError(ValueError):
-    """A config value that is not allowed; the message names the key, value and rule."""
 
 
 @dataclass(frozen=True)
@@ -382,7 +379,7 @@ def check_point(method: str, cfg: dict, where: str = "") -> None:
     """Cross-field rules of one point (raises :class:`ConfigError`): the mirror's pitch on
     the pupil grid, the aberration's mode range, the rules of ``method``'s spec
     (:func:`dspgd.methods.violations`) and the point's estimated peak memory
-    (:func:`dspgd.experiments.resources.check_memory`)."""
+    (:func:`dspgd.config.resources.check_memory`)."""
     p = cfg["pupil"]["n_pix"]
     n = cfg["mirror"]["n_actuators"]
     if n > max_actuators(p):

@@ -13,7 +13,7 @@ Design (the built-in config ``dspgd/configs/studies/scaling.toml`` says it key b
   of Noll modes ``4..last`` at a fixed D/r0 (``M = last - 3`` modes, not rescaled), with the
   modal methods controlling those ``M`` modes and spgd all actuators (only the aberration
   changes for spgd; aberration and channels together for the modal methods).
-* **One sweep per case** on the study path (:func:`dspgd.sweep.run.run_sweep`: Dask, in
+* **One sweep per case** on the study path (:func:`dspgd.study.sweep.run_sweep`: Dask, in
   process, resumable Zarr store ``OUT/stores/<case>.zarr``), each with its own iteration
   budget (a rule per method and axis) and its own tuned gains, which the store's config
   records.
@@ -57,13 +57,13 @@ import numpy as np
 import tomli_w
 
 from dspgd._compat import tomllib
-from dspgd.experiments.censored import (  # noqa: F401 - re-exported for the study's users
+from dspgd.errors import ConfigError
+from dspgd.paper.censored import (  # noqa: F401 - re-exported for the study's users
     bootstrap_indices,
     censored_median,
     first_reach,
     interval,
 )
-from dspgd.experiments.schema import ConfigError
 
 #: Version of ``tuning.json`` and ``scaling.json``.
 FORMAT = 1
@@ -189,7 +189,7 @@ def _number(key: str, value: Any, minimum: float, integer: bool = False) -> floa
 
 def study_path() -> Path:
     """The built-in config of the scaling study."""
-    from dspgd.experiments.registry import study_path as path_of
+    from dspgd.paper.registry import study_path as path_of
 
     return path_of("scaling")
 
@@ -431,10 +431,10 @@ def case_raw(
 
 
 def case_sweep(base: dict, settings: dict, case: Case, gains: dict, **options: Any):
-    """The checked :class:`~dspgd.sweep.config.Sweep` of ``case`` (one line
+    """The checked :class:`~dspgd.config.sweep.Sweep` of ``case`` (one line
     :class:`ConfigError` if its method cannot run there); ``options`` (``seed``,
     ``diagnostics``) as in :func:`case_raw`."""
-    from dspgd.sweep.config import parse_sweep
+    from dspgd.config.sweep import parse_sweep
 
     raw = case_raw(base, settings, case, gains, **options)
     return parse_sweep(tomli_w.dumps(raw), f"scaling:{case.key}")
@@ -486,8 +486,8 @@ def tune_task(
     "commands", "seconds"}`` (``edge``: the best value is the first or last of the grid;
     ``commands``: the plant's command count, e.g. (N+1)^2 on the Fried mirror of the
     Shack-Hartmann methods)."""
+    from dspgd.config.build import aberration_from, system_from
     from dspgd.control import tune_gains
-    from dspgd.experiments.build import aberration_from, system_from
     from dspgd.methods import build, build_controller, get_method
     from dspgd.optics.fourier import single_thread_blas
 
@@ -653,7 +653,7 @@ def tuning_cost(case: Case, iterations: int, evaluations: bool = False) -> float
 
 def tuning_identity(plan: Plan, case: Case) -> str:
     """Digest of everything the tuning of ``case`` depends on (the cache key)."""
-    from dspgd.study.points import digest, numbers_config
+    from dspgd.config.points import digest, numbers_config
 
     cfg, grid, its, reals = _tuning_inputs(plan, case)
     return digest(
@@ -691,7 +691,7 @@ def tune_all(plan: Plan, out: Path, ex: Any, log: Callable[[str], None]) -> dict
     the same held-out screens and perturbations, so the scores merge with the grid's; a
     cached record is continued the same way (:func:`extended_tuning`), without rerunning
     the values it holds."""
-    from dspgd.study.points import Task
+    from dspgd.config.points import Task
 
     path = out / "tuning.json"
     doc = _read_json(path)
@@ -957,7 +957,7 @@ def run_study(
     from dspgd.study.engine import executor
     from dspgd.study.executors import IN_PROCESS, dask_client
     from dspgd.study.integrity import check_writable_folder
-    from dspgd.sweep.run import run_sweep
+    from dspgd.study.sweep import run_sweep
 
     log = log or (lambda msg: None)
     out = Path(out)
@@ -1104,7 +1104,7 @@ def summary_path(out: Path, case: Case) -> Path:
 def summary_identity(plan: Plan, case: Case, tuned: dict) -> str:
     """Digest of everything the summary of ``case`` depends on: its sweep's numbers (tuned
     gain, budget, diagnostics rate, seed, screens) and the levels."""
-    from dspgd.study.points import digest, numbers_config
+    from dspgd.config.points import digest, numbers_config
 
     t = tuned[case.key]
     point = case_sweep(plan.base, plan.settings, case, {t["gain"]: t["value"]}).points[0]
@@ -1120,7 +1120,7 @@ def summary_identity(plan: Plan, case: Case, tuned: dict) -> str:
 
 
 def _checksum(doc: dict) -> str:
-    from dspgd.study.points import digest
+    from dspgd.config.points import digest
 
     return digest({k: v for k, v in doc.items() if k != "checksum"})
 
@@ -1198,9 +1198,9 @@ def _channels(plan: Plan, case: Case, tuned: dict) -> int:
         return int(case.modes)
     if "commands" in tuned:
         return int(tuned["commands"])
-    from dspgd.aberrations import StaticAberration
-    from dspgd.experiments.build import system_from
+    from dspgd.config.build import system_from
     from dspgd.methods import build_plant
+    from dspgd.plant.aberrations import StaticAberration
 
     system = system_from(case_sweep(plan.base, plan.settings, case, {}).points[0].config)
     flat = np.zeros((1, system.n_pix, system.n_pix), dtype=np.float32)

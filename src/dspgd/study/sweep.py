@@ -14,11 +14,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from dspgd.config.sweep import Sweep, Task
+from dspgd.study import task as task_module
 from dspgd.study import zarr_store as st
 from dspgd.study.engine import Failure, StudyRun, executor, run_tasks
 from dspgd.study.lock import StoreLock
-from dspgd.sweep import task as task_module
-from dspgd.sweep.config import Sweep, Task
 
 #: What one :func:`run_sweep` call did (the engine's :class:`~dspgd.study.engine.StudyRun`).
 SweepRun = StudyRun
@@ -60,7 +60,7 @@ def run_sweep(
     Parameters
     ----------
     sweep : Sweep
-        The checked study (:func:`dspgd.sweep.config.load_sweep`).
+        The checked study (:func:`dspgd.config.sweep.load_sweep`).
     path : str or pathlib.Path
         Zarr store (a folder); created on the first run, resumed after. A second writer is
         refused (one line) while this one holds ``<path>.lock``.
@@ -78,7 +78,7 @@ def run_sweep(
         Called after each task is written (its ``done`` flag set).
     task_fn : callable, optional
         The function run per task, ``(method, config, realizations) -> Dataset`` (default
-        :func:`dspgd.sweep.task.run_task`).
+        :func:`dspgd.study.task.run_task`).
     connect_timeout : float, default 20.0
         Seconds to reach a scheduler address (handshake included).
 

@@ -40,7 +40,7 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
 
 def bench_command(args) -> int:
     """Run a parsed ``dspgd bench ...`` command; returns the exit status."""
-    from dspgd.bench.errors import ConfigError, DeviceLost
+    from dspgd.errors import ConfigError, DeviceLost
 
     try:
         if args.bench_command == "serve-virtual":
@@ -76,7 +76,7 @@ def bench_command(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m dspgd.bench.cli ...`` (the same as ``dspgd bench ...``)."""
+    """``python -m dspgd.cli.bench ...`` (the same as ``dspgd bench ...``)."""
     parser = argparse.ArgumentParser(prog="dspgd")
     add_bench_parser(parser.add_subparsers(dest="command", required=True))
     return bench_command(parser.parse_args(argv))
