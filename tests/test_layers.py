@@ -1,9 +1,11 @@
-"""The package's layering and its one table of random streams (issue #10, item 6)."""
+"""The package's layering (imports run one way, no circles), its size rules, and its one
+table of random streams."""
 
 from __future__ import annotations
 
 import ast
 import re
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,36 +13,58 @@ import pytest
 
 from dspgd.random import Stream
 
-SRC = Path(__file__).parents[1] / "src" / "dspgd"
+ROOT = Path(__file__).parents[1]
+SRC = ROOT / "src" / "dspgd"
+sys.path.insert(0, str(ROOT / "scripts"))
+import package_tree  # noqa: E402
+
+GRAPH = package_tree.import_graph()
 
 
-def _imports(path: Path) -> set[str]:
-    """Every module a file imports (absolute names; ``from . import x`` resolved)."""
-    tree = ast.parse(path.read_text())
-    package = ".".join(path.relative_to(SRC.parent).with_suffix("").parts[:-1])
-    out = set()
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Import):
-            out.update(a.name for a in node.names)
-        elif isinstance(node, ast.ImportFrom):
-            if node.level:
-                base = package.rsplit(".", node.level - 1)[0] if node.level > 1 else package
-                out.add(f"{base}.{node.module}" if node.module else base)
-            else:
-                out.add(node.module)
-    return out
+def test_imports_run_one_way():
+    # every import, inside functions and as module names in strings too, points down a floor
+    assert package_tree.upward_imports(GRAPH) == []
 
 
-def _dspgd_imports(folder: str) -> dict[str, set[str]]:
-    return {
-        str(p.relative_to(SRC)): {m for m in _imports(p) if m.startswith("dspgd")}
-        for p in sorted((SRC / folder).rglob("*.py"))
-    }
+def test_no_import_circles():
+    assert package_tree.cycles(GRAPH) == []
+
+
+def test_every_module_is_on_a_floor():
+    for name in GRAPH:
+        package_tree.floor_of(name)  # raises KeyError for a module on no floor
+
+
+def test_the_walker_sees_every_kind_of_import(tmp_path, monkeypatch):
+    # the checks above cannot pass vacuously: a module-level import, one inside a function,
+    # a relative one and a module named in a string are all seen, and an upward one is caught
+    mods = package_tree.modules()
+    edges = package_tree.imports_of("dspgd.study.executors", mods["dspgd.study.executors"], mods)
+    assert "dspgd.study._worker" in edges  # preload=["dspgd.study._worker"]: a string
+    assert "dspgd.config.points" in edges
+    fake = tmp_path / "fake.py"
+    fake.write_text(
+        "from dspgd.errors import ConfigError\n"
+        "def f():\n    from dspgd.cli.main import main\n"
+        "X = 'dspgd.paper.report'\n"
+        "from . import engine\n"
+    )
+    edges = package_tree.imports_of("dspgd.study.fake", fake, mods)
+    assert edges == {"dspgd.errors", "dspgd.cli.main", "dspgd.paper.report", "dspgd.study.engine"}
+    graph = dict(GRAPH, **{"dspgd.study.fake": edges})
+    bad = package_tree.upward_imports(graph)
+    assert any("dspgd.cli.main" in b for b in bad) and any("dspgd.paper.report" in b for b in bad)
+    assert not any("dspgd.errors" in b or "dspgd.study.engine" in b for b in bad)
+    assert package_tree.cycles({"a": {"b"}, "b": {"a"}, "c": set()}) == [["a", "b"]]
+
+
+def test_sideways_imports_between_sibling_packages_are_caught():
+    graph = {"dspgd.bench.run": {"dspgd.study.engine"}, "dspgd.study.engine": set()}
+    assert package_tree.upward_imports(graph)
 
 
 #: What each physics folder may import from dspgd (the ground floor and itself).
-GROUND = ("dspgd._validation", "dspgd._linalg", "dspgd.random", "dspgd.geometry",
-          "dspgd.parameters", "dspgd.backend")  # fmt: skip
+GROUND = package_tree.FLOORS[-1][1]
 
 
 @pytest.mark.parametrize(
@@ -48,26 +72,69 @@ GROUND = ("dspgd._validation", "dspgd._linalg", "dspgd.random", "dspgd.geometry"
     [
         ("optics", (*GROUND, "dspgd.optics")),
         ("sensors", (*GROUND, "dspgd.optics", "dspgd.sensors")),
+        # a controller sees only the plant protocol: never the optics or the simulation
         ("control", (*GROUND, "dspgd.control", "dspgd.plant.protocol")),
     ],
 )
 def test_physics_folders_import_only_downward(folder, allowed):
-    for path, mods in _dspgd_imports(folder).items():
+    for name, mods in GRAPH.items():
+        if not name.startswith(f"dspgd.{folder}"):
+            continue
         bad = [m for m in mods if not any(m == a or m.startswith(a + ".") for a in allowed)]
-        assert not bad, f"{path} imports {bad}"
-
-
-def test_the_walker_sees_imports():
-    # the check above cannot pass vacuously: it sees the mirror's ground-floor import
-    mods = _dspgd_imports("optics")["optics/deformable_mirror.py"]
-    assert "dspgd.geometry" in mods and "dspgd.optics.pupil" in mods
-    assert not any(m.startswith("dspgd.sensors") for m in mods)
+        assert not bad, f"{name} imports {bad}"
 
 
 def test_ground_floor_imports_nothing_above():
-    for name in ("geometry.py", "parameters.py", "random.py", "_validation.py", "backend.py"):
-        mods = {m for m in _imports(SRC / name) if m.startswith("dspgd")}
-        assert mods <= {"dspgd._validation"}, (name, mods)
+    for name in GROUND:
+        assert {package_tree.floor_of(m)[0] for m in GRAPH[name]} <= {len(package_tree.FLOORS) - 1}
+
+
+def _code_lines(src: list[str], node: ast.AST) -> int:
+    """Lines of code of a function: not blank, not a comment, not its docstring."""
+    skip: set[int] = set()
+    body = node.body
+    if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+        skip = set(range(body[0].lineno, body[0].end_lineno + 1))
+    return sum(
+        1
+        for i in range(node.lineno, node.end_lineno + 1)
+        if i not in skip and src[i - 1].strip() and not src[i - 1].strip().startswith("#")
+    )
+
+
+#: Exceptions to the size rules, each with its reason in docs/design.md ("Size exceptions").
+LONG_FILES: dict[str, str] = {}
+LONG_FUNCTIONS: dict[str, str] = {}
+
+
+def test_no_file_over_600_lines_and_no_function_over_80_lines_of_code():
+    long_files, long_functions = [], []
+    for path in sorted(SRC.rglob("*.py")):
+        rel = str(path.relative_to(SRC))
+        text = path.read_text()
+        if len(text.splitlines()) > 600 and rel not in LONG_FILES:
+            long_files.append(f"{rel}: {len(text.splitlines())} lines")
+        src = text.splitlines()
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                n = _code_lines(src, node)
+                if n > 80 and f"{rel}:{node.name}" not in LONG_FUNCTIONS:
+                    long_functions.append(f"{rel}:{node.name}: {n}")
+    assert long_files == [] and long_functions == []
+
+
+def test_size_exceptions_are_explained_in_the_design_doc():
+    design = (ROOT / "docs" / "design.md").read_text()
+    for name in (*LONG_FILES, *LONG_FUNCTIONS):
+        assert f"`{name}`" in design
+
+
+def test_the_design_doc_lists_every_module_from_its_docstring():
+    # the table is generated (scripts/package_tree.py --table): a module missing from it, or
+    # listed but absent, or with a docstring that changed, fails here
+    assert package_tree.table_in() == package_tree.module_table()
+    for name, path in package_tree.modules().items():
+        assert package_tree.summary(path), f"{name} has no module docstring"
 
 
 def test_stream_ids_are_unique_and_the_only_ones():
