@@ -64,7 +64,7 @@ def test_mft_stacks_by_kron_or_separably_give_the_same_transform(monkeypatch, ra
     """Stacks of small images (the Shack-Hartmann's spots: 4 x 4 pixels onto 8 x 8) by one
     product with kron(Wy, Wx) or by the two separable products: both the float64 FFT's bins
     to 1e-6 of the peak, each frame's bits the same alone and in a batch."""
-    monkeypatch.setattr(fourier, "KRON_MAX_FLOP_RATIO", ratio)
+    monkeypatch.setattr(fourier.mft, "KRON_MAX_FLOP_RATIO", ratio)
     x = _fields((3, 40, 4, 4))
     b = np.arange(-4, 4)
     op = fourier.MatrixFourierTransform.padded_fft_bins(4, 16, b, b)
@@ -77,11 +77,14 @@ def test_mft_stacks_by_kron_or_separably_give_the_same_transform(monkeypatch, ra
     np.testing.assert_array_equal(op.forward(x[2:3])[0], out[2])
 
 
-def test_mft_adjoint_is_the_adjoint_and_the_cache_returns_one_object():
+def test_mft_adjoint_is_the_adjoint_and_each_call_builds_its_own_transform():
     op = fourier.MatrixFourierTransform.padded_fft_bins(10, 20, np.arange(-3, 4), np.arange(5))
-    assert (
-        fourier.MatrixFourierTransform.padded_fft_bins(10, 20, np.arange(-3, 4), np.arange(5)) is op
-    )
+    again = fourier.MatrixFourierTransform.padded_fft_bins(10, 20, np.arange(-3, 4), np.arange(5))
+    # no module-level cache: the caller holds its transform, equal matrices in a new object
+    assert again is not op and again.wy is not op.wy
+    np.testing.assert_array_equal(again.wy, op.wy)
+    np.testing.assert_array_equal(again.wx, op.wx)
+    assert not hasattr(fourier, "_MFT_CACHE") and not hasattr(fourier.mft, "_MFT_CACHE")
     x, y = _fields((1, 10, 10), 1), _fields((1, 7, 5), 2)
     lhs = np.vdot(op.forward(x).astype(np.complex128), y)
     rhs = np.vdot(x.astype(np.complex128), op.adjoint(y))

@@ -3,7 +3,8 @@
 The controller's state is a vector of modal coefficients ``a`` (e.g. Zernike coefficients,
 shape ``(B, M_modes)``), and the commands are ``u = M a`` with the modal matrix ``M`` of shape
 ``(n_commands, M_modes)`` (coefficient -> commands, the bench's modal calibration; it is passed
-in as a plain array, the controller never builds it from the optics). Each iteration perturbs
+in as an array or as the ``commands`` of a :class:`~dspgd.optics.modes.ModeBasis`, the
+controller never builds it from the optics). Each iteration perturbs
 the coefficients by ``da`` (``+-tau``, optionally scaled per mode by ``rho_u``, Eq. 8), applies
 ``du = M da`` two-sided in one ``measure`` call (2 frames) and updates
 
@@ -40,6 +41,7 @@ from dspgd.control.base import (
     rowwise_matmul,
 )
 from dspgd.control.perturbations import draw_perturbation
+from dspgd.optics.modes import ModeBasis
 from dspgd.plant.protocol import Plant
 
 #: Accepted values of ``SoftDecoupledSPGD(weighting=...)``.
@@ -47,6 +49,16 @@ WEIGHTINGS = ("variance", "rms", "perturbation")
 
 
 def _modal_matrix(value) -> np.ndarray:
+    """The modal command matrix ``(n_commands, n_modes)`` of an array or of the ``commands``
+    of a :class:`~dspgd.optics.modes.ModeBasis` (e.g. from
+    :func:`~dspgd.optics.modes.on_mirror`), as a read-only float64 copy."""
+    if isinstance(value, ModeBasis):
+        if value.commands is None:
+            raise TypeError(
+                "modal_matrix: the ModeBasis has no commands (expected modes a mirror makes, "
+                "e.g. dspgd.optics.modes.on_mirror(mirror, basis))"
+            )
+        value = value.commands
     try:
         matrix = np.array(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -122,9 +134,10 @@ class ModalSPGD(ModalController):
 
     Parameters
     ----------
-    modal_matrix : numpy.ndarray, shape (n_commands, M_modes)
+    modal_matrix : numpy.ndarray, shape (n_commands, M_modes), or ModeBasis
         ``M``, shape ``(n_commands, M_modes)``: column ``i`` is the command vector of a unit
-        coefficient of mode ``i`` (e.g. a Zernike mode in rad RMS -> actuator commands).
+        coefficient of mode ``i`` (e.g. a Zernike mode in rad RMS -> actuator commands); or a
+        :class:`~dspgd.optics.modes.ModeBasis` with ``commands`` (its ``commands``).
     gamma : float
         Update gain (> 0).
     tau : float

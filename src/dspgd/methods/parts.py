@@ -12,6 +12,7 @@ import numpy as np
 from dspgd.methods.registry import GainSpec, Violation
 from dspgd.methods.system import System
 from dspgd.optics.deformable_mirror import DeformableMirror
+from dspgd.optics.modes import on_mirror
 from dspgd.optics.zernike import ZernikeBasis
 from dspgd.plant.aberrations import AberrationSource
 from dspgd.plant.local_metrics import PDIIntensity, SubapertureRadius, SubapertureSharpness
@@ -285,11 +286,12 @@ def modal_matrix(plant: SimulatedPlant, system: System) -> np.ndarray:
     -------
     numpy.ndarray, shape (n_commands, modes), float64
         ``modal.modes`` modes from Noll ``modal.first``, least-squares on the plant's
-        mirror (commands per rad RMS of each mode).
+        mirror (commands per rad RMS of each mode: the ``commands`` of
+        :func:`~dspgd.optics.modes.on_mirror`).
     """
     m = system.modal
     basis = ZernikeBasis(system.pupil, m.modes, first=m.first)
-    return plant.mirror.modal_matrix(basis)
+    return on_mirror(plant.mirror, basis).commands
 
 
 def channels_key(system: System) -> str:

@@ -26,8 +26,8 @@ import numpy as np
 from dspgd._linalg import rowwise_matmul
 from dspgd._validation import check_finite, check_int, check_real, check_shape, finite_outside
 from dspgd.geometry import MIN_PIXELS_PER_PITCH, group_matrix, max_actuators
+from dspgd.optics.modes import MIRROR_RCOND, ModeBasis, influence_basis, on_mirror
 from dspgd.optics.pupil import Pupil
-from dspgd.optics.zernike import ZernikeBasis
 from dspgd.parameters import check_parameter, check_parameters, default_of, parameter
 
 #: Above this many commands the least-squares fit (:meth:`DeformableMirror.fit`) takes its
@@ -155,6 +155,7 @@ class DeformableMirror:
             self._g = None
             self._dense = influence.reshape(n * n, -1).T.copy()  # (P*P, N*N)
         self._influence_matrix: np.ndarray | None = None
+        self._influence_basis: ModeBasis | None = None
         self._fitting: dict[float, np.ndarray] = {}
         self._normal: dict[float, np.ndarray] = {}
 
@@ -239,7 +240,15 @@ class DeformableMirror:
             self._influence_matrix = ifs[:, self.pupil.mask].T.astype(np.float64)
         return self._influence_matrix
 
-    def fitting_matrix(self, rcond: float = 1e-3) -> np.ndarray:
+    @property
+    def influence_basis(self) -> ModeBasis:
+        """ModeBasis: the influence functions as modes (one per actuator, the coefficients
+        are the commands; :func:`~dspgd.optics.modes.influence_basis`), built once."""
+        if self._influence_basis is None:
+            self._influence_basis = influence_basis(self)
+        return self._influence_basis
+
+    def fitting_matrix(self, rcond: float = MIRROR_RCOND) -> np.ndarray:
         """Least-squares projector from aperture phase to commands, ``(N*N, n_valid)``.
 
         Truncated SVD: singular values below ``rcond`` times the largest are discarded (the
@@ -258,12 +267,11 @@ class DeformableMirror:
             Commands per rad of phase on each aperture pixel (cached per ``rcond``).
         """
         rcond = check_real("rcond", rcond, minimum=0.0, maximum=1.0)
+        if self.n_commands <= PINV_MAX_COMMANDS:  # pinv of H, cached by the basis
+            return self.influence_basis.fitting_matrix(rcond)
         if rcond not in self._fitting:
-            if self.n_commands > PINV_MAX_COMMANDS:
-                q = self._normal_factor(rcond)
-                self._fitting[rcond] = q @ (q.T @ self.influence_matrix.T)
-            else:
-                self._fitting[rcond] = np.linalg.pinv(self.influence_matrix, rcond=rcond)
+            q = self._normal_factor(rcond)
+            self._fitting[rcond] = q @ (q.T @ self.influence_matrix.T)
         return self._fitting[rcond]
 
     def _normal_matrix(self) -> np.ndarray:
@@ -346,16 +354,18 @@ class DeformableMirror:
         """
         return phase - self.phase(self.fit(phase, rcond))
 
-    def modal_matrix(self, basis: ZernikeBasis, rcond: float = 1e-3) -> np.ndarray:
+    def modal_matrix(self, basis: ModeBasis, rcond: float = MIRROR_RCOND) -> np.ndarray:
         """Commands for unit coefficient of each mode of ``basis``: ``(N*N, n_modes)`` float64.
 
         Column ``k`` is the least-squares (truncated-SVD, threshold ``rcond``) command vector
-        whose mirror phase best matches ``Z_k`` over the aperture; ``commands = M @ a``.
+        whose mirror phase best matches mode ``k`` over the aperture; ``commands = M @ a``:
+        the ``commands`` of :func:`~dspgd.optics.modes.on_mirror`.
 
         Parameters
         ----------
-        basis : ZernikeBasis
-            Modes sampled on the mirror's pupil.
+        basis : ModeBasis
+            Modes sampled on the mirror's pupil (e.g. a
+            :class:`~dspgd.optics.zernike.ZernikeBasis`).
         rcond : float, default 1e-3
             Relative singular-value cut-off of :meth:`fitting_matrix`, in [0, 1].
 
@@ -364,9 +374,7 @@ class DeformableMirror:
         numpy.ndarray, shape (N*N, n_modes), float64
             The modal command matrix ``M`` (commands per rad RMS of mode coefficient).
         """
-        if basis.pupil is not self.pupil and basis.pupil != self.pupil:
-            raise ValueError("basis is sampled on a different pupil than the mirror")
-        return self.fitting_matrix(rcond) @ basis.matrix
+        return on_mirror(self, basis, rcond).commands
 
     def group_matrix(self, k: int) -> np.ndarray:
         """0/1 matrix ``(N*N, (N/k)**2)`` that drives each ``k x k`` block of actuators with one

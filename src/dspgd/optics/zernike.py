@@ -21,6 +21,7 @@ from scipy.special import gammaln
 
 from dspgd._linalg import rowwise_matmul
 from dspgd._validation import check_int, check_real
+from dspgd.optics.modes import ModeBasis
 from dspgd.optics.pupil import Pupil
 
 #: Noll's (1976) Table IV residual variances Delta_J after removing modes 1..J, in
@@ -131,15 +132,16 @@ def zernike(j: int, rho: np.ndarray, theta: np.ndarray) -> np.ndarray:
     return np.sqrt(2 * (n + 1)) * radial * ang
 
 
-class ZernikeBasis:
-    """The first Noll modes sampled on a pupil, with least-squares projection.
+class ZernikeBasis(ModeBasis):
+    """Noll modes ``first .. first + n_modes - 1`` sampled on a pupil: a
+    :class:`~dspgd.optics.modes.ModeBasis` with float32 fit and removal.
 
     Parameters
     ----------
     pupil : Pupil
         The sampling grid.
     n_modes : int
-        Number of modes.
+        Number of modes (a count, >= 1).
     first : int, optional
         Noll index of the first mode (1 includes piston, 2 starts at tip, 4 at defocus).
 
@@ -148,48 +150,30 @@ class ZernikeBasis:
     modes : numpy.ndarray
         ``(n_modes, P, P)`` float64, zero outside the aperture.
     indices : numpy.ndarray
-        Noll indices, shape ``(n_modes,)``.
+        Noll indices ``first .. first + n_modes - 1``, shape ``(n_modes,)``.
+    matrix : numpy.ndarray
+        Modes on the aperture pixels, shape ``(n_valid, n_modes)``, float64.
+    projector : numpy.ndarray
+        Least-squares projector ``pinv(matrix)``, shape ``(n_modes, n_valid)``:
+        coefficients = projector @ phase.
     """
 
     def __init__(self, pupil: Pupil, n_modes: int, first: int = 1) -> None:
         check_int("n_modes", n_modes, minimum=1)
         check_int("first", first, minimum=1)
-        self.pupil = pupil
         self.indices = np.arange(first, first + n_modes)
         rho, theta = pupil.rho_theta
         mask = pupil.mask
-        self.modes = np.stack([np.where(mask, zernike(j, rho, theta), 0.0) for j in self.indices])
-        #: Modes on the aperture pixels, shape (n_valid, n_modes).
-        self.matrix = self.modes[:, mask].T.copy()
+        values = np.stack([zernike(j, rho, theta)[mask] for j in self.indices])
+        super().__init__(pupil, values.T.copy())
         #: Least-squares projector, shape (n_modes, n_valid): coefficients = projector @ phase.
-        self.projector = np.linalg.pinv(self.matrix)
-        self._matrix32 = self.matrix.astype(np.float32)
+        self.projector = self.fitting_matrix()
         self._projector32 = self.projector.astype(np.float32)
 
     @property
-    def n_modes(self) -> int:
-        """int: number of modes."""
-        return len(self.indices)
-
-    def phase(self, coefficients: np.ndarray) -> np.ndarray:
-        """Phase from modal coefficients.
-
-        Parameters
-        ----------
-        coefficients : numpy.ndarray, shape (..., n_modes)
-            Coefficients in rad RMS; any leading axes (e.g. ``B``).
-
-        Returns
-        -------
-        numpy.ndarray, shape (..., P, P), float32
-            Phase in rad, zero outside the aperture.
-        """
-        c = np.asarray(coefficients, dtype=np.float32)
-        if c.shape[-1] != self.n_modes:
-            raise ValueError(f"coefficients has shape {c.shape}: expected (..., {self.n_modes})")
-        out = np.zeros(c.shape[:-1] + self.pupil.mask.shape, dtype=np.float32)
-        out[..., self.pupil.mask] = rowwise_matmul(c, self._matrix32.T)
-        return out
+    def last(self) -> int:
+        """int: Noll index of the last mode, ``first + n_modes - 1``."""
+        return int(self.indices[-1])
 
     def coefficients(self, phase: np.ndarray) -> np.ndarray:
         """Least-squares modal coefficients of a phase.

@@ -1,8 +1,5 @@
-"""The Fourier seam: every transform of a field in dspgd goes through this module.
-
-The far field (:mod:`dspgd.optics.far_field`), the Shack-Hartmann
-(:mod:`dspgd.sensors.shack_hartmann`) and the PDI (:mod:`dspgd.sensors.point_diffraction`)
-use only these functions; the array and FFT libraries come from :mod:`dspgd.backend`.
+"""FFTs of the Fourier seam: zero-padded 2-D transforms of pupil fields, their intensities and
+peaks, the cropped inverse, and the real transforms of the phase screens.
 
 * :func:`pupil_field` -- the complex field ``A exp(i phi)`` (complex64), built one way.
 * :func:`fft2_padded` -- 2-D FFT of a field zero-padded to ``Q x Q``, zero frequency at
@@ -10,13 +7,11 @@ use only these functions; the array and FFT libraries come from :mod:`dspgd.back
   instead of ``Q``), then all the columns, 3/4 of the work of a full 2-D FFT at ``Q = 2P``.
   The same DFT as ``scipy.fft.fft2(field, s=(Q, Q))`` up to rounding (~1e-7 relative).
 * :func:`ifft2_cropped` -- the inverse, cropped back to the ``P x P`` pupil grid.
-* :func:`padded_peak_intensity` -- ``max |FFT|^2`` of padded fields without keeping the
-  focal fields (the Strehl metric's path).
-* :class:`MatrixFourierTransform` -- a separable DFT ``F = Wy X Wx^T`` onto chosen output
-  samples by two matrix products, its matrices built once and cached (as prysm's
-  ``fttools.MDFT`` and hcipy's ``MatrixFourierTransform``).
-* :func:`plan_transform` -- the planner: FFT or MFT, whichever costs less (as hcipy's
-  ``make_fourier_transform``).
+* :func:`padded_intensity`, :func:`padded_peak_intensity`, :func:`padded_peak_from_phase`,
+  :func:`padded_intensity_argmax` -- ``|FFT|^2``, its maximum and the maximum's index without
+  keeping the focal fields (the Shack-Hartmann's spots, the Strehl metric's path).
+* :func:`rfft`, :func:`irfft`, :func:`rfft2`, :func:`irfft2` -- real transforms (scipy.fft
+  semantics) of the turbulence screens.
 
 Backends of :func:`fft2_padded` (:func:`~dspgd.backend.fft_backend`, ``DSPGD_FFT_BACKEND``):
 ``"scipy"`` (pocketfft) or ``"pyfftw"`` (FFTW, fixed-shape blocks of :func:`fftw_block`
@@ -26,19 +21,11 @@ realization's bits independent of the batch it is in.
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
-
 import numpy as np
+import scipy.fft
 
 import dspgd.backend as _be
-from dspgd.backend import (  # noqa: F401 - re-exported: the seam's public names
-    BACKENDS,
-    default_workers,
-    fft_backend,
-    fftw_threads,
-    single_thread_blas,
-)
+from dspgd.backend import default_workers, fft_backend
 
 xp = _be.xp
 
@@ -83,7 +70,6 @@ MIN_BLOCKS_PER_THREAD = 8
 #: :meth:`MatrixFourierTransform.forward` transforms stacks of small images by one product
 #: with ``kron(Wy, Wx)`` when that costs at most this many times the multiplications of the
 #: two separable products (measured faster up to a ratio of 5.3, docs/benchmarks.md).
-KRON_MAX_FLOP_RATIO = 6.0
 
 
 def pupil_field(phase: np.ndarray, amplitude: np.ndarray) -> np.ndarray:
@@ -466,270 +452,82 @@ def ifft2_cropped(f: np.ndarray, p: int, workers: int | None = None) -> np.ndarr
     return _be.ifft(u, axis=-1, workers=w, overwrite_x=True)[..., :p]
 
 
-# --- matrix Fourier transform ---------------------------------------------------------------
+# --- real transforms (turbulence screens) ---------------------------------------------------
 
 
-def dft_matrix(
-    n_in: int, n_fft: int, bins: np.ndarray | None = None, scale: float = 1.0
-) -> np.ndarray:
-    """Rows of the ``n_fft``-point DFT matrix applied to ``n_in`` samples (zero-padded):
-    ``W[k, x] = scale * exp(-2 pi i (bins[k] x mod n_fft) / n_fft)``, ``(len(bins), n_in)``
-    complex64 (``bins`` default ``0 .. n_fft - 1``). The phase is reduced modulo ``n_fft``
-    in integers, so the matrix is exact to complex64 rounding.
+def rfft(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """1-D FFT of real input along ``axis``, the ``n // 2 + 1`` non-negative frequencies
+    (``scipy.fft.rfft``; float32 in, complex64 out).
 
     Parameters
     ----------
-    n_in : int
-        Input samples (before zero padding).
-    n_fft : int
-        DFT length.
-    bins : numpy.ndarray of int, optional
-        Frequency bins (rows) to keep (default all, ``0 .. n_fft - 1``).
-    scale : float, default 1.0
-        Factor on every entry.
+    x : numpy.ndarray
+        Real input.
+    axis : int, default -1
+        The transformed axis.
 
     Returns
     -------
-    numpy.ndarray, shape (len(bins), n_in), complex64
-        The matrix ``W``.
+    numpy.ndarray, complex
+        The half spectrum.
     """
-    k = np.arange(n_fft) if bins is None else np.asarray(bins, dtype=np.int64)
-    x = np.arange(n_in)
-    return (scale * np.exp(-2j * np.pi * (np.outer(k, x) % n_fft) / n_fft)).astype(np.complex64)
+    return scipy.fft.rfft(x, axis=axis)
 
 
-class MatrixFourierTransform:
-    """Separable discrete Fourier transform ``F = Wy X Wx^T`` by two matrix products.
+def irfft(x: np.ndarray, n: int | None = None, axis: int = -1) -> np.ndarray:
+    """Inverse of :func:`rfft`: ``n`` real samples along ``axis`` (``scipy.fft.irfft``,
+    ``1/n`` normalised).
 
     Parameters
     ----------
-    wy, wx : numpy.ndarray, shapes (Sy, Py) and (Sx, Px), complex64
-        The 1-D transform matrices along y and x (e.g. from :func:`dft_matrix`); stored
-        once, with the transposes and conjugates the products need.
-
-    Notes
-    -----
-    The products run per *frame* (the first axis of the input; a frame holds one image
-    ``(Py, Px)`` or a stack ``(n, Py, Px)``), each frame one fixed-shape BLAS call, so a
-    frame's result does not depend on how many frames are transformed together (batch
-    invariance). :meth:`forward` contracts x first (``X Wx^T``, all the frame's rows at once),
-    then y: by ``Wy @`` for single images, by one product over the transposed stack for
-    stacks of small images (one call per frame instead of one per image). :meth:`adjoint`
-    runs the same steps in reverse order with the conjugate matrices.
-    """
-
-    def __init__(self, wy: np.ndarray, wx: np.ndarray) -> None:
-        self.wy = xp.ascontiguousarray(wy, dtype=np.complex64)
-        self.wx = xp.ascontiguousarray(wx, dtype=np.complex64)
-        self._wx_t = xp.ascontiguousarray(self.wx.T)  # (Px, Sx)
-        self._wy_t = xp.ascontiguousarray(self.wy.T)  # (Py, Sy)
-        self._wy_h = xp.ascontiguousarray(self.wy.conj().T)  # (Py, Sy)
-        self._wx_c = xp.ascontiguousarray(self.wx.conj())  # (Sx, Px)
-        self._kron: np.ndarray | None = None
-
-    @property
-    def input_shape(self) -> tuple[int, int]:
-        """tuple of (int, int): ``(Py, Px)``, the input image shape."""
-        return self.wy.shape[1], self.wx.shape[1]
-
-    @property
-    def output_shape(self) -> tuple[int, int]:
-        """tuple of (int, int): ``(Sy, Sx)``, the output shape."""
-        return self.wy.shape[0], self.wx.shape[0]
-
-    @classmethod
-    def padded_fft_bins(
-        cls,
-        n_in: int,
-        n_fft: int,
-        rows: np.ndarray | None = None,
-        cols: np.ndarray | None = None,
-        scale: float = 1.0,
-    ) -> MatrixFourierTransform:
-        """The bins ``rows`` (y) x ``cols`` (x) of the ``n_fft x n_fft`` zero-padded FFT of an
-        ``n_in x n_in`` image, times ``scale``; cached per arguments.
-
-        Parameters
-        ----------
-        n_in : int
-            Image side (before zero padding).
-        n_fft : int
-            DFT length per axis.
-        rows : numpy.ndarray of int, optional
-            Frequency bins along y (default all).
-        cols : numpy.ndarray of int, optional
-            Frequency bins along x (default all).
-        scale : float, default 1.0
-            Factor on the y matrix ``Wy``. When ``rows`` and ``cols`` are the same bins,
-            ``Wx`` is the same matrix and carries it too (the transform is then scaled by
-            ``scale**2``); every caller in the package uses 1.
-
-        Returns
-        -------
-        MatrixFourierTransform
-            The transform (shared from the cache).
-        """
-        key = (n_in, n_fft, _key(rows), _key(cols), float(scale))
-        if key not in _MFT_CACHE:
-            wy = dft_matrix(n_in, n_fft, rows, scale)
-            wx = wy if _key(rows) == _key(cols) else dft_matrix(n_in, n_fft, cols)
-            _MFT_CACHE[key] = cls(wy, wx)
-        return _MFT_CACHE[key]
-
-    def forward(self, x: np.ndarray, first: str = "x") -> np.ndarray:
-        """``Wy X Wx^T`` of a stack of frames.
-
-        Parameters
-        ----------
-        x : numpy.ndarray, shape (F, Py, Px) or (F, n, Py, Px)
-            Frames of single images or of stacks of ``n`` images.
-        first : {"x", "y"}, default "x"
-            The axis contracted first for single-image frames; the two orders round
-            differently (~1e-7 relative), so a caller keeps one.
-
-        Returns
-        -------
-        numpy.ndarray, shape (F, Sy, Sx) or (F, n, Sy, Sx), complex64
-            The transforms.
-        """
-        py, px = self.input_shape
-        sy, sx = self.output_shape
-        x = xp.asarray(x, dtype=np.complex64)
-        if x.ndim == 3:
-            if first == "y":
-                return xp.matmul(xp.matmul(self.wy, x), self._wx_t)
-            return xp.matmul(self.wy, xp.matmul(x, self._wx_t))
-        f, n = x.shape[0], x.shape[1]
-        if self.stacked_by_kron:  # one (n, Py Px) @ (Py Px, Sy Sx) product per frame
-            return xp.matmul(x.reshape(f, n, py * px), self._kron_t()).reshape(f, n, sy, sx)
-        t = xp.matmul(x.reshape(f, n * py, px), self._wx_t)  # (F, n Py, Sx): x bins
-        t = t.reshape(f, n, py, sx).transpose(0, 1, 3, 2).reshape(f, n * sx, py)
-        out = xp.matmul(t, self._wy_t)  # (F, n Sx, Sy)
-        return xp.ascontiguousarray(out.reshape(f, n, sx, sy).transpose(0, 1, 3, 2))
-
-    @property
-    def stacked_by_kron(self) -> bool:
-        """bool: stacks of images (:meth:`forward` of ``(F, n, Py, Px)``) are transformed by
-        one product with the 2-D DFT matrix ``kron(Wy, Wx)`` instead of two separable ones.
-
-        True when the Kronecker product costs at most :data:`KRON_MAX_FLOP_RATIO` times the
-        multiplications of the separable pair: it does more arithmetic, but as one
-        well-shaped matrix product per frame, without the two transposed copies of the
-        separable route (measured for the Shack-Hartmann's spots, one frame, 2-core machine:
-        4 x 4 -> 8 x 8 pixels, 812 spots, 548 -> 159 us; 3 x 3 -> 6 x 6, 3228 spots, 1082 ->
-        205 us; 8 x 8 -> 16 x 16, 208 spots, flop ratio 5.3, 488 -> 392 us)."""
-        py, px = self.input_shape
-        sy, sx = self.output_shape
-        return py * px * sy * sx <= KRON_MAX_FLOP_RATIO * (py * px * sx + sx * py * sy)
-
-    def _kron_t(self) -> np.ndarray:
-        """``kron(Wy, Wx).T`` ``(Py Px, Sy Sx)`` complex64, built once."""
-        if self._kron is None:
-            k = xp.kron(self.wy.astype(np.complex128), self.wx.astype(np.complex128))
-            self._kron = xp.ascontiguousarray(k.T.astype(np.complex64))
-        return self._kron
-
-    def adjoint(self, f: np.ndarray) -> np.ndarray:
-        """``Wy^H F conj(Wx)``: the adjoint of :meth:`forward` (the inverse up to scale for a
-        complete DFT).
-
-        Parameters
-        ----------
-        f : numpy.ndarray, shape (F, Sy, Sx)
-            Single-image frames of spectra.
-
-        Returns
-        -------
-        numpy.ndarray, shape (F, Py, Px), complex64
-            The adjoint transforms.
-        """
-        return xp.matmul(xp.matmul(self._wy_h, f), self._wx_c)
-
-    def cost(self) -> float:
-        """Complex multiply-adds of one forward transform of one image (x first).
-
-        Returns
-        -------
-        float
-            The operation count.
-        """
-        py, px = self.input_shape
-        sy, sx = self.output_shape
-        return float(py * px * sx + sy * py * sx)
-
-
-_MFT_CACHE: dict[tuple, MatrixFourierTransform] = {}
-
-
-def _key(bins) -> tuple | None:
-    return None if bins is None else tuple(int(b) for b in np.asarray(bins).ravel())
-
-
-# --- planner --------------------------------------------------------------------------------
-
-#: Speed of a BLAS complex multiply-add relative to one FFT "flop" (``5 N log2 N`` per
-#: length-``N`` transform), measured at the project's sizes: a Shack-Hartmann spot grid of
-#: ``M = 16`` is 2-3x faster by MFT (cost ratio 3.2), ``M = 32`` faster by FFT (ratio 5.1);
-#: the PDI's pinhole support is faster by MFT up to ~Q/4 across (ratio 3.2).
-MFT_EFFICIENCY = 4.0
-
-
-@dataclass(frozen=True)
-class TransformPlan:
-    """What :func:`plan_transform` chose.
-
-    Attributes
-    ----------
-    method : {"fft", "mft"}
-        The cheaper transform.
-    fft_cost : float
-        Estimated FFT flops.
-    mft_cost : float
-        Estimated MFT multiply-adds scaled by :data:`MFT_EFFICIENCY`.
-    """
-
-    method: str
-    fft_cost: float
-    mft_cost: float
-
-
-def fft_cost(n_in: int, n_fft: int) -> float:
-    """Flops of the pruned zero-padded 2-D FFT of an ``n_in x n_in`` image to ``n_fft``:
-    ``n_in + n_fft`` transforms of length ``n_fft`` at ``5 N log2 N``.
-
-    Parameters
-    ----------
-    n_in : int
-        Image side.
-    n_fft : int
-        Padded FFT length.
+    x : numpy.ndarray
+        Half spectrum.
+    n : int, optional
+        Output length (default ``2 (m - 1)``).
+    axis : int, default -1
+        The transformed axis.
 
     Returns
     -------
-    float
-        The flop count.
+    numpy.ndarray, real
+        The inverse transform.
     """
-    return 5.0 * n_fft * math.log2(max(n_fft, 2)) * (n_in + n_fft)
+    return scipy.fft.irfft(x, n=n, axis=axis)
 
 
-def plan_transform(n_in: int, n_fft: int, n_rows: int, n_cols: int) -> TransformPlan:
-    """FFT or MFT for ``n_rows x n_cols`` bins of the ``n_fft``-point padded 2-D DFT of an
-    ``n_in x n_in`` image, whichever the cost model says is cheaper (ties go to the FFT).
+def rfft2(x: np.ndarray) -> np.ndarray:
+    """2-D FFT of real input over the last two axes, half spectrum along the last
+    (``scipy.fft.rfft2``; float32 in, complex64 out).
 
     Parameters
     ----------
-    n_in : int
-        Image side.
-    n_fft : int
-        Padded DFT length per axis.
-    n_rows, n_cols : int
-        Bins wanted along y and x.
+    x : numpy.ndarray, shape (..., N, M)
+        Real input.
 
     Returns
     -------
-    TransformPlan
-        The choice and both cost estimates.
+    numpy.ndarray, shape (..., N, M // 2 + 1), complex
+        The half spectrum.
     """
-    fc = fft_cost(n_in, n_fft)
-    mc = 8.0 * (n_in * n_in * n_cols + n_rows * n_in * n_cols) / MFT_EFFICIENCY
-    return TransformPlan("mft" if mc < fc else "fft", fc, mc)
+    return scipy.fft.rfft2(x)
+
+
+def irfft2(x: np.ndarray, s: tuple[int, int], overwrite_x: bool = False) -> np.ndarray:
+    """Inverse of :func:`rfft2` to real ``s`` samples over the last two axes
+    (``scipy.fft.irfft2``, ``1 / (N M)`` normalised).
+
+    Parameters
+    ----------
+    x : numpy.ndarray, shape (..., N, M // 2 + 1)
+        Half spectrum.
+    s : tuple of (int, int)
+        Output shape ``(N, M)``.
+    overwrite_x : bool, default False
+        ``x`` may be destroyed.
+
+    Returns
+    -------
+    numpy.ndarray, shape (..., N, M), real
+        The inverse transform.
+    """
+    return scipy.fft.irfft2(x, s=s, overwrite_x=overwrite_x)
