@@ -97,7 +97,7 @@ def static_screens(cfg: dict, system: System, realizations: Sequence[int]) -> np
     b = len(realizations)
     if ab["kind"] == "zernike":
         phase, _ = zernike_screens(
-            pupil, ab["d_over_r0"], n_modes=ab["last_mode"], first=ab["first_mode"],
+            pupil, ab["d_over_r0"], first=ab["first_mode"], last=ab["last_mode"],
             batch=b, seed=rng, target_rms=ab["rms"],
         )  # fmt: skip
         return phase
