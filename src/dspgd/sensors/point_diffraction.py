@@ -132,6 +132,49 @@ def pinhole_transmission(n_fft: int, pixel: float, diameter: float) -> np.ndarra
     return mask.astype(np.float32)
 
 
+def _check_gains(transmission: float | str, reference_gain: float | str) -> None:
+    """``transmission`` and ``reference_gain``: numbers in range or ``"matched"``, not both
+    matched, and a matched gain only with some transmission."""
+    if isinstance(transmission, str):
+        check_choice("transmission", transmission, ("matched",))
+    else:
+        check_real("transmission", transmission, minimum=0.0, maximum=1.0)
+    if not isinstance(reference_gain, str):
+        check_real("reference_gain", reference_gain, minimum=0.0)
+        return
+    check_choice("reference_gain", reference_gain, ("matched",))
+    if isinstance(transmission, str):
+        raise ValueError(
+            "transmission='matched' and reference_gain='matched': at most one of them "
+            "may be 'matched' (give a number for the other)"
+        )
+    if transmission == 0:
+        raise ValueError(
+            "reference_gain='matched' with transmission=0: matching needs transmission > 0"
+        )
+
+
+def _checked_regions(regions: Regions | None, p: int) -> Regions | None:
+    """``regions``: None or a :class:`Regions` on the ``p x p`` grid."""
+    if regions is None:
+        return None
+    if not isinstance(regions, Regions):
+        raise TypeError(f"regions={type(regions).__name__}: expected a Regions or None")
+    if regions.n_pix != p:
+        raise ValueError(f"regions.n_pix={regions.n_pix}: must equal the pupil grid size P={p}")
+    return regions
+
+
+def _checked_detector(detector):
+    """``detector``: None or an object with a ``read`` method."""
+    if detector is not None and not callable(getattr(detector, "read", None)):
+        raise TypeError(
+            f"detector={type(detector).__name__}: expected an object with a "
+            "read(image, rng) method, or None"
+        )
+    return detector
+
+
 class PointDiffractionInterferometer:
     """Batched point-diffraction interferometer on a pupil grid.
 
@@ -206,46 +249,27 @@ class PointDiffractionInterferometer:
         if not isinstance(pupil, Pupil):
             raise TypeError(f"pupil={type(pupil).__name__}: expected a dspgd.optics.Pupil")
         self.pupil = pupil
-        p = pupil.n_pix
         self.pinhole_diameter = check_real(
             "pinhole_diameter", pinhole_diameter, minimum=0.0, inclusive=False
         )
         self.padding = check_real("padding", padding, minimum=1.0)
         self.workers = check_int("workers", workers)
         check_choice("method", method, _METHODS)
-        if isinstance(transmission, str):
-            check_choice("transmission", transmission, ("matched",))
-        else:
-            check_real("transmission", transmission, minimum=0.0, maximum=1.0)
-        if isinstance(reference_gain, str):
-            check_choice("reference_gain", reference_gain, ("matched",))
-            if isinstance(transmission, str):
-                raise ValueError(
-                    "transmission='matched' and reference_gain='matched': at most one of them "
-                    "may be 'matched' (give a number for the other)"
-                )
-            if transmission == 0:
-                raise ValueError(
-                    "reference_gain='matched' with transmission=0: matching needs transmission > 0"
-                )
-        else:
-            check_real("reference_gain", reference_gain, minimum=0.0)
-        if regions is not None:
-            if not isinstance(regions, Regions):
-                raise TypeError(f"regions={type(regions).__name__}: expected a Regions or None")
-            if regions.n_pix != p:
-                raise ValueError(
-                    f"regions.n_pix={regions.n_pix}: must equal the pupil grid size P={p}"
-                )
-        if detector is not None and not callable(getattr(detector, "read", None)):
-            raise TypeError(
-                f"detector={type(detector).__name__}: expected an object with a "
-                "read(image, rng) method, or None"
-            )
-        self.regions = regions
-        self.detector = detector
+        _check_gains(transmission, reference_gain)
+        self.regions = _checked_regions(regions, pupil.n_pix)
+        self.detector = _checked_detector(detector)
+        self._set_focal_grid()
+        self._set_transforms(method)
+        self._resolve_gains(transmission, reference_gain)
+        #: Sum of the noiseless flat-wavefront interferogram over the grid (the exposure
+        #: reference of the detector's photon budget).
+        flat_phase = np.zeros((pupil.n_pix, pupil.n_pix), np.float32)
+        self.flat_total = float(self.interferogram(flat_phase).sum(dtype=np.float64))
 
-        # --- focal grid and pinhole (built once) ---
+    # ------------------------------------------------------------------ construction
+    def _set_focal_grid(self) -> None:
+        """The focal grid, the pinhole on it and the aperture arrays (built once)."""
+        pupil, p = self.pupil, self.pupil.n_pix
         self.n_fft = max(p, int(round(self.padding * p)))
         q = self.n_fft
         self.focal_pixel = p / q
@@ -255,7 +279,10 @@ class PointDiffractionInterferometer:
         self._amplitude = pupil.amplitude
         self._mean_weights = (self._mask_f32 / pupil.n_valid).ravel()  # aperture mean, (P*P,)
 
-        # --- MFT operators on the pinhole's support (rows / columns it touches) ---
+    def _set_transforms(self, method: str) -> None:
+        """The planner's choice and, for the MFT, the transforms (owned by the sensor) onto the
+        rows and columns of the focal grid that the pinhole touches."""
+        p, q = self.pupil.n_pix, self.n_fft
         k = np.rint(fftfreq(q) * q).astype(np.int64)  # signed frequency index per bin
         rows = np.flatnonzero(self.pinhole.any(axis=1))
         cols = np.flatnonzero(self.pinhole.any(axis=0))
@@ -270,7 +297,8 @@ class PointDiffractionInterferometer:
             )
             self._pinhole_box = self.pinhole[np.ix_(rows, cols)].astype(np.complex64)
 
-        # --- flat-wavefront reference, and the resolved t and g ---
+    def _resolve_gains(self, transmission: float | str, reference_gain: float | str) -> None:
+        """The flat-wavefront reference and the resolved ``t`` and ``g``."""
         flat = self._amplitude.astype(np.complex64)[None]
         self.reference_flat = self.reference_wave(flat)[0]
         mean_ref = float(np.abs(self.reference_flat[self._mask]).astype(np.float64).mean())
@@ -289,10 +317,6 @@ class PointDiffractionInterferometer:
         else:
             self.transmission = float(transmission)
             self.reference_gain = float(reference_gain)
-        #: Sum of the noiseless flat-wavefront interferogram over the grid (the exposure
-        #: reference of the detector's photon budget).
-        flat_phase = np.zeros((pupil.n_pix, pupil.n_pix), np.float32)
-        self.flat_total = float(self.interferogram(flat_phase).sum(dtype=np.float64))
 
     # ------------------------------------------------------------------ fields
     def field(self, phase: np.ndarray, amplitude: np.ndarray | None = None) -> np.ndarray:

@@ -115,6 +115,21 @@ class ShackHartmannReading:
     spots: np.ndarray | None = None
 
 
+def _check_lenslets(p: int, n_lenslets: int) -> int:
+    """``n_lenslets`` checked against the pupil grid ``P = p``: it must divide ``P`` with at
+    least 2 pupil pixels per subaperture."""
+    n = check_int("n_lenslets", n_lenslets, minimum=1)
+    if p % n:
+        divisors = [k for k in range(1, p // 2 + 1) if p % k == 0]
+        raise ValueError(f"n_lenslets={n}: must divide the pupil grid P={p} (allowed: {divisors})")
+    if p // n < 2:
+        raise ValueError(
+            f"n_lenslets={n}: each subaperture needs at least 2 x 2 pupil pixels "
+            f"(P / n_lenslets >= 2 with P={p})"
+        )
+    return n
+
+
 class ShackHartmann:
     """A Shack-Hartmann sensor on a pupil grid (see the module notes for the conventions).
 
@@ -182,20 +197,8 @@ class ShackHartmann:
     ) -> None:
         if not isinstance(pupil, Pupil):
             raise TypeError(f"pupil={pupil!r}: expected a dspgd.optics.pupil.Pupil")
-        p = pupil.n_pix
-        n = check_int("n_lenslets", n_lenslets, minimum=1)
-        if p % n:
-            divisors = [k for k in range(1, p // 2 + 1) if p % k == 0]
-            raise ValueError(
-                f"n_lenslets={n}: must divide the pupil grid P={p} (allowed: {divisors})"
-            )
-        if p // n < 2:
-            raise ValueError(
-                f"n_lenslets={n}: each subaperture needs at least 2 x 2 pupil pixels "
-                f"(P / n_lenslets >= 2 with P={p})"
-            )
         self.pupil = pupil
-        self.n_lenslets = n
+        self.n_lenslets = _check_lenslets(pupil.n_pix, n_lenslets)
         self.model = check_choice("model", model, MODELS)
         self.padding = check_int("padding", padding, minimum=1)
         self.threshold = check_real(
@@ -204,17 +207,33 @@ class ShackHartmann:
         self.min_illumination = check_real(
             "min_illumination", min_illumination, minimum=0.0, maximum=1.0, inclusive=False
         )
+        self.detector = self._checked_detector(detector)
+        self.calibrate_gain = bool(calibrate_gain)
+        self.workers = default_workers() if workers is None else check_int("workers", workers)
+        self._set_spot_grid(pixels_per_lenslet)
+        self._select_subapertures()
+        self._set_spot_model()
+        self.reference = np.zeros((2, self.n_valid), dtype=np.float32)
+        self.centroid_gain = np.ones((2, self.n_valid), dtype=np.float32)
+        self.j2_flat: np.ndarray | None = None
+        self._j2_norm = 1.0
+        self.calibrate()
+
+    # --- construction ----------------------------------------------------------------------
+
+    def _checked_detector(self, detector: Detector | None) -> Detector | None:
+        """The detector argument, checked against the model."""
         if detector is not None and not isinstance(detector, Detector):
             raise TypeError(f"detector={detector!r}: expected a dspgd.sensors.detector.Detector")
         if detector is not None and self.model == "geometric":
             raise ValueError(
                 "detector: the geometric model forms no spot images; use model='diffractive'"
             )
-        self.detector = detector
-        self.calibrate_gain = bool(calibrate_gain)
-        self.workers = default_workers() if workers is None else check_int("workers", workers)
+        return detector
 
-        m = p // n
+    def _set_spot_grid(self, pixels_per_lenslet: int | None) -> None:
+        """The sizes of a subaperture, its spot image and its detector pixels."""
+        m = self.pupil.n_pix // self.n_lenslets
         #: Pupil pixels across a subaperture, ``m``.
         self.sub_pixels = m
         #: FFT samples across a spot image, ``M = padding * m``.
@@ -232,13 +251,14 @@ class ShackHartmann:
         #: FFT bins per detector pixel (per axis), ``b = M / L``.
         self.binning = self.fft_size // self.pixels_per_lenslet
         #: Subaperture width ``d`` in metres.
-        self.subaperture_width = pupil.diameter / n
+        self.subaperture_width = self.pupil.diameter / self.n_lenslets
         #: rad/m of mean phase gradient per detector pixel of spot shift (nominal).
         self.slope_per_pixel = 2 * np.pi * self.binning / (self.padding * self.subaperture_width)
 
-        # --- subaperture selection and gather indices ---------------------------------------
-        mask = pupil.mask
-        blocks = mask.reshape(n, m, n, m).transpose(0, 2, 1, 3).reshape(n * n, m * m)
+    def _select_subapertures(self) -> None:
+        """The valid subapertures and the gather indices of their pupil pixels."""
+        p, n, m = self.pupil.n_pix, self.n_lenslets, self.sub_pixels
+        blocks = self.pupil.mask.reshape(n, m, n, m).transpose(0, 2, 1, 3).reshape(n * n, m * m)
         #: Illuminated fraction of every subaperture, ``(n*n,)`` float64.
         self.illumination = blocks.mean(axis=1)
         #: Valid subapertures, ``(n*n,)`` bool (row-major index ``row * n + col``).
@@ -254,8 +274,10 @@ class ShackHartmann:
         self._idx = np.ascontiguousarray(pix[self.valid])  # (n_valid, m*m) into P*P
         self._flat_zero = np.zeros((1, p, p), dtype=np.float32)
 
-        # --- diffractive model: amplitude blocks, centring, pixel coordinates ----------------
-        mm = self.fft_size
+    def _set_spot_model(self) -> None:
+        """The spot transform (owned by the sensor), the centring ramp, the amplitude blocks,
+        the detector pixel coordinates and, for the geometric model, its coefficients."""
+        m, mm = self.sub_pixels, self.fft_size
         # 1/m^2: the flat, fully illuminated spot has unit on-axis intensity. The ramp
         # exp(i pi (M-1) r / M) per axis shifts the spectrum by (M-1)/2 bins: the optical axis
         # lands on the centre of the M x M image (fftshift, plus half a bin when M is even, so
@@ -269,7 +291,7 @@ class ShackHartmann:
         r = np.arange(m)
         ramp = np.exp(1j * np.pi * (mm - 1) / mm * np.add.outer(r, r)) / m**2
         self._block_ramp = ramp.astype(np.complex64)
-        self._amp = self._gather(pupil.amplitude[None])[0] * self._block_ramp
+        self._amp = self._gather(self.pupil.amplitude[None])[0] * self._block_ramp
         #: Detector pixel centres from the optical axis (image centre), detector pixels, ``(L,)``.
         self.pixel_coords = (
             np.arange(self.pixels_per_lenslet) - (self.pixels_per_lenslet - 1) / 2
@@ -277,17 +299,9 @@ class ShackHartmann:
         uy, ux = np.meshgrid(self.pixel_coords, self.pixel_coords, indexing="ij")
         self._wx = ux.ravel().copy()  # x coordinate of every pixel of a flattened spot image
         self._wy = uy.ravel().copy()
-
-        # --- geometric model: finite-difference coefficients ---------------------------------
-        if self.model == "geometric":
-            a = self._gather(pupil.amplitude[None])[0].astype(np.float64)
+        if self.model == "geometric":  # finite-difference coefficients
+            a = self._gather(self.pupil.amplitude[None])[0].astype(np.float64)
             self._geo = self._difference_coefficients(a).astype(np.float32)
-
-        self.reference = np.zeros((2, self.n_valid), dtype=np.float32)
-        self.centroid_gain = np.ones((2, self.n_valid), dtype=np.float32)
-        self.j2_flat: np.ndarray | None = None
-        self._j2_norm = 1.0
-        self.calibrate()
 
     # --- geometry --------------------------------------------------------------------------
 
