@@ -36,10 +36,10 @@ from dspgd.parameters import check_parameter, check_parameters, default_of, para
 #: ``(n_valid, N^2)`` influence matrix ``H``: the same projector (a singular value
 #: ``s >= rcond s_max`` is an eigenvalue ``s^2 >= rcond^2 s_max^2`` of ``H^T H``), within
 #: 1e-6 of the largest projector entry and of the phase (``pinv`` works on the float32-rounded
-#: ``H``; tests/test_mirror.py), at a fraction of the cost. Measured on the project's 2-core
-#: machine, one thread, N = 64 on a 192 x 192 pupil (29 000 aperture pixels): ``pinv`` 297 s
-#: and 3.5 GB, the normal route 29 s and 0.86 GB (docs/scaling.md). Mirrors up to 40 x 40
-#: (every paper figure) keep ``pinv``, so their stored results do not move.
+#: ``H``; tests/test_mirror.py), at a fraction of the cost: at N = 64 on a 192 x 192 pupil
+#: (29 000 aperture pixels) about a tenth of the time and a quarter of the memory of ``pinv``
+#: (docs/scaling.md). Mirrors up to 40 x 40 (every paper figure) keep ``pinv``, so their stored
+#: results do not move.
 PINV_MAX_COMMANDS = 1600
 
 
@@ -138,7 +138,7 @@ class DeformableMirror:
             g = (self.coupling ** (d**2)).astype(np.float32)  # (P, N)
             # truncate the Gaussian's tails below tiny / eps (~1e-31) to zero: so small a
             # value changes no float32 sum, but it (and its product with any command above
-            # eps) would be or make a subnormal float, ~100x slower on some CPUs (issue #13)
+            # eps) would be or make a subnormal float, ~100x slower on some CPUs
             f32 = np.finfo(np.float32)
             g[g < f32.tiny / f32.eps] = 0.0
             self._g = g

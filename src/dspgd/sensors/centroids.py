@@ -5,11 +5,9 @@ The one implementation, shared by the simulated sensor
 (:mod:`dspgd.bench.images`), so that the same spots give the same numbers in both.
 
 The sums run through ``einsum``'s own loops (no BLAS), so each spot's result is independent
-of the batch size. One ``(S, L^2) @ (L^2, 3)`` matrix product per frame instead was measured
-faster (170 -> 20 us for the three sums of the 812 spots of 8 x 8 pixels of a 32 x 32 sensor;
-the whole reading 1.39 -> 1.31 ms), but its other rounding moved the reduced paper runs by up
-to 1.1e-6 in Strehl (fig11b's dspgd2-sh), beyond issue #13's 1e-6 for a change of arithmetic:
-not adopted.
+of the batch size. A single ``(S, L^2) @ (L^2, 3)`` matrix product per frame would be faster,
+but its rounding differs (by up to ~1e-6 in the Strehl of a closed loop), so the stored paper
+results are kept by the ``einsum`` sums.
 
 * :func:`centre_of_gravity` -- ``(sum I x, sum I y) / sum I`` per spot.
 * :func:`spot_sharpness` -- ``sum I^2 / (sum I)^2`` per spot (the paper's J2 per subaperture,

@@ -62,9 +62,8 @@ def fftw_block(q: int) -> int:
 
 
 #: A stack is shared among threads only when each gets at least this many FFTW blocks: waking
-#: a second core costs ~0.1 ms on the project's VM, as much as the transform of one image
-#: saves (measured: the two frames of one SPGD iteration, 630 against 597 us per image on
-#: one and two threads; 100 images, 843 against 430 us).
+#: a second core costs about as much as the transform of one image saves, so small stacks stay
+#: on one thread (docs/benchmarks.md).
 MIN_BLOCKS_PER_THREAD = 8
 
 #: :meth:`MatrixFourierTransform.forward` transforms stacks of small images by one product
