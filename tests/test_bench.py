@@ -39,7 +39,7 @@ from dspgd.sensors.shack_hartmann import ShackHartmann
 def screens():
     pupil = Pupil(128, 0.8)
     phase, _ = zernike_screens(
-        pupil, 6.0, n_modes=20, first=4, batch=3, seed=BatchRNG(1, [0, 1, 2]), target_rms=1.2
+        pupil, 6.0, first=4, last=20, batch=3, seed=BatchRNG(1, [0, 1, 2]), target_rms=1.2
     )
     return pupil, phase
 
@@ -118,7 +118,7 @@ class ToyBench:
         self.pupil = Pupil(32, 0.8)
         self.dm = DeformableMirror(self.pupil, 6, 0.15)
         phase, _ = zernike_screens(
-            self.pupil, 6.0, n_modes=10, first=4, batch=1, seed=3, target_rms=0.8
+            self.pupil, 6.0, first=4, last=10, batch=1, seed=3, target_rms=0.8
         )
         self.phase = phase
         self.ff = FarField(self.pupil, padding=2)
@@ -293,8 +293,8 @@ def test_run_log_is_flushed_per_iteration_and_resumes(tmp_path):
     for i in range(3):
         log.write(i, np.full(4, i), 0.1 * i, np.ones(3), 1.0, 2.0, 2, 0)
     # read by another handle while the writer is still open: every finished iteration is there
-    n, last = last_commands(path)
-    assert n == 3 and np.array_equal(last, np.full(4, 2.0))
+    n, last, clipped = last_commands(path)
+    assert n == 3 and np.array_equal(last, np.full(4, 2.0)) and clipped == 0
     log.close()
     log = RunLog(path, 4, 3, {}, resume=True)
     log.write(3, np.full(4, 3.0), 0.3, None, 1.0, 2.0, 2, 1)
@@ -318,13 +318,16 @@ def test_calibration_round_trip_and_mismatch(tmp_path):
     back = Calibration.load(tmp_path / "c.npz")
     assert back.kind == "pdi" and back.metadata["poke"] == 0.3
     np.testing.assert_array_equal(back.local_to_command, np.eye(64))
-    cfg = {
-        "_path": "b.toml",
-        "wfs": {"kind": "pdi", "channels": 8, "roi": None},
-        "mirror": {"actuators": 81},
-    }
-    with pytest.raises(ConfigError, match="n_actuators"):
-        back.check(cfg)
+    from dspgd.bench.config import load_bench
+
+    path = tmp_path / "b.toml"
+    text = BENCH.format(port=1, extra="").replace("n_actuators = 64", "n_actuators = {n}")
+    text += '[wfs]\nkind = "pdi"\n[control]\nmethod = "dspgd2-pdi"\n'
+    path.write_text(text.format(n=64).replace("[mirror]", 'wfs = "PYRO:wfs@127.0.0.1:1"\n[mirror]'))
+    back.check(load_bench(path))  # made for this bench
+    path.write_text(text.format(n=81).replace("[mirror]", 'wfs = "PYRO:wfs@127.0.0.1:1"\n[mirror]'))
+    with pytest.raises(ConfigError, match="n_actuators = 64, the config 81"):
+        back.check(load_bench(path))
 
 
 # ----------------------------------------------------------------------------- config / CLI
@@ -339,7 +342,7 @@ BENCH = """
 mirror = "PYRO:mirror@127.0.0.1:{port}"
 camera = "PYRO:camera@127.0.0.1:{port}"
 [mirror]
-actuators = 64
+n_actuators = 64
 {extra}
 """
 

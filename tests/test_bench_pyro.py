@@ -123,7 +123,7 @@ camera = "{server.uri("camera")}"
 {wfs_lines}
 truth = "{server.uri("truth")}"
 [mirror]
-actuators = {actuators}
+n_actuators = {actuators}
 gain = {refs["gain"]}
 offset = {refs["offset"]}
 [camera]
@@ -158,13 +158,13 @@ def pdi_server(tmp_path_factory):
 # ----------------------------------------------------------------------------- quick
 def test_bad_device_configs_exit_2_before_anything_moves(pdi_server, tmp_path):
     cases = [
-        ("actuators", bench_toml(pdi_server, "spgd", 97, "none"), "actuators = 97"),
+        ("actuators", bench_toml(pdi_server, "spgd", 97, "none"), "n_actuators = 97"),
         (
             "roi",
             bench_toml(pdi_server, "spgd", 64, "none").replace(
                 "[camera]", "[camera]\nroi = [0, 0, 300, 16]"
             ),
-            "roi = [0, 0, 300, 16]: outside",
+            "roi = [0, 0, 300, 16]: outside the 256 x 256 frame",
         ),
     ]
     for name, text, match in cases:

@@ -132,27 +132,26 @@ class Calibration:
             metadata=meta,
         )
 
-    def check(self, cfg: dict) -> None:
+    def check(self, cfg) -> None:
         """Refuse a calibration made for another bench (one line, :class:`ConfigError`).
 
         Parameters
         ----------
-        cfg : dict
+        cfg : dspgd.bench.config.BenchConfig
             The checked bench config (its ``wfs`` kind, channels and ROI, the mirror's
-            actuators).
+            actuator count).
         """
-        src = cfg["_path"]
         want = {
-            "kind": cfg["wfs"]["kind"],
-            "n_actuators": cfg["mirror"]["actuators"],
-            "channels": cfg["wfs"]["channels"],
-            "roi": cfg["wfs"]["roi"],
+            "kind": cfg.wfs.kind,
+            "n_actuators": cfg.mirror.n_actuators,
+            "channels": cfg.wfs.channels,
+            "roi": None if cfg.wfs.roi is None else list(cfg.wfs.roi),
         }
         have = dict(self.metadata, kind=self.kind, n_actuators=self.n_actuators)
         for key, value in want.items():
             if have.get(key) != value:
                 raise ConfigError(
-                    f"{src}: calibration {self.metadata.get('file', '')!r} has {key} = "
+                    f"{cfg.path}: calibration {self.metadata.get('file', '')!r} has {key} = "
                     f"{have.get(key)!r}, the config {value!r}: recalibrate "
                     "(dspgd bench calibrate)"
                 )

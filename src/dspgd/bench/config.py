@@ -1,9 +1,13 @@
 """The TOML bench config: devices, ROI, units, limits, settle time, method and gains.
 
-Validated before anything moves: an unknown key, a wrong type or an out-of-range value is
-one line naming the key, the value and what is allowed (:class:`ConfigError`, exit status 2).
-The checks that need the devices (reachable, actuator count, ROI inside the sensor) are made
-by :func:`dspgd.bench.run.open_bench`, still before the first pattern is sent.
+Each section is a frozen dataclass of :mod:`dspgd.parameters` fields (kind, limits, units and
+help text in one place; :mod:`dspgd.bench.sections` reads the file). Validated before anything
+moves: an unknown key, a renamed key, a wrong type or an out-of-range value is one line naming
+the key, the value and what is allowed (:class:`~dspgd.errors.ConfigError`, exit status 2).
+:func:`check_motion` refuses units whose range in radians cannot hold the method's
+perturbation or that one step would cross. The checks that need the devices (reachable, of
+the right kind, actuator count, frame shape, exposure, ROI and background against the frame)
+are made by :func:`dspgd.bench.run.open_bench`, still before the first pattern is sent.
 
 Example (the virtual bench of docs/bench.md)::
 
@@ -13,7 +17,7 @@ Example (the virtual bench of docs/bench.md)::
     wfs = "PYRO:wfs@127.0.0.1:8000"
 
     [mirror]
-    actuators = 64          # must match the device
+    n_actuators = 64        # the device's actuator count (must match the device)
     gain = 0.1              # device units per radian (or a file with one per actuator)
     offset = 0.5            # the flat pattern (or a file)
     range = [0.0, 1.0]      # what the device accepts
@@ -34,145 +38,410 @@ Example (the virtual bench of docs/bench.md)::
 
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
 from pathlib import Path
 
-from dspgd.bench.schema import REQUIRED, Key, load
+import numpy as np
+
+from dspgd.bench.methods import BENCH_METHODS, default_gains, needs_wfs
+from dspgd.bench.safety import CommandUnits, load_vector
+from dspgd.bench.sections import check_section, listed, or_file, read_sections, table
 from dspgd.errors import ConfigError
+from dspgd.parameters import parameter
 
 WFS_KINDS = ("none", "pdi", "shack-hartmann")
+FOCAL_METRICS = (
+    "strehl", "sharpness", "power_in_bucket", "mean_square_radius", "J1", "J2", "J3", "J4",
+)  # fmt: skip
 
-SCHEMA: dict[str, dict[str, Key]] = {
-    "bench": {
-        "name": Key("str", "bench", "a label for logs"),
-        "seed": Key("int", 0, "seed of the controller's perturbations", minimum=0),
-    },
-    "devices": {
-        "mirror": Key("str", REQUIRED, "Pyro URI of the deformable mirror"),
-        "camera": Key("str", REQUIRED, "Pyro URI of the focal-plane camera"),
-        "wfs": Key("str", None, "Pyro URI of the wavefront-sensor camera"),
-        "truth": Key("str", None, "virtual bench only: URI of its true-Strehl side channel"),
-        "connect_timeout": Key("float", 2.0, "seconds", minimum=0, strict=True),
-        "frame_timeout": Key("float", 5.0, "seconds", minimum=0, strict=True),
-    },
-    "mirror": {
-        "actuators": Key("int", REQUIRED, "number of actuators of the device", minimum=1),
-        "gain": Key(
-            "float|str",
-            1.0,
-            "device units per radian, or a file",
-        ),
-        "offset": Key("float|str", 0.0, "flat pattern (device units), or a file"),
-        "range": Key("floats", [0.0, 1.0], "device range [lo, hi]", length=2),
-        "stroke": Key("float", None, "further limit |u| <= stroke (rad)", minimum=0, strict=True),
-        "max_step": Key("float", None, "largest step per iteration (rad)", minimum=0, strict=True),
-        "settle_time": Key("float", 0.0, "seconds between apply and trigger", minimum=0),
-    },
-    "camera": {
-        "roi": Key("ints", None, "[y0, x0, height, width]", minimum=0, length=4),
-        "background": Key("str", None, "dark frame file"),
-        "saturation": Key("float", None, "saturated level (counts)"),
-        "metric": Key(
-            "str",
-            "strehl",
-            "global metric",
-            choices=(
-                "strehl",
-                "sharpness",
-                "power_in_bucket",
-                "mean_square_radius",
-                "J1",
-                "J2",
-                "J3",
-                "J4",
-            ),
-        ),
-        "strehl_reference": Key(
-            "float", 1.0, "diffraction-limited peak / flux", minimum=0, strict=True
-        ),
-        "sharpness_reference": Key(
-            "float", 1.0, "diffraction-limited sum I^2/(sum I)^2", minimum=0, strict=True
-        ),
-        "pixel_scale": Key("float", 1.0, "lambda/D per pixel", minimum=0, strict=True),
-        "bucket_radius": Key("float", 1.22, "J3 radius (lambda/D)", minimum=0, strict=True),
-    },
-    "wfs": {
-        "kind": Key("str", "none", "wavefront sensor", choices=WFS_KINDS),
-        "roi": Key("ints", None, "[y0, x0, height, width]", minimum=0, length=4),
-        "background": Key("str", None, "dark frame file"),
-        "saturation": Key("float", None, "saturated level (counts)"),
-        "channels": Key("int", 8, "PDI regions / lenslets across", minimum=1),
-        "threshold": Key("float", 0.0, "centre-of-gravity threshold", minimum=0, maximum=0.99),
-        "min_illumination": Key(
-            "float", 0.5, "valid lenslet flux fraction", minimum=0, maximum=1, strict=True
-        ),
-    },
-    "safety": {
-        "max_bad_frames": Key("int", 3, "bad frames in a row before abort", minimum=1),
-        "saturation_fraction": Key(
-            "float", 0.001, "saturated pixels allowed", minimum=0, maximum=1
-        ),
-        "check_frozen": Key("bool", True, "refuse frames identical to the previous one"),
-    },
-    "control": {
-        "method": Key("str", "spgd", "method", choices=()),
-        "iterations": Key("int", 100, "controller iterations", minimum=1),
-        "gains": Key("table", {}, "gains of the method"),
-    },
-    "calibration": {
-        "file": Key("str", "calibration.npz", "calibration file (relative to the config)"),
-        "poke": Key("float", 0.3, "push-pull poke amplitude (rad)", minimum=0, strict=True),
-        "threshold": Key(
-            "float",
-            0.5,
-            "registration threshold (fraction of the strongest)",
-            minimum=0,
-            maximum=1,
-            strict=True,
-        ),
-    },
+#: Keys that were renamed: ``{(section, old): new}`` (refused with one line naming the new).
+RENAMED = {("mirror", "actuators"): "n_actuators"}
+
+
+def _positive(default, units: str, help: str, optional: bool = False):
+    return parameter(
+        default, kind="float", minimum=0.0, exclusive_min=True, optional=optional, units=units,
+        help=help,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class BenchSection:
+    """``[bench]``: a label and the seed of the controller's perturbations."""
+
+    name: str = parameter("bench", kind="str", help="a label for logs and FITS headers")
+    seed: int = parameter(0, kind="int", minimum=0, help="seed of the controller's perturbations")
+
+    def __post_init__(self) -> None:
+        check_section(self)
+
+
+@dataclass(frozen=True)
+class DevicesSection:
+    """``[devices]``: the Pyro URIs and the transport's time limits."""
+
+    mirror: str = parameter(kind="str", help="Pyro URI of the deformable mirror")
+    camera: str = parameter(kind="str", help="Pyro URI of the focal-plane camera")
+    wfs: str | None = parameter(
+        None, kind="str", optional=True, help="Pyro URI of the wavefront-sensor camera"
+    )
+    truth: str | None = parameter(
+        None, kind="str", optional=True, help="virtual bench only: URI of its true-Strehl channel"
+    )
+    connect_timeout: float = _positive(2.0, "s", "an unreachable device fails in this time")
+    frame_timeout: float = _positive(
+        5.0, "s", "a device call or a frame later than this is a lost device"
+    )
+
+    def __post_init__(self) -> None:
+        check_section(self)
+
+
+@dataclass(frozen=True)
+class MirrorSection:
+    """``[mirror]``: the device's actuator count and the units ``pattern = offset + gain u``.
+
+    ``n_actuators`` is the count python-microscope's ``DeformableMirror.n_actuators`` reports
+    (every actuator of the device, whatever its layout)."""
+
+    n_actuators: int = parameter(
+        kind="int", minimum=1, help="the device's total actuator count (must match the device)"
+    )
+    gain: float | str = or_file(
+        1.0, kind="float", units="device units / rad", help="per radian, or a file (one each)"
+    )
+    offset: float | str = or_file(
+        0.0, kind="float", units="device units", help="the flat pattern, or a file (one each)"
+    )
+    range: tuple = listed(
+        (0.0, 1.0), length=2, kind="float", units="device units", help="[lo, hi] the device takes"
+    )
+    stroke: float | None = _positive(None, "rad", "further limit |u| <= stroke", optional=True)
+    max_step: float | None = _positive(
+        None, "rad", "largest change of a command per iteration", optional=True
+    )
+    settle_time: float = parameter(
+        0.0, kind="float", minimum=0.0, units="s", help="between apply and trigger"
+    )
+
+    def __post_init__(self) -> None:
+        check_section(self)
+        lo, hi = self.range
+        if not lo < hi:
+            raise ValueError(f"range={list(self.range)}: need lo < hi")
+
+
+def _roi():
+    return listed(
+        None, length=4, kind="int", minimum=0, optional=True, units="px",
+        help="[y0, x0, height, width] in the camera's frame",
+    )  # fmt: skip
+
+
+def _background():
+    return parameter(
+        None, kind="str", optional=True,
+        help="dark frame file (.npy or text) of the frame's or the ROI's shape",
+    )  # fmt: skip
+
+
+def _saturation():
+    return parameter(
+        None, kind="float", optional=True, units="counts", help="raw level of a saturated pixel"
+    )
+
+
+@dataclass(frozen=True)
+class CameraSection:
+    """``[camera]``: the focal-plane camera's ROI, background, saturation and global metric."""
+
+    roi: tuple | None = _roi()
+    background: str | None = _background()
+    saturation: float | None = _saturation()
+    metric: str = parameter("strehl", kind="str", choices=FOCAL_METRICS, help="global metric")
+    strehl_reference: float = _positive(1.0, "", "diffraction-limited peak / flux")
+    sharpness_reference: float = _positive(1.0, "", "diffraction-limited sum I^2 / (sum I)^2")
+    pixel_scale: float = _positive(1.0, "lambda/D per px", "focal-plane pixel (J1, J3)")
+    bucket_radius: float = _positive(1.22, "lambda/D", "J3 bucket radius")
+
+    def __post_init__(self) -> None:
+        check_section(self)
+
+
+@dataclass(frozen=True)
+class WfsSection:
+    """``[wfs]``: the wavefront-sensor camera and its local metrics."""
+
+    kind: str = parameter("none", kind="str", choices=WFS_KINDS, help="wavefront sensor")
+    roi: tuple | None = _roi()
+    background: str | None = _background()
+    saturation: float | None = _saturation()
+    channels: int = parameter(8, kind="int", minimum=1, help="PDI regions / lenslets across")
+    threshold: float = parameter(
+        0.0, kind="float", minimum=0.0, maximum=0.99, help="centre-of-gravity threshold"
+    )
+    min_illumination: float = parameter(
+        0.5, kind="float", minimum=0.0, maximum=1.0, exclusive_min=True,
+        help="flux of a valid lenslet (fraction of the brightest)",
+    )  # fmt: skip
+
+    def __post_init__(self) -> None:
+        check_section(self)
+
+
+@dataclass(frozen=True)
+class SafetySection:
+    """``[safety]``: the frame watchdog."""
+
+    max_bad_frames: int = parameter(
+        3, kind="int", minimum=1, help="stale, frozen or saturated frames in a row before abort"
+    )
+    saturation_fraction: float = parameter(
+        0.001, kind="float", minimum=0.0, maximum=1.0, help="saturated pixels a good frame may have"
+    )
+    check_frozen: bool = parameter(
+        True, kind="bool", help="refuse frames identical to the previous one"
+    )
+
+    def __post_init__(self) -> None:
+        check_section(self)
+
+
+@dataclass(frozen=True)
+class ControlSection:
+    """``[control]``: the method, its iterations and its gains."""
+
+    method: str = parameter("spgd", kind="str", choices=BENCH_METHODS, help="controller")
+    iterations: int = parameter(100, kind="int", minimum=1, help="controller iterations")
+    gains: dict = table(kind="float", help="gains of the method (defaults: docs/methods.md)")
+
+    def __post_init__(self) -> None:
+        check_section(self)
+
+
+@dataclass(frozen=True)
+class CalibrationSection:
+    """``[calibration]``: the calibration file and the push-pull pokes."""
+
+    file: str = parameter("calibration.npz", kind="str", help="relative to the config")
+    poke: float = _positive(0.3, "rad", "push-pull poke amplitude")
+    threshold: float = parameter(
+        0.5, kind="float", minimum=0.0, maximum=1.0, exclusive_min=True,
+        help="registration threshold (fraction of the strongest response)",
+    )  # fmt: skip
+
+    def __post_init__(self) -> None:
+        check_section(self)
+
+
+#: The sections of a bench config, in file order.
+SECTIONS: dict[str, type] = {
+    "bench": BenchSection,
+    "devices": DevicesSection,
+    "mirror": MirrorSection,
+    "camera": CameraSection,
+    "wfs": WfsSection,
+    "safety": SafetySection,
+    "control": ControlSection,
+    "calibration": CalibrationSection,
 }
 
 
-def load_bench(path: str | Path) -> dict:
-    """The validated bench config; file paths made absolute (relative to the config)."""
-    from dspgd.bench.methods import BENCH_METHODS, needs_wfs
+@dataclass(frozen=True)
+class BenchConfig:
+    """A checked bench config: one attribute per section, file names made absolute.
 
-    SCHEMA["control"]["method"] = Key("str", "spgd", "method", choices=BENCH_METHODS)
+    Attributes
+    ----------
+    path : str
+        The TOML file (the messages name it).
+    bench, devices, mirror, camera, wfs, safety, control, calibration
+        The sections (:data:`SECTIONS`); ``mirror.gain`` / ``mirror.offset`` given as files
+        hold the float64 ``(n_actuators,)`` vectors read from them.
+    """
+
+    path: str
+    bench: BenchSection
+    devices: DevicesSection
+    mirror: MirrorSection
+    camera: CameraSection
+    wfs: WfsSection
+    safety: SafetySection
+    control: ControlSection
+    calibration: CalibrationSection
+
+    def with_method(self, method: str) -> BenchConfig:
+        """The config with ``[control] method`` set (``--method``), checked like the file.
+
+        Raises
+        ------
+        ConfigError
+            One line, for a method that does not run on a bench or needs another sensor.
+        """
+        if method not in BENCH_METHODS:
+            allowed = ", ".join(BENCH_METHODS)
+            raise ConfigError(f"--method {method!r}: allowed on a bench: {allowed}")
+        kind = needs_wfs(method)
+        if kind != "none" and self.wfs.kind != kind:
+            raise ConfigError(f"--method {method}: needs [wfs] kind = {kind!r}")
+        control = dataclasses.replace(self.control, method=method)
+        return dataclasses.replace(self, control=control)
+
+    def as_dict(self) -> dict:
+        """The config as nested plain values (for the run log's ``config`` attribute)."""
+        out = {}
+        for name in SECTIONS:
+            section = dataclasses.asdict(getattr(self, name))
+            out[name] = {
+                k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in section.items()
+            }
+        return out
+
+
+def _absolute(sections: dict, base: Path) -> dict:
+    files = {"mirror": ("gain", "offset"), "camera": ("background",), "wfs": ("background",)}
+    files["calibration"] = ("file",)
+    for name, keys in files.items():
+        values = {k: getattr(sections[name], k) for k in keys}
+        changes = {k: str(base / v) for k, v in values.items() if isinstance(v, str)}
+        sections[name] = dataclasses.replace(sections[name], **changes)
+    return sections
+
+
+def load_bench(path: str | Path) -> BenchConfig:
+    """The checked bench config; file names made absolute (relative to the config).
+
+    Parameters
+    ----------
+    path : str or pathlib.Path
+        The TOML file.
+
+    Returns
+    -------
+    BenchConfig
+        The config; gain and offset files already read.
+
+    Raises
+    ------
+    ConfigError
+        One line naming the key, the value and what is allowed.
+    """
     path = Path(path)
-    cfg = load(path, SCHEMA)
-    base = path.resolve().parent
-    for section, key in (
-        ("mirror", "gain"),
-        ("mirror", "offset"),
-        ("camera", "background"),
-        ("wfs", "background"),
-        ("calibration", "file"),
-    ):
-        if isinstance(cfg[section][key], str):
-            cfg[section][key] = str(base / cfg[section][key])
-    from dspgd.bench.safety import load_vector
-
-    n = cfg["mirror"]["actuators"]
+    src = str(path)
+    s = _absolute(read_sections(path, SECTIONS, RENAMED), path.resolve().parent)
+    m = s["mirror"]
+    vectors = {}
     for key in ("gain", "offset"):  # files read now: a bad file stops before any connection
-        if isinstance(cfg["mirror"][key], str):
+        if isinstance(getattr(m, key), str):
             try:
-                cfg["mirror"][key] = load_vector(cfg["mirror"][key], n, f"[mirror] {key}")
+                vectors[key] = load_vector(getattr(m, key), m.n_actuators, f"[mirror] {key}")
             except ValueError as exc:
-                raise ConfigError(f"{path}: {exc}") from None
-    for section in ("camera", "wfs"):
-        bg = cfg[section]["background"]
+                raise ConfigError(f"{src}: {exc}") from None
+    s["mirror"] = dataclasses.replace(m, **vectors)
+    for name in ("camera", "wfs"):
+        bg = s[name].background
         if bg is not None and not Path(bg).is_file():
-            raise ConfigError(f"{path}: [{section}] background = {bg!r}: no such file")
-    lo, hi = cfg["mirror"]["range"]
-    if not lo < hi:
-        raise ConfigError(f"{path}: [mirror] range = {[lo, hi]}: need lo < hi")
-    method = cfg["control"]["method"]
+            raise ConfigError(f"{src}: [{name}] background = {bg!r}: no such file")
+    method, wfs = s["control"].method, s["wfs"].kind
     kind = needs_wfs(method)
-    if kind != "none" and cfg["wfs"]["kind"] != kind:
-        raise ConfigError(
-            f"{path}: [wfs] kind = {cfg['wfs']['kind']!r}: method {method} needs {kind!r}"
-        )
-    if cfg["wfs"]["kind"] != "none" and cfg["devices"]["wfs"] is None:
-        raise ConfigError(f"{path}: [devices] wfs is missing: [wfs] kind = {cfg['wfs']['kind']!r}")
-    cfg["_path"] = str(path)
+    if kind != "none" and wfs != kind:
+        raise ConfigError(f"{src}: [wfs] kind = {wfs!r}: method {method} needs {kind!r}")
+    if wfs != "none" and s["devices"].wfs is None:
+        raise ConfigError(f"{src}: [devices] wfs is missing: [wfs] kind = {wfs!r}")
+    cfg = BenchConfig(src, **s)
+    units(cfg)
     return cfg
+
+
+def units(cfg: BenchConfig, n: int | None = None) -> CommandUnits:
+    """The mirror's :class:`~dspgd.bench.safety.CommandUnits` of a config.
+
+    Parameters
+    ----------
+    cfg : BenchConfig
+        The config.
+    n : int, optional
+        Actuators (default ``[mirror] n_actuators``).
+
+    Raises
+    ------
+    ConfigError
+        One line (a zero gain, a flat offset outside the range).
+    """
+    m = cfg.mirror
+    n = m.n_actuators if n is None else n
+    try:
+        return CommandUnits(n, m.gain, m.offset, m.range, m.stroke)
+    except ValueError as exc:
+        raise ConfigError(f"{cfg.path}: [mirror] {exc}") from None
+
+
+def perturbation(cfg: BenchConfig) -> tuple[str, float]:
+    """The gain that sets the amplitude of the method's test commands, and its value.
+
+    Returns
+    -------
+    name : str
+        ``"tau"`` (the perturbation of the SPGD family) or ``"poke"`` (the WFC's
+        interaction-matrix pokes).
+    value : float
+        In rad: ``[control] gains`` if given there, else the method's default.
+    """
+    gains = dict(default_gains(cfg.control.method), **cfg.control.gains)
+    name = "tau" if "tau" in gains else "poke"
+    return name, float(gains[name])
+
+
+def check_motion(cfg: BenchConfig, amplitude: tuple[str, float] | None = None) -> None:
+    """Refuse units whose range in radians cannot hold the test commands, or that one step
+    would cross: a loop with such units would clip every actuator every frame and drive the
+    mirror from one end of its range to the other.
+
+    The rule, per actuator: the range in radians (from ``range``, ``gain``, ``offset`` and
+    ``stroke``) must be at least ``2 a`` wide, ``a`` the perturbation (``tau``) or poke
+    amplitude (both signs of a test command fit), and ``max_step`` must be below its width.
+
+    Parameters
+    ----------
+    cfg : BenchConfig
+        The config.
+    amplitude : tuple of (str, float), optional
+        The test-command amplitude and the key that sets it (default :func:`perturbation`;
+        ``("[calibration] poke", poke)`` for a calibration).
+
+    Raises
+    ------
+    ConfigError
+        One line naming the key that makes the range too narrow, its value and the bound.
+    """
+    m = cfg.mirror
+    if amplitude is None:
+        key, a = perturbation(cfg)
+        name = f"[control] gains.{key}"
+    else:
+        name, a = amplitude
+    u = units(cfg)
+    width = u.range[1] - u.range[0]
+    k = int(np.argmin(width))
+    w = float(width[k])
+    src = f"{cfg.path}: [mirror]"
+    span = float(m.range[1] - m.range[0])
+    g = float(np.abs(u.gain[k]))
+    if w < 2 * a and span / g >= 2 * a:  # the stroke is what makes it narrow
+        raise ConfigError(
+            f"{src} stroke = {m.stroke!r}: leaves {w:.3g} rad at actuator {k}, less than the "
+            f"test commands +-{a:g} rad ({name}) need: need stroke >= {a:g}"
+        )
+    if w < 2 * a:
+        gain = m.gain if np.ndim(m.gain) == 0 else f"{g:g} (actuator {k} of the file)"
+        raise ConfigError(
+            f"{src} gain = {gain}: the range {list(m.range)} is {w:.3g} rad wide, less than "
+            f"the test commands +-{a:g} rad ({name}) need: need |gain| <= "
+            f"{span / (2 * a):.3g} device units per rad"
+        )
+    if m.max_step is not None and m.max_step >= w:
+        raise ConfigError(
+            f"{src} max_step = {m.max_step!r}: one step would cross the whole range "
+            f"({w:.3g} rad wide at actuator {k}): need max_step < {w:.3g}"
+        )

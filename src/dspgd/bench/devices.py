@@ -25,7 +25,10 @@ second client connection (another thread) blocks forever (found on the virtual b
 ``dspgd bench run`` against the same server hung on its first frame).
 
 Transport errors (``Pyro4.errors.CommunicationError``: closed connection, refused, timeout) are
-turned into :class:`~dspgd.errors.DeviceLost` naming the device.
+turned into :class:`~dspgd.errors.DeviceLost` naming the device; a camera lost that way is not
+called again (closing it does not wait on the transport a second time). A device of the wrong
+kind (a mirror URI that names a camera) is refused on connect with one line
+(:class:`~dspgd.errors.ConfigError`).
 """
 
 from __future__ import annotations
@@ -36,7 +39,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from dspgd.errors import DeviceLost
+from dspgd.errors import ConfigError, DeviceLost
 
 
 def _transport_errors() -> tuple[type[BaseException], ...]:
@@ -45,6 +48,46 @@ def _transport_errors() -> tuple[type[BaseException], ...]:
     except ImportError:  # pragma: no cover - the bench extra is not installed
         return (ConnectionError, TimeoutError)
     return (Pyro4.errors.CommunicationError, ConnectionError, TimeoutError, OSError)
+
+
+#: What each role needs of its device (python-microscope's names).
+NEEDS = {
+    "mirror": ("apply_pattern", "n_actuators"),
+    "camera": ("trigger", "set_client", "get_sensor_shape", "get_roi", "get_binning"),
+}
+
+
+def _kind_of(device) -> str:
+    if all(hasattr(device, a) for a in NEEDS["mirror"]):
+        return "a deformable mirror"
+    if all(hasattr(device, a) for a in NEEDS["camera"]):
+        return "a camera"
+    return "neither a deformable mirror nor a camera"
+
+
+def check_kind(device, role: str, name: str) -> None:
+    """Refuse a device that lacks what ``role`` needs (one line).
+
+    Parameters
+    ----------
+    device : object
+        A python-microscope device or a client of one.
+    role : {"mirror", "camera"}
+        What it must be.
+    name : str
+        Its role and address, for the message.
+
+    Raises
+    ------
+    ConfigError
+        Naming the device, what it is and what was expected.
+    """
+    missing = [a for a in NEEDS[role] if not hasattr(device, a)]
+    if missing:
+        want = "a deformable mirror" if role == "mirror" else "a camera"
+        raise ConfigError(
+            f"{name}: is {_kind_of(device)}, not {want} (no {', '.join(missing)}): check the URI"
+        )
 
 
 class CallableMirror:
@@ -125,6 +168,7 @@ class MicroscopeMirror:
         self.name = str(name)
         errors = _transport_errors()
         try:
+            check_kind(device, "mirror", self.name)
             self.n_actuators = int(device.n_actuators)
             _software_trigger(device)
             device.enable()
@@ -184,8 +228,11 @@ class MicroscopeCamera:
         self.name = str(name)
         self.timeout = float(timeout)
         self._outstanding = 0
+        #: True once the device stopped answering: it is not called again.
+        self.lost = False
         errors = _transport_errors()
         try:
+            check_kind(device, "camera", self.name)
             _software_trigger(device)
             if hasattr(device, "_buffer"):  # a DataClient: enable() registers it as client
                 self._buffer = device._buffer
@@ -196,9 +243,20 @@ class MicroscopeCamera:
                 device.set_client(receiver)
                 device.enable()
             self.sensor_shape = tuple(int(v) for v in device.get_sensor_shape())
+            roi, binning = device.get_roi(), device.get_binning()
+            #: ``(rows, columns)`` of the frames the camera sends (its ROI over its binning).
+            self.frame_shape = (int(roi[3]) // int(binning[1]), int(roi[2]) // int(binning[0]))
+            #: Seconds per frame: the longer of the exposure and the cycle time (0: unknown).
+            self.frame_time = max(
+                float(device.get_exposure_time() or 0.0), float(device.get_cycle_time() or 0.0)
+            )
         except errors as exc:
             raise DeviceLost(self.name, exc) from exc
         self._errors = errors
+
+    def _lost(self, cause) -> DeviceLost:
+        self.lost = True
+        return DeviceLost(self.name, cause)
 
     def grab(self) -> tuple[np.ndarray, float]:
         """Software-trigger the camera and wait for that trigger's frame.
@@ -218,7 +276,7 @@ class MicroscopeCamera:
         try:
             self.device.trigger()
         except self._errors as exc:
-            raise DeviceLost(self.name, exc) from exc
+            raise self._lost(exc) from exc
         self._outstanding += 1
         deadline = time.monotonic() + self.timeout
         while True:
@@ -227,12 +285,12 @@ class MicroscopeCamera:
                 data, timestamp = self._buffer.get(timeout=min(max(left, 0.0), PING_AFTER))
             except queue.Empty:
                 if time.monotonic() >= deadline:
-                    raise DeviceLost(self.name, f"no frame within {self.timeout:g} s") from None
+                    raise self._lost(f"no frame within {self.timeout:g} s") from None
                 self._ping()  # a late frame: is the device still there?
                 continue
             self._outstanding -= 1
             if isinstance(data, Exception):
-                raise DeviceLost(self.name, data)
+                raise self._lost(data)
             if self._outstanding == 0:
                 return np.asarray(data), float(timestamp)
 
@@ -241,10 +299,12 @@ class MicroscopeCamera:
         try:
             self.device.get_is_enabled()
         except self._errors as exc:
-            raise DeviceLost(self.name, exc) from exc
+            raise self._lost(exc) from exc
 
     def close(self) -> None:
-        """Stop sending frames to this receiver."""
+        """Stop sending frames to this receiver (no call to a camera that was lost)."""
+        if self.lost:
+            return
         try:
             self.device.set_client(None)
         except Exception:  # noqa: BLE001 - the device may be gone

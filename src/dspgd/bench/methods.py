@@ -35,7 +35,14 @@ def needs_wfs(method: str) -> str:
     -------
     {"none", "pdi", "shack-hartmann"}
         The sensor kind.
+
+    Raises
+    ------
+    ConfigError
+        One line listing the allowed methods, for a method that does not run on a bench.
     """
+    if method not in _WFS:
+        raise ConfigError(f"method={method!r}: allowed on a bench: {', '.join(BENCH_METHODS)}")
     return _WFS[method]
 
 

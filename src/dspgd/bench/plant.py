@@ -4,8 +4,10 @@ one wavefront-sensor camera.
 One frame = clip the command vector into the range, convert it to device units, apply it,
 wait the settle time, grab the focal-plane camera (and the wavefront-sensor camera), check the
 frames (:class:`~dspgd.bench.safety.Watchdog`) and turn them into the global metric and the
-local metrics. Every frame is timestamped; :meth:`BenchPlant.statistics` reports the loop rate
-and the latency (apply to last image received).
+local metrics; a metric that is not finite (a frame with no light: 0 / 0) raises
+:class:`~dspgd.errors.SafetyError` at once. Every frame is timestamped;
+:meth:`BenchPlant.statistics` reports the loop rate and the latency (apply to last image
+received).
 
 Local metrics (``local``): a :class:`PDILocal` (region intensities, maximised) or a
 :class:`ShackHartmannLocal` (``S_r`` minimised or ``J2`` maximised, per subaperture or, with a
@@ -274,13 +276,19 @@ class BenchPlant:
         Returns
         -------
         metric : float
-            The global metric of the focal-plane frame.
+            The global metric of the focal-plane frame (finite).
         local : numpy.ndarray or None
             The local metrics (None without a wavefront sensor).
         centroids : numpy.ndarray or None
             Shack-Hartmann centroids (None without one).
         timestamp : float
             The focal-plane camera's time stamp (s).
+
+        Raises
+        ------
+        SafetyError
+            For a non-finite command, a metric or a local metric that is not finite, or
+            ``max_bad_frames`` bad frames in a row.
         """
         start = time.perf_counter()
         if self._t0 is None:
@@ -291,10 +299,20 @@ class BenchPlant:
                 pass
         image, stamp = self.grab(self.camera, self.camera_pipeline)
         metric = float(self.metric.evaluate(image))
+        if not np.isfinite(metric):
+            raise SafetyError(
+                f"{self.camera.name}: metric {self.metric.name} = {metric} (a frame with no "
+                "light, or a background above the signal)"
+            )
         local = cent = None
         if self.local is not None:
             wimage, _ = self.grab(self.wfs, self.wfs_pipeline)
             local, cent = self.local.evaluate(wimage)
+            if not np.all(np.isfinite(local)):
+                raise SafetyError(
+                    f"{self.wfs.name}: {np.count_nonzero(~np.isfinite(local))} local metrics are "
+                    "not finite (a frame with no light on the sensor)"
+                )
         end = time.perf_counter()
         self._latency.append(end - start)
         self._stamps.append(end)

@@ -1,10 +1,12 @@
 """Open a bench from its config, run the closed loop, calibrate, flatten.
 
-Order of a run: validate the config, connect every device (bounded timeouts), check the
-actuator count and the ROIs against the devices, load units, flat file and calibration: only
-then does the first pattern move the mirror. The loop writes each finished iteration to the
-run log; any exception, SIGINT or lost device stops it, sends the mirror to flat (when the
-mirror still answers) and saves the last good commands (``last_good.npy`` and FITS).
+Order of a run: validate the config (units included: :func:`dspgd.bench.config.check_motion`),
+connect every device (bounded timeouts) and check its kind, check the actuator count, the
+cameras' exposure against ``frame_timeout``, the ROIs and the backgrounds against the frames
+the cameras send, load the calibration: only then does the first pattern move the mirror. The
+loop writes each finished iteration to the run log; any exception, SIGINT, lost device or
+non-finite metric stops it, sends the mirror to flat (when the mirror still answers) and saves
+the last good commands (``last_good.npy`` and FITS). A dry run saves no commands.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 
 from dspgd.bench import methods as bench_methods
 from dspgd.bench.calibration import Calibration
+from dspgd.bench.config import BenchConfig, check_motion, units
 from dspgd.bench.devices import MicroscopeCamera, MicroscopeMirror, connect, release
 from dspgd.bench.images import (
     FocalMetric,
@@ -28,14 +31,16 @@ from dspgd.bench.images import (
     ShackHartmannImage,
 )
 from dspgd.bench.plant import BenchPlant, PDILocal, ShackHartmannLocal
-from dspgd.bench.runlog import RunLog, save_fits
-from dspgd.bench.safety import CommandUnits, Watchdog, load_vector
-from dspgd.errors import ConfigError, DeviceLost
+from dspgd.bench.runlog import LastRecord, RunLog, last_commands, save_fits
+from dspgd.bench.safety import Watchdog
+from dspgd.errors import ConfigError, DeviceLost, SafetyError
 from dspgd.random import BatchRNG, Stream
 
 LOG_NAME = "run.nc"
 #: A progress line every this many iterations.
 PROGRESS_EVERY = 10
+#: ``frame_timeout`` must be at least this many times a camera's frame time.
+FRAME_TIMEOUT_MARGIN = 2.0
 
 
 @dataclass
@@ -57,7 +62,7 @@ class Bench:
     truth: object | None = None
 
     def close(self) -> None:
-        """Stop the cameras' receivers and release the Pyro clients."""
+        """Stop the cameras' receivers (not those lost) and release the Pyro clients."""
         for cam in (self.plant.camera, self.plant.wfs):
             if cam is not None and hasattr(cam, "close"):
                 cam.close()
@@ -65,37 +70,71 @@ class Bench:
             release(c)
 
 
-def _roi_inside(src: str, section: str, roi, shape) -> None:
-    if roi is None:
-        return
-    y0, x0, h, w = roi
-    if h < 1 or w < 1 or y0 + h > shape[0] or x0 + w > shape[1]:
+def _check_camera(cfg: BenchConfig, section: str, camera: MicroscopeCamera) -> None:
+    """The ROI inside the frame, the frame time against ``frame_timeout``."""
+    src, rows, cols = cfg.path, *camera.frame_shape
+    roi = getattr(cfg, section).roi
+    if roi is not None:
+        y0, x0, h, w = roi
+        if h < 1 or w < 1 or y0 + h > rows or x0 + w > cols:
+            raise ConfigError(
+                f"{src}: [{section}] roi = {list(roi)}: outside the {rows} x {cols} frame of "
+                f"{camera.name} (need y0 + height <= {rows}, x0 + width <= {cols}, sizes >= 1)"
+            )
+    ft, need = cfg.devices.frame_timeout, FRAME_TIMEOUT_MARGIN * camera.frame_time
+    if ft < need:
         raise ConfigError(
-            f"{src}: [{section}] roi = {list(roi)}: outside the {shape[0]} x {shape[1]} sensor "
-            f"(need y0 + height <= {shape[0]}, x0 + width <= {shape[1]}, sizes >= 1)"
+            f"{src}: [devices] frame_timeout = {ft!r}: {camera.name} takes "
+            f"{camera.frame_time:g} s per frame (exposure or cycle time): need frame_timeout "
+            f">= {need:g} s ({FRAME_TIMEOUT_MARGIN:g} frame times), or a shorter exposure"
         )
 
 
-def _vector(value, n: int, name: str) -> np.ndarray:
-    if isinstance(value, str):
-        try:
-            return load_vector(value, n, name)
-        except ValueError as exc:
-            raise ConfigError(str(exc)) from None
-    return np.broadcast_to(np.asarray(value, np.float64), (n,)).copy()
-
-
-def _background(path: str | None, name: str):
-    if path is None:
+def _background(cfg: BenchConfig, section: str, camera: MicroscopeCamera | None):
+    """The dark frame of ``[section] background``, of the frame's shape or the ROI's."""
+    s = getattr(cfg, section)
+    if s.background is None or camera is None:
         return None
-    p = Path(path)
-    if not p.is_file():
-        raise ConfigError(f"{name}={path!r}: no such file")
-    return np.load(p) if p.suffix == ".npy" else np.loadtxt(p)
+    key = f"{cfg.path}: [{section}] background = {s.background!r}"
+    p = Path(s.background)
+    try:
+        bg = np.load(p) if p.suffix == ".npy" else np.loadtxt(p)
+    except Exception as exc:  # noqa: BLE001 - any reader failure is one line
+        raise ConfigError(f"{key}: cannot read it ({exc})") from None
+    shapes = [tuple(camera.frame_shape)] + ([] if s.roi is None else [tuple(s.roi[2:])])
+    if bg.shape not in shapes or not np.all(np.isfinite(bg)):
+        allowed = " or ".join(f"{r} x {c}" for r, c in shapes)
+        raise ConfigError(
+            f"{key}: a {' x '.join(map(str, bg.shape))} array: need {allowed} finite values "
+            f"(the frame of {camera.name}{'' if s.roi is None else ' or the ROI'})"
+        )
+    return bg
+
+
+def _connect(cfg: BenchConfig) -> tuple[list, MicroscopeMirror, MicroscopeCamera, object, object]:
+    dev, clients = cfg.devices, []
+    ct, ft = dev.connect_timeout, dev.frame_timeout
+    try:
+        clients.append(connect(dev.mirror, "mirror", ct, ft))
+        mirror = MicroscopeMirror(clients[-1], f"mirror {dev.mirror}")
+        clients.append(connect(dev.camera, "camera", ct, ft, data=True))
+        camera = MicroscopeCamera(clients[-1], f"camera {dev.camera}", ft)
+        wfs = truth = None
+        if cfg.wfs.kind != "none":
+            clients.append(connect(dev.wfs, "wfs", ct, ft, data=True))
+            wfs = MicroscopeCamera(clients[-1], f"wfs {dev.wfs}", ft)
+        if dev.truth is not None:
+            truth = connect(dev.truth, "truth", ct, ft)
+            clients.append(truth)
+    except Exception:
+        for c in clients:
+            release(c)
+        raise
+    return clients, mirror, camera, wfs, truth
 
 
 def open_bench(
-    cfg: dict,
+    cfg: BenchConfig,
     dry_run: bool = False,
     local: str | None = "method",
     calibration: Calibration | None = None,
@@ -104,7 +143,7 @@ def open_bench(
 
     Parameters
     ----------
-    cfg : dict
+    cfg : BenchConfig
         The checked bench config (:func:`dspgd.bench.config.load_bench`).
     dry_run : bool, default False
         The plant exercises the devices but never sends the controller's commands.
@@ -124,32 +163,9 @@ def open_bench(
     ConfigError, DeviceLost
         One line, naming the device or the config key.
     """
-    src = cfg["_path"]
-    dev = cfg["devices"]
-    ct, ft = dev["connect_timeout"], dev["frame_timeout"]
-    clients = []
+    clients, mirror, camera, wfs, truth = _connect(cfg)
     try:
-        mc = connect(dev["mirror"], "mirror", ct, ft)
-        clients.append(mc)
-        cc = connect(dev["camera"], "camera", ct, ft, data=True)
-        clients.append(cc)
-        wc = None
-        if cfg["wfs"]["kind"] != "none":
-            wc = connect(dev["wfs"], "wfs", ct, ft, data=True)
-            clients.append(wc)
-        truth = None
-        if dev["truth"] is not None:
-            truth = connect(dev["truth"], "truth", ct, ft)
-            clients.append(truth)
-        mirror = MicroscopeMirror(mc, f"mirror {dev['mirror']}")
-        camera = MicroscopeCamera(cc, f"camera {dev['camera']}", ft)
-        wfs = None if wc is None else MicroscopeCamera(wc, f"wfs {dev['wfs']}", ft)
-    except DeviceLost:
-        for c in clients:
-            release(c)
-        raise
-    try:
-        plant = _plant(cfg, src, mirror, camera, wfs, dry_run, local, calibration)
+        plant = _plant(cfg, mirror, camera, wfs, dry_run, local, calibration)
     except Exception:
         for c in clients:
             release(c)
@@ -157,102 +173,83 @@ def open_bench(
     return Bench(plant, clients, truth)
 
 
-def _plant(cfg, src, mirror, camera, wfs, dry_run, local, calibration) -> BenchPlant:
-    m = cfg["mirror"]
-    if mirror.n_actuators != m["actuators"]:
+def _calibration(cfg: BenchConfig, calibration: Calibration | None) -> Calibration:
+    calibration = calibration or Calibration.load(cfg.calibration.file)
+    calibration.check(cfg)
+    return calibration
+
+
+def _local(cfg: BenchConfig, wfs, wfs_pipe: ImagePipeline, local, calibration):
+    """The local-metric adapter and the registration (None, None without one)."""
+    w = cfg.wfs
+    kind = bench_methods.local_kind(cfg.control.method) if local == "method" else None
+    if local != "raw" and kind is None:
+        return None, None
+    if w.kind == "pdi":
+        side = wfs.frame_shape if w.roi is None else tuple(w.roi[2:])
+        if side[0] != side[1] or side[0] % w.channels:
+            raise ConfigError(
+                f"{cfg.path}: [wfs] roi = {w.roi}: the PDI pupil ROI must be square with a side "
+                f"divisible by channels = {w.channels} (it is {side})"
+            )
+        adapter = PDILocal(PDIImage(side[0], w.channels))
+        if local == "raw":
+            return adapter, None
+        return adapter, _calibration(cfg, calibration).local_to_command
+    if local == "raw":  # register the lenslet grid on a frame taken now (flat mirror)
+        image, _ = wfs_pipe.process(wfs.grab()[0])
+        grid = LensletGrid.find(image, w.channels, w.min_illumination)
+        return ShackHartmannLocal(ShackHartmannImage(grid, w.threshold), "sr"), None
+    cal = _calibration(cfg, calibration)
+    g = cal.grid
+    grid = LensletGrid(
+        g["n_lenslets"], g["pixels"], tuple(g["origin"]), tuple(g["pitch"]),
+        np.asarray(g["valid"], bool),
+    )  # fmt: skip
+    sh = ShackHartmannImage(grid, w.threshold)
+    return ShackHartmannLocal(sh, kind, cal.membership), None
+
+
+def _plant(cfg: BenchConfig, mirror, camera, wfs, dry_run, local, calibration) -> BenchPlant:
+    m, c, w, s = cfg.mirror, cfg.camera, cfg.wfs, cfg.safety
+    if mirror.n_actuators != m.n_actuators:
         raise ConfigError(
-            f"{src}: [mirror] actuators = {m['actuators']}: the device {mirror.name} has "
+            f"{cfg.path}: [mirror] n_actuators = {m.n_actuators}: the device {mirror.name} has "
             f"{mirror.n_actuators}"
         )
-    _roi_inside(src, "camera", cfg["camera"]["roi"], camera.sensor_shape)
+    _check_camera(cfg, "camera", camera)
     if wfs is not None:
-        _roi_inside(src, "wfs", cfg["wfs"]["roi"], wfs.sensor_shape)
-    n = mirror.n_actuators
-    try:
-        units = CommandUnits(
-            n,
-            _vector(m["gain"], n, "[mirror] gain"),
-            _vector(m["offset"], n, "[mirror] offset"),
-            m["range"],
-            m["stroke"],
-        )
-    except ValueError as exc:
-        raise ConfigError(f"{src}: {exc}") from None
-    c = cfg["camera"]
+        _check_camera(cfg, "wfs", wfs)
     metric = FocalMetric(
-        c["metric"],
-        c["strehl_reference"],
-        c["sharpness_reference"],
-        c["pixel_scale"],
-        c["bucket_radius"],
+        c.metric, c.strehl_reference, c.sharpness_reference, c.pixel_scale, c.bucket_radius
     )
-    cam_pipe = ImagePipeline(
-        c["roi"], _background(c["background"], "[camera] background"), c["saturation"]
-    )
-    w = cfg["wfs"]
-    wfs_pipe = ImagePipeline(
-        w["roi"], _background(w["background"], "[wfs] background"), w["saturation"]
-    )
-    adapter, registration = None, None
-    kind = bench_methods.local_kind(cfg["control"]["method"]) if local == "method" else None
-    if local == "raw" or kind is not None:
-        if w["kind"] == "pdi":
-            roi_shape = wfs.sensor_shape if w["roi"] is None else tuple(w["roi"][2:])
-            if roi_shape[0] != roi_shape[1] or roi_shape[0] % w["channels"]:
-                raise ConfigError(
-                    f"{src}: [wfs] roi = {w['roi']}: the PDI pupil ROI must be square with a side "
-                    f"divisible by channels = {w['channels']} (it is {roi_shape})"
-                )
-            adapter = PDILocal(PDIImage(roi_shape[0], w["channels"]))
-            if local == "method":
-                calibration = calibration or Calibration.load(cfg["calibration"]["file"])
-                calibration.check(cfg)
-                registration = calibration.local_to_command
-        else:
-            if local == "method":
-                calibration = calibration or Calibration.load(cfg["calibration"]["file"])
-                calibration.check(cfg)
-                g = calibration.grid
-                grid = LensletGrid(
-                    g["n_lenslets"],
-                    g["pixels"],
-                    tuple(g["origin"]),
-                    tuple(g["pitch"]),
-                    np.asarray(g["valid"], bool),
-                )
-                sh = ShackHartmannImage(grid, w["threshold"])
-                adapter = ShackHartmannLocal(sh, kind, calibration.membership)
-            else:  # raw: register the lenslet grid on a frame taken now (flat mirror)
-                image, _ = wfs_pipe.process(wfs.grab()[0])
-                grid = LensletGrid.find(image, w["channels"], w["min_illumination"])
-                adapter = ShackHartmannLocal(ShackHartmannImage(grid, w["threshold"]), "sr")
-    s = cfg["safety"]
+    cam_pipe = ImagePipeline(c.roi, _background(cfg, "camera", camera), c.saturation)
+    wfs_pipe = ImagePipeline(w.roi, _background(cfg, "wfs", wfs), w.saturation)
+    adapter, registration = _local(cfg, wfs, wfs_pipe, local, calibration)
     return BenchPlant(
         mirror,
         camera,
-        units,
+        units(cfg, mirror.n_actuators),
         metric,
         cam_pipe,
         wfs=wfs,
         wfs_pipeline=wfs_pipe,
         local=adapter,
         local_to_command=registration,
-        settle_time=m["settle_time"],
-        max_step=m["max_step"],
-        watchdog=Watchdog(s["max_bad_frames"], s["saturation_fraction"], s["check_frozen"]),
+        settle_time=m.settle_time,
+        max_step=m.max_step,
+        watchdog=Watchdog(s.max_bad_frames, s.saturation_fraction, s.check_frozen),
         dry_run=dry_run,
     )
 
 
-def calibrate(cfg: dict, out: Path | None = None) -> Calibration:
+def calibrate(cfg: BenchConfig) -> Calibration:
     """Register the sensor (grid, pokes) and save the calibration to ``[calibration] file``.
 
     Parameters
     ----------
-    cfg : dict
+    cfg : BenchConfig
         The checked bench config (:func:`dspgd.bench.config.load_bench`).
-    out : pathlib.Path, optional
-        Not used: the calibration always goes to ``[calibration] file``.
 
     Returns
     -------
@@ -261,23 +258,23 @@ def calibrate(cfg: dict, out: Path | None = None) -> Calibration:
     """
     from dspgd.bench.calibration import measure
 
-    if cfg["wfs"]["kind"] == "none":
-        raise ConfigError(f"{cfg['_path']}: [wfs] kind = 'none': nothing to calibrate")
+    if cfg.wfs.kind == "none":
+        raise ConfigError(f"{cfg.path}: [wfs] kind = 'none': nothing to calibrate")
+    check_motion(cfg, ("[calibration] poke", cfg.calibration.poke))
     bench = open_bench(cfg, local="raw")
     try:
         plant = bench.plant
         plant.flat()
         meta = {
-            "devices": {k: v for k, v in cfg["devices"].items() if isinstance(v, str)},
-            "roi": cfg["wfs"]["roi"],
-            "camera_roi": cfg["camera"]["roi"],
-            "channels": cfg["wfs"]["channels"],
-            "file": cfg["calibration"]["file"],
+            "devices": {k: getattr(cfg.devices, k) for k in ("mirror", "camera", "wfs", "truth")},
+            "roi": None if cfg.wfs.roi is None else list(cfg.wfs.roi),
+            "camera_roi": None if cfg.camera.roi is None else list(cfg.camera.roi),
+            "channels": cfg.wfs.channels,
+            "file": cfg.calibration.file,
         }
-        cal = measure(
-            plant, plant.local, cfg["calibration"]["poke"], cfg["calibration"]["threshold"], meta
-        )
-        if cfg["wfs"]["kind"] == "shack-hartmann":
+        c = cfg.calibration
+        cal = measure(plant, plant.local, c.poke, c.threshold, meta)
+        if cfg.wfs.kind == "shack-hartmann":
             g = plant.local.sh.grid
             cal.grid = {
                 "n_lenslets": g.n_lenslets,
@@ -286,18 +283,18 @@ def calibrate(cfg: dict, out: Path | None = None) -> Calibration:
                 "pitch": list(g.pitch),
                 "valid": g.valid,
             }
-        cal.save(cfg["calibration"]["file"])
+        cal.save(c.file)
         return cal
     finally:
         bench.close()
 
 
-def flat(cfg: dict) -> None:
+def flat(cfg: BenchConfig) -> None:
     """Send the mirror to flat.
 
     Parameters
     ----------
-    cfg : dict
+    cfg : BenchConfig
         The checked bench config (:func:`dspgd.bench.config.load_bench`).
     """
     bench = open_bench(cfg, local=None)
@@ -328,8 +325,26 @@ def save_commands(out: Path, name: str, plant: BenchPlant, u: np.ndarray, header
     save_fits(out / f"{name}.fits", u, plant.units.to_device(c), header)
 
 
+def _resume_state(out: Path, resume: bool) -> LastRecord:
+    """Where the run starts: the log's last record with ``--resume``, else nothing."""
+    log_path = out / LOG_NAME
+    if not resume:
+        if log_path.exists():
+            raise ConfigError(f"{str(log_path)!r} exists: pass --resume to continue it, or use -o")
+        return LastRecord(0, None, 0)
+    if not log_path.is_file():
+        raise ConfigError(f"--resume: no run log {str(log_path)!r} to resume")
+    last = last_commands(log_path)
+    if last.commands is not None and not np.all(np.isfinite(last.commands)):
+        raise ConfigError(
+            f"--resume: the last commands of {str(log_path)!r} are not finite: start a new "
+            "run (-o) from flat"
+        )
+    return last
+
+
 def run(
-    cfg: dict,
+    cfg: BenchConfig,
     out: Path,
     method: str | None = None,
     iterations: int | None = None,
@@ -341,7 +356,7 @@ def run(
 
     Parameters
     ----------
-    cfg : dict
+    cfg : BenchConfig
         The checked bench config (:func:`dspgd.bench.config.load_bench`).
     out : pathlib.Path
         The output folder (run log, final commands).
@@ -350,9 +365,9 @@ def run(
     iterations : int, optional
         Overrides ``[control] iterations``.
     resume : bool, default False
-        Continue the run log in ``out``.
+        Continue the run log in ``out`` (commands and clipped count).
     dry_run : bool, default False
-        Exercise the devices without sending the controller's commands.
+        Exercise the devices without sending the controller's commands (no commands saved).
     echo : callable, default print
         Receives the progress lines.
 
@@ -360,93 +375,108 @@ def run(
     -------
     int
         The exit status: 0 done, 1 fault, 130 interrupted.
+
+    Raises
+    ------
+    ConfigError, DeviceLost
+        One line, before anything moves.
     """
     out = Path(out)
-    if method is not None:
-        cfg["control"]["method"] = method
-        kind = bench_methods.needs_wfs(method)
-        if kind != "none" and cfg["wfs"]["kind"] != kind:
-            raise ConfigError(f"--method {method}: needs [wfs] kind = {kind!r}")
-    method = cfg["control"]["method"]
-    total = cfg["control"]["iterations"] if iterations is None else int(iterations)
-    log_path = out / LOG_NAME
-    done, initial = 0, None
-    if resume:
-        if not log_path.is_file():
-            raise ConfigError(f"--resume: no run log {str(log_path)!r} to resume")
-        from dspgd.bench.runlog import last_commands
-
-        done, initial = last_commands(log_path)
-    elif log_path.exists():
-        raise ConfigError(f"{str(log_path)!r} exists: pass --resume to continue it, or use -o")
+    cfg = cfg if method is None else cfg.with_method(method)
+    method = cfg.control.method
+    total = cfg.control.iterations if iterations is None else int(iterations)
+    start = _resume_state(out, resume)
+    check_motion(cfg)
     import astropy.io.fits  # noqa: F401 - imported now, so an abort never waits on an import
 
     bench = open_bench(cfg, dry_run=dry_run)
     plant = bench.plant
-    controller = bench_methods.build(method, plant, cfg["control"]["gains"])
-    out.mkdir(parents=True, exist_ok=True)
-    header = {"METHOD": method, "BENCH": cfg["bench"]["name"]}
-    log = RunLog(
-        log_path,
-        plant.n_commands,
-        plant.local_size,
-        {"method": method, "config": cfg, "dry_run": dry_run},
-        resume=resume,
-    )
-    last_good = initial if initial is not None else np.zeros(plant.n_commands)
-    status = 0
-    restore = _DeferSigint()
     try:
-        rng = BatchRNG(cfg["bench"]["seed"], [done], stream=Stream.CONTROLLER)
-        controller.start(plant, rng, initial=initial)
-        for i in range(done, total):
-            restore.check()
-            t0 = time.time()
-            info = controller.step(plant)
-            u = controller.commands[0]
-            truth = None if bench.truth is None else float(bench.truth.true_strehl())
-            local = plant.last_local
-            log.write(
-                i,
-                u,
-                float(info.metric[0]),
-                local,
-                t0,
-                time.time(),
-                info.frames,
-                plant.clipped,
-                truth,
-            )
-            last_good = u
-            if (i + 1) % PROGRESS_EVERY == 0:
-                echo(
-                    f"iteration {i + 1}/{total}: metric {float(info.metric[0]):.4g}"
-                    + ("" if truth is None else f", true Strehl {truth:.3f}"),
-                    flush=True,
-                )
-        restore.check()
-        if not dry_run:
-            plant.apply(last_good)  # leave the correction on the mirror
-        stats = plant.statistics()
-        echo(
-            f"dspgd bench run: {method}, {total - done} iterations, "
-            f"{stats.get('rate', float('nan')):.0f} frames/s, latency median "
-            f"{1e3 * stats.get('latency_median', float('nan')):.2f} ms, {plant.clipped} clipped"
-            + ("" if bench.truth is None else f", true Strehl {bench.truth.true_strehl():.3f}")
-        )
-    except KeyboardInterrupt:
-        _abort(plant, "interrupted (SIGINT)", echo, out)
-        status = 130
-    except DeviceLost as exc:
-        status = _abort(plant, str(exc), echo, out, lost=exc.device)
-    except Exception as exc:  # noqa: BLE001 - any fault: flat and stop
-        status = _abort(plant, f"{type(exc).__name__}: {exc}", echo, out)
+        controller = bench_methods.build(method, plant, cfg.control.gains)
+        out.mkdir(parents=True, exist_ok=True)
+        attrs = {"method": method, "config": cfg.as_dict(), "dry_run": dry_run}
+        log = RunLog(out / LOG_NAME, plant.n_commands, plant.local_size, attrs, resume=resume)
+        plant.clipped = start.clipped  # counted over the whole log
+        loop = _Loop(bench, controller, log, echo, cfg.bench.seed, method)
+        last_good = start.commands if start.commands is not None else np.zeros(plant.n_commands)
+        status, last_good = loop.run(start.iterations, total, start.commands, last_good, out)
+        if not dry_run:  # a dry run sent none of the controller's commands: none are saved
+            header = {"METHOD": method, "BENCH": cfg.bench.name}
+            save_commands(out, "last_good" if status else "final", plant, last_good, header)
     finally:
-        restore()
-        log.close()
-        save_commands(out, "last_good" if status else "final", plant, last_good, header)
         bench.close()
     return status
+
+
+@dataclass
+class _Loop:
+    """The iterations of one run, with abort to flat on any fault."""
+
+    bench: Bench
+    controller: object
+    log: RunLog
+    echo: object
+    seed: int
+    method: str
+
+    def run(self, done: int, total: int, initial, last_good, out: Path) -> tuple[int, np.ndarray]:
+        """Iterations ``done .. total - 1``; returns the exit status and the last good
+        commands (finite, logged)."""
+        plant, status = self.bench.plant, 0
+        restore = _DeferSigint()
+        try:
+            rng = BatchRNG(self.seed, [done], stream=Stream.CONTROLLER)
+            self.controller.start(plant, rng, initial=initial)
+            for i in range(done, total):
+                restore.check()
+                last_good = self.iteration(i, total)
+            restore.check()
+            if not plant.dry_run:
+                plant.apply(last_good)  # leave the correction on the mirror
+            self.summary(total - done)
+        except KeyboardInterrupt:
+            _abort(plant, "interrupted (SIGINT)", self.echo, out)
+            status = 130
+        except DeviceLost as exc:
+            status = _abort(plant, str(exc), self.echo, out, lost=exc.device)
+        except Exception as exc:  # noqa: BLE001 - any fault: flat and stop
+            status = _abort(plant, f"{type(exc).__name__}: {exc}", self.echo, out)
+        finally:
+            restore()
+            self.log.close()
+        return status, last_good
+
+    def iteration(self, i: int, total: int) -> np.ndarray:
+        """One controller iteration, logged; returns its commands."""
+        plant, truth = self.bench.plant, self.bench.truth
+        t0 = time.time()
+        info = self.controller.step(plant)
+        u = np.array(self.controller.commands[0], np.float64)
+        metric = float(info.metric[0])
+        if not (np.isfinite(metric) and np.all(np.isfinite(u))):
+            raise SafetyError(f"iteration {i}: metric {metric}, commands not finite: not logged")
+        strehl = None if truth is None else float(truth.true_strehl())
+        log_args = (u, metric, plant.last_local, t0, time.time(), info.frames, plant.clipped)
+        self.log.write(i, *log_args, strehl)
+        if (i + 1) % PROGRESS_EVERY == 0:
+            self.echo(
+                f"iteration {i + 1}/{total}: metric {metric:.4g}"
+                + ("" if strehl is None else f", true Strehl {strehl:.3f}"),
+                flush=True,
+            )
+        return u
+
+    def summary(self, iterations: int) -> None:
+        """The last line of a run that finished."""
+        plant, truth = self.bench.plant, self.bench.truth
+        stats = plant.statistics()
+        self.echo(
+            f"dspgd bench run: {self.method}, {iterations} iterations, "
+            f"{stats.get('rate', float('nan')):.0f} frames/s, latency median "
+            f"{1e3 * stats.get('latency_median', float('nan')):.2f} ms, "
+            f"{plant.clipped} clipped"
+            + ("" if truth is None else f", true Strehl {truth.true_strehl():.3f}")
+        )
 
 
 class _DeferSigint:
@@ -488,8 +518,10 @@ def _abort(plant: BenchPlant, why: str, echo, out: Path, lost: str | None = None
             plant.flat()
         except Exception:  # noqa: BLE001
             flat = "mirror did not answer the flat command"
-    echo(
-        f"dspgd bench run: stopped: {why}; {flat}; last good commands in {out}/last_good.npy",
-        flush=True,
+    saved = (
+        "no commands saved (dry run)"
+        if plant.dry_run
+        else f"last good commands in {out}/last_good.npy"
     )
+    echo(f"dspgd bench run: stopped: {why}; {flat}; {saved}", flush=True)
     return 1

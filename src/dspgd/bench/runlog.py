@@ -14,6 +14,7 @@ from __future__ import annotations
 import datetime
 import json
 from pathlib import Path
+from typing import NamedTuple
 
 import netCDF4
 import numpy as np
@@ -128,29 +129,32 @@ class RunLog:
         ds["true_strehl"][i] = np.nan if true_strehl is None else float(true_strehl)
         ds.sync()
 
-    def last(self) -> tuple[int, np.ndarray | None]:
-        """The state to resume from.
-
-        Returns
-        -------
-        iterations : int
-            Records logged.
-        commands : numpy.ndarray, shape (n_commands,), float64, or None
-            The last commands (rad), None for an empty log.
-        """
-        n = self.iterations
-        if n == 0:
-            return 0, None
-        return n, np.asarray(self.ds["commands"][n - 1], np.float64)
-
     def close(self) -> None:
         """Close the file (a no-op when already closed)."""
         if self.ds.isopen():
             self.ds.close()
 
 
-def last_commands(path: str | Path) -> tuple[int, np.ndarray | None]:
-    """The iterations and last commands of a log file, read only.
+class LastRecord(NamedTuple):
+    """The state a run log ends in (what ``--resume`` continues from).
+
+    Attributes
+    ----------
+    iterations : int
+        Records logged.
+    commands : numpy.ndarray, shape (n_commands,), float64, or None
+        The last commands (rad), None for an empty log.
+    clipped : int
+        Commands clipped up to the last record (0 for an empty log).
+    """
+
+    iterations: int
+    commands: np.ndarray | None
+    clipped: int
+
+
+def last_commands(path: str | Path) -> LastRecord:
+    """The iterations, last commands and clipped count of a log file, read only.
 
     Parameters
     ----------
@@ -159,14 +163,15 @@ def last_commands(path: str | Path) -> tuple[int, np.ndarray | None]:
 
     Returns
     -------
-    iterations : int
-        Records logged.
-    commands : numpy.ndarray, shape (n_commands,), float64, or None
-        The last commands (rad), None for an empty log.
+    LastRecord
+        ``(iterations, commands, clipped)``.
     """
     with netCDF4.Dataset(path, "r") as ds:
         n = ds.dimensions["iteration"].size
-        return n, (None if n == 0 else np.asarray(ds["commands"][n - 1], np.float64))
+        if n == 0:
+            return LastRecord(0, None, 0)
+        u = np.asarray(ds["commands"][n - 1], np.float64)
+        return LastRecord(n, u, int(ds["clipped"][n - 1]))
 
 
 def save_fits(path: str | Path, commands: np.ndarray, pattern: np.ndarray, header: dict) -> None:

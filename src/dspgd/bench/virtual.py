@@ -5,7 +5,8 @@
 four python-microscope devices over it, all in ONE device-server process so that they share
 the optics:
 
-* ``mirror``: a ``microscope.abc.DeformableMirror`` (patterns in device units, flat at
+* ``mirror``: a ``microscope.abc.DeformableMirror`` of ``n_across`` x ``n_across`` actuators
+  (``n_across + 1`` across for the Fried geometry; patterns in device units, flat at
   ``flat``, ``rad_per_unit`` radians of phase per unit). A new pattern is seen by the cameras
   only ``settle_time`` seconds after it was applied (before that they see the previous shape).
 * ``camera``: a ``microscope.abc.Camera``, the focal-plane image (the PSF of the residual,
@@ -15,7 +16,8 @@ the optics:
   Shack-Hartmann spot mosaic (with a dark border of ``border`` pixels around it).
 * ``truth``: a side channel for tests and tutorials only: the true Strehl (peak, free of PSF
   sampling, :meth:`dspgd.optics.far_field.FarField.peak_strehl`) of the residual the cameras
-  see, and the references a bench config needs.
+  see, the references a bench config needs, a record of the patterns applied (their count and
+  extreme values, as sent) and a shutter (``set_light(False)``: every frame is dark).
 
 Clock: the turbulence advances one frame per focal-camera trigger (the wavefront-sensor camera
 images the same frame), so a run is reproducible; triggers are held to at most ``frame_rate``
@@ -30,6 +32,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import microscope
@@ -38,11 +41,12 @@ import microscope.abc
 import numpy as np
 
 from dspgd.bench.images import diffraction_references
-from dspgd.bench.schema import REQUIRED, Key, load
+from dspgd.bench.sections import check_section, read_sections
 from dspgd.optics.deformable_mirror import DeformableMirror
 from dspgd.optics.far_field import FarField
 from dspgd.optics.pupil import Pupil
 from dspgd.optics.turbulence import ZernikeAR1, zernike_screens
+from dspgd.parameters import parameter
 from dspgd.plant.aberrations import ModalProcess, StaticAberration
 from dspgd.random import BatchRNG, Stream
 from dspgd.sensors.detector import Detector
@@ -53,59 +57,132 @@ from dspgd.sensors.shack_hartmann import ShackHartmann
 #: The virtual bench serves on loopback only.
 HOST = "127.0.0.1"
 
-SCHEMA: dict[str, dict[str, Key]] = {
-    "virtual": {
-        "port": Key("int", 8000, "TCP port of the device server", minimum=1, maximum=65535),
-        "seed": Key("int", 1, "seed of screens and detector noise", minimum=0),
-        "screen": Key("int", 0, "which realization of the seed's screens", minimum=0),
-        "n_pix": Key("int", 128, "pupil grid samples", minimum=16),
-        "diameter": Key("float", 0.8, "aperture diameter (m)", minimum=0, strict=True),
-    },
-    "mirror": {
-        "actuators": Key("int", 8, "actuators across N", minimum=2),
-        "geometry": Key("str", "centred", "actuator layout", choices=("centred", "fried")),
-        "coupling": Key("float", 0.15, "influence coupling", minimum=0, maximum=1, strict=True),
-        "rad_per_unit": Key("float", 10.0, "rad of phase per device unit", minimum=0, strict=True),
-        "flat": Key("float", 0.5, "device units of the flat mirror", minimum=0, maximum=1),
-        "settle_time": Key("float", 0.0, "DM settle time (s)", minimum=0),
-    },
-    "aberration": {
-        "kind": Key("str", "zernike", "static Zernike screen or AR(1)", choices=("zernike", "ar1")),
-        "d_over_r0": Key("float", 6.0, "D / r0", minimum=0, strict=True),
-        "first_mode": Key("int", 4, "first Noll mode", minimum=2),
-        "last_mode": Key("int", 20, "last Noll mode", minimum=2),
-        "rms": Key("float", 1.2, "screen RMS (rad), zernike only", minimum=0, strict=True),
-        "wind_speed": Key("float", 5.0, "wind speed (m/s), ar1 only", minimum=0, strict=True),
-    },
-    "camera": {
-        "padding": Key("int", 2, "focal-plane oversampling", minimum=1),
-        "frame_rate": Key("float", 1000.0, "largest trigger rate (Hz)", minimum=0, strict=True),
-        "latency": Key("float", 0.0, "trigger to image delay (s)", minimum=0),
-        "photons": Key("float", None, "photons per frame (None: no noise)", minimum=0, strict=True),
-        "read_noise": Key("float", 0.0, "read noise (e-)", minimum=0),
-    },
-    "wfs": {
-        "kind": Key("str", "pdi", "wavefront sensor", choices=("pdi", "shack-hartmann", "none")),
-        "channels": Key("int", 8, "PDI regions / lenslets across", minimum=1),
-        "pinhole_diameter": Key("float", 1.0, "PDI pinhole (lambda/D)", minimum=0, strict=True),
-        "sh_padding": Key("int", 2, "Shack-Hartmann spot padding", minimum=1),
-        "border": Key("int", 6, "dark pixels around the spot mosaic", minimum=0),
-        "photons": Key("float", None, "photons per frame (None: no noise)", minimum=0, strict=True),
-        "read_noise": Key("float", 0.0, "read noise (e-)", minimum=0),
-    },
+
+def _positive(default, units: str, help: str, optional: bool = False):
+    return parameter(
+        default, kind="float", minimum=0.0, exclusive_min=True, optional=optional, units=units,
+        help=help,
+    )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class VirtualSection:
+    """``[virtual]``: the server's port, the seed and the pupil grid."""
+
+    port: int = parameter(
+        8000, kind="int", minimum=1, maximum=65535, help="TCP port of the device server"
+    )
+    seed: int = parameter(1, kind="int", minimum=0, help="seed of screens and detector noise")
+    screen: int = parameter(0, kind="int", minimum=0, help="which realization of the screens")
+    n_pix: int = parameter(128, kind="int", minimum=16, help="pupil grid samples across")
+    diameter: float = _positive(0.8, "m", "aperture diameter")
+
+    def __post_init__(self) -> None:
+        check_section(self)
+
+
+@dataclass(frozen=True)
+class VirtualMirrorSection:
+    """``[mirror]``: the simulated mirror. ``n_across`` counts the actuators across the pupil
+    of its square grid (the device serves ``n_across**2`` of them, ``(n_across + 1)**2`` for
+    the Fried geometry)."""
+
+    n_across: int = parameter(
+        8, kind="int", minimum=2, help="actuators across the pupil (square grid)"
+    )
+    geometry: str = parameter(
+        "centred", kind="str", choices=("centred", "fried"), help="actuator layout"
+    )
+    coupling: float = parameter(
+        0.15, kind="float", minimum=0.0, maximum=1.0, exclusive_min=True,
+        help="Gaussian influence at the neighbouring actuator",
+    )  # fmt: skip
+    rad_per_unit: float = _positive(10.0, "rad / device unit", "phase per device unit")
+    flat: float = parameter(
+        0.5, kind="float", minimum=0.0, maximum=1.0, units="device units", help="flat mirror"
+    )
+    settle_time: float = parameter(
+        0.0, kind="float", minimum=0.0, units="s", help="a new shape is seen after this"
+    )
+
+    def __post_init__(self) -> None:
+        check_section(self)
+
+
+@dataclass(frozen=True)
+class VirtualAberrationSection:
+    """``[aberration]``: a static Zernike screen or an AR(1) process."""
+
+    kind: str = parameter(
+        "zernike", kind="str", choices=("zernike", "ar1"), help="static screen or AR(1)"
+    )
+    d_over_r0: float = _positive(6.0, "", "D / r0")
+    first_mode: int = parameter(4, kind="int", minimum=2, help="first Noll mode")
+    last_mode: int = parameter(20, kind="int", minimum=2, help="last Noll mode")
+    rms: float = _positive(1.2, "rad", "screen RMS (zernike)")
+    wind_speed: float = _positive(5.0, "m/s", "wind speed (ar1)")
+
+    def __post_init__(self) -> None:
+        check_section(self)
+
+
+@dataclass(frozen=True)
+class VirtualCameraSection:
+    """``[camera]``: the focal-plane camera."""
+
+    padding: int = parameter(2, kind="int", minimum=1, help="focal-plane oversampling")
+    frame_rate: float = _positive(1000.0, "Hz", "largest trigger rate")
+    latency: float = parameter(
+        0.0, kind="float", minimum=0.0, units="s", help="from trigger to image"
+    )
+    photons: float | None = _positive(None, "photons", "per frame; unset: no noise", True)
+    read_noise: float = parameter(0.0, kind="float", minimum=0.0, units="e-", help="read noise")
+
+    def __post_init__(self) -> None:
+        check_section(self)
+
+
+@dataclass(frozen=True)
+class VirtualWfsSection:
+    """``[wfs]``: the wavefront-sensor camera."""
+
+    kind: str = parameter(
+        "pdi", kind="str", choices=("pdi", "shack-hartmann", "none"), help="wavefront sensor"
+    )
+    channels: int = parameter(8, kind="int", minimum=1, help="PDI regions / lenslets across")
+    pinhole_diameter: float = _positive(1.0, "lambda/D", "PDI pinhole")
+    sh_padding: int = parameter(2, kind="int", minimum=1, help="Shack-Hartmann spot padding")
+    border: int = parameter(6, kind="int", minimum=0, help="dark pixels around the spot mosaic")
+    photons: float | None = _positive(None, "photons", "per frame; unset: no noise", True)
+    read_noise: float = parameter(0.0, kind="float", minimum=0.0, units="e-", help="read noise")
+
+    def __post_init__(self) -> None:
+        check_section(self)
+
+
+#: The sections of a virtual-bench config, in file order.
+SECTIONS: dict[str, type] = {
+    "virtual": VirtualSection,
+    "mirror": VirtualMirrorSection,
+    "aberration": VirtualAberrationSection,
+    "camera": VirtualCameraSection,
+    "wfs": VirtualWfsSection,
 }
-del REQUIRED
+
+#: Keys that were renamed: ``{(section, old): new}``.
+RENAMED = {("mirror", "actuators"): "n_across"}
 
 
 def load_virtual(path: str | Path) -> dict:
-    """The validated virtual-bench config (one-line ``ConfigError`` on a bad key)."""
-    return load(path, SCHEMA)
+    """The checked virtual-bench config: ``{section: dataclass instance}`` (one-line
+    :class:`~dspgd.errors.ConfigError` on a bad key)."""
+    return read_sections(path, SECTIONS, RENAMED)
 
 
-def _detector(section: dict) -> Detector | None:
-    if section["photons"] is None and section["read_noise"] == 0:
+def _detector(section: VirtualCameraSection | VirtualWfsSection) -> Detector | None:
+    if section.photons is None and section.read_noise == 0:
         return None
-    return Detector(photons=section["photons"], read_noise=section["read_noise"])
+    return Detector(photons=section.photons, read_noise=section.read_noise)
 
 
 class VirtualOptics:
@@ -114,55 +191,55 @@ class VirtualOptics:
     def __init__(self, cfg: dict) -> None:
         v, m, ab, cam, w = (cfg[k] for k in ("virtual", "mirror", "aberration", "camera", "wfs"))
         self.cfg = cfg
-        self.pupil = pupil = Pupil(v["n_pix"], v["diameter"])
-        n = m["actuators"]
-        if m["geometry"] == "fried":
-            self.mirror = DeformableMirror(pupil, n + 1, m["coupling"], pitch=v["diameter"] / n)
+        self.pupil = pupil = Pupil(v.n_pix, v.diameter)
+        n = m.n_across
+        if m.geometry == "fried":
+            self.mirror = DeformableMirror(pupil, n + 1, m.coupling, pitch=v.diameter / n)
         else:
-            self.mirror = DeformableMirror(pupil, n, m["coupling"])
+            self.mirror = DeformableMirror(pupil, n, m.coupling)
         self.n_actuators = self.mirror.n_commands
-        seed, screen = v["seed"], v["screen"]
-        if ab["kind"] == "zernike":
+        seed, screen = v.seed, v.screen
+        if ab.kind == "zernike":
             rng = BatchRNG(seed, [screen], stream=Stream.SCREENS)
             phase, _ = zernike_screens(
                 pupil,
-                ab["d_over_r0"],
-                n_modes=ab["last_mode"],
-                first=ab["first_mode"],
+                ab.d_over_r0,
+                last=ab.last_mode,
+                first=ab.first_mode,
                 batch=1,
                 seed=rng,
-                target_rms=ab["rms"],
+                target_rms=ab.rms,
             )
             self.aberration = StaticAberration(phase)
         else:
             model = ZernikeAR1(
-                ab["wind_speed"],
-                d_over_r0=ab["d_over_r0"],
-                diameter=v["diameter"],
-                frame_rate=cam["frame_rate"],
+                ab.wind_speed,
+                d_over_r0=ab.d_over_r0,
+                diameter=v.diameter,
+                frame_rate=cam.frame_rate,
             )
             self.aberration = ModalProcess(model, model.basis(pupil), seed, [screen])
-        self.farfield = FarField(pupil, padding=cam["padding"])
+        self.farfield = FarField(pupil, padding=cam.padding)
         self.camera_detector = _detector(cam)
         self.wfs_detector = _detector(w)
-        self.wfs_kind = w["kind"]
-        if w["kind"] == "pdi":
+        self.wfs_kind = w.kind
+        if w.kind == "pdi":
             self.pdi = PointDiffractionInterferometer(
                 pupil,
-                pinhole_diameter=w["pinhole_diameter"],
-                regions=block_regions(pupil, w["channels"]),
+                pinhole_diameter=w.pinhole_diameter,
+                regions=block_regions(pupil, w.channels),
                 detector=self.wfs_detector,
             )
-        elif w["kind"] == "shack-hartmann":
+        elif w.kind == "shack-hartmann":
             self.sh = ShackHartmann(
-                pupil, w["channels"], padding=w["sh_padding"], detector=self.wfs_detector
+                pupil, w.channels, padding=w.sh_padding, detector=self.wfs_detector
             )
-        self.border = w["border"]
-        self.rad_per_unit = m["rad_per_unit"]
-        self.flat = m["flat"]
-        self.settle_time = m["settle_time"]
-        self.frame_rate = cam["frame_rate"]
-        self.latency = cam["latency"]
+        self.border = w.border
+        self.rad_per_unit = m.rad_per_unit
+        self.flat = m.flat
+        self.settle_time = m.settle_time
+        self.frame_rate = cam.frame_rate
+        self.latency = cam.latency
         self._lock = threading.RLock()
         self._pattern = np.full(self.n_actuators, self.flat)
         self._previous = self._pattern.copy()
@@ -171,13 +248,21 @@ class VirtualOptics:
         self._t_frame = -np.inf
         self._cam_rng = BatchRNG(seed, [screen], stream=Stream.DETECTOR)
         self._wfs_rng = BatchRNG(seed, [screen], stream=Stream.WFS_CAMERA)
+        #: The source: off, every camera sees no light (a closed shutter).
+        self.light = True
+        #: Patterns applied so far, and the lowest and highest value sent (device units).
+        self.applied = {"count": 0, "min": np.inf, "max": -np.inf}
 
     # --- mirror ---
     def apply(self, pattern: np.ndarray) -> None:
         with self._lock:
             now = time.perf_counter()
+            pattern = np.asarray(pattern, np.float64)
+            a = self.applied
+            a["count"] += 1
+            a["min"], a["max"] = min(a["min"], pattern.min()), max(a["max"], pattern.max())
             self._previous = self._seen_pattern(now)
-            self._pattern = np.clip(np.asarray(pattern, np.float64), 0.0, 1.0)
+            self._pattern = np.clip(pattern, 0.0, 1.0)
             self._t_apply = now
 
     def _seen_pattern(self, t: float) -> np.ndarray:
@@ -211,7 +296,7 @@ class VirtualOptics:
         psf = self.farfield.psf(self.residual(), centred=True)
         if self.camera_detector is not None:
             psf = self.camera_detector.read(psf, self._cam_rng, frame_ndim=2)
-        return np.asarray(psf[0], np.float32)
+        return np.asarray(psf[0], np.float32) * np.float32(self.light)
 
     def wfs_image(self) -> np.ndarray:
         phase = self.residual()
@@ -219,10 +304,10 @@ class VirtualOptics:
             return np.asarray(
                 self.pdi.measure(phase, rng=self._wfs_rng, return_image=True).interferogram[0],
                 np.float32,
-            )
+            ) * np.float32(self.light)
         spots = self.sh.measure(phase, rng=self._wfs_rng, return_spots=True).spots
         mosaic = self.sh.mosaic(spots)[0]
-        return np.pad(mosaic, self.border).astype(np.float32)
+        return np.pad(mosaic, self.border).astype(np.float32) * np.float32(self.light)
 
     def true_strehl(self) -> float:
         return float(self.farfield.peak_strehl(self.residual())[0])
@@ -258,9 +343,9 @@ class VirtualCamera(microscope._utils.OnlyTriggersOnceOnSoftwareMixin, microscop
         self._pending: list[tuple[float, np.ndarray]] = []
         self._pending_lock = threading.Lock()
         self._acquiring = False
-        shape = self._render().shape
-        self._sensor_shape = (int(shape[0]), int(shape[1]))
-        self._roi = microscope.ROI(0, 0, *self._sensor_shape)
+        rows, cols = self._render().shape
+        self._sensor_shape = (int(cols), int(rows))  # python-microscope's (width, height)
+        self._roi = microscope.ROI(0, 0, int(cols), int(rows))
         self._binning = microscope.Binning(1, 1)
         self._exposure = 0.0
 
@@ -341,6 +426,16 @@ class VirtualTruth(microscope.abc.Device):
         """Mirror commands (rad) the cameras see now."""
         return self._optics.commands()
 
+    def applied(self) -> dict:
+        """``count`` of the patterns applied so far, ``min`` / ``max`` of their values
+        (device units, as sent, before the device's own clip to [0, 1])."""
+        with self._optics._lock:
+            return {k: float(v) for k, v in self._optics.applied.items()}
+
+    def set_light(self, on: bool) -> None:
+        """Switch the source on or off (off: every camera frame is dark, a closed shutter)."""
+        self._optics.light = bool(on)
+
     def references(self) -> dict:
         """``strehl_reference`` / ``sharpness_reference`` of the focal camera, the mirror's
         ``gain`` (device units per rad) and ``offset``, for a bench config."""
@@ -387,11 +482,11 @@ def serve(config: str | Path, port: int | None = None, workdir: str | Path = "."
 
     config = Path(config).resolve()
     cfg = load_virtual(config)
-    port = cfg["virtual"]["port"] if port is None else int(port)
+    port = cfg["virtual"].port if port is None else int(port)
     workdir = Path(workdir).resolve()
     workdir.mkdir(parents=True, exist_ok=True)
     devices = [device_server.device(construct_devices, HOST, port, conf={"config": str(config)})]
-    for name, uri in uris(port, cfg["wfs"]["kind"] != "none").items():
+    for name, uri in uris(port, cfg["wfs"].kind != "none").items():
         print(f"{name:7s} {uri}", flush=True)
     options = device_server.DeviceServerOptions(
         config_fpath=str(config), logging_level=30, logging_dir=str(workdir)

@@ -55,7 +55,7 @@ def bench_command(args) -> int:
             cal = run.calibrate(cfg)
             print(
                 f"dspgd bench calibrate: {cal.kind}, {cal.n_actuators} actuators, saved "
-                f"{cfg['calibration']['file']}"
+                f"{cfg.calibration.file}"
             )
             return 0
         if args.bench_command == "flat":
