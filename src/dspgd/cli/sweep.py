@@ -1,4 +1,4 @@
-"""The ``dspgd sweep`` and ``dspgd show`` commands (wired into :mod:`dspgd.cli.main`).
+"""``dspgd sweep CONFIG -o STORE``: a parameter study on Dask into a Zarr store.
 
 Imports nothing heavy at module level, so ``dspgd --help`` stays quick. ``ConfigError`` (bad
 input) propagates to :func:`dspgd.cli.main.main` (exit status 2, one line).
@@ -8,20 +8,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Callable
 from pathlib import Path
 
-
-def sweep_command(args: argparse.Namespace) -> int:
-    """Run ``dspgd sweep`` or ``dspgd show``; returns the exit status."""
-    return _sweep(args) if args.command == "sweep" else _show(args)
+from dspgd.cli.options import nonnegative_int, positive_int, seed
 
 
-def add_sweep_parsers(
-    sub, positive_int: Callable[[str], int], nonnegative_int: Callable[[str], int]
-) -> None:
-    """Add ``dspgd sweep`` and ``dspgd show`` to the subparsers ``sub`` (argparse types for
-    whole numbers >= 1 and >= 0 given by the caller)."""
+def add_parser(sub) -> None:
+    """Add ``dspgd sweep`` to the argparse sub-parsers ``sub``."""
     sweep = sub.add_parser(
         "sweep", help="run a parameter study (grid of configs x realizations) on Dask",
         description="Run the parameter study of CONFIG (an experiment config with a [sweep] "
@@ -82,7 +75,7 @@ def add_sweep_parsers(
     )
     sweep.add_argument(
         "--seed",
-        type=nonnegative_int,
+        type=seed,
         default=None,
         help="master random seed (default: from the config)",
     )
@@ -100,39 +93,9 @@ def add_sweep_parsers(
     )
     sweep.add_argument("-q", "--quiet", action="store_true", help="no log lines")
 
-    show = sub.add_parser(
-        "show", help="summarise a sweep store: axes, completion, final Strehl per grid point",
-        description="Print what the sweep store STORE holds: its axes and their values, how "
-        "many tasks and realizations are written, and per grid point the mean true Strehl "
-        "at the start and at the end (± std over realizations) and the iterations the mean "
-        "curve takes to reach --level.",
-    )  # fmt: skip
-    show.add_argument(
-        "store", type=Path, help="Zarr store written by `dspgd sweep` (with --verify also a "
-        "`dspgd run`/`paper` output folder or results file)",
-    )  # fmt: skip
-    show.add_argument(
-        "--level",
-        type=float,
-        default=0.8,
-        help="Strehl level for the 'iterations to' column (default 0.8)",
-    )
-    show.add_argument(
-        "--plot",
-        type=Path,
-        default=None,
-        metavar="OUT.png",
-        help="also draw the mean Strehl against iteration per grid point (.png, .pdf, .svg)",
-    )
-    show.add_argument(
-        "--verify",
-        action="store_true",
-        help="check every written task against its checksum; exit 1 if any is bad "
-        "(rerun `dspgd sweep` to recompute those)",
-    )
 
-
-def _sweep(args: argparse.Namespace) -> int:
+def command(args: argparse.Namespace) -> int:
+    """Run ``dspgd sweep``; returns the exit status."""
     from dspgd.config.sweep import load_sweep
     from dspgd.study.executors import ClusterError, SchedulerLost
     from dspgd.study.sweep import run_sweep
@@ -201,62 +164,3 @@ def report_failures(failures: list, total: int | None = None) -> int:
         file=sys.stderr,
     )
     return 1
-
-
-def _show(args: argparse.Namespace) -> int:
-    from dspgd.errors import ConfigError
-    from dspgd.study.integrity import check_writable_folder
-    from dspgd.study.show import PLOT_FORMATS, plot, summary
-    from dspgd.study.zarr_store import open_store, verify
-
-    if args.plot is not None:  # checked before any work
-        if args.plot.suffix.lower() not in PLOT_FORMATS:
-            suffix = args.plot.suffix or "(none)"
-            raise ConfigError(f"--plot {str(args.plot)!r}: unknown figure format {suffix!r} "
-                              f"(allowed: {', '.join(PLOT_FORMATS)})")  # fmt: skip
-        check_writable_folder(args.plot.parent, "--plot folder")
-    if not (0 <= args.level <= 1):
-        raise ConfigError(f"--level = {args.level}: must be a Strehl ratio in [0, 1]")
-    if args.verify and is_experiment_output(args.store):
-        return _verify_experiment_output(args.store)
-    open_store(args.store).close()  # one line if it is not a sweep store
-    if args.verify:
-        good, bad = verify(args.store)
-        for line in bad:
-            print(f"dspgd: bad: {line}", file=sys.stderr)
-        print(f"verified {good} written tasks of {args.store}; {len(bad)} bad")
-        return 1 if bad else 0
-    print(summary(args.store, level=args.level))
-    if args.plot is not None:
-        print(f"wrote {plot(args.store, args.plot)}")
-    return 0
-
-
-def is_experiment_output(path: Path) -> bool:
-    """A results file, or an output folder of ``dspgd run``/``paper`` (not a Zarr store)."""
-    if path.suffix == ".nc" and path.is_file():
-        return True
-    return (
-        path.is_dir()
-        and not (path / "zarr.json").exists()
-        and (any(path.glob("*.parts")) or any(path.glob("*.nc")))
-    )
-
-
-def _verify_experiment_output(path: Path) -> int:
-    """``dspgd show --verify`` of NetCDF results: every part's SHA-256 and every results
-    file's fletcher32 checksums."""
-    from dspgd.study.netcdf_store import NetCDFStore, verify_netcdf
-
-    files = [path] if path.is_file() else sorted(path.glob("*.nc"))
-    bad = [f"{f}: {why}" for f in files if (why := verify_netcdf(f))]
-    n = len(files)
-    if path.is_dir():
-        for parts in sorted(path.glob("*.parts")):
-            store = NetCDFStore(path, parts.name.removesuffix(".parts"))
-            n += len(list(parts.glob("*.nc")))
-            bad += store.verify()
-    for line in bad:
-        print(f"dspgd: bad: {line}", file=sys.stderr)
-    print(f"verified {n - len(bad)} of {n} NetCDF files in {path}; {len(bad)} bad")
-    return 1 if bad else 0

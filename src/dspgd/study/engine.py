@@ -1,12 +1,13 @@
 """The study engine: run the tasks a store is missing, with one executor, one progress bar.
 
-Experiments (:func:`dspgd.study.experiment.run_experiment`) and sweeps
-(:func:`dspgd.study.sweep.run_sweep`) both call :func:`run_tasks`: they differ only in their
-points (a labelled configuration axis x methods, or a grid), their chunking (all
-realizations of a point at once, or chunks) and their store (NetCDF parts, or one Zarr
-store). The store says which tasks are done (verified: see the stores) and writes each
-result as it arrives, from this process; Ctrl-C loses only the tasks in flight
-(:class:`Interrupted` names them).
+A study is anything that has the shape of :class:`Study`: its tasks, a store that is opened
+(and locked) for the run, says which tasks are done (verified) and writes each result as it
+arrives, a task function and the arguments of each task. An experiment
+(:class:`dspgd.study.experiment.ExperimentStudy`: a labelled configuration axis x methods,
+all realizations of a point at once, NetCDF parts) and a sweep
+(:class:`dspgd.study.sweep.SweepStudy`: a grid, chunks of realizations, one Zarr store) are
+the two kinds; :func:`run_study` runs either. Results are written from this process as they
+arrive; Ctrl-C loses only the tasks in flight (:class:`Interrupted` names them).
 """
 
 from __future__ import annotations
@@ -14,9 +15,9 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 from dspgd.config.points import Task
 from dspgd.study.executors import (
@@ -186,5 +187,109 @@ def run_tasks(
             raise Interrupted(kept, lost) from err
         finally:
             gen.close()
+    result.seconds = time.perf_counter() - t0
+    return result
+
+
+class Study(Protocol):
+    """What :func:`run_study` needs of a study.
+
+    Attributes
+    ----------
+    name : str
+        The study's name (progress bar, log lines).
+    retries : int
+        Extra tries of a task that raised.
+    fail_fast : bool
+        Stop at the first failed task (an experiment) instead of running the others (a sweep).
+    unit : str
+        ``"task"`` (the bar counts tasks) or ``"it"`` (iterations, ``iterations`` per task).
+    iterations : int
+        Iterations per task, for ``unit = "it"``.
+    fn : callable
+        The task function, run on the executor with ``args(task)``.
+    where : str
+        The store, as log and error messages name it.
+    """
+
+    name: str
+    retries: int
+    fail_fast: bool
+    unit: str
+    iterations: int
+    fn: Callable
+    where: str
+
+    def opened(self) -> AbstractContextManager[Any]:
+        """The store, opened (and locked) for the run."""
+
+    def tasks(self) -> Sequence[Task]:
+        """Every task of the study, done or not."""
+
+    def done(self) -> set[int]:
+        """The ids of the tasks whose verified results are in the store."""
+
+    def args(self, task: Task) -> tuple:
+        """The arguments of the task function for ``task``."""
+
+    def write(self, task: Task, result: Any) -> None:
+        """Write the result of ``task`` into the store (in this process)."""
+
+    def describe(self, task: Task) -> str:
+        """``task`` on one line, for log lines and errors."""
+
+
+def run_study(
+    study: Study,
+    scheduler: Any = None,
+    jobs: int = 1,
+    workers: int | None = None,
+    progress: bool | None = None,
+    log: Callable[[str], None] | None = None,
+    on_written: Callable[[Task], None] | None = None,
+    connect_timeout: float = 20.0,
+) -> StudyRun:
+    """Run the tasks of ``study`` that its store is missing, and write each result.
+
+    Parameters
+    ----------
+    study : Study
+        An experiment or a sweep (see :class:`Study`).
+    scheduler : str or distributed.Client, optional
+        None or ``"none"``: in this process (``jobs`` 1) or a pool of ``jobs`` processes;
+        ``"local"``: an embedded Dask cluster of ``workers`` processes; an address
+        (``tcp://host:8786``): that Dask scheduler; a ``distributed.Client``: used as it is.
+    jobs : int, default 1
+        Processes of the pool when no scheduler is named.
+    workers : int, optional
+        Processes of the embedded Dask cluster (default: one per core).
+    progress : bool, optional
+        A progress bar (None: only when stderr is a terminal).
+    log : callable, optional
+        Receives one-line messages.
+    on_written : callable, optional
+        Called with each task after its result is written.
+    connect_timeout : float, default 20.0
+        Seconds to reach a scheduler address (handshake included).
+
+    Returns
+    -------
+    StudyRun
+        What was skipped, written and failed, and the wall time in seconds.
+    """
+    log = log or (lambda msg: None)
+    t0 = time.perf_counter()
+    with study.opened():
+        tasks = study.tasks()
+        done = study.done()
+        if len(done) == len(tasks):
+            return StudyRun(total=len(tasks), skipped=len(done), seconds=time.perf_counter() - t0)
+        with executor(scheduler, jobs, workers, retries=study.retries, fail_fast=study.fail_fast,
+                      name=study.name, log=log, connect_timeout=connect_timeout) as ex:  # fmt: skip
+            result = run_tasks(
+                tasks, done, study.write, study.args, study.fn, ex, study.describe, study.name,
+                progress=progress, unit=study.unit, iterations=study.iterations, log=log,
+                on_written=on_written, store=study.where,
+            )  # fmt: skip
     result.seconds = time.perf_counter() - t0
     return result

@@ -18,8 +18,8 @@ are not part of any result comparison or resume key.
 from __future__ import annotations
 
 import json
-from collections.abc import Callable, Sequence
-from contextlib import ExitStack
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from dataclasses import field as dc_field
 from pathlib import Path
@@ -36,7 +36,7 @@ from dspgd.config.resources import measured_peak
 from dspgd.loop import LoopInterrupted
 from dspgd.quantities import QUANTITIES, annotate
 from dspgd.study.compute import STEP_AREA, STEP_WRAPPED_RMS, has_steps, run_point, wrap_statistics
-from dspgd.study.engine import executor, run_tasks
+from dspgd.study.engine import run_study
 from dspgd.study.netcdf_store import METHOD_DIM, NetCDFStore, atomic_write_text
 
 __all__ = [
@@ -51,6 +51,7 @@ __all__ = [
     "points",
     "run_experiment",
     "run_experiments",
+    "ExperimentStudy",
     "run_point",
     "wrap_statistics",
 ]
@@ -123,7 +124,8 @@ def run_experiment(
 
 @dataclass
 class _Run:
-    """One experiment of :func:`run_experiments`: its points, their keys and finished parts."""
+    """One experiment of an :class:`ExperimentStudy`: its points, their keys and finished
+    parts."""
 
     resolved: dict
     store: NetCDFStore
@@ -139,6 +141,127 @@ class _Run:
         return len(self.parts) == len(self.pts)
 
 
+class ExperimentStudy:
+    """One or several experiments as one study (:class:`dspgd.study.engine.Study`).
+
+    Each experiment has its own store (``outdir/<name>.parts/``, locked while the study
+    runs), its parts and its combined results, written as each point finishes; an experiment
+    is combined as soon as its last point is in, and then ``on_complete(index, dataset)`` is
+    called. A task is a whole point (all realizations at once), run by :func:`named_task`.
+
+    Parameters
+    ----------
+    resolved : sequence of dict
+        Resolved experiment configs (:func:`dspgd.config.io.load_config`).
+    outdir : str or pathlib.Path
+        The output folder.
+    log : callable, optional
+        Receives one-line messages (a point done earlier, a point written).
+    on_complete : callable, optional
+        ``(index into resolved, combined Dataset)``, called once per experiment.
+    """
+
+    retries = 0
+    fail_fast = True
+    fn = staticmethod(named_task)
+
+    def __init__(
+        self,
+        resolved: Sequence[dict],
+        outdir: str | Path,
+        log: Callable[[str], None] | None = None,
+        on_complete: Callable[[int, xr.Dataset], None] | None = None,
+    ) -> None:
+        self.resolved = list(resolved)
+        self.outdir = outdir
+        self.log = log or (lambda msg: None)
+        self.on_complete = on_complete
+        self.runs: list[_Run] = []
+        self.results: list[xr.Dataset | None] = [None] * len(self.resolved)
+        names = [check_name("experiment.name", cfg["experiment"]["name"]) for cfg in resolved]
+        self.single = len(names) == 1
+        self.name = names[0] if self.single else "experiments"
+        its = {cfg["experiment"]["iterations"] for cfg in self.resolved}
+        same = len(its) == 1  # the bar counts iterations when every point has as many
+        self.unit, self.iterations = ("it", min(its)) if same else ("task", 1)
+        self.where = ""
+        self._where: list[tuple[int, int]] = []  # task id -> (experiment, its point)
+
+    @contextmanager
+    def opened(self) -> Iterator[ExperimentStudy]:
+        """Open (and lock) every experiment's store, read the verified parts, and combine the
+        experiments finished in an earlier run."""
+        with ExitStack() as stack:
+            for cfg in self.resolved:
+                self.runs.append(self._open(cfg, stack))
+            self._where = [(e, k) for e, run in enumerate(self.runs) for k in range(len(run.pts))]
+            self.where = ", ".join(repr(str(run.store.parts)) for run in self.runs)
+            for e, run in enumerate(self.runs):
+                if run.complete:
+                    self._finish(e)
+            yield self
+        missing = [run.name for run, ds in zip(self.runs, self.results, strict=True) if ds is None]
+        if missing:  # the engine fails fast, so every experiment is complete here
+            raise RuntimeError(f"experiments {missing} did not finish")
+
+    def _open(self, cfg: dict, stack: ExitStack) -> _Run:
+        name = cfg["experiment"]["name"]
+        pts, realizations = points(cfg), list(range(cfg["experiment"]["realizations"]))
+        keys = [point_key(pt, realizations) for pt in pts]
+        run = _Run(cfg, stack.enter_context(NetCDFStore(self.outdir, name)), name, pts,
+                   realizations, keys)  # fmt: skip
+        for k, pt in enumerate(pts):
+            ds = run.store.read(pt.method, keys[k], self.log)
+            if ds is not None:
+                self.log(f"{name}: {pt.method} [{pt.label}] done earlier")
+                run.parts[k] = ds
+        return run
+
+    def tasks(self) -> list[Task]:
+        """One task per point of every experiment, in the experiments' order."""
+        return [
+            Task(i, i, 0, range(len(self.runs[e].realizations)))
+            for i, (e, _) in enumerate(self._where)
+        ]
+
+    def done(self) -> set[int]:
+        """The points whose verified part was found."""
+        return {i for i, (e, k) in enumerate(self._where) if k in self.runs[e].parts}
+
+    def args(self, task: Task) -> tuple:
+        """``(experiment name, method, point config, realizations)``."""
+        e, k = self._where[task.id]
+        run = self.runs[e]
+        return run.name, run.pts[k].method, run.pts[k].config, run.realizations
+
+    def describe(self, task: Task) -> str:
+        """``method [label]`` (with the experiment's name when there are several)."""
+        e, k = self._where[task.id]
+        pt = self.runs[e].pts[k]
+        return ("" if self.single else f"{self.runs[e].name} ") + f"{pt.method} [{pt.label}]"
+
+    def write(self, task: Task, ds: xr.Dataset) -> None:
+        """Write the point's part; combine its experiment when it was the last."""
+        e, k = self._where[task.id]
+        run = self.runs[e]
+        pt = run.pts[k]
+        run.store.write(pt.method, run.keys[k], ds)
+        _log_point(self.log, run.name, pt, ds, run.resolved["experiment"]["iterations"])
+        run.parts[k] = ds
+        if run.complete:
+            self._finish(e)
+
+    def _finish(self, e: int) -> None:
+        run = self.runs[e]
+        combined = combine(run.resolved, run.pts, [run.parts[k] for k in range(len(run.pts))])
+        run.store.write_results(combined)
+        atomic_write_text(run.store.outdir / f"{run.name}.resolved.toml",
+                          combined.attrs["config"], run.store.kept())  # fmt: skip
+        self.results[e] = combined
+        if self.on_complete is not None:
+            self.on_complete(e, combined)
+
+
 def run_experiments(
     resolved: Sequence[dict],
     outdir: str | Path,
@@ -148,88 +271,23 @@ def run_experiments(
     scheduler: Any = None,
     on_complete: Callable[[int, xr.Dataset], None] | None = None,
 ) -> list[xr.Dataset]:
-    """Run the points of several experiments on one executor: :func:`run_experiment` for each,
-    without a pause between them.
+    """Run the points of several experiments on one executor, as one
+    :class:`ExperimentStudy`.
 
     The points of all experiments go to one pool of ``jobs`` processes (or one Dask
     scheduler) in the experiments' order, so that no worker waits for the last point of one
-    experiment before it starts the next (``dspgd paper all -j 2``: each experiment's last
-    point used to run alone). Each experiment has its own store, parts and results, written as
-    with :func:`run_experiment` (the same files, the same bits), and is combined as soon as
-    its last point is in: then ``on_complete(index, dataset)`` is called (the CLI draws its
-    figure there). Returns the combined Datasets in the order of ``resolved``.
+    experiment before it starts the next. Each experiment has its own store, parts and
+    results, written as with :func:`run_experiment` (the same files, the same bits), and is
+    combined as soon as its last point is in: then ``on_complete(index, dataset)`` is called.
+
+    Returns
+    -------
+    list of xarray.Dataset
+        The combined results, in the order of ``resolved``.
     """
-    log = log or (lambda msg: None)
-    with ExitStack() as stack:
-        runs: list[_Run] = []
-        for cfg in resolved:
-            exp = cfg["experiment"]
-            name = check_name("experiment.name", exp["name"])
-            pts, realizations = points(cfg), list(range(exp["realizations"]))
-            keys = [point_key(pt, realizations) for pt in pts]
-            store = stack.enter_context(NetCDFStore(outdir, name))
-            run = _Run(cfg, store, name, pts, realizations, keys)
-            for k, pt in enumerate(pts):
-                ds = run.store.read(pt.method, run.keys[k], log)
-                if ds is not None:
-                    log(f"{name}: {pt.method} [{pt.label}] done earlier")
-                    run.parts[k] = ds
-            runs.append(run)
-        # one task per point of every experiment; where[id] = (experiment, its point)
-        where = [(e, k) for e, run in enumerate(runs) for k in range(len(run.pts))]
-        tasks = [Task(i, i, 0, range(len(runs[e].realizations))) for i, (e, _) in enumerate(where)]
-        done = {i for i, (e, k) in enumerate(where) if k in runs[e].parts}
-        results: list[xr.Dataset | None] = [None] * len(runs)
-
-        def finish(e: int) -> None:
-            run = runs[e]
-            combined = combine(run.resolved, run.pts, [run.parts[k] for k in range(len(run.pts))])
-            run.store.write_results(combined)
-            atomic_write_text(run.store.outdir / f"{run.name}.resolved.toml",
-                              combined.attrs["config"], run.store.kept())  # fmt: skip
-            results[e] = combined
-            if on_complete is not None:
-                on_complete(e, combined)
-
-        for e, run in enumerate(runs):  # finished in an earlier run
-            if run.complete:
-                finish(e)
-
-        def write(task: Task, ds: xr.Dataset) -> None:
-            e, k = where[task.id]
-            run = runs[e]
-            pt = run.pts[k]
-            run.store.write(pt.method, run.keys[k], ds)
-            _log_point(log, run.name, pt, ds, run.resolved["experiment"]["iterations"])
-            run.parts[k] = ds
-            if run.complete:
-                finish(e)
-
-        single = len(runs) == 1
-
-        def describe(task: Task) -> str:
-            e, k = where[task.id]
-            pt = runs[e].pts[k]
-            return ("" if single else f"{runs[e].name} ") + f"{pt.method} [{pt.label}]"
-
-        def args(task: Task) -> tuple:
-            e, k = where[task.id]
-            return runs[e].name, runs[e].pts[k].method, runs[e].pts[k].config, runs[e].realizations
-
-        its = {run.resolved["experiment"]["iterations"] for run in runs}
-        same = len(its) == 1  # the bar counts iterations when every point has as many
-        name = runs[0].name if single else "experiments"
-        stores = ", ".join(repr(str(run.store.parts)) for run in runs)
-        with executor(scheduler, jobs, fail_fast=True, name=name, log=log) as ex:
-            run_tasks(
-                tasks, done, write, args=args, fn=named_task, ex=ex, describe=describe,
-                name=name, progress=progress, unit="it" if same else "task",
-                iterations=min(its) if same else 1, store=stores,
-            )  # fmt: skip
-    missing = [run.name for run, ds in zip(runs, results, strict=True) if ds is None]
-    if missing:  # run_tasks fails fast, so every experiment is complete here
-        raise RuntimeError(f"experiments {missing} did not finish")
-    return results
+    study = ExperimentStudy(resolved, outdir, log=log, on_complete=on_complete)
+    run_study(study, scheduler=scheduler, jobs=jobs, progress=progress, log=log)
+    return study.results
 
 
 def combine(resolved: dict, pts: list[Point], parts: list[xr.Dataset]) -> xr.Dataset:

@@ -1,29 +1,30 @@
-"""Run a sweep into its store: skip what is done, schedule the rest, write results as they come.
+"""The sweep as a study: a grid of configs x chunks of realizations into one Zarr store.
 
-:func:`run_sweep` takes the store's lock, creates the store (or checks that it holds this
+:class:`SweepStudy` takes the store's lock, creates the store (or checks that it holds this
 study), verifies the tasks with a ``done`` flag (:meth:`~dspgd.study.zarr_store.Writer.
-verified_done`: a bad chunk is reported and recomputed), and runs the rest through the study
-engine (:func:`dspgd.study.engine.run_tasks`), writing each result into its region from this
-process as it arrives. Ctrl-C, a crash or a lost worker loses at most the tasks in flight.
+verified_done`: a bad chunk is reported and recomputed), and writes each result into its
+region from this process as it arrives; :func:`run_sweep` runs it through the study engine
+(:func:`dspgd.study.engine.run_study`). Ctrl-C, a crash or a lost worker loses at most the
+tasks in flight.
 """
 
 from __future__ import annotations
 
-import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from dspgd.config.sweep import Sweep, Task
 from dspgd.study import task as task_module
 from dspgd.study import zarr_store as st
-from dspgd.study.engine import Failure, StudyRun, executor, run_tasks
+from dspgd.study.engine import Failure, StudyRun, run_study
 from dspgd.study.lock import StoreLock
 
 #: What one :func:`run_sweep` call did (the engine's :class:`~dspgd.study.engine.StudyRun`).
 SweepRun = StudyRun
 
-__all__ = ["Failure", "SweepRun", "lock_path", "run_sweep"]
+__all__ = ["Failure", "SweepRun", "SweepStudy", "lock_path", "run_sweep"]
 
 
 def lock_path(path: str | Path) -> Path:
@@ -42,6 +43,77 @@ def lock_path(path: str | Path) -> Path:
     """
     path = Path(path)
     return path.with_name(f"{path.name}.lock")
+
+
+class SweepStudy:
+    """A sweep and its Zarr store as one study (:class:`dspgd.study.engine.Study`).
+
+    Parameters
+    ----------
+    sweep : Sweep
+        The checked study (:func:`dspgd.config.sweep.load_sweep`).
+    path : str or pathlib.Path
+        The Zarr store (a folder).
+    log : callable, optional
+        Receives one-line messages (bad chunks, tasks done earlier).
+    task_fn : callable, optional
+        The function run per task, ``(method, config, realizations) -> Dataset`` (default
+        :func:`dspgd.study.task.run_task`).
+    """
+
+    fail_fast = False
+    unit = "task"
+    iterations = 1
+
+    def __init__(
+        self,
+        sweep: Sweep,
+        path: str | Path,
+        log: Callable[[str], None] | None = None,
+        task_fn: Callable | None = None,
+    ) -> None:
+        self.sweep = sweep
+        self.path = Path(path)
+        self.log = log or (lambda msg: None)
+        self.fn = task_fn or task_module.run_task
+        self.name = sweep.name
+        self.retries = sweep.retries
+        self.where = repr(str(self.path))
+        self.writer: st.Writer | None = None
+
+    @contextmanager
+    def opened(self) -> Iterator[SweepStudy]:
+        """Lock the store, create it or check that it holds this sweep."""
+        with StoreLock(lock_path(self.path), f"store {str(self.path)!r}"):
+            st.prepare(self.path, self.sweep)
+            self.writer = st.Writer(self.path, self.sweep)
+            yield self
+
+    def tasks(self) -> list[Task]:
+        """Every (grid point, chunk) task."""
+        return self.sweep.tasks()
+
+    def done(self) -> set[int]:
+        """The tasks whose ``done`` flag is set and whose digest verifies."""
+        done = self.writer.verified_done(self.log)
+        if done:
+            n = len(self.sweep.tasks())
+            self.log(f"{self.name}: {len(done)} of {n} tasks done earlier, "
+                     f"{n - len(done)} to run")  # fmt: skip
+        return done
+
+    def args(self, task: Task) -> tuple:
+        """``(method, config, realizations)`` of the task's grid point."""
+        p = self.sweep.points[task.point]
+        return p.method, p.config, list(task.realizations)
+
+    def write(self, task: Task, result: Any) -> None:
+        """Write the task's region and set its ``done`` flag."""
+        self.writer.write(task, result)
+
+    def describe(self, task: Task) -> str:
+        """The task's grid point and realizations on one line."""
+        return self.sweep.describe(task)
 
 
 def run_sweep(
@@ -88,31 +160,6 @@ def run_sweep(
         The :class:`~dspgd.study.engine.StudyRun`; failed tasks are in ``failed`` and stay
         missing in the store.
     """
-    log = log or (lambda msg: None)
-    task_fn = task_fn or task_module.run_task
-    t0 = time.perf_counter()
-    path = Path(path)
-    with StoreLock(lock_path(path), f"store {str(path)!r}"):
-        st.prepare(path, sweep)
-        writer = st.Writer(path, sweep)
-        tasks = sweep.tasks()
-        done = writer.verified_done(log)
-        if done:
-            log(f"{sweep.name}: {len(done)} of {len(tasks)} tasks done earlier, "
-                f"{len(tasks) - len(done)} to run")  # fmt: skip
-        if len(done) == len(tasks):
-            return StudyRun(total=len(tasks), skipped=len(done), seconds=time.perf_counter() - t0)
-
-        def args(task: Task) -> tuple:
-            p = sweep.points[task.point]
-            return p.method, p.config, list(task.realizations)
-
-        with executor(scheduler, workers=workers, retries=sweep.retries, name=sweep.name,
-                      log=log, connect_timeout=connect_timeout) as ex:  # fmt: skip
-            result = run_tasks(
-                tasks, done, writer.write, args, task_fn, ex, sweep.describe, sweep.name,
-                progress=progress, unit="task", log=log, on_written=on_written,
-                store=repr(str(path)),
-            )  # fmt: skip
-    result.seconds = time.perf_counter() - t0
-    return result
+    study = SweepStudy(sweep, path, log=log, task_fn=task_fn)
+    return run_study(study, scheduler=scheduler, workers=workers, progress=progress, log=log,
+                     on_written=on_written, connect_timeout=connect_timeout)  # fmt: skip

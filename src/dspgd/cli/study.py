@@ -1,0 +1,92 @@
+"""``dspgd paper <study>``: the built-in studies that run as several sweeps with an analysis of
+their own (``dspgd/configs/studies/``; today the scaling study, docs/scaling.md).
+
+A study file of one's own (a copy of ``dspgd config scaling`` with other values) runs with
+``dspgd run STUDY.toml -o OUT``. The options of ``dspgd paper``:
+
+* ``-o``: the output folder (stores, tuned gains, report), resumed on a rerun;
+* ``--quick``: the study's reduction (its ``[quick]`` table);
+* ``--screens``: screens per case; ``--iterations``: one budget for every case;
+* ``--seed``: the master seed (the held-out tuning screens follow it);
+* ``--scheduler``: ``local`` (default here: an embedded Dask cluster), an address, or
+  ``none`` (in this process); ``-j``: the embedded cluster's workers (default one per core);
+* ``--format``: the figure's format.
+
+Exit status as ``dspgd sweep``: 0 done, 1 some tasks failed (listed; rerun to retry them),
+2 bad input, 130 interrupted (rerun to resume).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from dspgd._compat import tomllib
+
+
+def is_study(path: Path) -> bool:
+    """Whether the TOML file at ``path`` is a study (it has a ``[scaling]`` table) rather than
+    an experiment config; False when it cannot be read (the experiment path reports that)."""
+    try:
+        return isinstance(tomllib.loads(path.read_text()).get("scaling"), dict)
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError):
+        return False  # e.g. 5000-deep nesting: the experiment loader says so in one line
+
+
+def study_command(path: Path, args: argparse.Namespace, t0: float) -> int:
+    """Run the study at ``path`` with the options of ``dspgd paper`` / ``dspgd run``; returns
+    the exit status."""
+    from dspgd._compat import missing_extra
+    from dspgd.paper.scaling import load_plan, run_study
+    from dspgd.study.console import Console
+    from dspgd.study.engine import Interrupted
+
+    missing = missing_extra("sweep")  # every case is a sweep into a Zarr store
+    if missing is not None:
+        what = missing.replace("dspgd sweep", "the scaling study", 1)
+        print(f"dspgd: error: {what}", file=sys.stderr)
+        return 1
+    plan = load_plan(
+        path,
+        quick=getattr(args, "quick", False),
+        screens=args.screens,
+        iterations=args.iterations,
+        seed=args.seed,
+    )
+    log = Console(quiet=args.quiet)
+    scheduler = args.scheduler or "local"
+    workers = args.jobs if args.jobs > 1 else None
+    progress = False if args.no_progress else None
+    log(
+        f"{plan.name}{' --quick' if plan.quick else ''}: {len(plan.cases)} cases, "
+        f"{plan.realizations} screens each, {len(plan.skipped)} left out; output {args.outdir}"
+    )
+    try:
+        results, failures = run_study(
+            plan,
+            args.outdir,
+            scheduler=scheduler,
+            workers=workers,
+            progress=progress,
+            log=log,
+            figure_format=args.format,
+        )
+    except (Interrupted, KeyboardInterrupt):
+        print(
+            f"dspgd: interrupted; the finished tasks and tuned gains are kept in "
+            f"{args.outdir}; run the same command again to resume",
+            file=sys.stderr,
+        )
+        return 130
+    for f in results["fits"]:
+        if f["verdict"]:
+            log(f"{plan.name}: {f['method']} at {100 * f['level']:.0f} %: {f['verdict']}")
+    log(
+        f"{plan.name}: wrote {args.outdir / 'SCALING.md'}, scaling.json and "
+        f"scaling.{args.format} ({time.perf_counter() - t0:.1f} s in all)"
+    )
+    from dspgd.cli.sweep import report_failures
+
+    return report_failures(failures)
