@@ -197,6 +197,22 @@ def test_fft_screen_seeds():
     np.testing.assert_array_equal(kolmogorov_screens(pupil, 8.0, batch=5, seed=BatchRNG(7, 5)), a)
 
 
+def test_zernike_screens_span_the_noll_modes_first_to_last():
+    """first and last are Noll indices: modes 5..11 give 7 coefficients, and the screens are
+    exactly that combination of Z5..Z11 (the least-squares fit recovers the coefficients)."""
+    pupil = Pupil(32, 0.8)
+    phase, c = zernike_screens(pupil, 6.0, first=5, last=11, batch=3, seed=2)
+    assert c.shape == (3, 7)
+    basis = ZernikeBasis(pupil, 7, first=5)
+    assert list(basis.indices) == list(range(5, 12))
+    np.testing.assert_allclose(basis.fit(phase), c, rtol=0, atol=1e-5 * np.abs(c).max())
+    # a mode outside the range is absent: fitted jointly with Z5..Z11, Z4 carries nothing
+    wider = ZernikeBasis(pupil, 8, first=4).fit(phase)
+    assert np.abs(wider[:, 0]).max() < 1e-5 * np.abs(c).max()
+    _, one = zernike_screens(pupil, 6.0, first=4, last=4, seed=2)
+    assert one.shape == (1, 1)
+
+
 def test_zernike_and_ar_seeds():
     pupil = Pupil(32, 0.8)
     ph, c = zernike_screens(pupil, 8.0, batch=6, seed=4)
