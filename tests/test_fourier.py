@@ -57,6 +57,9 @@ def test_mft_forward_matches_the_float64_padded_fft_on_selected_bins(shape):
     assert np.abs(out - ref).max() <= 1e-6 * np.abs(full).max()
     # a frame alone gives the same bits as inside the batch
     np.testing.assert_array_equal(op.forward(x[1:2])[0], out[1])
+    if x.ndim == 3:  # the other contraction order: the same transform to float32 rounding
+        other = op.forward(x, contract_first="y")
+        assert np.abs(other - ref).max() <= 1e-6 * np.abs(full).max()
 
 
 @pytest.mark.parametrize("ratio", [0.0, np.inf])
@@ -275,3 +278,32 @@ def test_padded_intensity_is_the_spectra_squared(backend):
                                       ref[1, i])  # fmt: skip
     exact = np.abs(np.fft.fft2(field.astype(np.complex128), s=(32, 32))) ** 2
     assert np.abs(ref - exact).max() <= 1e-6 * exact.max()
+
+
+def test_the_turbulence_screens_transform_through_the_fourier_seam():
+    """No module of dspgd.optics.turbulence imports an FFT library itself: the screens' FFTs
+    are the seam's (dspgd.optics.fourier), so a backend change reaches them."""
+    import ast
+    import importlib
+    import pkgutil
+
+    import dspgd.optics.turbulence as turbulence
+
+    names = [m.name for m in pkgutil.iter_modules(turbulence.__path__)]
+    assert {"kolmogorov", "noll", "frozen_flow", "spectra"} <= set(names)
+    for name in ["__init__", *names]:
+        module = (
+            turbulence
+            if name == "__init__"
+            else importlib.import_module(f"dspgd.optics.turbulence.{name}")
+        )
+        tree = ast.parse(open(module.__file__, encoding="utf-8").read())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                mods = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                mods = [node.module or ""]
+            else:
+                continue
+            for mod in mods:
+                assert not mod.startswith(("scipy.fft", "numpy.fft", "pyfftw")), (name, mod)

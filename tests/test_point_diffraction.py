@@ -382,3 +382,14 @@ def test_errors_name_the_argument(pupil64):
         pdi.measure(np.zeros((2, 32, 32)))
     with pytest.raises(ValueError, match="amplitude has shape"):
         pdi.measure(np.zeros((2, 64, 64)), amplitude=np.ones((3, 64, 64)))
+
+
+def test_each_interferometer_owns_its_transforms(pupil64):
+    """The pinhole-support MFTs are held by the sensor: two sensors hold distinct transforms
+    and give the same reference wave as the zero-padded FFT route (1e-5 of its peak)."""
+    a = PointDiffractionInterferometer(pupil64, method="mft")
+    b = PointDiffractionInterferometer(pupil64, method="mft")
+    fft = PointDiffractionInterferometer(pupil64, method="fft")
+    assert a._mft is not b._mft and a._imft is not b._imft
+    peak = np.abs(fft.reference_flat).max()
+    assert np.abs(a.reference_flat - fft.reference_flat).max() <= 1e-5 * peak

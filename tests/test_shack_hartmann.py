@@ -403,3 +403,16 @@ def test_bad_measure_arguments(pupil):
         sh.measure(np.zeros((P, P)), amplitude=np.ones((P, 64)))
     with pytest.raises(TypeError, match="pupil"):
         ShackHartmann("pupil", 8)
+
+
+def test_each_sensor_owns_its_spot_transform(pupil):
+    """The spot MFT is held by the sensor (no module-level cache): two sensors of the same
+    geometry hold equal matrices in distinct transforms, and the transform's spots are the
+    zero-padded FFT's (float64 reference, 1e-6 of the brightest bin)."""
+    a, b = ShackHartmann(pupil, 16), ShackHartmann(pupil, 16)
+    assert a.transform == "mft" and a._mft_op is not b._mft_op
+    np.testing.assert_array_equal(a._mft_op.wy, b._mft_op.wy)
+    m, mm = a.sub_pixels, a.fft_size
+    field = np.exp(1j * np.random.default_rng(1).normal(size=(1, 3, m, m))).astype(np.complex64)
+    ref = np.fft.fft2(field.astype(np.complex128), s=(mm, mm))
+    assert np.abs(a._mft_op.forward(field) - ref).max() <= 1e-6 * np.abs(ref).max()

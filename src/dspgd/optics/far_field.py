@@ -265,7 +265,7 @@ class FarField:
         rx = np.exp(-2j * np.pi * self._coords_fft[ix][:, None] * xn).astype(np.complex64)
         field *= ry[:, :, None]
         field *= rx[:, None, :]
-        local = steps.forward(field, first="y")  # (B, S, S)
+        local = steps.forward(field, contract_first="y")  # (B, S, S)
         return (local.real.astype(np.float64) ** 2 + local.imag.astype(np.float64) ** 2).max(
             axis=(-2, -1)
         )

@@ -13,8 +13,8 @@ from typing import Protocol
 import numpy as np
 
 from dspgd._validation import check_finite, finite_outside
+from dspgd.optics.modes import ModeBasis
 from dspgd.optics.pupil import Pupil
-from dspgd.optics.zernike import ZernikeBasis
 from dspgd.random import BatchRNG, Stream
 
 
@@ -120,8 +120,9 @@ class ModalProcess:
     model : ZernikeAR1
         Object with ``initial(batch, rng) -> (B, M)`` and ``step(coeffs, rng) -> (B, M)``
         (see :class:`dspgd.optics.turbulence.ZernikeAR1`).
-    basis : ZernikeBasis
-        Zernike basis of the ``M`` modes, turning coefficients into phase.
+    basis : ModeBasis
+        Basis of the ``M`` modes turning coefficients into phase (e.g. the
+        :class:`~dspgd.optics.zernike.ZernikeBasis` of ``model.basis(pupil)``).
     seed : int
         Seed of the process noise.
     realizations : sequence of int
@@ -130,7 +131,7 @@ class ModalProcess:
     """
 
     def __init__(
-        self, model: object, basis: ZernikeBasis, seed: int, realizations: Sequence[int]
+        self, model: object, basis: ModeBasis, seed: int, realizations: Sequence[int]
     ) -> None:
         self.model = model
         self.basis = basis

@@ -121,14 +121,14 @@ class MatrixFourierTransform:
         wx = wy if _key(rows) == _key(cols) else dft_matrix(n_in, n_fft, cols)
         return cls(wy, wx)
 
-    def forward(self, x: np.ndarray, first: str = "x") -> np.ndarray:
+    def forward(self, x: np.ndarray, contract_first: str = "x") -> np.ndarray:
         """``Wy X Wx^T`` of a stack of frames.
 
         Parameters
         ----------
         x : numpy.ndarray, shape (F, Py, Px) or (F, n, Py, Px)
             Frames of single images or of stacks of ``n`` images.
-        first : {"x", "y"}, default "x"
+        contract_first : {"x", "y"}, default "x"
             The axis contracted first for single-image frames; the two orders round
             differently (~1e-7 relative), so a caller keeps one.
 
@@ -141,7 +141,7 @@ class MatrixFourierTransform:
         sy, sx = self.output_shape
         x = xp.asarray(x, dtype=np.complex64)
         if x.ndim == 3:
-            if first == "y":
+            if contract_first == "y":
                 return xp.matmul(xp.matmul(self.wy, x), self._wx_t)
             return xp.matmul(self.wy, xp.matmul(x, self._wx_t))
         f, n = x.shape[0], x.shape[1]
