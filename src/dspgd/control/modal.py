@@ -41,7 +41,6 @@ from dspgd.control.base import (
     rowwise_matmul,
 )
 from dspgd.control.perturbations import draw_perturbation
-from dspgd.optics.modes import ModeBasis
 from dspgd.plant.protocol import Plant
 
 #: Accepted values of ``SoftDecoupledSPGD(weighting=...)``.
@@ -50,9 +49,11 @@ WEIGHTINGS = ("variance", "rms", "perturbation")
 
 def _modal_matrix(value) -> np.ndarray:
     """The modal command matrix ``(n_commands, n_modes)`` of an array or of the ``commands``
-    of a :class:`~dspgd.optics.modes.ModeBasis` (e.g. from
-    :func:`~dspgd.optics.modes.on_mirror`), as a read-only float64 copy."""
-    if isinstance(value, ModeBasis):
+    of a mode basis (an object with a ``commands`` attribute: a
+    :class:`~dspgd.optics.modes.ModeBasis` from :func:`~dspgd.optics.modes.on_mirror`; the
+    controller sees no optics, so the basis is read by that attribute), as a read-only
+    float64 copy."""
+    if not isinstance(value, np.ndarray) and hasattr(value, "commands"):
         if value.commands is None:
             raise TypeError(
                 "modal_matrix: the ModeBasis has no commands (expected modes a mirror makes, "

@@ -21,7 +21,7 @@ Conventions
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import Protocol
 
 import numpy as np
 
@@ -29,12 +29,29 @@ from dspgd._linalg import rowwise_matmul
 from dspgd._validation import check_real
 from dspgd.optics.pupil import Pupil
 
-if TYPE_CHECKING:  # the mirror is duck-typed here: it imports this module
-    from dspgd.optics.deformable_mirror import DeformableMirror
-
 #: Default relative singular-value cut-off of the mirror bases (the corner actuators outside
 #: the aperture are otherwise nearly unconstrained).
 MIRROR_RCOND = 1e-3
+
+
+class Mirror(Protocol):
+    """What the mirror bases need of a mirror (a
+    :class:`~dspgd.optics.deformable_mirror.DeformableMirror` has it).
+
+    Attributes
+    ----------
+    pupil : Pupil
+        The mirror's pupil grid.
+    influence_matrix : numpy.ndarray, shape (n_valid, n_commands), float64
+        Influence functions on the aperture pixels (rad per unit command).
+    """
+
+    pupil: Pupil
+    influence_matrix: np.ndarray
+
+    def fitting_matrix(self, rcond: float = ...) -> np.ndarray:
+        """Least-squares projector from aperture phase to commands, ``(n_commands, n_valid)``."""
+        ...
 
 
 class ModeBasis:
@@ -217,14 +234,14 @@ class ModeBasis:
         return f"{type(self).__name__}(n_pix={self.pupil.n_pix}, n_modes={self.n_modes}{mirror})"
 
 
-def influence_basis(mirror: DeformableMirror) -> ModeBasis:
+def influence_basis(mirror: Mirror) -> ModeBasis:
     """A mirror's influence functions as a basis: one mode per actuator, coefficients are the
     commands (``commands`` None).
 
     Parameters
     ----------
-    mirror : DeformableMirror
-        The mirror (its ``pupil`` and ``influence_matrix``).
+    mirror : Mirror
+        The mirror (its ``pupil`` and ``influence_matrix``), e.g. a ``DeformableMirror``.
 
     Returns
     -------
@@ -234,13 +251,13 @@ def influence_basis(mirror: DeformableMirror) -> ModeBasis:
     return ModeBasis(mirror.pupil, mirror.influence_matrix)
 
 
-def on_mirror(mirror: DeformableMirror, basis: ModeBasis, rcond: float = MIRROR_RCOND) -> ModeBasis:
+def on_mirror(mirror: Mirror, basis: ModeBasis, rcond: float = MIRROR_RCOND) -> ModeBasis:
     """``basis`` as the mirror best reproduces it: each mode replaced by the mirror phase of
     its least-squares commands.
 
     Parameters
     ----------
-    mirror : DeformableMirror
+    mirror : Mirror
         The mirror (``fitting_matrix``, ``influence_matrix``, ``pupil``).
     basis : ModeBasis
         Modes sampled on the mirror's pupil.
@@ -262,7 +279,7 @@ def on_mirror(mirror: DeformableMirror, basis: ModeBasis, rcond: float = MIRROR_
     return ModeBasis(mirror.pupil, lambda: mirror.influence_matrix @ commands, commands)
 
 
-def mirror_modes(mirror: DeformableMirror, rcond: float = MIRROR_RCOND) -> ModeBasis:
+def mirror_modes(mirror: Mirror, rcond: float = MIRROR_RCOND) -> ModeBasis:
     """The mirror's orthonormal modes: the left singular vectors of its influence matrix over
     the aperture, most efficient first, scaled to 1 rad RMS.
 
@@ -273,7 +290,7 @@ def mirror_modes(mirror: DeformableMirror, rcond: float = MIRROR_RCOND) -> ModeB
 
     Parameters
     ----------
-    mirror : DeformableMirror
+    mirror : Mirror
         The mirror (``influence_matrix``, ``pupil``).
     rcond : float, default 1e-3
         Relative singular-value cut-off, in [0, 1].
