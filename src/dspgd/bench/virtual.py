@@ -432,6 +432,11 @@ class VirtualTruth(microscope.abc.Device):
         with self._optics._lock:
             return {k: float(v) for k, v in self._optics.applied.items()}
 
+    def reset_applied(self) -> None:
+        """Start the record of :meth:`applied` afresh."""
+        with self._optics._lock:
+            self._optics.applied = {"count": 0, "min": np.inf, "max": -np.inf}
+
     def set_light(self, on: bool) -> None:
         """Switch the source on or off (off: every camera frame is dark, a closed shutter)."""
         self._optics.light = bool(on)
