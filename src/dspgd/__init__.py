@@ -21,12 +21,21 @@ name                                  what
 :func:`run_loop`, :class:`History`    close the loop and record what happened
 :func:`tune_gains`                    grid search of a controller's gains
 :class:`Wavelength`                   phase (rad) <-> OPD (m) <-> mirror surface (m), r0 scaling
+:func:`load_config`,                  an experiment config (TOML) read and validated
+:func:`parse_config`
+:func:`run_experiment`                run an experiment config into a folder (resumable)
+:func:`open_results`                  read a results file (NetCDF) into an xarray Dataset
+:func:`plot_experiment`               the figure of an experiment's results
+:func:`load_sweep`, :func:`run_sweep` a parameter study on Dask into a Zarr store
+:class:`ConfigError`                  bad input: one line naming the field, value and rule
 ====================================  ========================================================
 
 Names are imported on first use (module ``__getattr__``), so ``import dspgd`` stays cheap: it
-imports neither the optics nor Dask. Everything else lives in the sub-packages
-(:mod:`dspgd.optics`, :mod:`dspgd.sensors`, :mod:`dspgd.control`, :mod:`dspgd.experiments`,
-:mod:`dspgd.sweep`) and may change between minor versions.
+imports neither the optics nor Dask. Everything else lives in the sub-packages, one floor
+each (:mod:`dspgd.optics`, :mod:`dspgd.sensors`, :mod:`dspgd.plant`, :mod:`dspgd.control`,
+:mod:`dspgd.loop`, :mod:`dspgd.methods`, :mod:`dspgd.config`, :mod:`dspgd.study`,
+:mod:`dspgd.bench`, :mod:`dspgd.paper`, :mod:`dspgd.cli`) and may change between minor
+versions.
 """
 
 from __future__ import annotations
@@ -57,6 +66,14 @@ _API = {
     "History": "dspgd.loop",
     "tune_gains": "dspgd.control.tuning",
     "Wavelength": "dspgd.units",
+    "load_config": "dspgd.config.io",
+    "parse_config": "dspgd.config.io",
+    "run_experiment": "dspgd.study.experiment",
+    "open_results": "dspgd.study.netcdf_store",
+    "plot_experiment": "dspgd.paper.figures",
+    "load_sweep": "dspgd.config.sweep",
+    "run_sweep": "dspgd.study.sweep",
+    "ConfigError": "dspgd.errors",
 }
 
 __all__ = [
@@ -80,10 +97,21 @@ __all__ = [
     "History",
     "tune_gains",
     "Wavelength",
+    "load_config",
+    "parse_config",
+    "run_experiment",
+    "open_results",
+    "plot_experiment",
+    "load_sweep",
+    "run_sweep",
+    "ConfigError",
 ]
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
+    from dspgd.config.io import load_config, parse_config
+    from dspgd.config.sweep import load_sweep
     from dspgd.control.tuning import tune_gains
+    from dspgd.errors import ConfigError
     from dspgd.loop import History, run_loop
     from dspgd.methods import System, build
     from dspgd.optics.deformable_mirror import DeformableMirror
@@ -97,10 +125,14 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         zernike_screens,
     )
     from dspgd.optics.zernike import ZernikeBasis
+    from dspgd.paper.figures import plot_experiment
     from dspgd.plant.aberrations import StaticAberration
     from dspgd.sensors.detector import Detector
     from dspgd.sensors.point_diffraction import PointDiffractionInterferometer
     from dspgd.sensors.shack_hartmann import ShackHartmann
+    from dspgd.study.experiment import run_experiment
+    from dspgd.study.netcdf_store import open_results
+    from dspgd.study.sweep import run_sweep
     from dspgd.units import Wavelength
 
 
