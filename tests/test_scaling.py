@@ -14,7 +14,6 @@ import pytest
 from dspgd.errors import ConfigError
 from dspgd.paper.scaling import (
     Fit,
-    _tuning_inputs,
     best_gain,
     bootstrap_indices,
     budget,
@@ -32,6 +31,7 @@ from dspgd.paper.scaling import (
     tuning_identity,
     verdict,
 )
+from dspgd.paper.scaling.tuning import _tuning_inputs
 
 #: The project's own run of the full study, carried from session to session (its README).
 STATE = Path(__file__).resolve().parents[1] / "results" / "scaling-full"

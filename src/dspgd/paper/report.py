@@ -1,497 +1,174 @@
 """``REPORT.md``: per figure, the paper's claims beside what the simulation measured.
 
-Every claim is judged by a rule written here before the numbers are seen (the thresholds are
-in the claim's text), never by tuning the simulation. All Strehl values are the true peak
-Strehl of the noiseless residual, averaged over the realizations. "Converged at iteration k"
-means the mean curve first reaches 95 % of its total gain (``S0 + 0.95 (S_end - S0)``).
+Every claim is judged by a rule written before the numbers are seen (the thresholds are in the
+claim's text; :mod:`dspgd.paper.claims`), never by tuning the simulation. All Strehl values are
+the true peak Strehl of the noiseless residual, averaged over the realizations (the summaries
+of :mod:`dspgd.paper.view`). "Converged at iteration k" means the mean curve first reaches
+95 % of its total gain (``S0 + 0.95 (S_end - S0)``).
 """
 
 from __future__ import annotations
 
-import json
-import warnings
-from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
 from dspgd._compat import tomllib
-from dspgd.loop import diagnosed_iterations
+from dspgd.paper.claims import (  # noqa: F401 - the report's names, importable from here
+    CLAIMS,
+    FIG10_LEVEL,
+    TIPTILT_FRACTION,
+    Claim,
+    bandwidth_rows,
+    bandwidth_section,
+)
 from dspgd.paper.figures import few_note
 from dspgd.paper.ranking import LEVELS, ranking_lines
 from dspgd.paper.registry import figure_order
-from dspgd.study.experiment import STEP_AREA, STEP_WRAPPED_RMS, has_steps
+from dspgd.paper.view import View
 from dspgd.study.netcdf_store import open_results
 
+#: The report's title and the paragraph that says how it judges.
+HEAD = [
+    "# dspgd: the paper's claims against the simulation",
+    "",
+    "Fu, Pott, Shen, Rao, Li: SPGD based on decoupling of the software and hardware. "
+    "Strehl is the true peak Strehl of the noiseless residual, mean over realizations; "
+    '"converged" = 95 % of the curve\'s total gain. The rule that decides each verdict is '
+    "in the claim's text; the simulation was not tuned to any claim.",
+    "",
+]
 
-@dataclass(frozen=True)
-class Claim:
-    """One claim of the paper and its check."""
-
-    where: str
-    paper: str
-    measured: str
-    verdict: str  # "holds", "does not hold", "partly"
-
-
-def _verdict(ok: bool, partly: bool = False) -> str:
-    return "holds" if ok else ("partly" if partly else "does not hold")
-
-
-class View:
-    """Summaries of a results Dataset (means over realizations)."""
-
-    def __init__(self, ds: xr.Dataset) -> None:
-        self.ds = ds
-        self.methods = [str(m) for m in ds["method_name"].values]
-        self.labels = [str(c) for c in ds.configuration.values]
-        self.iterations = ds.sizes["iteration"] - 1
-        self.realizations = ds.sizes["realization"]
-        #: ``[diagnostics] every`` of the run and the iterations it evaluated (dspgd.loop)
-        self.every = int(ds.attrs.get("diagnostics_every", 1))
-        self.evaluated = diagnosed_iterations(self.iterations, self.every)
-
-    def has(self, *methods: str) -> bool:
-        return all(m in self.methods for m in methods)
-
-    def _sel(self, method: str, conf: int | str = 0) -> dict:
-        j = conf if isinstance(conf, int) else self.labels.index(conf)
-        return {"method_name": self.methods.index(method), "configuration": j}
-
-    def curve(self, method: str, conf: int | str = 0, q: str = "strehl") -> np.ndarray:
-        with warnings.catch_warnings():  # eta is NaN at iteration 0 and without perturbation
-            warnings.simplefilter("ignore", RuntimeWarning)
-            return np.nanmean(self.ds[q].isel(self._sel(method, conf)).values, axis=0)
-
-    def at(self, method: str, k: int, conf: int | str = 0) -> float:
-        """Mean Strehl at iteration ``k`` (the last one if beyond), or, with diagnostics every
-        k > 1 iterations, at the last evaluated iteration up to it."""
-        k = int(np.flatnonzero(self.evaluated[: min(k, self.iterations) + 1])[-1])
-        return float(self.curve(method, conf)[k])
-
-    def final(self, method: str, conf: int | str = 0) -> float:
-        return float(self.curve(method, conf)[-1])
-
-    def plateau(self, method: str, conf: int | str = 0) -> float:
-        """Mean over the last fifth of the iterations (dynamic runs fluctuate)."""
-        c = self.curve(method, conf)
-        return float(np.nanmean(c[-max(1, self.iterations // 5) :]))  # NaN: not evaluated
-
-    def converged(self, method: str, conf: int | str = 0, level: float | None = None) -> int | None:
-        """First iteration reaching 95 % of the gain to the end (or to ``level``); None if the
-        curve never gets there (or gains nothing)."""
-        c = self.curve(method, conf)
-        end = c[-1] if level is None else level
-        if level is None and end <= c[0]:
-            return None
-        target = c[0] + 0.95 * (end - c[0]) if level is None else level
-        hit = np.flatnonzero(c >= target)
-        return int(hit[0]) if hit.size else None
-
-    def limit(self, method: str, conf: int | str = 0) -> float:
-        """Mean fitting limit (NaN for dynamic turbulence)."""
-        lim = self.ds["fitting_limit"].isel(self._sel(method, conf)).values
-        return float(lim.mean())
-
-    def peak_rss(self, method: str, conf: int | str = 0) -> float:
-        """Peak resident memory of the process that ran a point.
-
-        Parameters
-        ----------
-        method : str
-            Method name.
-        conf : int or str, default 0
-            Configuration index or label.
-
-        Returns
-        -------
-        float
-            Bytes; NaN where not recorded (results written before it was).
-        """
-        if "peak_rss" not in self.ds:
-            return float("nan")
-        return float(self.ds["peak_rss"].isel(self._sel(method, conf)).values)
-
-    def limit_now(self, method: str, conf: int | str = 0) -> np.ndarray:
-        """Mean instantaneous fitting limit per iteration (NaN for results written before the
-        quantity existed)."""
-        if "fitting_limit_now" not in self.ds:
-            return np.full(self.iterations + 1, np.nan)
-        return self.curve(method, conf, q="fitting_limit_now")
-
-    def gap(self, method: str, conf: int | str = 0) -> tuple[float, float, float]:
-        """``(final mean true Strehl, final mean instantaneous fitting limit, their gap)``."""
-        final, lim = self.final(method, conf), float(self.limit_now(method, conf)[-1])
-        return final, lim, lim - final
-
-    def frames_per_iteration(self, method: str, conf: int | str = 0) -> float:
-        f = self.ds["frames"].isel(self._sel(method, conf)).values
-        return float((f[-1] - f[0]) / max(1, self.iterations))
-
-    def step_fraction(self, method: str, conf: int | str = 0) -> float:
-        """Fraction of realizations whose final residual holds 2 pi steps."""
-        s = self._sel(method, conf)
-        wrapped = self.ds["final_wrapped_rms"].isel(s).values
-        steps = self.ds["final_step_fraction"].isel(s).values
-        return float(np.mean(has_steps(wrapped, steps)))
+__all__ = [
+    "CLAIMS",
+    "FIG10_LEVEL",
+    "TIPTILT_FRACTION",
+    "Claim",
+    "View",
+    "bandwidth_rows",
+    "experiment_section",
+    "summary_lines",
+    "write_report",
+]
 
 
-def _it(k: int | None, total: int) -> str:
-    return f"iteration {k}" if k is not None else f"not within {total} iterations"
+def write_report(outdir: str | Path) -> Path:
+    """Write ``outdir/REPORT.md`` from every results file ``outdir/*.nc``; returns its path."""
+    out = Path(outdir)
+    body: list[str] = []
+    verdicts: list[str] = []
+    few = 0
+    for path in sorted(out.glob("*.nc"), key=lambda p: figure_order(p.stem)):
+        ds = open_results(path)
+        if "config" not in ds.attrs:
+            continue
+        lines, claims, indicative = experiment_section(path, ds)
+        body += lines
+        verdicts += [c.verdict for c in claims]
+        few += indicative
+    path = out / "REPORT.md"
+    path.write_text("\n".join(HEAD + _tally(verdicts, few) + body) + "\n")
+    return path
 
 
-def _when(k: int | None, total: int) -> str:
-    return f"at iteration {k}" if k is not None else f"not within {total} iterations"
-
-
-def _fig4(v: View) -> list[Claim]:
-    out = []
-    if v.has("dspgd2-pdi", "dspgd2-sh", "spgd"):
-        kp, ks = v.converged("dspgd2-pdi"), v.converged("dspgd2-sh")
-        target = 0.9 * v.final("dspgd2-pdi")
-        k_spgd = v.converged("spgd", level=target)
-        fast = all(k is not None and k <= 30 for k in (kp, ks))
-        nearly = all(k is not None and k <= 40 for k in (kp, ks))
-        slow = k_spgd is None or k_spgd >= 100
-        out.append(Claim(
-            "§2.5, Fig. 4",
-            "DSPGD converges to the extreme value after 20-30 iterations while SPGD needs "
-            "hundreds (rule: DSPGD2 at 95 % of its gain by iteration 30; SPGD needs >= 100 "
-            "iterations to reach 90 % of DSPGD2-PDI's final Strehl)",
-            f"DSPGD2-PDI converged {_when(kp, v.iterations)} (final {v.final('dspgd2-pdi'):.3f}),"
-            f" DSPGD2-SH {_when(ks, v.iterations)} (final {v.final('dspgd2-sh'):.3f}); SPGD "
-            f"reaches {target:.3f} {_when(k_spgd, v.iterations)} (final {v.final('spgd'):.3f})",
-            _verdict(fast and slow, nearly and slow),
-        ))  # fmt: skip
-    if v.has("dspgd1", "dspgd2-pdi"):
-        d1, d2 = v.at("dspgd1", 40), v.at("dspgd2-pdi", 40)
-        out.append(Claim(
-            "§2.5, Fig. 4",
-            "almost identical performance of the soft-decoupled (DSPGD1) and the "
-            "hardware-decoupled method (rule: Strehl at iteration 40 within 0.05)",
-            f"DSPGD1 {d1:.3f}, DSPGD2-PDI {d2:.3f} at iteration 40",
-            _verdict(abs(d1 - d2) <= 0.05),
-        ))  # fmt: skip
-    if v.has("dspgd3", "dspgd2-pdi"):
-        d3, lim = v.final("dspgd3"), v.limit("dspgd3")
-        out.append(Claim(
-            "§2.5, Fig. 4",
-            "the HDC method with metric J2 (DSPGD3) only converges to a local extremum "
-            "(rule: final Strehl below 0.8 of the mirror's fitting limit)",
-            f"DSPGD3 final {d3:.3f} against a fitting limit of {lim:.3f}",
-            _verdict(d3 < 0.8 * lim),
-        ))  # fmt: skip
-    return out
-
-
-def _same_limits(v: View, method: str, where: str, what: str, k_early: int) -> Claim:
-    finals = [v.final(method, j) for j in range(len(v.labels))]
-    early = [v.at(method, k_early, j) for j in range(len(v.labels))]
-    spread, spread_e = max(finals) - min(finals), max(early) - min(early)
-    text = ", ".join(
-        f"{lab}: {e:.3f} / {f:.3f}" for lab, e, f in zip(v.labels, early, finals, strict=True)
-    )
-    return Claim(
-        where,
-        f"{what} (rule: final Strehl within 0.05 across the resolutions)",
-        f"{method}, Strehl at iteration {k_early} / final: {text} (spread {spread_e:.3f} / "
-        f"{spread:.3f})",
-        _verdict(spread <= 0.05, spread <= 0.1),
-    )
-
-
-def _fig6(v: View) -> list[Claim]:
-    what = "the convergence limits are almost identical since the aberration is low order"
-    return [_same_limits(v, m, "§3.3, Fig. 6", what, 20) for m in v.methods]
-
-
-def _fig7(v: View) -> list[Claim]:
-    out = []
-    if v.has("m-dspgd1", "m-dspgd2"):
-        a10, b10 = v.at("m-dspgd1", 10), v.at("m-dspgd2", 10)
-        af, bf = v.final("m-dspgd1"), v.final("m-dspgd2")
-        out.append(Claim(
-            "§3.3, Fig. 7",
-            "grouping the actuators (M-DSPGD1) accelerates the convergence at the cost of a "
-            "lower limit than M-DSPGD2 (rule: higher at iteration 10, lower at the end)",
-            f"M-DSPGD1 {a10:.3f} / {af:.3f}, M-DSPGD2 {b10:.3f} / {bf:.3f} "
-            "(iteration 10 / final)",
-            _verdict(a10 > b10 and af < bf, a10 > b10 or af < bf),
-        ))  # fmt: skip
-        k2 = v.converged("m-dspgd2")
-        ks = v.converged("spgd", level=0.95 * bf) if v.has("spgd") else None
-        ok = k2 is not None and 50 <= k2 <= 150 and (ks is None or ks >= 150)
-        out.append(Claim(
-            "§3.3, Fig. 7",
-            "M-DSPGD2 needs about 100 iterations to reach its limit; SPGD needs over about "
-            "200 (rule: M-DSPGD2 converged between iterations 50 and 150; SPGD not at 95 % of "
-            "M-DSPGD2's final Strehl before iteration 150)",
-            f"M-DSPGD2 converged {_when(k2, v.iterations)}; SPGD reaches {0.95 * bf:.3f} "
-            f"{_when(ks, v.iterations)} (final {v.final('spgd'):.3f})"
-            if v.has("spgd") else f"M-DSPGD2 converged {_when(k2, v.iterations)}",
-            _verdict(ok),
-        ))  # fmt: skip
-        lim = v.limit("m-dspgd2")
-        lim8 = v.limit("dspgd2-pdi") if v.has("dspgd2-pdi") else np.nan
-        out.append(Claim(
-            "§3.3, Fig. 7",
-            "the convergence limit of Strehl is only about 0.8 because of the limitation of "
-            "the DM resolution (rule: final Strehl of the mismatched methods in 0.7-0.9)",
-            f"M-DSPGD1 {af:.3f}, M-DSPGD2 {bf:.3f}; fitting limit of the 16 x 16 mirror "
-            f"{lim:.3f}, of the 8 x 8 {lim8:.3f}",
-            _verdict(0.7 <= af <= 0.9 and 0.7 <= bf <= 0.9),
-        ))  # fmt: skip
-    return out
-
-
-def _fig8(v: View) -> list[Claim]:
-    what = "different sensor resolutions show almost identical performance"
-    return [_same_limits(v, m, "§3.3, Fig. 8", what, 10) for m in v.methods]
-
-
-def _fig9(v: View) -> list[Claim]:
-    out, drops = [], {}
-    levels = [float(lab.split("=")[-1]) for lab in v.labels]
-    for m in v.methods:
-        finals = np.array([v.final(m, j) for j in range(len(levels))])
-        drop = 1 - finals / finals[0]
-        drops[m] = drop
-        big = [d for lvl, d in zip(levels, drop, strict=True) if lvl > 0.15]
-        text = ", ".join(f"R={lvl:g}: {f:.3f}" for lvl, f in zip(levels, finals, strict=True))
-        ok = bool(big) and all(0.05 <= d <= 0.15 for d in big)
-        out.append(Claim(
-            "§4, Fig. 9",
-            f"{m}: when R_noise is bigger than 0.15 the ultimate Strehl is reduced by almost "
-            "10 % (rule: relative drop of the final Strehl 5-15 % for R_noise > 0.15)",
-            f"final Strehl {text}; drop at R > 0.15: "
-            + ", ".join(f"{100 * d:.1f} %" for d in big),
-            _verdict(ok, bool(big) and all(0.02 <= d <= 0.3 for d in big)),
-        ))  # fmt: skip
-        mono = bool(np.all(np.diff(finals) <= 0.01))
-        out.append(Claim(
-            "§4, Fig. 9",
-            f"{m}: the limit decreases as the noise grows (rule: final Strehl non-increasing "
-            "in R_noise, within 0.01)",
-            text,
-            _verdict(mono),
-        ))  # fmt: skip
-    if "dspgd2-pdi" in drops and "dspgd2-sh" in drops:
-        p, s = drops["dspgd2-pdi"][-1], drops["dspgd2-sh"][-1]
-        out.append(Claim(
-            "§4, Fig. 9",
-            "the S-H decoupled method has a bigger noise tolerance than the interferometer "
-            f"(rule: smaller relative drop at R_noise = {levels[-1]:g})",
-            f"drop PDI {100 * p:.1f} %, SH {100 * s:.1f} %",
-            _verdict(s < p),
-        ))  # fmt: skip
-    return out
-
-
-#: Fig. 10(a): the Strehl the soft-decoupled curve reaches after 30-40 iterations.
-FIG10_LEVEL = 0.5
-
-
-def _fig10(v: View) -> list[Claim]:
-    out = []
-    if v.has("dspgd1"):
-        k = v.converged("dspgd1")
-        k50 = v.converged("dspgd1", level=FIG10_LEVEL)
-        s40, lim = v.at("dspgd1", 40), v.limit("dspgd1")
-        out.append(Claim(
-            "§5.2, Fig. 10",
-            "the soft-decoupled method converges to the extreme value after 30-40 iterations, "
-            f"where Fig. 10(a) shows Strehl {FIG10_LEVEL:.2f} (rule: the mean Strehl reaches "
-            f"{FIG10_LEVEL:.2f} by iteration 40; partly by iteration 80). With the paper's "
-            "modes 2-10 the ceiling is that of the controlled modes, not the mirror's",
-            f"DSPGD1 (variance weights, modes 2-10, gamma from the search until divergence) "
-            f"reaches {FIG10_LEVEL:.2f} {_when(k50, v.iterations)}; at iteration 40: "
-            f"{s40:.3f}, final {v.final('dspgd1'):.3f} (converged {_when(k, v.iterations)}); "
-            f"mirror's fitting limit {lim:.3f}",
-            _verdict(k50 is not None and k50 <= 40, k50 is not None and k50 <= 80),
-        ))  # fmt: skip
-    if v.has("dspgd1", "spgd"):
-        n = min(40, v.iterations)
-        e = {m: float(np.nanmean(np.abs(v.curve(m, q="eta")[1 : n + 1]))) for m in v.methods}
-        text = ", ".join(f"{m} {x:.3f}" for m, x in e.items())
-        out.append(Claim(
-            "§5.2, Fig. 10(b)",
-            "the soft-decoupled perturbation is better correlated with the residual wavefront "
-            f"than SPGD's, whose correlation is random (rule: larger mean abs(eta_E) over "
-            f"iterations 1-{n})",
-            f"mean abs(eta_E): {text}",
-            _verdict(e["dspgd1"] > e["spgd"]),
-        ))  # fmt: skip
-        f = {m: v.final(m) for m in v.methods}
-        out.append(Claim(
-            "§5.2, Fig. 10(a)",
-            "SDSPGD (DSPGD1) converges faster than SPGD and SSPGD (rule: higher Strehl at "
-            "iteration 40)",
-            ", ".join(f"{m} {v.at(m, 40):.3f} (final {f[m]:.3f})" for m in v.methods),
-            _verdict(all(v.at("dspgd1", 40) > v.at(m, 40) for m in v.methods if m != "dspgd1")),
-        ))  # fmt: skip
-    return out
-
-
-def _fig11a(v: View) -> list[Claim]:
-    m = v.methods[0]
-    s = {lab: v.at(m, 40, lab) for lab in v.labels}
-    fine = [lab for lab in v.labels if not lab.startswith("8x")]
-    coarse = [lab for lab in v.labels if lab.startswith("8x")]
-    ok = all(s[lab] > 0.9 for lab in fine) and all(s[c] < min(s[f] for f in fine) for c in coarse)
-    lims = ", ".join(f"{lab} {v.limit(m, lab):.3f}" for lab in v.labels)
-    return [Claim(
-        "§5.2, Fig. 11(a)",
-        "8 x 8 is insufficient while 16 x 16 and 32 x 32 exceed Strehl 0.9 after 30-40 "
-        "iterations (rule: Strehl > 0.9 at iteration 40 for the finer mirrors, 8 x 8 below)",
-        "at iteration 40: " + ", ".join(f"{k} {x:.3f}" for k, x in s.items())
-        + f"; fitting limits {lims}",
-        _verdict(ok, all(s[lab] > 0.85 for lab in fine)),
-    )]  # fmt: skip
-
-
-def _fig11b(v: View) -> list[Claim]:
-    out = []
-    if v.has("dspgd4", "dspgd2-sh"):
-        a, b = v.final("dspgd4"), v.final("dspgd2-sh")
-        out.append(Claim(
-            "§5.2, Fig. 11(b)",
-            "the mixed method DSPGD4 is superior to the single S-H decoupled method "
-            "(rule: higher final Strehl)",
-            f"DSPGD4 {a:.3f}, DSPGD2-SH {b:.3f}",
-            _verdict(a > b),
-        ))  # fmt: skip
-        sel = v._sel("dspgd2-sh")
-        fin = v.ds["strehl"].isel(sel).values[:, -1]
-        lim = v.ds["fitting_limit"].isel(sel).values
-        trapped = float(np.mean(fin < 0.9 * lim))
-        out.append(Claim(
-            "§5.2, Fig. 11(b)",
-            "with the S-H sensor all repeated runs are trapped in a local extremum (rule: "
-            "more than half the realizations end below 0.9 of their fitting limit)",
-            f"{100 * trapped:.0f} % of realizations trapped (mean final {b:.3f}); in the "
-            "paper's centred registration (sensor.geometry = \"centred\") the S_r metric of "
-            "an actuator's own subaperture does not respond to it (docs/methods.md)",
-            _verdict(trapped > 0.5),
-        ))  # fmt: skip
-    if v.has("dspgd2-pdi", "dspgd2-sh"):
-        p, s = v.final("dspgd2-pdi"), v.final("dspgd2-sh")
-        out.append(Claim(
-            "§5.2, §6",
-            "the S-H decoupled method is not as good as the PDI decoupled method "
-            "(rule: lower final Strehl)",
-            f"DSPGD2-PDI {p:.3f}, DSPGD2-SH {s:.3f}",
-            _verdict(s < p),
-        ))  # fmt: skip
-    return out
-
-
-def _fig12(v: View) -> list[Claim]:
-    if not v.has("dspgd4", "dspgd2-pdi"):
-        return []
-    p, s = v.step_fraction("dspgd2-pdi"), v.step_fraction("dspgd4")
-    return [Claim(
-        "§5.2, Fig. 12",
-        "the 2 pi ambiguity exists in most cases with the PDI method (DSPGD2) and does not "
-        f"appear with DSPGD4 (rule: a final residual with wrapped RMS < {STEP_WRAPPED_RMS:g} "
-        f"rad but over {100 * STEP_AREA:g} % of the aperture more than pi from its median, in "
-        "more than half the PDI runs and in none of the DSPGD4 runs)",
-        f"2 pi steps in {100 * p:.0f} % of DSPGD2-PDI runs and {100 * s:.0f} % of DSPGD4 runs",
-        _verdict(p > 0.5 and s == 0, p > s),
-    )]  # fmt: skip
-
-
-def _fig13(v: View) -> list[Claim]:
-    out = []
-    for m in v.methods:
-        plat = [v.plateau(m, j) for j in range(len(v.labels))]
-        out.append(Claim(
-            "§5.3, Fig. 13",
-            f"{m}: the convergence limit decreases as the wind speed increases (rule: mean "
-            "Strehl over the last 20 % of iterations decreasing with wind)",
-            ", ".join(f"{lab}: {x:.3f}" for lab, x in zip(v.labels, plat, strict=True)),
-            _verdict(bool(np.all(np.diff(plat) < 0))),
-        ))  # fmt: skip
-    if v.has("dspgd2-pdi", "dspgd4"):
-        pairs = [(v.plateau("dspgd2-pdi", j), v.plateau("dspgd4", j)) for j in range(len(v.labels))]
-        out.append(Claim(
-            "§5.3, Fig. 13",
-            "the correction with the S-H sensor (DSPGD4) is a little worse than with the PDI "
-            "(rule: lower late-time Strehl at every wind speed)",
-            ", ".join(
-                f"{lab}: PDI {a:.3f}, SH {b:.3f}"
-                for lab, (a, b) in zip(v.labels, pairs, strict=True)
-            ),
-            _verdict(all(b < a for a, b in pairs)),
-        ))  # fmt: skip
-        slow = [j for j, lab in enumerate(v.labels) if float(lab.split()[0]) <= 5]
-        ks = [v.converged("dspgd2-pdi", j) for j in slow]
-        out.append(Claim(
-            "§5.3, Fig. 13",
-            "for wind speeds up to 5 m/s, 40-60 iterations are needed to reach a stable "
-            "correction (rule: DSPGD2-PDI at 95 % of its gain between iterations 20 and 80)",
-            ", ".join(
-                f"{v.labels[j]}: {_it(k, v.iterations)}" for j, k in zip(slow, ks, strict=True)
-            ),
-            _verdict(all(k is not None and 20 <= k <= 80 for k in ks),
-                     any(k is not None and 20 <= k <= 80 for k in ks)),
-        ))  # fmt: skip
-    return out
-
-
-#: ``tiptilt``: a method handles tip/tilt when it ends within this fraction of its fitting limit.
-TIPTILT_FRACTION = 0.8
-
-
-def _stage_on(configuration_set: str) -> bool:
-    changes = json.loads(configuration_set)
-    return bool(changes.get("tiptilt.stage", changes.get("tiptilt", {}).get("stage", False)))
-
-
-def _tiptilt(v: View) -> list[Claim]:
-    """Beyond the paper (issue #12): full Kolmogorov screens with tip/tilt, every method
-    without and with the tip/tilt stage (configurations told apart by ``tiptilt.stage``)."""
-    on = [_stage_on(str(c)) for c in v.ds["configuration_set"].values]
-    if True not in on or False not in on:
-        return []
-    j_off, j_on = on.index(False), on.index(True)
-    out, drops = [], []
-    for m in v.methods:
-        parts, ok = [], []
-        for j in (j_off, j_on):
-            s0, s1, lim = v.at(m, 0, j), v.final(m, j), v.limit(m, j)
-            ok.append(s1 >= TIPTILT_FRACTION * lim)
-            parts.append(
-                f"{v.labels[j]}: {s0:.3f} -> {s1:.3f} against a fitting limit of {lim:.3f} "
-                f"({100 * s1 / lim:.0f} %)"
-            )
-        drops.append((m, v.final(m, j_on) - v.final(m, j_off)))
-        out.append(Claim(
-            "issue #12 (beyond the paper)",
-            f"{m} corrects Kolmogorov turbulence with tip/tilt (rule: final Strehl >= "
-            f"{TIPTILT_FRACTION:g} of the fitting limit, of its mirror or of mirror and stage "
-            "together, in both configurations; partly in one)",
-            "; ".join(parts),
-            _verdict(all(ok), any(ok)),
-        ))  # fmt: skip
-    worst = min(d for _, d in drops)
-    out.append(Claim(
-        "issue #12 (beyond the paper)",
-        "a separate tip/tilt stage, as real systems have, does not make any method worse "
-        "(rule: final Strehl with the stage >= without it - 0.02 for every method)",
-        "final Strehl with minus without the stage: "
-        + ", ".join(f"{m} {d:+.3f}" for m, d in drops)
+def _tally(verdicts: list[str], few: int) -> list[str]:
+    """The count of each verdict, and a warning when ``few`` figures are from fewer than 10
+    realizations."""
+    counts = {"holds": 0, "partly": 0, "does not hold": 0}
+    for verdict in verdicts:
+        counts[verdict] += 1
+    return [
+        f"Verdicts: {counts['holds']} hold, {counts['partly']} partly, "
+        f"{counts['does not hold']} do not hold."
         + (
-            "; a method whose seen metric is the sampled PSF peak loses where the stage shifts "
-            "the image between samples (measured for modal sensorless: no loss at "
-            "metric.padding = 4; docs/experiments.md)"
-            if worst < -0.02
+            f" **{few} figure(s) from fewer than 10 realizations: their verdicts are "
+            "indicative only.**"
+            if few
             else ""
         ),
-        _verdict(worst >= -0.02),
-    ))  # fmt: skip
-    return out
+        "",
+    ]
+
+
+def experiment_section(path: Path, ds: xr.Dataset) -> tuple[list[str], list[Claim], bool]:
+    """The section of one results file: its heading and run, its figures, the summary table,
+    the experiment's own tables and its claims with their verdicts.
+
+    Parameters
+    ----------
+    path : Path
+        The results file (``NAME.nc``; its figures ``NAME.png``, ``NAME-X.png`` beside it).
+    ds : xarray.Dataset
+        Its results, with the run's ``config`` attribute.
+
+    Returns
+    -------
+    tuple of (list of str, list of Claim, bool)
+        The Markdown lines, the claims judged, and whether the run has too few realizations
+        for its verdicts to be more than indicative.
+    """
+    exp = tomllib.loads(ds.attrs["config"])["experiment"]
+    v = View(ds)
+    head = f"Fig. {exp['figure']}: " if exp["figure"] else ""
+    lines = [
+        f"## {head}{exp['title']} (`{exp['name']}`)",
+        "",
+        f"{v.realizations} realizations, {v.iterations} iterations, seed {exp['seed']}, "
+        f"dspgd {ds.attrs.get('dspgd_version', '?')}. Results: `{path.name}`.",
+        "",
+    ]
+    if v.every > 1:
+        lines += [
+            f"Diagnostics every {v.every} iterations (`[diagnostics] every`): the Strehl "
+            f"S(i) is that of the last evaluated iteration up to i, and convergence "
+            f"iterations are resolved to {v.every}.",
+            "",
+        ]
+    note = few_note(v.realizations)
+    if note:
+        lines += [
+            f"> **Caveat:** {note}. The verdicts below and the 10-90 % bands of the figure "
+            f"are from {v.realizations} realizations; rerun with `--screens 10` or more "
+            "(the paper's 50 by default) before drawing conclusions.",
+            "",
+        ]
+    lines += _figure_lines(path, exp) + summary_lines(v) + [""]
+    if exp["name"] == "beyond":
+        lines += _beyond(v)
+    if exp["name"] == "fig13":
+        lines += _fig13_gap(v)
+    claims = CLAIMS.get(exp["name"], lambda _v: [])(v)
+    if exp["name"] == "fig11b":
+        table, extra = bandwidth_section(v, exp["frame_rate"])
+        lines += ["Bandwidth estimate of §5.2 (frames until converged):", ""]
+        lines += table + [""]
+        claims = claims + extra
+    tag = f" ({v.realizations} realizations: indicative)" if note else ""
+    return lines + _claim_lines(claims, tag), claims, bool(note)
+
+
+def _figure_lines(path: Path, exp: dict) -> list[str]:
+    """The figures of the experiment that exist beside ``path`` (its PNG, then one per
+    ``figure_x``), as Markdown images."""
+    pngs = [path.with_suffix(".png")] + [
+        path.with_name(f"{path.stem}-{x}.png") for x in exp.get("figure_x", [])
+    ]
+    lines = []
+    for png in (p for p in pngs if p.exists()):
+        lines += [f"![{png.stem}]({png.name})", ""]
+    return lines
+
+
+def _claim_lines(claims: list[Claim], tag: str) -> list[str]:
+    """The table of ``claims`` with their verdicts (``tag`` after each verdict); none without
+    a claim."""
+    if not claims:
+        return []
+    lines = ["| where | the paper says | measured | verdict |", "|---|---|---|---|"]
+    for c in claims:
+        lines.append(f"| {c.where} | {c.paper} | {c.measured} | **{c.verdict}**{tag} |")
+    return lines + [""]
 
 
 def _fig13_gap(v: View) -> list[str]:
@@ -537,66 +214,6 @@ def _beyond(v: View) -> list[str]:
     return lines
 
 
-#: Claim checks by experiment name.
-CLAIMS: dict[str, Callable[[View], list[Claim]]] = {
-    "fig4": _fig4, "fig6": _fig6, "fig7": _fig7, "fig8": _fig8, "fig9": _fig9,
-    "fig10": _fig10, "fig11a": _fig11a, "fig11b": _fig11b, "fig12": _fig12, "fig13": _fig13,
-    "tiptilt": _tiptilt,
-}  # fmt: skip
-
-
-def bandwidth_rows(v: View, frame_rate: float) -> list[dict]:
-    """§5.2's bandwidth estimate per method: loop frames until converged at ``frame_rate``
-    (a calibration, e.g. the WFC's interaction matrix, is listed apart: it is done once)."""
-    rows = []
-    for m in v.methods:
-        k = v.converged(m)
-        fpi = v.frames_per_iteration(m)
-        f0 = float(v.ds["frames"].isel(v._sel(m)).values[0])
-        frames = None if k is None else k * fpi
-        rows.append({
-            "method": m, "iterations": k, "frames_per_iteration": fpi, "calibration": f0,
-            "frames": frames, "final": v.final(m),
-            "time_ms": None if frames is None else 1e3 * frames / frame_rate,
-            "bandwidth_hz": None if not frames else frame_rate / frames,
-        })  # fmt: skip
-    return rows
-
-
-def _bandwidth(v: View, frame_rate: float) -> tuple[list[str], list[Claim]]:
-    rows = bandwidth_rows(v, frame_rate)
-    lines = [
-        "| method | iterations to converge | frames / iteration | loop frames to converge | "
-        f"time at {frame_rate:g} Hz (ms) | bandwidth (Hz) | calibration frames | final Strehl |",
-        "|---|---|---|---|---|---|---|---|",
-    ]
-
-    def fmt(x, spec):
-        return "-" if x is None else format(x, spec)
-
-    for r in rows:
-        lines.append(
-            f"| {r['method']} | {fmt(r['iterations'], 'd')} | {r['frames_per_iteration']:.0f} | "
-            f"{fmt(r['frames'], '.0f')} | {fmt(r['time_ms'], '.0f')} | "
-            f"{fmt(r['bandwidth_hz'], '.1f')} | {r['calibration']:.0f} | {r['final']:.3f} |"
-        )
-    claims = []
-    by = {r["method"]: r for r in rows}
-    if "dspgd2-pdi" in by and by["dspgd2-pdi"]["bandwidth_hz"]:
-        bw = by["dspgd2-pdi"]["bandwidth_hz"]
-        wfc = by.get("wfc", {}).get("bandwidth_hz")
-        claims.append(Claim(
-            "§5.2",
-            f"the DSPGD correction bandwidth is about 1 kHz / 40 = {frame_rate / 40:g} Hz, "
-            "against a 1 kHz WFC loop (rule: within a factor 2)",
-            f"DSPGD2-PDI {bw:.1f} Hz"
-            + (f"; the WFC baseline converges at {wfc:.1f} Hz (after a one-off calibration)"
-               if wfc else ""),
-            _verdict(0.5 * frame_rate / 40 <= bw <= 2 * frame_rate / 40),
-        ))  # fmt: skip
-    return lines, claims
-
-
 def summary_lines(v: View) -> list[str]:
     """Markdown table: mean Strehl at iterations 0, 10, 40 and the end, the fitting limit, the
     realizations the loop flagged as diverged (they are in the means: counted here so that
@@ -626,87 +243,3 @@ def summary_lines(v: View) -> list[str]:
                 f"{'-' if np.isnan(rss) else f'{rss / 1e6:.0f}'} |"
             )
     return lines
-
-
-def write_report(outdir: str | Path) -> Path:
-    """Write ``outdir/REPORT.md`` from every results file ``outdir/*.nc``; returns its path."""
-    out = Path(outdir)
-    lines = [
-        "# dspgd: the paper's claims against the simulation",
-        "",
-        "Fu, Pott, Shen, Rao, Li: SPGD based on decoupling of the software and hardware. "
-        "Strehl is the true peak Strehl of the noiseless residual, mean over realizations; "
-        '"converged" = 95 % of the curve\'s total gain. The rule that decides each verdict is '
-        "in the claim's text; the simulation was not tuned to any claim.",
-        "",
-    ]
-    counts = {"holds": 0, "partly": 0, "does not hold": 0}
-    few = 0
-    for path in sorted(out.glob("*.nc"), key=lambda p: figure_order(p.stem)):
-        ds = open_results(path)
-        if "config" not in ds.attrs:
-            continue
-        cfg = tomllib.loads(ds.attrs["config"])
-        exp = cfg["experiment"]
-        v = View(ds)
-        head = f"Fig. {exp['figure']}: " if exp["figure"] else ""
-        lines += [f"## {head}{exp['title']} (`{exp['name']}`)", ""]
-        lines += [
-            f"{v.realizations} realizations, {v.iterations} iterations, seed {exp['seed']}, "
-            f"dspgd {ds.attrs.get('dspgd_version', '?')}. Results: `{path.name}`.",
-            "",
-        ]
-        if v.every > 1:
-            lines += [
-                f"Diagnostics every {v.every} iterations (`[diagnostics] every`): the Strehl "
-                f"S(i) is that of the last evaluated iteration up to i, and convergence "
-                f"iterations are resolved to {v.every}.",
-                "",
-            ]
-        note = few_note(v.realizations)
-        if note:
-            lines += [
-                f"> **Caveat:** {note}. The verdicts below and the 10-90 % bands of the figure "
-                f"are from {v.realizations} realizations; rerun with `--screens 10` or more "
-                "(the paper's 50 by default) before drawing conclusions.",
-                "",
-            ]
-            few += 1
-        pngs = [path.with_suffix(".png")] + [
-            path.with_name(f"{path.stem}-{x}.png") for x in exp.get("figure_x", [])
-        ]
-        pngs = [p for p in pngs if p.exists()]
-        for png in pngs:
-            lines += [f"![{png.stem}]({png.name})", ""]
-        lines += summary_lines(v) + [""]
-        if exp["name"] == "beyond":
-            lines += _beyond(v)
-        if exp["name"] == "fig13":
-            lines += _fig13_gap(v)
-        claims = CLAIMS.get(exp["name"], lambda _v: [])(v)
-        if exp["name"] == "fig11b":
-            table, extra = _bandwidth(v, exp["frame_rate"])
-            lines += ["Bandwidth estimate of §5.2 (frames until converged):", ""]
-            lines += table + [""]
-            claims = claims + extra
-        if claims:
-            lines += ["| where | the paper says | measured | verdict |", "|---|---|---|---|"]
-            for c in claims:
-                counts[c.verdict] += 1
-                tag = f" ({v.realizations} realizations: indicative)" if note else ""
-                lines.append(f"| {c.where} | {c.paper} | {c.measured} | **{c.verdict}**{tag} |")
-            lines.append("")
-    lines[4:4] = [
-        f"Verdicts: {counts['holds']} hold, {counts['partly']} partly, "
-        f"{counts['does not hold']} do not hold."
-        + (
-            f" **{few} figure(s) from fewer than 10 realizations: their verdicts are "
-            "indicative only.**"
-            if few
-            else ""
-        ),
-        "",
-    ]
-    path = out / "REPORT.md"
-    path.write_text("\n".join(lines) + "\n")
-    return path
