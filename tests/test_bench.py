@@ -351,6 +351,9 @@ n_actuators = 64
     "extra, match",
     [
         ("colour = 1", "unknown key [mirror] colour"),
+        ("actuators = 64", "[mirror] actuators = 64: renamed, write n_actuators = 64 (the "),
+        ("range = [0.0, 'x']", "[mirror] range[1] = 'x': must be a number"),
+        ("[control]\ngains = { tau = -1 }", "gains.tau = -1"),
         ("gain = 'nofile.txt'", "no such file"),
         ("range = [1.0, 0.0]", "need lo < hi"),
         ("[control]\nmethod = 'dspgd2-pdi'", "needs 'pdi'"),
@@ -377,3 +380,15 @@ def test_unreachable_uri_exits_2_naming_the_device(tmp_path, capsys):
     assert main(["bench", "flat", str(path)]) == 2
     err = capsys.readouterr().err.strip()
     assert f"mirror PYRO:mirror@127.0.0.1:{port}" in err and len(err.splitlines()) == 1
+
+
+def test_the_virtual_bench_config_names_its_renamed_key(tmp_path):
+    from dspgd.bench.virtual import load_virtual
+
+    path = tmp_path / "v.toml"
+    path.write_text("[mirror]\nactuators = 8\n")
+    with pytest.raises(ConfigError, match="actuators = 8: renamed, write n_across = 8") as err:
+        load_virtual(path)
+    assert len(str(err.value).splitlines()) == 1
+    path.write_text("[mirror]\nn_across = 6\ngeometry = 'fried'\n")
+    assert load_virtual(path)["mirror"].n_across == 6

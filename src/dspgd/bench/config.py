@@ -44,7 +44,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dspgd.bench.methods import BENCH_METHODS, default_gains, needs_wfs
+from dspgd.bench.methods import BENCH_METHODS, checked_gains, needs_wfs
 from dspgd.bench.safety import CommandUnits, load_vector
 from dspgd.bench.sections import check_section, listed, or_file, read_sections, table
 from dspgd.errors import ConfigError
@@ -286,6 +286,7 @@ class BenchConfig:
         if kind != "none" and self.wfs.kind != kind:
             raise ConfigError(f"--method {method}: needs [wfs] kind = {kind!r}")
         control = dataclasses.replace(self.control, method=method)
+        checked_gains(method, control.gains, self.path)
         return dataclasses.replace(self, control=control)
 
     def as_dict(self) -> dict:
@@ -351,6 +352,7 @@ def load_bench(path: str | Path) -> BenchConfig:
         raise ConfigError(f"{src}: [devices] wfs is missing: [wfs] kind = {wfs!r}")
     cfg = BenchConfig(src, **s)
     units(cfg)
+    checked_gains(method, cfg.control.gains, src)
     return cfg
 
 
@@ -388,7 +390,7 @@ def perturbation(cfg: BenchConfig) -> tuple[str, float]:
     value : float
         In rad: ``[control] gains`` if given there, else the method's default.
     """
-    gains = dict(default_gains(cfg.control.method), **cfg.control.gains)
+    gains = checked_gains(cfg.control.method, cfg.control.gains, cfg.path)
     name = "tau" if "tau" in gains else "poke"
     return name, float(gains[name])
 

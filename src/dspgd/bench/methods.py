@@ -1,7 +1,7 @@
 """The one place where the bench builds controllers.
 
-Today through :func:`dspgd.methods.build_controller` and :data:`dspgd.methods.DEFAULT_GAINS`;
-switch to the method registry here when it lands. Only methods whose state is the command
+Through :func:`dspgd.methods.build_controller`, with the gains checked against the method
+registry (:func:`dspgd.methods.get_method`) before any device is reached. Only methods whose state is the command
 vector and that need no mirror model run on a bench (the modal sspgd/dspgd1 need the mirror's
 modal matrix, which a bench would have to measure).
 """
@@ -68,22 +68,37 @@ def local_kind(method: str) -> str | None:
     }.get(method)
 
 
-def default_gains(method: str) -> dict[str, float]:
-    """The method's default gains.
+def checked_gains(method: str, gains: dict[str, float], source: str = "") -> dict[str, float]:
+    """Every gain of ``method``: its defaults updated by ``gains``, checked against the method
+    registry's limits (no device needed).
 
     Parameters
     ----------
     method : str
         One of :data:`BENCH_METHODS`.
+    gains : dict of str to float
+        ``[control] gains``.
+    source : str, default ""
+        The config file, for the message.
 
     Returns
     -------
     dict of str to float
-        A copy of ``dspgd.methods.DEFAULT_GAINS[method]``.
-    """
-    from dspgd.methods import DEFAULT_GAINS
+        The gains.
 
-    return dict(DEFAULT_GAINS[method])
+    Raises
+    ------
+    ConfigError
+        One line naming the gain, the value and what is allowed.
+    """
+    from dspgd.methods import get_method
+
+    needs_wfs(method)
+    try:
+        return get_method(method).check_gains(gains, "gains.")
+    except (TypeError, ValueError) as exc:
+        key, _, rest = str(exc).partition("=")
+        raise ConfigError(f"{source}: [control] {key} = {rest}") from None
 
 
 def build(method: str, plant, gains: dict[str, float]) -> Controller:

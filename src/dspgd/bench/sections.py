@@ -155,11 +155,14 @@ def read_toml(path: str | Path) -> dict:
 
 def _section(source: str, name: str, cls: type, given: dict, renamed: dict[str, str]) -> Any:
     where = f"{source}: [{name}]"
-    names = [f.name for f in dataclasses.fields(cls) if limits_of_field(f) is not None]
+    limits = {f.name: limits_of_field(f) for f in dataclasses.fields(cls)}
+    names = [n for n, lim in limits.items() if lim is not None]
     for key, value in given.items():
         if key in renamed:
             new = renamed[key]
-            raise ConfigError(f"{where} {key} = {value!r}: renamed, write {new} = {value!r}")
+            raise ConfigError(
+                f"{where} {key} = {value!r}: renamed, write {new} = {value!r} ({limits[new].help})"
+            )
         if key not in names:
             raise ConfigError(
                 f"{source}: unknown key [{name}] {key} = {value!r} (allowed: {', '.join(names)})"
