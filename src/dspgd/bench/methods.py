@@ -1,9 +1,9 @@
 """The one place where the bench builds controllers.
 
 Through :func:`dspgd.methods.build_controller`, with the gains checked against the method
-registry (:func:`dspgd.methods.get_method`) before any device is reached. Only methods whose state is the command
-vector and that need no mirror model run on a bench (the modal sspgd/dspgd1 need the mirror's
-modal matrix, which a bench would have to measure).
+registry (:func:`dspgd.methods.get_method`) before any device is reached. Only methods whose
+state is the command vector and that need no mirror model run on a bench (the modal
+sspgd/dspgd1 need the mirror's modal matrix, which a bench would have to measure).
 """
 
 from __future__ import annotations
