@@ -40,6 +40,10 @@ PATTERNS: list[tuple[str, re.Pattern[str]]] = [
     ("the lead", re.compile(r"\bLead's\b|\bthe lead\b")),
     ("commit hash", re.compile(r"\b(base )?commit\s+[0-9a-f]{7,40}\b", re.I)),
     ("temporary folder", re.compile(r"`/tmp`|/tmp/")),
+    (
+        "history",
+        re.compile(r"\b(before|after|since) the fix\b|\bon main\b|\buntil this change\b", re.I),
+    ),
 ]
 
 #: commit hashes standing alone, in prose (``(d6dd734)``); not applied to code, where hex
@@ -134,6 +138,7 @@ def _help_pages() -> dict[str, str]:
         "+ aperture gathers by index (d6dd734)",
         "`/tmp` script, median of 5 x 200",
         "the copy this project works from",
+        "A fuzz run after the fix: on main the command printed a traceback.",
     ],
 )
 def test_the_patterns_catch_narration(text):
