@@ -19,7 +19,7 @@ import time
 
 from dspgd._compat import missing_extra
 from dspgd._version import __version__
-from dspgd.cli import bench, config, export, paper, run, show, sweep
+from dspgd.cli import bench, config, export, methods, paper, run, show, sweep
 from dspgd.cli import list as list_
 
 #: subcommand -> its module (each has ``add_parser(subparsers)`` and ``command(args)``)
@@ -28,6 +28,7 @@ COMMANDS = {
     "paper": paper,
     "list": list_,
     "config": config,
+    "methods": methods,
     "sweep": sweep,
     "show": show,
     "export": export,
@@ -78,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         from dspgd.study.console import silence_stdout
 
         silence_stdout()
-        return 0 if args.command in ("list", "config", "show") else 1
+        return 0 if args.command in ("list", "config", "methods", "show") else 1
 
 
 if __name__ == "__main__":  # pragma: no cover
