@@ -35,6 +35,12 @@ def test_docs_build_strict(tmp_path):
         "FarField",
         "run_loop",
         "phase_to_opd",
+        "load_config",
+        "run_experiment",
+        "run_sweep",
+        "open_results",
+        "plot_experiment",
+        "ConfigError",
     ):
         assert name in api
     # the docstrings' Sphinx roles render as code, not as ":class:<code>...</code>"
