@@ -15,8 +15,7 @@ MAIN_JOB = (
     "dspgd paper fig11b -o dspgd-out"
 )
 TESTS = (
-    "python3 -m venv .venv && . .venv/bin/activate && pip install -q \".[test]\" && "
-    "python -m pytest"
+    'python3 -m venv .venv && . .venv/bin/activate && pip install -q ".[test]" && python -m pytest'
 )
 
 
