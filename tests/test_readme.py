@@ -58,4 +58,14 @@ def test_readme_quickstart_runs_and_prints_what_it_says(capsys):
     exec(compile(block, str(README), "exec"), {})  # noqa: S102
     printed = capsys.readouterr().out.strip().splitlines()
     claimed = block.strip().splitlines()[-1].lstrip("# ").split(";  ")
-    assert printed == claimed
+    assert [line.split(":")[0] for line in printed] == [line.split(":")[0] for line in claimed]
+    # the numbers as printed, within 0.02: another CPU's FFT rounds its last bits otherwise,
+    # which SPGD amplifies (docs/benchmarks.md)
+    numbers = [[float(x) for x in re.findall(r"\d\.\d+", line)] for line in printed]
+    stated = [[float(x) for x in re.findall(r"\d\.\d+", line)] for line in claimed]
+    assert len(numbers[0]) == 3 and all(
+        abs(a - b) <= 0.02 for row, srow in zip(numbers, stated, strict=True)
+        for a, b in zip(row, srow, strict=True)
+    )  # fmt: skip
+    spgd, dspgd2 = numbers
+    assert dspgd2[1] > 0.9 > spgd[2] > spgd[0]  # DSPGD2 converges in 10 iterations, SPGD not in 40
