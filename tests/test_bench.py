@@ -392,3 +392,18 @@ def test_the_virtual_bench_config_names_its_renamed_key(tmp_path):
     assert len(str(err.value).splitlines()) == 1
     path.write_text("[mirror]\nn_across = 6\ngeometry = 'fried'\n")
     assert load_virtual(path)["mirror"].n_across == 6
+
+
+def test_the_docs_key_tables_are_the_config_fields():
+    """docs/bench.md shows every key of both configs as the dataclasses declare it."""
+    pytest.importorskip("microscope")
+    from pathlib import Path
+
+    from dspgd.bench import config, virtual
+    from dspgd.bench.sections import key_table
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "bench.md").read_text()
+    for sections in (config.SECTIONS, virtual.SECTIONS):
+        table = key_table(sections)
+        assert table in text, table
+        assert table.count("\n") == sum(len(c.__dataclass_fields__) for c in sections.values()) + 1

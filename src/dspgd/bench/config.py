@@ -256,9 +256,23 @@ class BenchConfig:
     ----------
     path : str
         The TOML file (the messages name it).
-    bench, devices, mirror, camera, wfs, safety, control, calibration
-        The sections (:data:`SECTIONS`); ``mirror.gain`` / ``mirror.offset`` given as files
-        hold the float64 ``(n_actuators,)`` vectors read from them.
+    bench : BenchSection
+        ``[bench]``.
+    devices : DevicesSection
+        ``[devices]``.
+    mirror : MirrorSection
+        ``[mirror]``; ``gain`` / ``offset`` given as files hold the float64
+        ``(n_actuators,)`` vectors read from them.
+    camera : CameraSection
+        ``[camera]``.
+    wfs : WfsSection
+        ``[wfs]``.
+    safety : SafetySection
+        ``[safety]``.
+    control : ControlSection
+        ``[control]``.
+    calibration : CalibrationSection
+        ``[calibration]``; its ``file`` made absolute.
     """
 
     path: str

@@ -45,7 +45,7 @@ def listed(default: Any = MISSING, *, length: int, **limits) -> Any:
         The default (None with ``optional=True``).
     length : int
         How many values the list holds.
-    **limits
+    **limits : dict
         The arguments of :func:`dspgd.parameters.parameter` for each item (``kind``,
         ``minimum``, ...; ``optional`` applies to the list).
 
@@ -64,7 +64,7 @@ def or_file(default: Any = MISSING, **limits) -> Any:
     ----------
     default : float or str, optional
         The default.
-    **limits
+    **limits : dict
         The arguments of :func:`dspgd.parameters.parameter` for the number.
 
     Returns
@@ -80,7 +80,7 @@ def table(**limits) -> Any:
 
     Parameters
     ----------
-    **limits
+    **limits : dict
         The arguments of :func:`dspgd.parameters.parameter` for each entry.
 
     Returns
@@ -140,6 +140,46 @@ def check_section(obj: Any) -> None:
     :func:`~dspgd.parameters.check_parameters`, the others by :func:`check_shaped`."""
     check_parameters(obj)
     check_shaped(obj)
+
+
+def key_table(classes: dict[str, type]) -> str:
+    """The Markdown table of every key of ``classes`` (the docs' key tables).
+
+    Parameters
+    ----------
+    classes : dict of str to type
+        ``{section: dataclass}``.
+
+    Returns
+    -------
+    str
+        One row per key: the key, its default, what is allowed, its units and its meaning.
+    """
+    rows = ["| key | default | allowed | units | meaning |", "|---|---|---|---|---|"]
+    for name, cls in classes.items():
+        for f in dataclasses.fields(cls):
+            lim = limits_of_field(f)
+            if lim is None:
+                continue
+            if f.default is not MISSING:
+                default = "unset" if f.default is None else f.default
+            else:
+                default = "{}" if f.default_factory is not MISSING else "required"
+            default = list(default) if isinstance(default, tuple) else default
+            allowed = lim.allowed() or lim.kind
+            if SHAPE in f.metadata:
+                form, length = f.metadata[SHAPE]
+                each = f", each {lim.allowed()}" if lim.allowed() else ""
+                allowed = {
+                    "list": f"{length} {lim.kind}s{each}",
+                    "or-file": f"a {lim.kind} or a file",
+                    "table": f"{lim.kind}s",
+                }[form]
+            meaning = lim.help.replace("|", "\\|")
+            rows.append(
+                f"| `[{name}] {f.name}` | {default} | {allowed} | {lim.units} | {meaning} |"
+            )
+    return "\n".join(rows)
 
 
 def read_toml(path: str | Path) -> dict:

@@ -94,7 +94,7 @@ class VirtualMirrorSection:
         "centred", kind="str", choices=("centred", "fried"), help="actuator layout"
     )
     coupling: float = parameter(
-        0.15, kind="float", minimum=0.0, maximum=1.0, exclusive_min=True,
+        0.15, kind="float", minimum=0.0, maximum=1.0, exclusive_min=True, exclusive_max=True,
         help="Gaussian influence at the neighbouring actuator",
     )  # fmt: skip
     rad_per_unit: float = _positive(10.0, "rad / device unit", "phase per device unit")
