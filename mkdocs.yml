@@ -2,8 +2,8 @@
 #   pip install ".[docs]" && mkdocs build --strict      (site/index.html; `mkdocs serve` to browse)
 # --strict turns every warning (a broken link, a docstring that does not parse) into an error;
 # tests/test_docs.py runs that build. The tutorials are the Python scripts in docs/tutorials/
-# (jupytext percent format), turned into pages by docs/hooks/tutorials.py and executed by the
-# tests, so none can rot.
+# (jupytext percent format): mkdocs-jupyter executes each into a page with its output and
+# figures, and tests/test_tutorials.py runs each as a script, so none can rot.
 site_name: dspgd
 site_description: Model-free adaptive optics - SPGD and decoupled SPGD, batched physical optics
 docs_dir: docs
@@ -15,19 +15,17 @@ theme:
     - navigation.sections
     - content.code.copy
 hooks:
-  - docs/hooks/tutorials.py
   - docs/hooks/sphinx_roles.py
 exclude_docs: |
   hooks/
-  tutorials/*.py
 nav:
   - Home: index.md
   - Tutorials:
-      - "1. The first closed loop": tutorials/first_loop.md
-      - "2. For HCIPy and OOPAO users": tutorials/hcipy_users.md
-      - "3. A paper figure, read with xarray": tutorials/paper_figure.md
-      - "4. A parameter study on Dask": tutorials/dask_sweep.md
-      - "5. Choosing gains with tune_gains": tutorials/tune_gains.md
+      - "1. The first closed loop": tutorials/first_loop.py
+      - "2. For HCIPy and OOPAO users": tutorials/hcipy_users.py
+      - "3. A paper figure, read with xarray": tutorials/paper_figure.py
+      - "4. A parameter study on Dask": tutorials/dask_sweep.py
+      - "5. Choosing gains with tune_gains": tutorials/tune_gains.py
   - User guide:
       - Experiments and results: experiments.md
       - Parameter studies: sweeps.md
@@ -41,6 +39,14 @@ nav:
   - API reference: api.md
 plugins:
   - search
+  # the tutorials (jupytext percent scripts) run while the site is built, so that every page
+  # shows its printed output and figures; DSPGD_DOCS_EXECUTE=false builds without running them
+  - mkdocs-jupyter:
+      include: ["tutorials/*.py"]
+      execute: !ENV [DSPGD_DOCS_EXECUTE, true]
+      allow_errors: false
+      include_source: true
+      ignore_h1_titles: true
   - mkdocstrings:
       handlers:
         python:

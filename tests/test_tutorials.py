@@ -1,9 +1,9 @@
 """Every tutorial in docs/tutorials/ runs as a script (a real subprocess, as a user runs it),
-and each becomes a documentation page with its text and code."""
+and each is a notebook (jupytext percent format) that mkdocs-jupyter executes into a page with
+its text, code, printed output and figures (the built pages: tests/test_docs.py)."""
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import subprocess
 import sys
@@ -16,15 +16,6 @@ TUTORIALS = sorted((ROOT / "docs" / "tutorials").glob("*.py"))
 #: the ones that run a paper experiment or a Dask cluster (> 10 s on 2 cores)
 SLOW = {"paper_figure", "dask_sweep"}
 NEEDS = {"hcipy_users": ("hcipy",), "dask_sweep": ("distributed", "zarr")}
-
-
-def _load_hook():
-    spec = importlib.util.spec_from_file_location(
-        "tutorials_hook", ROOT / "docs/hooks/tutorials.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def test_the_five_tutorials_are_there():
@@ -58,8 +49,13 @@ def test_tutorial_runs(script, tmp_path):
 
 
 @pytest.mark.parametrize("script", TUTORIALS, ids=lambda p: p.stem)
-def test_tutorial_becomes_a_page(script):
-    page = _load_hook().percent_to_markdown(script.read_text(), script.stem)
-    assert page.lstrip().startswith("# ")  # the title is the first text cell
-    assert "```python" in page and '"""Tutorial' not in page
-    assert "# %%" not in page
+def test_tutorial_is_a_notebook_with_a_title(script):
+    jupytext = pytest.importorskip("jupytext")
+    nb = jupytext.read(script)
+    kinds = [c.cell_type for c in nb.cells]
+    assert kinds.count("markdown") >= 1 and kinds.count("code") >= 1
+    title = next(c for c in nb.cells if c.cell_type == "markdown")
+    assert title.source.lstrip().startswith("# ")  # the page's title is its first text cell
+    # the site lists it under its own file name (mkdocs-jupyter renders the script itself)
+    nav = (ROOT / "mkdocs.yml").read_text()
+    assert f"tutorials/{script.name}" in nav
