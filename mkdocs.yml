@@ -5,6 +5,7 @@
 # (jupytext percent format): mkdocs-jupyter executes each into a page with its output and
 # figures, and tests/test_tutorials.py runs each as a script, so none can rot.
 site_name: dspgd
+site_url: https://dspgd.readthedocs.io/
 site_description: Model-free adaptive optics - SPGD and decoupled SPGD, batched physical optics
 docs_dir: docs
 site_dir: site

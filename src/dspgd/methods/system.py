@@ -72,7 +72,7 @@ class SensorParameters:
     )  # fmt: skip
     geometry: str = parameter(
         "fried", kind="str", choices=("fried", "centred"),
-        help="SH registration of dspgd2-sh/dspgd3/dspgd4 (docs/methods.md)",
+        help="SH registration of dspgd2-sh/dspgd3/dspgd4 (the Methods page of the docs)",
     )  # fmt: skip
     pinhole_diameter: float = parameter(
         _default(PointDiffractionInterferometer, "pinhole_diameter"), kind="float",
