@@ -19,8 +19,9 @@ import time
 
 from dspgd._compat import missing_extra
 from dspgd._version import __version__
-from dspgd.cli import bench, config, export, methods, paper, run, show, sweep
+from dspgd.cli import bench, config, export, methods, paper, run, show, sweep, tune
 from dspgd.cli import list as list_
+from dspgd.cli.options import Parser
 
 #: subcommand -> its module (each has ``add_parser(subparsers)`` and ``command(args)``)
 COMMANDS = {
@@ -32,6 +33,7 @@ COMMANDS = {
     "sweep": sweep,
     "show": show,
     "export": export,
+    "tune": tune,
     "bench": bench,
 }
 if not hasattr(bench, "command"):  # the bench module's own names
@@ -43,7 +45,7 @@ TIMED = {"run", "paper"}
 
 def build_parser() -> argparse.ArgumentParser:
     """The ``dspgd`` parser with every subcommand."""
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="dspgd",
         description="Model-free adaptive optics: SPGD and decoupled SPGD on a simulated bench "
         "(Fu, Pott, Shen, Rao, Li). Units: metres, radians of phase, m/s, Hz.",

@@ -17,104 +17,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from dspgd.config.build import aberration_from, system_from
 from dspgd.config.points import Task, digest, numbers_config
-from dspgd.control import tune_gains
 from dspgd.errors import ConfigError
-from dspgd.methods import build, build_controller, get_method
-from dspgd.optics.fourier import single_thread_blas
+from dspgd.methods import get_method
 from dspgd.paper.scaling.files import FORMAT, read_json, write_json
 from dspgd.paper.scaling.plan import Case, Plan, case_sweep
-
-
-def tuned_gain_name(method: str) -> tuple[str, str]:
-    """``(tuned gain, second gain passed to tune_gains at its default)`` of ``method``."""
-    names = get_method(method).gain_names
-    first = "gamma" if "gamma" in names else names[0]
-    second = "tau" if "tau" in names else next((n for n in names if n != first), first)
-    return first, second
-
-
-def tuning_grid(method: str, factors: Sequence[float]) -> list[float]:
-    """The values of the tuned gain: ``default * factors``, clipped into the gain's limits.
-
-    The same factors at every channel count: a step growing with the channels (as ``dJ/du``
-    per channel falls as 1/n) diverged, measured: spgd on 8 x 8 reached 80 % of the fitting
-    limit with gamma = 64 and not with 256; on 16 x 16 gamma = 256 and 1024 diverged and
-    64 converged (2 screens of seed 7, 128 x 128 pupil)."""
-    spec = get_method(method)
-    name, _ = tuned_gain_name(method)
-    g = spec.gain(name)
-    out = []
-    for f in factors:
-        v = float(g.default) * f
-        if g.maximum is not None:
-            v = min(v, float(g.maximum))
-        if v not in out:
-            out.append(v)
-    return out
-
-
-def tune_task(
-    method: str, cfg: dict, values: Sequence[float], iterations: int, realizations: int
-) -> dict:
-    """Tune the gain of ``method`` on the point config ``cfg`` (its seed is the held-out
-    one): :func:`dspgd.control.tune_gains` over ``values``, score ``"mean"`` of the seen
-    metric over ``iterations``. Returns ``{"gain", "value", "values", "scores", "edge",
-    "commands", "seconds"}`` (``edge``: the best value is the first or last of the grid;
-    ``commands``: the plant's command count, e.g. (N+1)^2 on the Fried mirror of the
-    Shack-Hartmann methods)."""
-    t0 = time.perf_counter()
-    name, second = tuned_gain_name(method)
-    other = float(get_method(method).gain(second).default)
-    seed = int(cfg["experiment"]["seed"])
-    with single_thread_blas():
-        system = system_from(cfg)
-        reals = range(realizations)
-        plant = build(
-            method, aberration_from(cfg, system, reals), system, seed=seed, realizations=reals
-        )[0]
-
-        def make_controller(a: float, b: float):  # noqa: ANN202
-            gains = {name: a} if name == second else {name: a, second: b}
-            return build_controller(method, plant, system, **gains)
-
-        try:
-            res = tune_gains(
-                lambda: plant,
-                make_controller,
-                list(values),
-                [other],
-                iterations,
-                seed=seed,
-                score="mean",
-            )
-        except RuntimeError as exc:  # every value diverged
-            if "diverged" not in str(exc):
-                raise
-            res = None
-    if res is None:  # every value diverged (an extension of the grid may only see that)
-        scores: list[float | None] = [None] * len(values)
-        value = None
-    else:
-        scores = [None if not np.isfinite(v) else float(v) for v in res.scores[:, 0]]
-        value = float(res.gamma)
-    return {
-        "gain": name,
-        "value": value,
-        "values": [float(v) for v in values],
-        "scores": scores,
-        "edge": value is not None and _at_edge(list(values), value),
-        "maximize": bool(getattr(plant, "metric_maximize", True)),
-        "commands": int(plant.n_commands),
-        "seconds": round(time.perf_counter() - t0, 2),
-    }
-
-
-def _at_edge(values: Sequence[float], value: float) -> bool:
-    return len(values) > 1 and value in (min(values), max(values))
+from dspgd.study.tune import _at_edge, tune_task, tuned_gain_name, tuning_grid
 
 
 def best_gain(values: Sequence[float], scores: Sequence[float | None], maximize: bool = True):
