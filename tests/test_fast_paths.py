@@ -89,7 +89,7 @@ def test_large_stacks_go_through_in_chunks_with_the_same_bits(setup, monkeypatch
     stack = np.concatenate([screens * s for s in (0.5, 1.0, 1.5)])  # 9 images
     whole_fft = fourier.fft2_padded(fourier.pupil_field(stack, pupil.mask), 128, backend="scipy")
     whole_strehl = ff.strehl_from_phase(stack)
-    monkeypatch.setattr(fourier, "CHUNK_IMAGES", 2)
+    monkeypatch.setattr(fourier.fft, "CHUNK_IMAGES", 2)  # the module that reads it
     chunked = fourier.fft2_padded(fourier.pupil_field(stack, pupil.mask), 128, backend="scipy")
     np.testing.assert_array_equal(chunked, whole_fft)
     np.testing.assert_array_equal(ff.strehl_from_phase(stack), whole_strehl)

@@ -7,6 +7,7 @@ name                                  what
 ====================================  ========================================================
 :class:`Pupil`                        aperture grid (``n_pix`` samples across ``D`` metres)
 :class:`ZernikeBasis`                 Noll-indexed orthonormal Zernike modes on a pupil
+:class:`ModeBasis`                    any set of modes on a pupil: fit, projection, Gram matrix
 :func:`kolmogorov_screens`,           turbulence phase screens (rad), batched
 :func:`von_karman_screens`,
 :func:`zernike_screens`
@@ -49,6 +50,7 @@ from dspgd._version import __version__
 _API = {
     "Pupil": "dspgd.optics.pupil",
     "ZernikeBasis": "dspgd.optics.zernike",
+    "ModeBasis": "dspgd.optics.modes",
     "kolmogorov_screens": "dspgd.optics.turbulence",
     "von_karman_screens": "dspgd.optics.turbulence",
     "zernike_screens": "dspgd.optics.turbulence",
@@ -80,6 +82,7 @@ __all__ = [
     "__version__",
     "Pupil",
     "ZernikeBasis",
+    "ModeBasis",
     "kolmogorov_screens",
     "von_karman_screens",
     "zernike_screens",
@@ -124,6 +127,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         von_karman_screens,
         zernike_screens,
     )
+    from dspgd.optics.modes import ModeBasis
     from dspgd.optics.zernike import ZernikeBasis
     from dspgd.paper.figures import plot_experiment
     from dspgd.plant.aberrations import StaticAberration

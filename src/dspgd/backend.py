@@ -375,7 +375,7 @@ _POOL: list = []
 
 def thread_pool():
     """The process's thread pool for transforms on several cores (created on first use,
-    :func:`default_workers` threads; see :func:`dspgd.optics.fourier._fftw_blocks`).
+    :func:`default_workers` threads; see :func:`dspgd.optics.fourier.fft._fftw_blocks`).
 
     Returns
     -------
