@@ -119,6 +119,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from dspgd.methods import System, build
     from dspgd.optics.deformable_mirror import DeformableMirror
     from dspgd.optics.far_field import FarField
+    from dspgd.optics.modes import ModeBasis
     from dspgd.optics.pupil import Pupil
     from dspgd.optics.turbulence import (
         FrozenFlow,
@@ -127,7 +128,6 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
         von_karman_screens,
         zernike_screens,
     )
-    from dspgd.optics.modes import ModeBasis
     from dspgd.optics.zernike import ZernikeBasis
     from dspgd.paper.figures import plot_experiment
     from dspgd.plant.aberrations import StaticAberration
