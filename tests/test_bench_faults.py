@@ -88,8 +88,10 @@ def test_units_that_would_drive_the_mirror_end_to_end_are_refused(server, tmp_pa
     _refused(
         server, tmp_path, _mirror(base, "max_step = 10.0"), "max_step = 10.0", "need max_step < 10"
     )
-    tau = base.replace("[control]", "[control]\ngains = { tau = 6.0 }")
-    _refused(server, tmp_path, tau, "gains.tau", "need |gain| <= 0.0833")
+    # a wide perturbation: gain 0.2 leaves 5 rad, +-3 rad needs 6
+    tau = base.replace("[control]", "[control]\ngains = { tau = 3.0 }")
+    tau = tau.replace(f"gain = {refs['gain']}", "gain = 0.2")
+    _refused(server, tmp_path, tau, "gain = 0.2", "gains.tau = 3", "need |gain| <= 0.167")
     # the calibration's pokes obey the same rule
     pdi = bench_toml(server, "dspgd2-pdi", 64, "pdi", "[calibration]\npoke = 6.0")
     _refused(server, tmp_path, pdi, "[calibration] poke", command="calibrate")

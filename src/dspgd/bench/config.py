@@ -446,14 +446,14 @@ def check_motion(cfg: BenchConfig, amplitude: tuple[str, float] | None = None) -
     g = float(np.abs(u.gain[k]))
     if w < 2 * a and span / g >= 2 * a:  # the stroke is what makes it narrow
         raise ConfigError(
-            f"{src} stroke = {m.stroke!r}: leaves {w:.3g} rad at actuator {k}, less than the "
-            f"test commands +-{a:g} rad ({name}) need: need stroke >= {a:g}"
+            f"{src} stroke = {m.stroke!r}: leaves {w:.3g} rad at actuator {k}, too narrow for "
+            f"test commands of +-{a:g} rad ({name} = {a:g}): need stroke >= {a:g}"
         )
     if w < 2 * a:
         gain = m.gain if np.ndim(m.gain) == 0 else f"{g:g} (actuator {k} of the file)"
         raise ConfigError(
-            f"{src} gain = {gain}: the range {list(m.range)} is {w:.3g} rad wide, less than "
-            f"the test commands +-{a:g} rad ({name}) need: need |gain| <= "
+            f"{src} gain = {gain}: the range {list(m.range)} is {w:.3g} rad wide, too narrow "
+            f"for test commands of +-{a:g} rad ({name} = {a:g}): need |gain| <= "
             f"{span / (2 * a):.3g} device units per rad"
         )
     if m.max_step is not None and m.max_step >= w:

@@ -221,6 +221,24 @@ class MicroscopeCamera:
         Role and address used in error messages.
     timeout : float, default 5.0
         Seconds to wait for a frame after its trigger.
+
+    Attributes
+    ----------
+    frame_shape : tuple of (int, int)
+        ``(rows, columns)`` of the frames the camera sends: its python-microscope ROI over its
+        binning (``get_sensor_shape`` is ``(width, height)``, before the ROI).
+    frame_time : float
+        Seconds per frame, the longer of the exposure and the cycle time the camera reports
+        (0 when it reports neither).
+    lost : bool
+        True once the camera stopped answering; it is then not called again.
+
+    Raises
+    ------
+    ConfigError
+        When ``device`` is not a camera.
+    DeviceLost
+        When it does not answer.
     """
 
     def __init__(self, device, name: str = "camera", timeout: float = 5.0) -> None:
@@ -247,9 +265,8 @@ class MicroscopeCamera:
             #: ``(rows, columns)`` of the frames the camera sends (its ROI over its binning).
             self.frame_shape = (int(roi[3]) // int(binning[1]), int(roi[2]) // int(binning[0]))
             #: Seconds per frame: the longer of the exposure and the cycle time (0: unknown).
-            self.frame_time = max(
-                float(device.get_exposure_time() or 0.0), float(device.get_cycle_time() or 0.0)
-            )
+            exposure = _seconds(device, "get_exposure_time", errors)
+            self.frame_time = max(exposure, _seconds(device, "get_cycle_time", errors))
         except errors as exc:
             raise DeviceLost(self.name, exc) from exc
         self._errors = errors
@@ -309,6 +326,17 @@ class MicroscopeCamera:
             self.device.set_client(None)
         except Exception:  # noqa: BLE001 - the device may be gone
             pass
+
+
+def _seconds(device, method: str, errors: tuple) -> float:
+    """A time the camera reports (s); 0 when it reports none (transport errors propagate)."""
+    try:
+        value = getattr(device, method)()
+    except errors:
+        raise
+    except Exception:  # noqa: BLE001 - a camera that does not report it: unknown
+        return 0.0
+    return float(value) if isinstance(value, int | float) and value > 0 else 0.0
 
 
 def _software_trigger(device) -> None:
