@@ -32,7 +32,7 @@ DESIGN = ROOT / "docs" / "design.md"
 #: a module or a package (and everything in it); the longest matching prefix decides.
 FLOORS: list[tuple[str, tuple[str, ...]]] = [
     ("front doors", ("dspgd", "dspgd.__main__", "dspgd.cli")),
-    ("the paper's studies", ("dspgd.paper",)),
+    ("the paper's studies and the environments", ("dspgd.paper", "dspgd.gym")),
     ("studies and the bench", ("dspgd.study", "dspgd.bench")),
     ("configs", ("dspgd.config",)),
     ("methods", ("dspgd.methods",)),
@@ -55,6 +55,9 @@ FLOORS: list[tuple[str, tuple[str, ...]]] = [
             "dspgd.units",
             "dspgd.geometry",
             "dspgd.quantities",
+            "dspgd.files",
+            "dspgd.kernels",
+            "dspgd._jit",
         ),
     ),
 ]
