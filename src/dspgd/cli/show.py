@@ -45,9 +45,10 @@ def add_parser(sub) -> None:
 def command(args: argparse.Namespace) -> int:
     """Run ``dspgd show``; returns the exit status."""
     from dspgd.errors import ConfigError
+    from dspgd.files import check_path
     from dspgd.study.integrity import check_writable_folder
     from dspgd.study.show import PLOT_FORMATS, plot, summary
-    from dspgd.study.zarr_store import open_store, verify
+    from dspgd.study.zarr_store import open_store, store_problem, verify
 
     if args.plot is not None:  # checked before any work
         if args.plot.suffix.lower() not in PLOT_FORMATS:
@@ -55,15 +56,21 @@ def command(args: argparse.Namespace) -> int:
             raise ConfigError(f"--plot {str(args.plot)!r}: unknown figure format {suffix!r} "
                               f"(allowed: {', '.join(PLOT_FORMATS)})")  # fmt: skip
         check_writable_folder(args.plot.parent, "--plot folder")
+        check_path(args.plot)  # a link or a folder there: one line, before any work
     if not (0 <= args.level <= 1):
         raise ConfigError(f"--level = {args.level}: must be a Strehl ratio in [0, 1]")
     if args.verify and is_experiment_output(args.store):
         return _verify_experiment_output(args.store)
-    open_store(args.store).close()  # one line if it is not a sweep store
+    with open_store(args.store, check=not args.verify) as ds:  # one line if not a store
+        why = store_problem(ds)
     if args.verify:
         good, bad = verify(args.store)
         for line in bad:
             print(f"dspgd: bad: {line}", file=sys.stderr)
+        if why == "no content digest":
+            print(f"dspgd: note: {args.store}: no content digest of its coordinates and "
+                  "attributes (written by an older dspgd); its tasks are checked",
+                  file=sys.stderr)  # fmt: skip
         print(f"verified {good} written tasks of {args.store}; {len(bad)} bad")
         return 1 if bad else 0
     print(summary(args.store, level=args.level))
@@ -84,11 +91,12 @@ def is_experiment_output(path: Path) -> bool:
 
 
 def _verify_experiment_output(path: Path) -> int:
-    """``dspgd show --verify`` of NetCDF results: every part's SHA-256 and every results
-    file's fletcher32 checksums."""
+    """``dspgd show --verify`` of NetCDF results: every part's SHA-256, key and content
+    digest, every results file's fletcher32 checksums and content digest."""
     from dspgd.study.netcdf_store import NetCDFStore, verify_netcdf
 
-    files = [path] if path.is_file() else sorted(path.glob("*.nc"))
+    files = [path] if path.is_file() else sorted(p for p in path.glob("*.nc")
+                                                 if not p.name.startswith("."))  # fmt: skip
     bad = [f"{f}: {why}" for f in files if (why := verify_netcdf(f))]
     n = len(files)
     if path.is_dir():

@@ -33,6 +33,7 @@ from dspgd.config import io
 from dspgd.config.names import check_name
 from dspgd.config.points import Point, Task, experiment_points, point_key
 from dspgd.config.resources import measured_peak
+from dspgd.files import check_outputs, remove_file
 from dspgd.loop import LoopInterrupted
 from dspgd.quantities import QUANTITIES, annotate
 from dspgd.study.compute import STEP_AREA, STEP_WRAPPED_RMS, has_steps, run_point, wrap_statistics
@@ -52,9 +53,80 @@ __all__ = [
     "run_experiment",
     "run_experiments",
     "ExperimentStudy",
+    "FIGURE_AXES",
+    "FIGURE_FORMATS",
+    "figure_names",
+    "preflight_outputs",
+    "remove_stale_figures",
     "run_point",
     "wrap_statistics",
 ]
+
+
+#: Figure formats and horizontal axes of the figures ``dspgd run`` / ``dspgd paper`` write.
+FIGURE_FORMATS = ("png", "pdf", "svg")
+FIGURE_AXES = ("iteration", "frames")
+
+
+def figure_names(resolved: dict, fmt: str = "png", x_axis: str | None = None) -> list[str]:
+    """The file names of an experiment's figures: ``<name>.<fmt>`` for the first axis of
+    ``experiment.figure_x`` (``x_axis`` first when given), ``<name>-<axis>.<fmt>`` for the
+    others."""
+    name = resolved["experiment"]["name"]
+    axes = list(resolved["experiment"]["figure_x"])
+    if x_axis is not None:
+        axes = [x_axis] + [a for a in axes if a != x_axis]
+    return [f"{name}.{fmt}" if k == 0 else f"{name}-{axis}.{fmt}" for k, axis in enumerate(axes)]
+
+
+def preflight_outputs(
+    resolved: Sequence[dict],
+    outdir: str | Path,
+    fmt: str = "png",
+    x_axis: str | None = None,
+    report: bool = True,
+) -> None:
+    """Before any work: every file a run of ``resolved`` writes into ``outdir`` (results,
+    resolved config, lock, figures, ``REPORT.md``) and the ``.parts`` folders with what they
+    hold must not be symbolic links (or a folder where a file belongs): one
+    :class:`~dspgd.errors.ConfigError` naming the path (:func:`dspgd.files.check_outputs`).
+    """
+    names, folders = ["REPORT.md"] if report else [], []
+    for cfg in resolved:
+        name = cfg["experiment"]["name"]
+        names += [f"{name}.nc", f"{name}.resolved.toml", f"{name}.lock"]
+        names += figure_names(cfg, fmt, x_axis)
+        folders.append(f"{name}.parts")
+    check_outputs(outdir, names, folders)
+
+
+def remove_stale_figures(
+    outdir: str | Path, name: str, produced: Sequence[str | Path]
+) -> list[Path]:
+    """Remove the figures of the experiment ``name`` in ``outdir`` that this run did not
+    write: the regular files ``<name>.<fmt>`` and ``<name>-<axis>.<fmt>``
+    (:data:`FIGURE_FORMATS`, :data:`FIGURE_AXES`) not in ``produced``, so that a rerun under
+    the same name with another config leaves no figure of the old one. A
+    ``<name>-<axis>.<fmt>`` that is another experiment's figure (``<name>-<axis>.nc`` is
+    there) is kept; links and folders are left alone.
+
+    Returns
+    -------
+    list of pathlib.Path
+        The files removed.
+    """
+    out = Path(outdir)
+    keep = {Path(p).name for p in produced}
+    removed = []
+    for fmt in FIGURE_FORMATS:
+        candidates = [(f"{name}.{fmt}", None)]
+        candidates += [(f"{name}-{axis}.{fmt}", f"{name}-{axis}") for axis in FIGURE_AXES]
+        for file, other in candidates:
+            if file in keep or (other is not None and (out / f"{other}.nc").exists()):
+                continue
+            if remove_file(out / file):
+                removed.append(out / file)
+    return removed
 
 
 def points(resolved: dict) -> list[Point]:
@@ -256,7 +328,8 @@ class ExperimentStudy:
         combined = combine(run.resolved, run.pts, [run.parts[k] for k in range(len(run.pts))])
         run.store.write_results(combined)
         atomic_write_text(run.store.outdir / f"{run.name}.resolved.toml",
-                          combined.attrs["config"], run.store.kept())  # fmt: skip
+                          combined.attrs["config"], run.store.kept(),
+                          run.store.outdir)  # fmt: skip
         self.results[e] = combined
         if self.on_complete is not None:
             self.on_complete(e, combined)

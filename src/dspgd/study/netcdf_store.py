@@ -12,12 +12,18 @@ Layout in the output folder ``OUTDIR``:
   iteration``), NetCDF-4 with zlib and HDF5 fletcher32 checksums on every data variable;
 * ``<name>.lock``: held while a run writes (:class:`dspgd.study.lock.StoreLock`).
 
-Every file is written under a temporary name and renamed into place.
+Every part and every results file carries its content digest, the global attribute
+``content_digest`` (:func:`dspgd.study.integrity.dataset_digest`: the coordinates, the
+configuration labels and ``configuration_set``, the attributes such as ``config`` and
+``seed``, and the data), checked by :func:`open_results`, on resume and by ``dspgd show
+--verify``; fletcher32 covers only the numeric data. Every file is written under a temporary
+name, flushed and renamed into place, never through a link (:mod:`dspgd.files`).
 """
 
 from __future__ import annotations
 
 import os
+import stat
 from collections.abc import Callable
 from pathlib import Path
 
@@ -25,8 +31,16 @@ import numpy as np
 import xarray as xr
 
 from dspgd.errors import ConfigError
+from dspgd.files import check_path, make_folder, write_text, write_with
 from dspgd.quantities import annotate
-from dspgd.study.integrity import file_digest, hdf_write_failure, write_error
+from dspgd.study.integrity import (
+    DIGEST_ATTR,
+    content_problem,
+    dataset_digest,
+    file_digest,
+    hdf_write_failure,
+    write_error,
+)
 from dspgd.study.lock import StoreLock
 
 #: The method dimension of the results (``method`` collides with ``Dataset.sel(method=...)``).
@@ -42,47 +56,83 @@ def netcdf_encoding(ds: xr.Dataset, compress: bool = True) -> dict:
     return enc
 
 
+def stamp_digest(path: Path) -> str:
+    """Read the NetCDF file ``path`` back, compute its content digest
+    (:func:`~dspgd.study.integrity.dataset_digest` of the Dataset as it reads back) and add
+    it as the global attribute :data:`~dspgd.study.integrity.DIGEST_ATTR`; returns it."""
+    import netCDF4
+
+    with xr.open_dataset(path, engine="netcdf4") as back:
+        digest = dataset_digest(back.load())
+    with netCDF4.Dataset(path, "a") as nc:
+        nc.setncattr(DIGEST_ATTR, digest)
+    return digest
+
+
 def atomic_to_netcdf(
-    ds: xr.Dataset, path: Path, encoding: dict | None = None, kept: str = ""
+    ds: xr.Dataset,
+    path: Path,
+    encoding: dict | None = None,
+    kept: str = "",
+    root: str | Path | None = None,
 ) -> None:
-    """Write ``ds`` to ``path`` through a temporary file renamed into place; a failed write
-    raises :class:`~dspgd.errors.StoreWriteError` (one line naming ``path``)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        ds.to_netcdf(tmp, engine="netcdf4", encoding=encoding)
-        os.replace(tmp, path)
-    except OSError as err:
-        raise write_error(path, err, kept or "nothing else was changed") from None
-    except RuntimeError as err:  # netCDF4 reports e.g. a full disk as "NetCDF: HDF error"
-        why = hdf_write_failure(path.parent, ds.nbytes, err)
-        raise write_error(path, why, kept or "nothing else was changed") from None
-    finally:
+    """Write ``ds`` to ``path`` with its content digest (:func:`stamp_digest`), through a
+    temporary file renamed into place, never through a link (:func:`dspgd.files.write_with`;
+    ``root``: the output folder, default the parent of ``path``); a failed write raises
+    :class:`~dspgd.errors.StoreWriteError` (one line naming ``path``)."""
+    path = Path(path)
+
+    def write(tmp: Path) -> None:
         try:
-            tmp.unlink(missing_ok=True)
-        except OSError:
-            pass
+            ds.to_netcdf(tmp, engine="netcdf4", encoding=encoding)
+            stamp_digest(tmp)
+        except RuntimeError as err:  # netCDF4 reports e.g. a full disk as "NetCDF: HDF error"
+            raise hdf_write_failure(path.parent, ds.nbytes, err) from None
+
+    write_with(path, write, root, kept or "nothing else was changed")
 
 
-def atomic_write_text(path: Path, text: str, kept: str = "") -> None:
-    """Write ``text`` to ``path`` through a temporary file renamed into place."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        tmp.write_text(text)
-        os.replace(tmp, path)
-    except OSError as err:
-        tmp.unlink(missing_ok=True)
-        raise write_error(path, err, kept or "nothing else was changed") from None
+def atomic_write_text(
+    path: Path, text: str, kept: str = "", root: str | Path | None = None
+) -> None:
+    """Write ``text`` to ``path`` through a temporary file renamed into place, never through
+    a link (:func:`dspgd.files.write_text`)."""
+    write_text(path, text, root, kept or "nothing else was changed")
+
+
+def _checked(path: Path, ds: xr.Dataset) -> None:
+    why = content_problem(ds)
+    if why is not None and why != "no content digest":  # a file of an older dspgd: read it
+        raise ConfigError(
+            f"results {str(path)!r}: {why}; do not use it: delete it and run the same command "
+            "again (the verified parts are kept and the file is written again)"
+        )
 
 
 def open_netcdf(path: str | Path) -> xr.Dataset:
-    """Load a results file into memory; an old file's ``method`` dim is renamed to
-    :data:`METHOD_DIM`."""
+    """Load a results file into memory, its content digest checked (a mismatch raises
+    :class:`ConfigError`, one line; a file without one, of an older dspgd, is read); an old
+    file's ``method`` dim is renamed to :data:`METHOD_DIM`."""
     with xr.open_dataset(path, engine="netcdf4") as ds:
         ds = ds.load()
+    _checked(Path(path), ds)
     if "method" in ds.dims and METHOD_DIM not in ds.dims:
         ds = ds.rename({"method": METHOD_DIM})
     return ds
+
+
+def _not_a_file(path: Path, what: str) -> str | None:
+    """Why ``path`` is not a regular file (None: it is, or it does not exist)."""
+    try:
+        st = os.lstat(path)
+    except FileNotFoundError:
+        return None
+    if stat.S_ISLNK(st.st_mode):
+        return f"{what} {str(path)!r} is a symbolic link"
+    if not stat.S_ISREG(st.st_mode):
+        kind = "a folder" if stat.S_ISDIR(st.st_mode) else "not a regular file"
+        return f"{what} {str(path)!r} is {kind}"
+    return None
 
 
 class NetCDFStore:
@@ -108,12 +158,15 @@ class NetCDFStore:
             self.outdir.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             raise write_error(self.outdir, err, "nothing was run") from None
+        for path in (self.results, self.lock.path):
+            check_path(path, self.outdir)
+        check_path(self.parts, self.outdir, folder=True)
         self.lock.acquire()
         try:
-            self.parts.mkdir(parents=True, exist_ok=True)
-        except OSError as err:
+            make_folder(self.parts, self.outdir)
+        except BaseException:
             self.lock.release()
-            raise write_error(self.parts, err, "nothing was run") from None
+            raise
         return self
 
     def __exit__(self, *exc) -> None:
@@ -121,25 +174,47 @@ class NetCDFStore:
 
     def check_part(self, path: Path, key: str | None = None) -> str | None:
         """Why the part at ``path`` cannot be trusted (None: it can): no checksum, a checksum
-        that does not match, unreadable, or another key."""
+        that does not match, unreadable, another key (``key``, or the one in its file name),
+        or a content digest that does not match."""
         sha = path.with_name(path.name + ".sha256")
-        if not sha.is_file():
+        for p, what in ((path, "part"), (sha, "checksum")):
+            why = _not_a_file(p, what)
+            if why is not None:
+                return why.replace(f" {str(p)!r}", "")
+        if not sha.exists():
             return "no checksum"
+        expected = key if key is not None else path.stem.rpartition("-")[2]
         try:
-            if sha.read_text().split()[0] != file_digest(path):
+            words = sha.read_bytes().decode("ascii").split()
+            if not words or len(words[0]) != 64:
+                return "checksum file holds no SHA-256"
+            if words[0] != file_digest(path):
                 return "checksum mismatch"
             with xr.open_dataset(path, engine="netcdf4") as ds:
-                if key is not None and ds.attrs.get("point_key") != key:
-                    return "other settings"
-                ds.load()  # HDF5 verifies the fletcher32 checksums
+                if ds.attrs.get("point_key") != expected:
+                    return "other settings" if key is not None else "file name and key differ"
+                ds = ds.load()  # HDF5 verifies the fletcher32 checksums
         except (OSError, ValueError, RuntimeError, IndexError) as err:
             return f"unreadable ({type(err).__name__})"
-        return None
+        why = content_problem(ds)
+        return None if why == "no content digest" else why  # the SHA-256 covers an old one
+
+    def _bookkeeping(self, path: Path) -> None:
+        """A part or checksum that is a folder or a link: one line, what to do."""
+        for p, what in ((path, "part"), (path.with_name(path.name + ".sha256"), "checksum")):
+            why = _not_a_file(p, what)
+            if why is not None:
+                raise ConfigError(
+                    f"experiment {self.name!r}: {why}, not a file dspgd wrote; delete it and run "
+                    "again (the point is recomputed)"
+                )
 
     def read(self, method: str, key: str, log: Callable[[str], None]) -> xr.Dataset | None:
         """The verified part of ``(method, key)``, or None (missing or bad: bad ones are
-        logged in one line and removed, to be recomputed)."""
+        logged in one line and removed, to be recomputed). A part or checksum that is a
+        folder or a link raises :class:`ConfigError` (one line)."""
         path = self.part_path(method, key)
+        self._bookkeeping(path)
         if not path.exists():
             return None
         why = self.check_part(path, key)
@@ -151,26 +226,31 @@ class NetCDFStore:
         with xr.open_dataset(path, engine="netcdf4") as ds:
             ds = ds.load()
         del ds.attrs["point_key"]
+        ds.attrs.pop(DIGEST_ATTR, None)
         return ds
 
     def write(self, method: str, key: str, ds: xr.Dataset) -> None:
-        """Write one finished point with its key, then its checksum."""
+        """Write one finished point with its key and content digest, then its checksum."""
         path = self.part_path(method, key)
         ds = ds.copy()
         ds.attrs["point_key"] = key
+        ds.attrs.pop(DIGEST_ATTR, None)
         kept = self.kept()
-        atomic_to_netcdf(ds, path, netcdf_encoding(ds, compress=False), kept)
-        atomic_write_text(
-            path.with_name(path.name + ".sha256"), f"{file_digest(path)}  {path.name}\n", kept
-        )
+        atomic_to_netcdf(ds, path, netcdf_encoding(ds, compress=False), kept, self.outdir)
+        atomic_write_text(path.with_name(path.name + ".sha256"),
+                          f"{file_digest(path)}  {path.name}\n", kept, self.outdir)  # fmt: skip
 
     def write_results(self, ds: xr.Dataset) -> None:
+        """Write the combined results ``<name>.nc`` (with their content digest)."""
         annotate(ds)
-        atomic_to_netcdf(ds, self.results, netcdf_encoding(ds), self.kept())
+        ds.attrs.pop(DIGEST_ATTR, None)
+        atomic_to_netcdf(ds, self.results, netcdf_encoding(ds), self.kept(), self.outdir)
 
     def verify(self) -> list[str]:
         """One line per part file that cannot be trusted (an empty list: all verified)."""
         bad = []
+        if not self.parts.is_dir() or self.parts.is_symlink():
+            return [f"{self.parts}: not a folder"]
         for path in sorted(self.parts.glob("*.nc")):
             why = self.check_part(path)
             if why:
@@ -179,27 +259,40 @@ class NetCDFStore:
 
 
 def verify_netcdf(path: str | Path) -> str | None:
-    """Why the results file ``path`` cannot be trusted (None: every checksum verified)."""
+    """Why the results file ``path`` cannot be trusted (None: every fletcher32 checksum and
+    its content digest verified): ``"no content digest ..."`` for a file of an older dspgd."""
+    why = _not_a_file(Path(path), "results")
+    if why is not None:
+        return why.replace(f" {str(path)!r}", "")
     try:
         with xr.open_dataset(path, engine="netcdf4") as ds:
-            ds.load()
+            ds = ds.load()
             if not any(np.asarray(ds[v].encoding.get("fletcher32", False)) for v in ds.data_vars):
                 return "no checksums (written by an older dspgd)"
     except (OSError, ValueError, RuntimeError, IndexError) as err:
         return f"unreadable ({type(err).__name__}: {str(err)[:80]})"
-    return None
+    why = content_problem(ds)
+    if why == "no content digest":
+        return "no content digest (written by an older dspgd; rerun to write it again)"
+    return why
 
 
 def write_results(path: Path, ds: xr.Dataset) -> None:
-    """Write the combined results of an experiment (NetCDF-4, zlib, fletcher32 checksums)."""
+    """Write the combined results of an experiment (NetCDF-4, zlib, fletcher32 checksums,
+    content digest)."""
+    ds = ds.copy()
+    ds.attrs.pop(DIGEST_ATTR, None)
     atomic_to_netcdf(ds, Path(path), netcdf_encoding(ds))
 
 
 def open_results(path: str | Path) -> xr.Dataset:
     """Load a results file into memory (an old file's ``method`` dim renamed to
-    ``method_name``); one :class:`ConfigError` if it is not a readable NetCDF file."""
+    ``method_name``); one :class:`ConfigError` if it is not a readable NetCDF file or its
+    content digest does not match (a file without one, of an older dspgd, is read)."""
     try:
         return open_netcdf(path)
+    except ConfigError:
+        raise
     except (OSError, ValueError, RuntimeError) as err:
         raise ConfigError(
             f"results {str(path)!r}: not a readable NetCDF file ({type(err).__name__})"

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
+from dspgd.files import write_with
 from dspgd.study.zarr_store import METHOD_DIM, done_mask, load_verified, realization_mask
 
 #: Figure formats that ``dspgd show --plot`` writes.
@@ -164,7 +165,8 @@ def plot(path: str | Path, out: str | Path) -> Path:
     path : str or pathlib.Path
         The sweep's Zarr store.
     out : str or pathlib.Path
-        The PNG to write.
+        The figure to write (its suffix names the format: :data:`PLOT_FORMATS`); written
+        whole and never through a link (:func:`dspgd.files.write_with`).
 
     Returns
     -------
@@ -210,6 +212,9 @@ def plot(path: str | Path, out: str | Path) -> Path:
         title += f": {ds.attrs['title']}"
     fig.suptitle(f"{title} (mean over the written realizations)", fontsize=10)
     out = Path(out)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
+    fmt = out.suffix.lstrip(".").lower() or "png"
+    try:  # whole, never through a link (the temporary file has no figure suffix)
+        write_with(out, lambda tmp: fig.savefig(tmp, format=fmt, dpi=110))
+    finally:
+        plt.close(fig)
     return out

@@ -12,19 +12,26 @@ Layout (dims in this order):
 * ``done`` ``(*axes, chunk)`` bool: task (point, chunk) written. A task's data is written first,
   then its ``checksum``, then its ``done`` flag, so a flag is never set for data that is not
   on disk;
-* ``checksum`` ``(*axes, chunk)`` int64: a digest of the task's data as written
-  (:func:`dspgd.study.integrity.array_digest`); resume and ``dspgd show`` read each done
-  task's region back and compare (:meth:`Writer.verified_done`, :func:`verify`), so a
-  truncated, deleted or altered chunk is reported and recomputed.
+* ``checksum`` ``(*axes, chunk)`` int64: a digest of the task's data as written, bound to
+  the task (:func:`task_digest`: its id, grid point, axis values and realizations are part
+  of it, so two tasks swapped together with their checksums do not verify); resume and
+  ``dspgd show`` read each done task's region back and compare
+  (:meth:`Writer.verified_done`, :func:`verify`), so a truncated, deleted, altered or
+  misplaced chunk is reported and recomputed.
 
 Zarr chunks: one per task for the data (``chunk`` realizations, every iteration), one per
 flag for ``done``; each task writes exactly its own chunks. Attributes: ``config`` (the
 resolved sweep as TOML, loads back with :func:`dspgd.config.sweep.parse_sweep`),
 ``sweep_digest``, ``dspgd_version``, ``seed``, ``experiment``, ``title``, ``axes`` (JSON list
-of the axis keys), ``realizations``, ``chunk``, ``store_format``.
+of the axis keys), ``realizations``, ``chunk``, ``store_format``, ``checksum_scheme`` (2: task
+checksums bound to their task; a store without it has checksums of the data alone) and
+``content_digest``: the digest of the coordinates, the variables' names, dims and attributes
+and the other attributes (:func:`dspgd.study.integrity.dataset_digest` without the data),
+checked whenever the store is opened (:func:`open_store`).
 
 Only the process that runs the sweep writes (the client, as results arrive). The store is
-created under a temporary name and renamed (it exists only complete); a second sweep on the
+created under a temporary name and renamed (it exists only complete), and a store holding a
+symbolic link to a folder is refused before anything is written; a second sweep on the
 same store is refused while the first holds its lock ``<store>.lock``
 (:class:`dspgd.study.lock.StoreLock`). Every variable carries ``units`` and ``long_name``
 from :data:`dspgd.quantities.TABLE`, every coordinate its CF attributes
@@ -35,8 +42,10 @@ schema); ``Conventions = "CF-1.10"``. The final mirror commands are not stored (
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
+import secrets
 import shutil
 from collections.abc import Callable
 from pathlib import Path
@@ -48,10 +57,13 @@ from dspgd._version import __version__
 from dspgd.config.points import Task
 from dspgd.errors import ConfigError
 from dspgd.quantities import BY_NAME, SWEPT, annotate
-from dspgd.study.integrity import array_digest
+from dspgd.study.integrity import DIGEST_ATTR, array_digest, content_problem, dataset_digest
 
 #: Layout version of the store.
 STORE_FORMAT = 3
+
+#: How task checksums are computed (:func:`task_digest`); stores without the attribute: 1.
+CHECKSUM_SCHEME = 2
 
 #: The dim of the ``method`` axis (``method`` collides with ``Dataset.sel(method=...)``).
 METHOD_DIM = "method_name"
@@ -60,6 +72,66 @@ METHOD_DIM = "method_name"
 def dim_of(axis: str) -> str:
     """The store dim of a sweep axis key."""
     return METHOD_DIM if axis == "method" else axis
+
+
+def _drop_orphans(loop: asyncio.AbstractEventLoop, context: dict) -> None:
+    """Exception handler of Zarr's event loop: the tasks Zarr leaves behind when reading
+    broken metadata fails ("Task exception was never retrieved") are dropped, the error
+    itself is reported in one line; anything else goes to the default handler."""
+    task = context.get("future") or context.get("task")
+    coro = getattr(task, "get_coro", lambda: None)()
+    code = getattr(coro, "cr_code", None)
+    if code is not None and f"{os.sep}zarr{os.sep}" in code.co_filename:
+        return
+    loop.default_exception_handler(context)
+
+
+def _quiet_zarr() -> None:
+    """Install :func:`_drop_orphans` on Zarr's event loop (once)."""
+    try:
+        from zarr.core.sync import _get_loop
+
+        loop = _get_loop()
+    except Exception:  # noqa: BLE001 - another Zarr: its messages stay
+        return
+    if loop.get_exception_handler() is not _drop_orphans:
+        loop.set_exception_handler(_drop_orphans)
+
+
+def task_digest(sweep, task: Task, arrays, scheme: int = CHECKSUM_SCHEME) -> int:
+    """The stored ``checksum`` of a task: :func:`~dspgd.study.integrity.array_digest` of its
+    arrays (in the order of :data:`dspgd.quantities.SWEPT`) and, from ``scheme`` 2, of the
+    task's id, grid point index, axis values, chunk and realizations."""
+    arrays = list(arrays)
+    if scheme >= 2:
+        pt = sweep.points[task.point]
+        where = {
+            "task": int(task.id),
+            "point": [int(i) for i in pt.index],
+            "axes": [[a.key, a.values[i]] for a, i in zip(sweep.axes, pt.index, strict=True)],
+            "chunk": int(task.chunk),
+            "realizations": [int(task.realizations.start), int(task.realizations.stop)],
+        }
+        text = json.dumps(where, sort_keys=True, default=str).encode()
+        arrays.append(np.frombuffer(text, dtype=np.uint8))
+    return array_digest(arrays)
+
+
+def store_digest(ds: xr.Dataset) -> str:
+    """The content digest of a store's coordinates and attributes (opened, not loaded)."""
+    return dataset_digest(ds, data=False)
+
+
+def _check_links(path: Path) -> None:
+    """A folder inside the store that is a symbolic link: one line (Zarr would write
+    through it)."""
+    for here, dirs, _files in os.walk(path, followlinks=False):
+        for name in (*dirs, "zarr.json"):
+            if os.path.islink(os.path.join(here, name)):
+                raise ConfigError(
+                    f"store {str(path)!r}: {os.path.join(here, name)!r} is a symbolic link; "
+                    "dspgd does not write through links: remove it or choose another -o"
+                )
 
 
 def _coord(sweep, i: int) -> np.ndarray:
@@ -122,6 +194,7 @@ def template(sweep) -> xr.Dataset:
             "realizations": sweep.realizations,
             "chunk": sweep.chunk,
             "store_format": STORE_FORMAT,
+            "checksum_scheme": CHECKSUM_SCHEME,
             "diagnostics_every": sweep.base["diagnostics"]["every"],
         }
     )
@@ -132,29 +205,47 @@ def _is_store(path: Path) -> bool:
     return (path / "zarr.json").is_file() or (path / ".zgroup").is_file()
 
 
-def open_store(path: str | Path) -> xr.Dataset:
+def open_store(path: str | Path, check: bool = True) -> xr.Dataset:
     """The sweep store at ``path``, opened lazily; raises :class:`ConfigError` (one line) if
-    there is none, it is not a dspgd sweep or its metadata cannot be read. A store of format 2
-    (``method`` dim) is opened with the dim renamed to ``method_name``."""
+    there is none, it is not a dspgd sweep, its metadata cannot be read or (``check``) its
+    coordinates and attributes do not match their content digest (a store without one, of
+    an older dspgd, is opened). A store of format 2 (``method`` dim) is opened with the dim
+    renamed to ``method_name``."""
     path = Path(path)
     if not path.exists():
         raise ConfigError(f"store {str(path)!r}: no such store")
     if not _is_store(path):
         raise ConfigError(f"store {str(path)!r}: not a Zarr store")
+    _quiet_zarr()
     try:
         ds = xr.open_zarr(path, consolidated=False)
     except Exception as err:  # noqa: BLE001 - any broken metadata: one line
         raise ConfigError(
             f"store {str(path)!r}: unreadable Zarr metadata ({type(err).__name__}: "
-            f"{str(err).splitlines()[0][:120] if str(err) else ''})"
+            f"{str(err).splitlines()[0][:120] if str(err) else ''}); delete the store and "
+            "run `dspgd sweep` again"
         ) from None
     needed = ("sweep_digest", "axes", "chunk", "realizations", "config")
     if any(k not in ds.attrs for k in needed) or "done" not in ds:
         raise ConfigError(f"store {str(path)!r}: not a dspgd sweep store")
+    why = store_problem(ds)
+    if check and why is not None and why != "no content digest":
+        raise ConfigError(
+            f"store {str(path)!r}: {why}; do not use it: delete it and run `dspgd sweep` again"
+        )
     if "method" in ds.dims and METHOD_DIM not in ds.dims:
         ds = ds.rename({"method": METHOD_DIM})
         ds.attrs["axes"] = json.dumps([dim_of(a) for a in json.loads(ds.attrs["axes"])])
     return ds
+
+
+def store_problem(ds: xr.Dataset) -> str | None:
+    """Why the coordinates and attributes of the opened store ``ds`` cannot be trusted:
+    ``"no content digest"`` (a store of an older dspgd), a mismatch, or None."""
+    why = content_problem(ds, data=False)
+    if why is not None and why.startswith("content digest mismatch"):
+        return "content digest mismatch (coordinates or attributes altered)"
+    return why
 
 
 def store_sweep(ds: xr.Dataset):
@@ -182,7 +273,13 @@ def prepare(path: str | Path, sweep) -> bool:
     study. Returns True if it was created. A store of another study raises
     :class:`ConfigError` naming the first difference."""
     path = Path(path)
-    if path.exists() and not (path.is_dir() and not any(path.iterdir())):
+    if path.is_symlink() and not path.exists():
+        raise ConfigError(f"store {str(path)!r}: a symbolic link to nothing")
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"store {str(path)!r}: exists and is not a folder")
+    if path.exists():
+        _check_links(path)
+    if path.exists() and any(path.iterdir()):
         with open_store(path) as ds:
             attrs = dict(ds.attrs)
         if attrs.get("store_format") != STORE_FORMAT:
@@ -200,10 +297,11 @@ def prepare(path: str | Path, sweep) -> bool:
                 "another -o to start a new one"
             )
         return False
-    tmp = path.with_name(f".{path.name}.creating.{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
+    tmp = path.with_name(f".{path.name}.creating.{os.getpid()}.{secrets.token_hex(4)}")
     try:
+        os.mkdir(tmp)  # a new folder of this process: no link planted in its place
         template(sweep).to_zarr(tmp, mode="w", compute=False, consolidated=False)
+        _stamp(tmp)
         if path.exists():
             path.rmdir()
         tmp.rename(path)  # a store exists only once it is complete
@@ -214,6 +312,15 @@ def prepare(path: str | Path, sweep) -> bool:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return True
+
+
+def _stamp(path: Path) -> None:
+    """Add the content digest of the new store at ``path`` (read back) to its attributes."""
+    import zarr
+
+    with xr.open_zarr(path, consolidated=False) as back:
+        digest = store_digest(back)
+    zarr.open_group(str(path), mode="r+").attrs.update({DIGEST_ATTR: digest})
 
 
 def done_mask(ds: xr.Dataset) -> np.ndarray:
@@ -264,10 +371,12 @@ class Writer:
 
         self.sweep = sweep
         self.path = Path(path)
+        _quiet_zarr()
         group = zarr.open_group(str(path), mode=mode)
         self.arrays = {name: group[name] for name in SWEPT}
         self.done = group["done"]
         self.checksum = group["checksum"]
+        self.scheme = int(group.attrs.get("checksum_scheme", 1))
 
     def done_tasks(self) -> set[int]:
         """Ids of the tasks whose ``done`` flag is set (not verified)."""
@@ -280,8 +389,8 @@ class Writer:
             arrays = [np.asarray(self.arrays[n][_region(self.sweep, task, n)]) for n in SWEPT]
         except Exception as err:  # noqa: BLE001 - a truncated chunk fails to decompress
             return f"unreadable chunk ({type(err).__name__})"
-        if array_digest(arrays) != int(self.checksum[at]):
-            return "checksum mismatch (chunk altered or missing)"
+        if task_digest(self.sweep, task, arrays, self.scheme) != int(self.checksum[at]):
+            return "checksum mismatch (chunk altered, missing or of another task)"
         return None
 
     def verified_done(self, log: Callable[[str], None] | None = None) -> set[int]:
@@ -319,7 +428,7 @@ class Writer:
         try:
             for name, a in arrays.items():
                 self.arrays[name][_region(sweep, task, name)] = a
-            self.checksum[at] = array_digest([arrays[n] for n in SWEPT])
+            self.checksum[at] = task_digest(sweep, task, [arrays[n] for n in SWEPT], self.scheme)
             self.done[at] = True
         except OSError as err:
             from dspgd.study.integrity import write_error
@@ -329,16 +438,22 @@ class Writer:
             ) from None
 
 
-def _checked(path: str | Path):
-    with open_store(path) as ds:
+def _checked(path: str | Path, check: bool = True):
+    with open_store(path, check=check) as ds:
         lazy = ds
         sweep = store_sweep(ds)
+        why = store_problem(ds)
     try:
         w = Writer(path, sweep, mode="r")
     except Exception as err:  # noqa: BLE001 - broken metadata of an array
-        raise ConfigError(f"store {str(path)!r}: unreadable ({type(err).__name__})") from None
+        raise ConfigError(
+            f"store {str(path)!r}: unreadable ({type(err).__name__}); delete the store and "
+            "run `dspgd sweep` again"
+        ) from None
     by_id = {t.id: t for t in sweep.tasks()}
     good, bad = [], []
+    if why is not None and why != "no content digest":
+        bad.append(f"store coordinates and attributes: {why}")
     for i in sorted(w.done_tasks()):
         why = w.check(by_id[i])
         if why:
@@ -349,9 +464,9 @@ def _checked(path: str | Path):
 
 
 def verify(path: str | Path) -> tuple[int, list[str]]:
-    """Check every done task of the store at ``path`` against its checksum:
-    ``(verified, [one line per bad task])``."""
-    _, _, _, good, bad = _checked(path)
+    """Check the store's coordinates and attributes against their content digest and every
+    done task against its checksum: ``(verified tasks, [one line per problem])``."""
+    _, _, _, good, bad = _checked(path, check=False)
     return len(good), bad
 
 
