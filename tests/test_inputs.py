@@ -209,7 +209,7 @@ def test_largest_allowed_modes_are_computable():
     from dspgd.config.build import MAX_AR1_RADIAL_ORDER, MAX_NOLL_MODE
     from dspgd.optics.turbulence import ZernikeAR1, zernike_screens
 
-    zernike_screens(Pupil(16), 6.0, n_modes=MAX_NOLL_MODE, first=4, batch=1, seed=0)
+    zernike_screens(Pupil(16), 6.0, first=4, last=MAX_NOLL_MODE, batch=1, seed=0)
     ZernikeAR1(1.0, d_over_r0=6.0, max_radial_order=MAX_AR1_RADIAL_ORDER)
 
 
@@ -236,9 +236,11 @@ def test_memory_limit(monkeypatch):
         ("[pupil]\nn_pix = 100000\n", "pupil.n_pix = 100000: spgd needs"),
     ],
 )
-def test_an_absurd_size_is_refused_naming_its_key(text, start):
+def test_an_absurd_size_is_refused_naming_its_key(text, start, monkeypatch):
     """The memory refusal names the key that makes one realization too big (main named
-    ``pupil.n_pix = 128`` for 10^9 iterations and for a padding of 1000)."""
+    ``pupil.n_pix = 128`` for 10^9 iterations and for a padding of 1000); the cost limit is
+    raised so that the memory check is the one that refuses."""
+    monkeypatch.setenv("DSPGD_MAX_WORK", "1e15")
     doc = BASE.replace("iterations = 3", text) if text.startswith("it") else BASE + text
     with pytest.raises(ConfigError) as err:
         parse_config(doc)

@@ -97,8 +97,13 @@ def test_a_run_that_ends_collapsed_is_flagged_and_left_unchanged(window):
     np.testing.assert_array_equal(h.divergence_iteration, 2)
     assert np.all(np.diff(h.metric[:, 1:], axis=1) < 0)
     np.testing.assert_allclose(h.final_commands, 0.5 * 30)
+    # a run no longer than the window is judged over what there is: every iteration after
+    # the first is that much worse, so it is flagged from iteration 2 as well
     short = run_loop(plant, WalkAway(0.5), window, divergence_window=window)
-    assert not short.diverged.any()  # too few iterations after the first to fill the window
+    np.testing.assert_array_equal(short.diverged, True)
+    np.testing.assert_array_equal(short.divergence_iteration, 2)
+    one = run_loop(plant, WalkAway(0.5), 1, divergence_window=window)
+    assert not one.diverged.any()  # one iteration: nothing to compare m_1 with
 
 
 def test_collapse_test_can_be_turned_off():

@@ -2,20 +2,111 @@
 
 from __future__ import annotations
 
+import math
 import numbers
+import os
 
 import numpy as np
 
+#: Largest integer any integer argument or parameter takes: what a NetCDF/Zarr int64
+#: attribute holds (seeds are written as attributes).
+INT_MAX = 2**63 - 1
+#: Smallest integer any integer argument or parameter takes.
+INT_MIN = -(2**63)
+#: Largest magnitude of a float parameter: phases and amplitudes are computed in float32,
+#: and a larger value would turn into ``inf`` there.
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+#: Longest ``repr`` shown in an error message before it is cut.
+SHOWN = 60
+
+#: Environment variable overriding the memory limit (GB = 1e9 bytes).
+MEMORY_ENV = "DSPGD_MEMORY_LIMIT_GB"
+#: Default memory limit: this fraction of the physical memory.
+MEMORY_FRACTION = 0.8
+
+
+def shown(value) -> str:
+    """``repr(value)`` for a one-line message, cut to about :data:`SHOWN` characters: a huge
+    integer as its leading digits and its number of digits, a long string or list as its
+    start and its length."""
+    if isinstance(value, numbers.Integral) and not isinstance(value, bool):
+        text = str(int(value))
+        digits = len(text.lstrip("-"))
+        if digits > 24:
+            return f"{text[:12]}...({digits} digits)"
+        return text
+    text = repr(value)
+    if len(text) <= SHOWN:
+        return text
+    size = f"{len(value)} characters" if isinstance(value, str) else "cut"
+    if isinstance(value, list | tuple | dict):
+        size = f"{len(value)} items"
+    return f"{text[:SHOWN]}...({size})"
+
 
 def check_int(name: str, value, minimum: int | None = None, maximum: int | None = None) -> int:
-    """Check that ``value`` is an integer within ``[minimum, maximum]`` and return it."""
+    """Check that ``value`` is an integer within ``[minimum, maximum]`` and return it.
+
+    Without a ``maximum`` (``minimum``) the bound is :data:`INT_MAX` (:data:`INT_MIN`): no
+    integer argument is larger than a signed 64-bit integer."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise TypeError(f"{name}={value!r}: expected an integer")
+        raise TypeError(f"{name}={shown(value)}: expected an integer")
     if minimum is not None and value < minimum:
-        raise ValueError(f"{name}={value!r}: must be >= {minimum}")
+        raise ValueError(f"{name}={shown(value)}: must be >= {minimum}")
+    if value < INT_MIN:
+        raise ValueError(f"{name}={shown(value)}: must be >= -2**63 (a 64-bit integer)")
     if maximum is not None and value > maximum:
-        raise ValueError(f"{name}={value!r}: must be <= {maximum}")
+        raise ValueError(f"{name}={shown(value)}: must be <= {maximum}")
+    if value > INT_MAX:
+        raise ValueError(f"{name}={shown(value)}: must be <= 2**63 - 1 (a 64-bit integer)")
     return int(value)
+
+
+def as_float(name: str, value) -> float:
+    """``value`` (a real number, not a bool) as a finite float64, else one line naming
+    ``name`` (an integer too large for a float64 included: no ``OverflowError``)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name}={shown(value)}: expected a real number")
+    try:
+        out = float(value)
+    except OverflowError:
+        out = math.inf
+    if not math.isfinite(out):
+        raise ValueError(f"{name}={shown(value)}: must be finite (|x| < 1.8e308)")
+    return out
+
+
+def memory_limit() -> tuple[float, str]:
+    """``(limit in bytes, where it comes from)``: :data:`MEMORY_ENV` (GB) when set, else
+    :data:`MEMORY_FRACTION` of the physical memory.
+
+    Raises
+    ------
+    ValueError
+        One line, when :data:`MEMORY_ENV` is not a positive number.
+    """
+    text = os.environ.get(MEMORY_ENV)
+    if text:
+        try:
+            value = float(text)
+        except ValueError:
+            value = -1.0
+        if not (value > 0 and math.isfinite(value)):
+            raise ValueError(f"{MEMORY_ENV} = {text!r}: must be a positive number of GB")
+        return value * 1e9, f"{MEMORY_ENV} = {text}"
+    physical = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    return MEMORY_FRACTION * physical, f"{MEMORY_FRACTION:.0%} of physical memory"
+
+
+def check_bytes(name: str, value, need: float, what: str) -> None:
+    """Refuse (one-line ``ValueError`` naming ``name`` and ``value``) work whose arrays need
+    ``need`` bytes, above :func:`memory_limit`; ``what`` says what they are."""
+    limit, source = memory_limit()
+    if need > limit:
+        raise ValueError(
+            f"{name}={shown(value)}: {what} needs about {need / 1e9:.3g} GB, above the "
+            f"limit of {limit / 1e9:.3g} GB ({source})"
+        )
 
 
 def check_real(
@@ -27,11 +118,7 @@ def check_real(
     inclusive_max: bool = True,
 ) -> float:
     """Check that ``value`` is a finite real number within the given bounds and return it."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise TypeError(f"{name}={value!r}: expected a real number")
-    value = float(value)
-    if value != value or value in (float("inf"), float("-inf")):
-        raise ValueError(f"{name}={value!r}: must be finite")
+    value = as_float(name, value)
     if minimum is not None:
         if inclusive and value < minimum:
             raise ValueError(f"{name}={value!r}: must be >= {minimum}")

@@ -10,6 +10,15 @@ serves three readers:
   dataclasses: a TOML key is the field's name, its limits are the field's limits;
 * the docs' key table (``docs/experiments.md``) is printed from the same fields.
 
+Beside a parameter's own limits, every value is bounded where it is used, so that no value
+reaches a computation or a store that cannot hold it: an integer is at most
+:data:`~dspgd._validation.INT_MAX` (a signed 64-bit integer, what a results file's attribute
+holds) and at least :data:`~dspgd._validation.INT_MIN`; a float is finite and at most
+:data:`~dspgd._validation.FLOAT32_MAX` in magnitude (phases are computed in float32); a string
+is at most ``max_length`` characters (default :data:`MAX_STR_LENGTH`). These bounds are the
+same for a config file, the command line and the Python API, and an error shows a huge value
+cut short (:func:`~dspgd._validation.shown`).
+
 This module is the ground floor: it imports nothing from dspgd but :mod:`dspgd._validation`.
 """
 
@@ -20,6 +29,11 @@ import math
 import numbers
 from dataclasses import MISSING, dataclass
 from typing import Any
+
+from dspgd._validation import FLOAT32_MAX, INT_MAX, INT_MIN, shown
+
+#: Longest string parameter (characters) when the parameter sets no ``max_length``.
+MAX_STR_LENGTH = 1000
 
 #: Kinds a parameter may have (the config's types).
 KINDS = ("int", "float", "str", "bool", "str-list")
@@ -45,6 +59,8 @@ class Limits:
         Units, for the docs.
     help : str
         One line, for the docs.
+    max_length : int, optional
+        Longest string (or string-list item), characters (default :data:`MAX_STR_LENGTH`).
     """
 
     kind: str
@@ -56,6 +72,7 @@ class Limits:
     optional: bool = False
     units: str = ""
     help: str = ""
+    max_length: int | None = None
 
     def allowed(self) -> str:
         """The rule in words.
@@ -103,48 +120,88 @@ class Limits:
                 return None
             raise TypeError(f"{name}={value!r}: a value is required ({self.kind})")
         if self.kind == "int":
-            if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-                raise TypeError(f"{name}={value!r}: must be an integer")
-            value = int(value)
+            value = self._int(name, value)
         elif self.kind == "float":
-            if isinstance(value, bool) or not isinstance(value, numbers.Real):
-                raise TypeError(f"{name}={value!r}: must be a number")
-            value = float(value)
-            if not math.isfinite(value):
-                raise ValueError(f"{name}={value!r}: must be finite")
+            value = self._float(name, value)
         elif self.kind == "str":
             if not isinstance(value, str):
-                raise TypeError(f"{name}={value!r}: must be a string")
+                raise TypeError(f"{name}={shown(value)}: must be a string")
+            self._length(name, value)
         elif self.kind == "bool":
             if not isinstance(value, bool):
-                raise TypeError(f"{name}={value!r}: must be true or false")
+                raise TypeError(f"{name}={shown(value)}: must be true or false")
         elif self.kind == "str-list":
-            if (
-                not isinstance(value, list | tuple)
-                or not value
-                or not all(isinstance(v, str) for v in value)
-            ):
-                raise TypeError(f"{name}={value!r}: must be a non-empty list of strings")
-            if self.choices is not None:
-                for v in value:
-                    if v not in self.choices:
-                        raise ValueError(f"{name}={v!r}: not allowed (allowed: {self.allowed()})")
-            if len(set(value)) != len(value):
-                raise ValueError(f"{name}={list(value)!r}: lists a value twice")
-            return list(value)
+            return self._str_list(name, value)
         if self.choices is not None and value not in self.choices:
-            raise ValueError(f"{name}={value!r}: not allowed (allowed: {self.allowed()})")
+            raise ValueError(f"{name}={shown(value)}: not allowed (allowed: {self.allowed()})")
         if self.minimum is not None:
             ok = value > self.minimum if self.exclusive_min else value >= self.minimum
             if not ok:
                 op = ">" if self.exclusive_min else ">="
-                raise ValueError(f"{name}={value!r}: must be {op} {self.minimum:g}")
+                raise ValueError(f"{name}={shown(value)}: must be {op} {_num(self.minimum)}")
         if self.maximum is not None:
             ok = value < self.maximum if self.exclusive_max else value <= self.maximum
             if not ok:
                 op = "<" if self.exclusive_max else "<="
-                raise ValueError(f"{name}={value!r}: must be {op} {self.maximum:g}")
+                raise ValueError(f"{name}={shown(value)}: must be {op} {_num(self.maximum)}")
+        if self.kind == "float" and abs(value) > FLOAT32_MAX:  # after the field's own bounds
+            raise ValueError(
+                f"{name}={shown(value)}: must be within +-{FLOAT32_MAX:.4g} (it is computed "
+                "in float32)"
+            )
         return value
+
+    def _int(self, name: str, value: Any) -> int:
+        """An integer within the 64-bit bounds (the field's own bounds come after)."""
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+            raise TypeError(f"{name}={shown(value)}: must be an integer")
+        value = int(value)
+        if value > INT_MAX and (self.maximum is None or self.maximum >= INT_MAX):
+            raise ValueError(f"{name}={shown(value)}: must be <= 2**63 - 1 (a 64-bit integer)")
+        if value < INT_MIN and (self.minimum is None or self.minimum <= INT_MIN):
+            raise ValueError(f"{name}={shown(value)}: must be >= -2**63 (a 64-bit integer)")
+        return value
+
+    def _float(self, name: str, value: Any) -> float:
+        """A finite float (no ``OverflowError`` for a huge integer)."""
+        if isinstance(value, bool) or not isinstance(value, numbers.Real):
+            raise TypeError(f"{name}={shown(value)}: must be a number")
+        try:
+            clean = float(value)
+        except OverflowError:
+            clean = math.inf
+        if not math.isfinite(clean):
+            raise ValueError(f"{name}={shown(value)}: must be finite")
+        return clean
+
+    def _length(self, name: str, value: str) -> None:
+        """A string no longer than ``max_length``."""
+        longest = MAX_STR_LENGTH if self.max_length is None else self.max_length
+        if len(value) > longest:
+            raise ValueError(
+                f"{name}={shown(value)}: must be at most {longest} characters (it has {len(value)})"
+            )
+
+    def _str_list(self, name: str, value: Any) -> list:
+        """A non-empty list of distinct strings, each among the choices."""
+        if (
+            not isinstance(value, list | tuple)
+            or not value
+            or not all(isinstance(v, str) for v in value)
+        ):
+            raise TypeError(f"{name}={shown(value)}: must be a non-empty list of strings")
+        for v in value:
+            self._length(name, v)
+            if self.choices is not None and v not in self.choices:
+                raise ValueError(f"{name}={shown(v)}: not allowed (allowed: {self.allowed()})")
+        if len(set(value)) != len(value):
+            raise ValueError(f"{name}={shown(list(value))}: lists a value twice")
+        return list(value)
+
+
+def _num(x: float) -> str:
+    """A bound in words: an integer in full, a float with ``:g``."""
+    return str(x) if isinstance(x, int) else f"{x:g}"
 
 
 def parameter(
@@ -160,6 +217,7 @@ def parameter(
     units: str = "",
     help: str = "",
     default_factory: Any = MISSING,
+    max_length: int | None = None,
 ) -> Any:
     """A dataclass field carrying its :class:`Limits` (see the module docstring).
 
@@ -185,6 +243,8 @@ def parameter(
         One line, for the docs.
     default_factory : callable, optional
         Makes a mutable default.
+    max_length : int, optional
+        Longest string, characters (default :data:`MAX_STR_LENGTH`).
 
     Returns
     -------
@@ -195,7 +255,7 @@ def parameter(
         raise ValueError(f"kind={kind!r}: must be one of {', '.join(KINDS)}")
     limits = Limits(
         kind, minimum, maximum, exclusive_min, exclusive_max,
-        None if choices is None else tuple(choices), optional, units, help,
+        None if choices is None else tuple(choices), optional, units, help, max_length,
     )  # fmt: skip
     return dataclasses.field(
         default=default, default_factory=default_factory, metadata={"dspgd": limits}

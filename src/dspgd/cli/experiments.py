@@ -9,21 +9,24 @@ points are on disk, the lost ones are named; rerun to resume).
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from dspgd.study.console import warn
+
 
 def preflight(resolved: list[dict], out: Path) -> None:
     """Checks before any work: names, the output folder, stray files that REPORT.md would
     read, and configs named like a built-in experiment but holding another study."""
+    from dspgd.cli.options import check_path
     from dspgd.config.names import check_name
     from dspgd.errors import ConfigError
     from dspgd.study.integrity import check_writable_folder
 
+    check_path("-o", out)
     names = [check_name("experiment.name", cfg["experiment"]["name"]) for cfg in resolved]
     if len(set(names)) != len(names):
         raise ConfigError(f"experiment.name: {names}: two experiments of one run share a name")
@@ -90,7 +93,7 @@ class Finisher:
     peaks: list[tuple[float, str]] = field(default_factory=list)  # (bytes, "exp method [label]")
 
     def __call__(self, cfg: dict, ds, t: float) -> None:
-        from dspgd.paper.figures import plot_experiment
+        from dspgd.paper.figures import FigureTooLarge, plot_experiment
         from dspgd.study.integrity import write_error
 
         out, fmt = self.args.outdir, self.args.format
@@ -102,6 +105,9 @@ class Finisher:
             figure = out / (f"{name}.{fmt}" if k == 0 else f"{name}-{axis}.{fmt}")
             try:
                 plot_experiment(ds, figure, format=fmt, x=axis)
+            except FigureTooLarge as err:  # e.g. 3000 panels: skipped, said in one line
+                warn(f"dspgd: {name}: figure {figure.name} skipped: {err}")
+                break
             except OSError as err:
                 kept = f"the results {out / (name + '.nc')} are kept"
                 raise write_error(figure, err, kept) from None
@@ -112,7 +118,7 @@ class Finisher:
         if where is not None:
             self.unhealthy.append((name, where))
         for line in diverged_lines(ds):
-            print(f"dspgd: {name}: {line}", file=sys.stderr)
+            warn(f"dspgd: {name}: {line}")
 
 
 def batches(resolved: list[dict], args: argparse.Namespace) -> list[list[dict]]:
@@ -143,17 +149,17 @@ def run_batch(batch: list[dict], args: argparse.Namespace, log, finish: Finisher
         run_study(study, scheduler=args.scheduler, jobs=args.jobs, progress=progress, log=log)
     except LoopInterrupted as err:  # a plant fault (a non-finite reading): one line
         # the message starts with the experiment's name (study.experiment.named_task)
-        print(f"dspgd: error: {str(err).splitlines()[0]}; the finished points are "
-              f"kept in {kept}", file=sys.stderr)  # fmt: skip
+        warn(f"dspgd: error: {str(err).splitlines()[0]}; the finished points are "
+              f"kept in {kept}")  # fmt: skip
         return 1
     except Interrupted as err:
-        print(f"dspgd: interrupted; {len(err.kept)} curves finished this run, kept with the "
+        warn(f"dspgd: interrupted; {len(err.kept)} curves finished this run, kept with the "
               f"earlier ones in {kept}{err.lost_text()}; run the same command again to "
-              "resume", file=sys.stderr)  # fmt: skip
+              "resume")  # fmt: skip
         return 130
     except KeyboardInterrupt:
-        print(f"dspgd: interrupted; finished curves are kept in {kept}; run the same "
-              "command again to resume", file=sys.stderr)  # fmt: skip
+        warn(f"dspgd: interrupted; finished curves are kept in {kept}; run the same "
+              "command again to resume")  # fmt: skip
         return 130
     return None
 
@@ -195,12 +201,12 @@ def closing(finish: Finisher, log) -> int:
             f"{children_peak_rss() / 1e6:.0f} MB at most")  # fmt: skip
     status = 0
     for name, where in finish.unhealthy:
-        print(f"dspgd: {name}: non-finite true Strehl ({where}): the run diverged; its "
-              "results are written with NaN", file=sys.stderr)  # fmt: skip
+        warn(f"dspgd: {name}: non-finite true Strehl ({where}): the run diverged; its "
+              "results are written with NaN")  # fmt: skip
         status = 1
     if log.broken:
-        print("dspgd: output pipe closed; the run went on and its results are written",
-              file=sys.stderr)  # fmt: skip
+        warn("dspgd: output pipe closed (or stdout failed); the run went on and its results "
+             "are written")  # fmt: skip
     return status
 
 

@@ -23,22 +23,26 @@ import sys
 import time
 from pathlib import Path
 
-from dspgd._compat import tomllib
-
 
 def is_study(path: Path) -> bool:
     """Whether the TOML file at ``path`` is a study (it has a ``[scaling]`` table) rather than
-    an experiment config; False when it cannot be read (the experiment path reports that)."""
+    an experiment config; False when it cannot be read. It reads through the config loader
+    (:func:`dspgd.config.io.read_config_text`: a regular file of at most 1 MiB, read once),
+    so ``/dev/zero`` or a huge file is refused by the experiment path in one line."""
+    from dspgd.config.io import parse_toml, read_config_text
+    from dspgd.errors import ConfigError
+
     try:
-        return isinstance(tomllib.loads(path.read_text()).get("scaling"), dict)
-    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError, RecursionError):
-        return False  # e.g. 5000-deep nesting: the experiment loader says so in one line
+        return isinstance(parse_toml(read_config_text(path), str(path)).get("scaling"), dict)
+    except ConfigError:
+        return False  # the experiment loader says why in one line
 
 
 def study_command(path: Path, args: argparse.Namespace, t0: float) -> int:
     """Run the study at ``path`` with the options of ``dspgd paper`` / ``dspgd run``; returns
     the exit status."""
     from dspgd._compat import missing_extra
+    from dspgd.cli.options import check_path
     from dspgd.paper.scaling import load_plan, run_study
     from dspgd.study.console import Console
     from dspgd.study.engine import Interrupted
@@ -48,6 +52,7 @@ def study_command(path: Path, args: argparse.Namespace, t0: float) -> int:
         what = missing.replace("dspgd sweep", "the scaling study", 1)
         print(f"dspgd: error: {what}", file=sys.stderr)
         return 1
+    check_path("-o", args.outdir)
     plan = load_plan(
         path,
         quick=getattr(args, "quick", False),

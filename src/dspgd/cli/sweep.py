@@ -10,7 +10,16 @@ import argparse
 import sys
 from pathlib import Path
 
-from dspgd.cli.options import nonnegative_int, positive_int, seed
+from dspgd.cli.options import (
+    MAX_PROCESSES,
+    check_path,
+    chunk_size,
+    positive_int,
+    processes,
+    retries,
+    seconds,
+    seed,
+)
 
 
 def add_parser(sub) -> None:
@@ -45,9 +54,10 @@ def add_parser(sub) -> None:
     )
     sweep.add_argument(
         "--workers",
-        type=positive_int,
+        type=processes,
         default=None,
-        help="worker processes of the embedded cluster, one thread each (default: one per core)",
+        help="worker processes of the embedded cluster, one thread each (default: one per "
+        f"core; at most {MAX_PROCESSES})",
     )
     sweep.add_argument(
         "--realizations",
@@ -57,13 +67,13 @@ def add_parser(sub) -> None:
     )
     sweep.add_argument(
         "--chunk",
-        type=positive_int,
+        type=chunk_size,
         default=None,
         help="realizations per task (default: from the config, else 25)",
     )
     sweep.add_argument(
         "--retries",
-        type=nonnegative_int,
+        type=retries,
         default=None,
         help="extra tries of a task that raised (default: from the config, else 2)",
     )
@@ -86,10 +96,18 @@ def add_parser(sub) -> None:
     )
     sweep.add_argument(
         "--connect-timeout",
-        type=float,
+        type=seconds,
         default=20.0,
         metavar="SECONDS",
         help="seconds to reach a --scheduler ADDRESS, handshake included (default 20)",
+    )
+    sweep.add_argument(
+        "--max-points",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help="largest grid the sweep may have (default: DSPGD_MAX_POINTS, else 10000); "
+        "checked before any point is validated",
     )
     sweep.add_argument("-q", "--quiet", action="store_true", help="no log lines")
 
@@ -108,7 +126,8 @@ def command(args: argparse.Namespace) -> int:
 
     if not args.connect_timeout > 0:
         raise ConfigError(f"--connect-timeout = {args.connect_timeout}: must be > 0 seconds")
-    sweep = load_sweep(args.config, overrides)  # everything checked before scheduling
+    check_path("-o", args.store)
+    sweep = load_sweep(args.config, overrides, max_points=args.max_points)  # checked first
     log = Console(quiet=args.quiet)
     progress = False if args.no_progress else None
     try:

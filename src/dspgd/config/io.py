@@ -10,6 +10,8 @@ Results files are written and read by :mod:`dspgd.study.netcdf_store`.
 from __future__ import annotations
 
 import copy
+import os
+import stat
 from pathlib import Path
 
 import tomli_w
@@ -21,31 +23,83 @@ from dspgd.errors import ConfigError
 
 #: Largest config file read (bytes): a config is a few kB.
 MAX_CONFIG_BYTES = 1 << 20
+#: Deepest nesting of tables and arrays in a config (a configuration's ``set`` of a gain is
+#: five levels deep).
+MAX_DEPTH = 16
 
 
 def parse_toml(text: str, source: str) -> dict:
-    """The TOML ``text`` parsed; any problem (syntax, NUL characters, absurd nesting) is one
-    :class:`ConfigError` naming ``source``."""
+    """The TOML ``text`` parsed; any problem (syntax, NUL characters, nesting deeper than
+    :data:`MAX_DEPTH`) is one :class:`ConfigError` naming ``source``."""
     try:
-        return tomllib.loads(text)
+        doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise ConfigError(f"{source}: not valid TOML ({str(err).splitlines()[0]})") from None
     except RecursionError:
         raise ConfigError(f"{source}: not valid TOML (nested too deeply)") from None
+    _check_depth(doc, source)
+    return doc
+
+
+def _check_depth(doc: dict, source: str) -> None:
+    """Refuse tables and arrays nested deeper than :data:`MAX_DEPTH` (an iterative walk)."""
+    stack: list[tuple[object, int, str]] = [(doc, 0, "")]
+    while stack:
+        node, depth, key = stack.pop()
+        if depth > MAX_DEPTH:
+            raise ConfigError(
+                f"{source}: {key.lstrip('.')[:60]}...: tables or arrays nested more than "
+                f"{MAX_DEPTH} deep, not a config"
+            )
+        if isinstance(node, dict):
+            stack.extend((v, depth + 1, f"{key}.{k}") for k, v in node.items())
+        elif isinstance(node, list):
+            stack.extend((v, depth + 1, f"{key}[{i}]") for i, v in enumerate(node))
+
+
+def read_config_bytes(path: str | Path) -> bytes:
+    """At most :data:`MAX_CONFIG_BYTES` of the config file at ``path``, read once: the path
+    is opened once (without blocking on a FIFO), checked to be a regular file of at most
+    :data:`MAX_CONFIG_BYTES` (``fstat``, before anything is read), and read up to that limit;
+    one :class:`ConfigError` otherwise (``/dev/zero``, a FIFO, a folder, a huge file)."""
+    name = repr(str(path))
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except FileNotFoundError:
+        raise ConfigError(f"config {name}: no such file") from None
+    except OSError as err:
+        raise ConfigError(f"config {name}: cannot open ({err.strerror})") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise ConfigError(f"config {name}: not a regular file (a config is a TOML file)")
+        if info.st_size > MAX_CONFIG_BYTES:
+            raise ConfigError(
+                f"config {name}: {info.st_size} bytes, over {MAX_CONFIG_BYTES}: not a config"
+            )
+        chunks, left = [], MAX_CONFIG_BYTES + 1
+        while left > 0:
+            chunk = os.read(fd, min(left, 1 << 16))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            left -= len(chunk)
+    except OSError as err:
+        raise ConfigError(f"config {name}: cannot read ({err.strerror})") from None
+    finally:
+        os.close(fd)
+    data = b"".join(chunks)
+    if len(data) > MAX_CONFIG_BYTES:  # it grew while it was read
+        raise ConfigError(f"config {name}: over {MAX_CONFIG_BYTES} bytes, not a config")
+    return data
 
 
 def read_config_text(path: str | Path) -> str:
-    """The text of the config file at ``path``: one :class:`ConfigError` if it is missing,
-    not a file, too big, binary or not UTF-8."""
+    """The text of the config file at ``path`` (:func:`read_config_bytes`): one
+    :class:`ConfigError` if it is missing, not a regular file, too big, binary or not
+    UTF-8."""
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"config {str(path)!r}: no such file")
-    try:
-        data = path.read_bytes()[: MAX_CONFIG_BYTES + 1]
-    except OSError as err:
-        raise ConfigError(f"config {str(path)!r}: cannot read ({err.strerror})") from None
-    if len(data) > MAX_CONFIG_BYTES:
-        raise ConfigError(f"config {str(path)!r}: over {MAX_CONFIG_BYTES} bytes, not a config")
+    data = read_config_bytes(path)
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as err:

@@ -1,4 +1,11 @@
-"""Resource limits checked before a point runs: its estimated peak memory.
+"""Resource limits checked before any work: the size of the study and each point's
+estimated peak memory.
+
+:func:`check_points` refuses a study of more points than :func:`points_limit` (10000, or
+``DSPGD_MAX_POINTS``, or ``dspgd sweep --max-points``) before a single point is validated;
+:func:`check_work` refuses one whose cost, points x realizations x iterations (the number of
+realization-iterations to compute), exceeds :func:`work_limit` (1e9, or ``DSPGD_MAX_WORK``).
+The paper's largest built-in experiment is 1.3e5 realization-iterations.
 
 :func:`point_memory` estimates the peak memory of one (method, configuration) point run as one
 batch of ``experiment.realizations``: the per-frame arrays of every realization (the phase
@@ -23,19 +30,26 @@ the same process; where that is not possible the value is the process's peak sin
 
 from __future__ import annotations
 
+import math
 import os
 import resource
 import time
 from collections.abc import Callable
 from typing import Any
 
+from dspgd import _validation
+from dspgd._validation import MEMORY_ENV, MEMORY_FRACTION, shown  # noqa: F401 - re-exported
 from dspgd.errors import ConfigError
 from dspgd.methods import System, get_method
 
-#: Environment variable overriding the memory limit (GB = 1e9 bytes).
-MEMORY_ENV = "DSPGD_MEMORY_LIMIT_GB"
-#: Default limit: this fraction of the physical memory.
-MEMORY_FRACTION = 0.8
+#: Environment variable overriding the largest number of points of a study.
+POINTS_ENV = "DSPGD_MAX_POINTS"
+#: Default largest number of points of a study (experiment or sweep).
+MAX_POINTS = 10_000
+#: Environment variable overriding the largest cost (realization-iterations) of a study.
+WORK_ENV = "DSPGD_MAX_WORK"
+#: Default largest cost of a study: points x realizations x iterations.
+MAX_WORK = 1e9
 
 
 def physical_memory() -> int:
@@ -44,19 +58,72 @@ def physical_memory() -> int:
 
 
 def memory_limit() -> tuple[float, str]:
-    """``(limit in bytes, where it comes from)``."""
-    text = os.environ.get(MEMORY_ENV)
-    if text:
-        try:
-            value = float(text)
-        except ValueError:
-            value = -1.0
-        if not value > 0:
-            from dspgd.errors import ConfigError
+    """``(limit in bytes, where it comes from)``: ``DSPGD_MEMORY_LIMIT_GB`` (GB) when set,
+    else 80 % of the physical memory (:func:`dspgd._validation.memory_limit`)."""
+    try:
+        return _validation.memory_limit()
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
 
-            raise ConfigError(f"{MEMORY_ENV} = {text!r}: must be a positive number of GB")
-        return value * 1e9, f"{MEMORY_ENV} = {text}"
-    return MEMORY_FRACTION * physical_memory(), f"{MEMORY_FRACTION:.0%} of physical memory"
+
+def _env_limit(name: str, default: float) -> tuple[float, str]:
+    """``(limit, where it comes from)``: the environment variable ``name`` (a positive,
+    finite number) or ``default``."""
+    text = os.environ.get(name)
+    if not text:
+        return default, "the default"
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not (value > 0 and math.isfinite(value)):
+        raise ConfigError(f"{name} = {text!r}: must be a positive number")
+    return value, f"{name} = {text}"
+
+
+def points_limit(override: int | None = None) -> tuple[float, str]:
+    """``(largest number of points, where it comes from)``: ``override`` (``--max-points``),
+    else ``DSPGD_MAX_POINTS``, else :data:`MAX_POINTS`."""
+    if override is not None:
+        return float(override), f"--max-points {override}"
+    limit, source = _env_limit(POINTS_ENV, MAX_POINTS)
+    if source == "the default":
+        source = f"the default; --max-points or {POINTS_ENV} raises it"
+    return limit, source
+
+
+def work_limit() -> tuple[float, str]:
+    """``(largest cost in realization-iterations, where it comes from)``:
+    ``DSPGD_MAX_WORK``, else :data:`MAX_WORK`."""
+    limit, source = _env_limit(WORK_ENV, MAX_WORK)
+    if source == "the default":
+        source = f"the default; {WORK_ENV} raises it"
+    return limit, source
+
+
+def check_points(key: str, value: Any, points: int, override: int | None = None) -> None:
+    """Refuse (one-line :class:`~dspgd.errors.ConfigError` naming ``key`` and ``value``) a
+    study of ``points`` points (an exact integer), above :func:`points_limit`; called before
+    any point is validated."""
+    limit, source = points_limit(override)
+    if points > limit:
+        raise ConfigError(
+            f"{key} = {shown(value)}: {points} points, above the limit of {limit:.0f} ({source})"
+        )
+
+
+def check_work(points: int, realizations: int, iterations: int) -> None:
+    """Refuse (one line naming ``experiment.iterations``) a study whose cost ``points x
+    realizations x iterations`` exceeds :func:`work_limit`, before any work."""
+    work = points * realizations * iterations
+    limit, source = work_limit()
+    if work > limit:
+        raise ConfigError(
+            f"experiment.iterations = {shown(iterations)}: {points} points x "
+            f"{shown(realizations)} realizations x {shown(iterations)} iterations = "
+            f"{float(work):.3g} realization-iterations, above the limit of {limit:.3g} "
+            f"({source})"
+        )
 
 
 def realization_terms(method: str, cfg: dict, system: System) -> dict[str, float]:

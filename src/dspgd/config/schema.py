@@ -30,8 +30,9 @@ import copy
 from dataclasses import MISSING, dataclass, fields
 from typing import Any
 
+from dspgd._validation import shown
 from dspgd.config.build import AberrationParameters, system_from
-from dspgd.config.resources import check_memory
+from dspgd.config.resources import check_memory, check_points, check_work
 from dspgd.errors import ConfigError
 from dspgd.geometry import max_actuators
 from dspgd.loop import DiagnosticsParameters
@@ -80,6 +81,26 @@ class Field:
         return ", ".join(parts)
 
 
+#: Longest ``experiment.title`` (characters): the figure's one-line heading, wrapped.
+MAX_TITLE = 300
+#: Longest configuration label and ``experiment.figure`` (characters): a panel title or a
+#: legend entry.
+MAX_LABEL = 80
+#: Largest phase scale (rad) of an aberration or of command noise: the phase is computed in
+#: float32, whose spacing at 1e6 rad is 0.06 rad; far beyond, the phase would hold no
+#: sub-radian information and, near 3.4e38, overflow to inf.
+MAX_PHASE_SCALE = 1e6
+#: Largest absolute metric noise (the metric is normalised: a Strehl ratio is at most 1).
+MAX_METRIC_NOISE = 1e6
+#: Keys bounded by :data:`MAX_PHASE_SCALE` / :data:`MAX_METRIC_NOISE` in :func:`check_point`.
+_SCALES = {
+    ("aberration", "rms"): (MAX_PHASE_SCALE, "rad; the phase is computed in float32"),
+    ("noise", "command_std"): (MAX_PHASE_SCALE, "rad; the phase is computed in float32"),
+    ("noise", "metric_std"): (MAX_METRIC_NOISE, "the metric is normalised to at most ~1"),
+}
+#: Most parts of a dotted key (``gains.<method>.<gain>`` has three).
+MAX_KEY_PARTS = 8
+
 _QUANTITIES = (
     "strehl", "strehl_on_axis", "metric", "residual_rms", "eta", "eta_step", "fitting_limit_now",
 )  # fmt: skip
@@ -91,8 +112,10 @@ class ExperimentParameters:
 
     name: str = parameter(kind="str", help="experiment id (file names)")
     methods: list = parameter(kind="str-list", choices=METHODS, help="methods to run")
-    title: str = parameter("", kind="str", help="one-line description")
-    figure: str = parameter("", kind="str", help="paper figure it reproduces (e.g. '4', '11a')")
+    title: str = parameter("", kind="str", max_length=MAX_TITLE, help="one-line description")
+    figure: str = parameter(
+        "", kind="str", max_length=MAX_LABEL, help="paper figure it reproduces (e.g. '4', '11a')"
+    )
     realizations: int = parameter(50, kind="int", minimum=1, help="phase screens / realizations")
     iterations: int = parameter(100, kind="int", minimum=1, help="controller iterations")
     seed: int = parameter(
@@ -159,7 +182,7 @@ EXTRA_TABLES = ("gains", "configuration", "overrides")
 
 
 def _fail(key: str, value: Any, rule: str) -> ConfigError:
-    return ConfigError(f"{key} = {value!r}: {rule}")
+    return ConfigError(f"{key} = {shown(value)}: {rule}")
 
 
 def check_value(key: str, f: Field, value: Any) -> Any:
@@ -233,14 +256,24 @@ def _check_gains(gains: Any, where: str) -> dict:
     return out
 
 
-def flatten(table: dict, prefix: str = "") -> dict[str, Any]:
+def flatten(table: dict, prefix: str = "", where: str = "") -> dict[str, Any]:
     """Nested ``{"noise": {"metric": 0.1}}`` as dotted keys ``{"noise.metric": 0.1}``;
-    already dotted keys are kept."""
+    already dotted keys are kept. A key of more than :data:`MAX_KEY_PARTS` parts (no
+    settable key has more than three) is one :class:`ConfigError` naming ``where``; the walk
+    is iterative, so no nesting depth reaches Python's recursion limit."""
     out: dict[str, Any] = {}
-    for key, value in table.items():
-        full = f"{prefix}{key}"
+    stack: list[tuple[str, Any]] = [(f"{prefix}{k}", v) for k, v in reversed(table.items())]
+    while stack:
+        full, value = stack.pop()
+        if full.count(".") + 1 > MAX_KEY_PARTS:
+            head = ".".join(full.split(".")[:3])
+            raise _fail(
+                f"{where}{head}...", "...",
+                f"a dotted key of more than {MAX_KEY_PARTS} parts (allowed: <section>.<field> "
+                "or gains.<method>.<gain>)",
+            )  # fmt: skip
         if isinstance(value, dict):
-            out.update(flatten(value, full + "."))
+            stack.extend((f"{full}.{k}", v) for k, v in reversed(value.items()))
         else:
             out[full] = value
     return out
@@ -297,13 +330,18 @@ def _check_configurations(raw: Any) -> list[dict]:
         label = c.get("label")
         if not isinstance(label, str) or not label:
             raise _fail(f"{where}.label", label, "must be a non-empty string")
+        if len(label) > MAX_LABEL or not label.isprintable():
+            raise ConfigError(
+                f"{where}.label = {shown(label)}: must be at most {MAX_LABEL} printable "
+                f"characters on one line (it titles a panel; it has {len(label)})"
+            )
         if label in labels:
             raise _fail(f"{where}.label", label, "is used by another configuration")
         labels.add(label)
         changes = c.get("set", {})
         if not isinstance(changes, dict):
             raise _fail(f"{where}.set", changes, "must be a table of dotted keys")
-        out.append({"label": label, "set": flatten(changes)})
+        out.append({"label": label, "set": flatten(changes, where=f"{where}.set.")})
     return out
 
 
@@ -321,7 +359,7 @@ def check_overrides(raw: Any, methods: list[str]) -> dict[str, dict]:
             )
         if not isinstance(changes, dict):
             raise _fail(f"overrides.{method}", changes, "must be a table of dotted keys")
-        out[method] = flatten(changes)
+        out[method] = flatten(changes, where=f"overrides.{method}.")
     return out
 
 
@@ -344,6 +382,9 @@ def resolve(raw: dict) -> dict:
     configurations = _check_configurations(raw.get("configuration"))
     overrides = check_overrides(raw.get("overrides", {}), base["experiment"]["methods"])
     resolved = base | {"configuration": configurations, "overrides": overrides}
+    n_points = len(exp["methods"]) * len(configurations)
+    check_points("configuration", f"[{len(configurations)} tables]", n_points)
+    check_work(n_points, exp["realizations"], exp["iterations"])
     for method in base["experiment"]["methods"]:
         for i in range(len(configurations)):
             point_config(resolved, method, i)
@@ -387,6 +428,10 @@ def check_point(method: str, cfg: dict, where: str = "") -> None:
             f"{where}mirror.n_actuators", n,
             f"must be <= pupil.n_pix / 2 = {max_actuators(p)} (2 pixels per actuator pitch)",
         )  # fmt: skip
+    for (section, key), (top, why) in _SCALES.items():
+        value = cfg[section][key]
+        if value is not None and value > top:
+            raise _fail(f"{where}{section}.{key}", value, f"must be <= {top:g} ({why})")
     ab = cfg["aberration"]
     if ab["last_mode"] < ab["first_mode"]:
         raise _fail(

@@ -29,15 +29,18 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import tomli_w
 
+from dspgd._validation import shown
 from dspgd.config.io import drop_none, parse_toml, read_config_text
 from dspgd.config.names import check_name
 from dspgd.config.points import PRESENTATION, Task, chunked, default_diagnostics
+from dspgd.config.resources import check_points, check_work
 from dspgd.config.schema import (
     Field,
     apply,
@@ -57,8 +60,8 @@ SWEEP_FORMAT = 1
 SWEEP_FIELDS: dict[str, Field] = {
     "realizations": Field("int", None, minimum=1, optional=True,
                           help="realizations per grid point (default: experiment.realizations)"),
-    "chunk": Field("int", 25, minimum=1, help="realizations per task"),
-    "retries": Field("int", 2, minimum=0, help="extra tries of a task that raised"),
+    "chunk": Field("int", 25, minimum=1, maximum=2**31 - 1, help="realizations per task"),
+    "retries": Field("int", 2, minimum=0, maximum=100, help="extra tries of a task that raised"),
 }  # fmt: skip
 
 #: Experiment fields that do not change a result (left out of :meth:`Sweep.identity`; the
@@ -264,7 +267,7 @@ class Sweep:
 
 
 def _fail(key: str, value: Any, rule: str) -> ConfigError:
-    return ConfigError(f"{key} = {value!r}: {rule}")
+    return ConfigError(f"{key} = {shown(value)}: {rule}")
 
 
 def _read_dotted(sections: dict, key: str) -> Any:
@@ -317,7 +320,12 @@ def _check_axis_key(key: str, keys: list[str]) -> None:
                     "point (the number of realizations is sweep.realizations)")  # fmt: skip
 
 
-def parse_sweep(text: str, source: str = "<sweep>", overrides: dict | None = None) -> Sweep:
+def parse_sweep(
+    text: str,
+    source: str = "<sweep>",
+    overrides: dict | None = None,
+    max_points: int | None = None,
+) -> Sweep:
     """Check the sweep TOML ``text`` and return the :class:`Sweep`.
 
     ``source`` names the file in errors (its stem is the default ``experiment.name``);
@@ -332,6 +340,10 @@ def parse_sweep(text: str, source: str = "<sweep>", overrides: dict | None = Non
         The file's name, for errors and the default ``experiment.name``.
     overrides : dict, optional
         Settings to replace (keys of :data:`OVERRIDABLE`).
+    max_points : int, optional
+        Largest grid (default: ``DSPGD_MAX_POINTS``, else 10000;
+        :func:`dspgd.config.resources.points_limit`), checked with the cost
+        (:func:`dspgd.config.resources.check_work`) before any point is validated.
 
     Returns
     -------
@@ -395,6 +407,12 @@ def parse_sweep(text: str, source: str = "<sweep>", overrides: dict | None = Non
     exp["residual_maps"] = 0
 
     base = check_sections(raw)
+    sizes = [len(v) for v in axes_raw.values()]
+    if "method" not in axes_raw:
+        sizes.insert(0, len(base["experiment"]["methods"]))
+    n_points = math.prod(sizes)  # before any value is cleaned or any point validated
+    check_points("sweep.axes", " x ".join(map(str, sizes)), n_points, max_points)
+    check_work(n_points, base["experiment"]["realizations"], base["experiment"]["iterations"])
     base["overrides"] = check_overrides(raw.get("overrides", {}), base["experiment"]["methods"])
     for method, changes in base["overrides"].items():
         for key in changes:
@@ -419,8 +437,8 @@ def parse_sweep(text: str, source: str = "<sweep>", overrides: dict | None = Non
             raise _fail(f"sweep.axes.{key}", values, "lists a value twice")
         axes.append(Axis(key, tuple(clean)))
     axes_t = tuple(axes)
-    points = _grid(base, axes_t)
     realizations = base["experiment"]["realizations"]
+    points = _grid(base, axes_t)
     return Sweep(base, axes_t, realizations, settings["chunk"], settings["retries"], points)
 
 
@@ -441,7 +459,9 @@ def _grid(base: dict, axes: tuple[Axis, ...]) -> tuple[GridPoint, ...]:
     return tuple(out)
 
 
-def load_sweep(path: str | Path, overrides: dict | None = None) -> Sweep:
+def load_sweep(
+    path: str | Path, overrides: dict | None = None, max_points: int | None = None
+) -> Sweep:
     """Read and check the sweep config at ``path`` (see :func:`parse_sweep`).
 
     Parameters
@@ -450,10 +470,12 @@ def load_sweep(path: str | Path, overrides: dict | None = None) -> Sweep:
         The sweep TOML file.
     overrides : dict, optional
         Settings to replace (keys of :data:`OVERRIDABLE`).
+    max_points : int, optional
+        Largest grid (see :func:`parse_sweep`).
 
     Returns
     -------
     Sweep
         The checked sweep.
     """
-    return parse_sweep(read_config_text(path), str(path), overrides)
+    return parse_sweep(read_config_text(path), str(path), overrides, max_points)

@@ -7,7 +7,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-from dspgd._validation import NonFiniteReadingError, check_int, check_real
+from dspgd._validation import NonFiniteReadingError, check_bytes, check_int, check_real
 from dspgd.loop.faults import LoopInterrupted, NonFiniteReading, _HeldRows
 from dspgd.loop.history import DiagnosticsParameters, History, diagnosed_iterations
 from dspgd.parameters import default_of
@@ -30,6 +30,10 @@ def correlation(b: np.ndarray, a: np.ndarray) -> np.ndarray:
     num = np.sum(a * b, axis=-1)
     den = np.linalg.norm(a, axis=-1) * np.linalg.norm(b, axis=-1)
     return np.divide(num, den, out=np.zeros_like(num), where=den > 0)
+
+
+#: Float64 arrays of shape ``(B, iterations + 1)`` a run's trace holds at most.
+TRACE_ARRAYS = 8
 
 
 class _Trace:
@@ -111,6 +115,40 @@ def collapsed_since(
     return trailing >= window, done - trailing + 1
 
 
+#: A realization whose commands exceed this many times its command scale is flagged (module
+#: docstring of :mod:`dspgd.loop`).
+EXPLODE_FACTOR = 100.0
+#: Smallest command scale (rad): one wave of phase.
+MIN_COMMAND_SCALE = 2 * np.pi
+
+
+def command_bound(residual_rms: np.ndarray) -> np.ndarray:
+    """The command magnitude (rad) beyond which a realization is flagged as exploding:
+    :data:`EXPLODE_FACTOR` times the larger of its starting residual RMS and one wave.
+
+    Parameters
+    ----------
+    residual_rms : numpy.ndarray, shape (B,)
+        The residual RMS phase at iteration 0 (rad); NaN where unknown.
+
+    Returns
+    -------
+    numpy.ndarray, shape (B,)
+        The bound (rad).
+    """
+    scale = np.where(np.isfinite(residual_rms), residual_rms, 0.0)
+    return EXPLODE_FACTOR * np.maximum(scale, MIN_COMMAND_SCALE)
+
+
+def window_of(window: int, done: int) -> int:
+    """The collapse test's window after ``done`` iterations: ``window``, or every iteration
+    after the first (``done - 1``) for a run shorter than it; 0 (no test) when off or when
+    fewer than two iterations are done."""
+    if not window or done < 2:
+        return 0
+    return min(window, done - 1)
+
+
 class _Loop:
     """One run of :func:`run_loop`: the plant behind its guard, the controller, the held
     commands and flags of each realization, and the trace."""
@@ -126,6 +164,8 @@ class _Loop:
         n = controller.commands.shape[1]
         self.held = np.zeros((b, n))
         self.diverged = np.zeros(b, dtype=bool)
+        self.exploded = np.zeros(b, dtype=bool)
+        self.bound = np.full(b, np.inf)
         self.div_iter = np.full(b, -1, dtype=np.int64)
         self.guarded.held, self.guarded.frozen = self.held, self.diverged
         maximize = getattr(plant, "metric_maximize", None)
@@ -164,7 +204,10 @@ class _Loop:
         """Hold the starting commands and record iteration 0."""
         u0 = self.applied()
         self.held[:] = np.where(np.isfinite(u0), u0, 0.0)
-        return self.record(0, self.held.copy())
+        state = self.record(0, self.held.copy())
+        if self.honest:
+            self.bound = command_bound(self.trace.resid[:, 0])
+        return state
 
     def step(self, i: int, state: dict | None) -> dict | None:
         """Iteration ``i``: the controller's step, the flags, the trace; the new state."""
@@ -179,8 +222,13 @@ class _Loop:
         bad = ~diverged & ~(np.all(np.isfinite(u_new), axis=1) & np.isfinite(seen))
         ok = ~diverged & ~bad
         held[ok] = u_new[ok]
-        self.div_iter[bad] = i
+        self.div_iter[bad & (self.div_iter < 0)] = i
         diverged |= bad
+        with np.errstate(invalid="ignore"):
+            top = np.max(np.abs(u_new), axis=1) if u_new.shape[1] else np.zeros(len(ok))
+            big = ok & ~self.exploded & (top > self.bound)
+        self.div_iter[big & (self.div_iter < 0)] = i
+        self.exploded |= big
         tr.metric[:, i] = seen
         tr.frames[i] = tr.frames[i - 1] + info.frames
         new_state = self.record(i, held.copy()) if self.evaluated[i] else None
@@ -203,10 +251,11 @@ class _Loop:
 
     def history(self, done: int) -> History:
         """The History of iterations ``0 .. done``, with the collapse test applied."""
-        flagged, first = self.diverged.copy(), self.div_iter.copy()
-        if self.window and done > self.window:
+        flagged, first = self.diverged | self.exploded, self.div_iter.copy()
+        window = window_of(self.window, done)
+        if window:
             collapsed, since = collapsed_since(self.trace.metric, done, self.sense,
-                                               self.window, self.drop)  # fmt: skip
+                                               window, self.drop)  # fmt: skip
             collapsed &= ~flagged
             first[collapsed] = since[collapsed]
             flagged |= collapsed
@@ -278,6 +327,9 @@ def run_loop(
     window = check_int("divergence_window", divergence_window, minimum=0)
     drop = check_real("divergence_drop", divergence_drop, minimum=0.0)
     diagnosed_iterations(iterations, diagnostics_every)  # checks k before anything runs
+    # the trace: TRACE_ARRAYS float64 arrays of (B, iterations + 1), before any is allocated
+    need = TRACE_ARRAYS * 8 * int(plant.batch) * (iterations + 1)
+    check_bytes("iterations", iterations, need, f"the history of {plant.batch} realization(s)")
     loop = _Loop(plant, controller, seed, iterations, peak_strehl, window, drop,
                  diagnostics_every)  # fmt: skip
     state = loop.begin()

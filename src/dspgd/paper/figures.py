@@ -9,6 +9,11 @@
   every map inside the pupil, so that one 2 pi-step screen does not wash out the others), in
   radians of phase or, with a ``wavelength``, in metres of OPD; axes in metres on the pupil.
 
+A figure has size limits (:data:`MAX_PANELS` panels, :data:`MAX_CURVES` curves in a panel):
+beyond them :func:`plot_experiment` raises :class:`FigureTooLarge` (one line, before any
+drawing) and the commands skip that figure with one line, the results being written already;
+a title longer than :data:`MAX_TITLE` characters is cut.
+
 Legends use the method registry's labels (:data:`PAPER_NAMES`, each spec's ``label``). A
 band or a figure drawn from fewer than :data:`FEW_REALIZATIONS` realizations carries a visible
 note. Figures are saved with a tight bounding box and a margin, so nothing is clipped; PNG at
@@ -57,6 +62,34 @@ _COLOURS = 10
 #: On the frames axis, curves whose frame budgets differ by more than this factor get a
 #: logarithmic axis (symlog, linear below 10 frames).
 _LOG_FRAMES = 8
+
+#: Most panels of one figure (quantity rows x panel columns, or residual maps).
+MAX_PANELS = 60
+#: Most curves in one panel (each has a legend entry).
+MAX_CURVES = 60
+#: Longest figure title drawn (characters; the config allows no longer ``experiment.title``).
+MAX_TITLE = 300
+
+
+class FigureTooLarge(ValueError):
+    """The figure would have more panels or curves than :data:`MAX_PANELS` /
+    :data:`MAX_CURVES` (one-line message, raised before anything is drawn)."""
+
+
+def check_size(panels: int, curves: int, what: str) -> None:
+    """Raise :class:`FigureTooLarge` for ``panels`` panels or ``curves`` curves in one panel
+    beyond the limits; ``what`` says what the panels are."""
+    if panels > MAX_PANELS:
+        raise FigureTooLarge(
+            f"{panels} panels ({what}), above the limit of {MAX_PANELS} per figure; the "
+            "results hold every curve (plot a subset with dspgd.plot_experiment)"
+        )
+    if curves > MAX_CURVES:
+        raise FigureTooLarge(
+            f"{curves} curves in one panel ({what}), above the limit of {MAX_CURVES}; set "
+            "experiment.panels to split them, or plot a subset"
+        )
+
 
 #: Output formats and their default resolution (dots per inch; vector formats ignore it).
 FORMATS = {"png": 300, "pdf": 300, "svg": 300}
@@ -165,6 +198,8 @@ def plot_experiment(
     else:
         fig = _curves(ds, exp["quantities"], exp["panels"], plt, x)
     title = f"Fig. {exp['figure']}: {exp['title']}" if exp["figure"] else exp["title"]
+    if len(title) > MAX_TITLE:
+        title = title[: MAX_TITLE - 3] + "..."
     fig.suptitle(title, fontsize=10, wrap=True)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(
@@ -179,6 +214,8 @@ def _curves(ds: xr.Dataset, quantities: list[str], mode: str, plt, x: str):
     mdim, cdim = _dims(ds)
     panels = _panels(ds, mode)
     rows, cols = len(quantities), len(panels)
+    check_size(rows * cols, max(len(c) for _, c in panels),
+               f"{rows} quantities x {cols} panels, experiment.panels = {mode!r}")  # fmt: skip
     fig, axes = plt.subplots(
         rows, cols, figsize=(4.6 * cols + 0.6, 3.4 * rows + 0.9), squeeze=False,
         constrained_layout=True,
@@ -235,6 +272,7 @@ def _residual_maps(ds: xr.Dataset, plt, wavelength: float | None):
     maps = ds.sizes[map_dim]
     if maps == 0:
         raise ValueError("no residual maps saved (experiment.residual_maps = 0)")
+    check_size(len(methods) * maps, 1, f"{len(methods)} methods x {maps} residual maps")
     cfg = tomllib.loads(ds.attrs["config"])
     diameter = float(cfg.get("pupil", {}).get("diameter", 0.8))
     res = ds["residual"].isel({cdim: 0}).values.astype(np.float64)  # (method, map, y, x)

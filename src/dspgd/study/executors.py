@@ -375,7 +375,8 @@ def connect(address: str, timeout: float = CONNECT_TIMEOUT) -> Any:
         try:
             box["client"] = Client(address, timeout=f"{timeout}s", set_as_default=False)
         except BaseException as err:  # noqa: BLE001 - reported below
-            box["error"] = err
+            _discard_client(err, Client)
+            box["error"] = err.with_traceback(None)
 
     t = threading.Thread(target=attempt, daemon=True, name="dspgd-connect")
     t.start()
@@ -392,6 +393,29 @@ def connect(address: str, timeout: float = CONNECT_TIMEOUT) -> Any:
         )
     )
     raise ClusterError(f"cannot reach the Dask scheduler at {address} ({why})")
+
+
+def _discard_client(err: BaseException, client_class: type) -> None:
+    """Close the ``distributed.Client`` that a failed constructor left behind (found in the
+    traceback of ``err``), so that nothing of it is left to print: its ``__del__`` would
+    otherwise try to close it again at exit, wait twice the connect timeout and print a
+    ``TimeoutError`` traceback."""
+    tb, client = err.__traceback__, None
+    while tb is not None and client is None:
+        candidate = tb.tb_frame.f_locals.get("self")
+        client = candidate if isinstance(candidate, client_class) else None
+        tb = tb.tb_next
+    if client is None:
+        return
+    try:
+        client.close(timeout=1)
+    except Exception:  # noqa: BLE001 - nothing to close, or a scheduler that never answered
+        pass
+    try:  # closed now, whatever close() managed: __del__ has nothing left to do
+        client.status = "closed"
+        client._loop_runner.stop()
+    except Exception:  # noqa: BLE001 - an older or newer distributed: best effort
+        pass
 
 
 @contextmanager
