@@ -33,7 +33,7 @@ from dspgd.paper.scaling import (
 )
 from dspgd.paper.scaling.tuning import _tuning_inputs
 
-#: The project's own run of the full study, carried from session to session (its README).
+#: The committed state of the full study (results/scaling-full, its README).
 STATE = Path(__file__).resolve().parents[1] / "results" / "scaling-full"
 
 CHANNELS = np.array([64.0, 144.0, 256.0, 576.0, 1024.0])

@@ -4,7 +4,7 @@ Everything that transforms a field (:mod:`dspgd.optics.fourier`, and through it 
 the Shack-Hartmann and the PDI) takes its array namespace and its FFTs from here:
 
 ``xp``
-    The array namespace (NumPy today). A GPU backend (issue #16, CuPy) replaces it here and in
+    The array namespace (NumPy). A GPU backend (CuPy) would replace it here and in
     :func:`array_namespace`; the physics code calls ``xp`` functions that CuPy mirrors
     (``matmul``, ``cos``/``sin`` with ``out=``, ``abs``, ``max``, ``take``, ``einsum``).
 ``fft`` / ``ifft``
@@ -46,7 +46,7 @@ DEFAULT_FFT_BACKEND = "auto"
 
 
 def array_namespace(*arrays) -> object:
-    """The array namespace for ``arrays`` (NumPy for every input today).
+    """The array namespace for ``arrays`` (NumPy for every input).
 
     Parameters
     ----------
@@ -80,8 +80,8 @@ def fftw_threads() -> int:
 
     Not :func:`default_workers`: FFTW's threads wait for each other at every pass, and when
     other processes share the cores a 2-thread 256 x 256 transform was measured ~80x slower
-    than a 1-thread one (0.1 ms -> 8-17 ms on the project's 2-core machine under load),
-    while scipy's workers degrade gracefully."""
+    than a 1-thread one (0.1 ms -> 8-17 ms on 2 shared cores of an x86_64 machine under
+    load, 2026-12), while scipy's workers degrade gracefully."""
     env = os.environ.get("DSPGD_FFTW_THREADS")
     return max(1, int(env)) if env else 1
 
@@ -260,10 +260,10 @@ class FFTWBlockPlan:
     written. A stack of any length goes through in blocks of this fixed shape, so an image
     sees the same plan and the same arithmetic whatever the stack's length: results are
     batch-invariant (an image gives the same bits alone and at any position of a block,
-    tests/test_fourier.py). Measured interleaved on the project's 2-core machine (P = 128,
-    Q = 256, complex64, one thread; field from the phase, FFT and ``max |F|``): 0.77-0.89 ms
-    per image, against 0.88-1.10 ms for the former measured rows-then-columns plan
-    (docs/benchmarks.md); at one image per block the three buffers (2.5 MB) stay within
+    tests/test_fourier.py). Measured interleaved on 2 cores of an x86_64 machine, 2026-12
+    (P = 128, Q = 256, complex64, one thread; field from the phase, FFT and ``max |F|``):
+    0.77-0.89 ms per image, against 0.88-1.10 ms for a measured rows-then-columns plan (the
+    Benchmarks page); at one image per block the three buffers (2.5 MB) stay within
     the 2 MB L2 cache of a core, ~10 % less again.
 
     Parameters

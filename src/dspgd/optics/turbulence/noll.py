@@ -73,7 +73,7 @@ def zernike_screens(
         fluctuate (the paper's §5.1 quotes RMS about 1.2 rad, Strehl about 0.27).
     basis : ZernikeBasis, optional
         A precomputed ``ZernikeBasis(pupil, last - first + 1, first)`` to reuse.
-    **removed
+    **removed : object
         No other keyword is accepted; ``n_modes`` (the former name of ``last``) raises a
         ``TypeError`` naming ``last``.
 

@@ -116,8 +116,12 @@ def run_case(
         The tuned gains by case key (:func:`tune_all`).
     sched : Any
         Scheduler or client, as :func:`dspgd.study.sweep.run_sweep` takes it.
-    workers, progress, log
-        As :func:`run_study` takes them.
+    workers : int or None
+        Processes of the embedded Dask cluster, as :func:`run_study` takes it.
+    progress : bool or None
+        A progress bar, as :func:`run_study` takes it.
+    log : callable
+        Receives one-line messages.
 
     Returns
     -------
