@@ -127,3 +127,88 @@ def test_any_config_runs_or_is_refused_in_one_line(changes, tmp_path_factory, ca
         assert finite, "NaN true Strehl with exit status 0"
     else:
         assert not finite and "non-finite true Strehl" in cap.err, cap.err
+
+
+# --- every settable key, walked from the schema, with hostile values -----------------------
+
+#: Hostile values of every kind: non-finite, signed zero, beyond 64 bits and float64, wrong
+#: types (a string, a list, a bool, a table).
+HOSTILE = [
+    math.inf, -math.inf, math.nan, -0.0, 10**400, -(10**400), 2**63, -(2**63) - 1, 1e300,
+    -1e300, "x" * 2000, "1", [1, 2], True, {"a": 1},
+]  # fmt: skip
+
+
+def _schema_keys() -> list[str]:
+    """Every key of :data:`dspgd.config.schema.SCHEMA` and every gain of every method."""
+    from dspgd.config.schema import SCHEMA
+    from dspgd.methods import get_method, method_names
+
+    keys = [f"{s}.{k}" for s, fields in SCHEMA.items() for k in fields]
+    return keys + [f"gains.{m}.{g}" for m in method_names() for g in get_method(m).gain_names]
+
+
+def _hostile_doc(key: str, value) -> dict:
+    doc = tomllib.loads(BASE)
+    if key.startswith("gains."):
+        doc["experiment"]["methods"] = [key.split(".")[1]]
+    if key == "experiment.name":
+        doc["experiment"].pop("name")
+    _set(doc, key, value)
+    return doc
+
+
+def _outcome(key: str, value) -> str:
+    """``"refused"`` (one-line ConfigError naming the key) or ``"accepted"``; anything else
+    fails the test."""
+    from dspgd.config.io import parse_config
+    from dspgd.errors import ConfigError
+
+    text = tomli_w.dumps(_hostile_doc(key, value))
+    try:
+        parse_config(text, "fuzz.toml")
+    except ConfigError as err:
+        msg = str(err)
+        assert "\n" not in msg and len(msg) < 600, (key, msg[:300])
+        assert key in msg or key.rsplit(".", 1)[-1] in msg, (key, msg)
+        return "refused"
+    return "accepted"
+
+
+def test_every_settable_key_refuses_hostile_values_in_one_line():
+    """Each key of the schema (and each gain) with each hostile value: a one-line
+    ConfigError naming the key, or a clean config; never another exception (a 400-digit
+    integer used to raise OverflowError in 60 of the 97 float keys)."""
+    outcomes = {(k, repr(v)[:20]): _outcome(k, v) for k in _schema_keys() for v in HOSTILE}
+    refused = [k for k, o in outcomes.items() if o == "refused"]
+    assert len(outcomes) == len(_schema_keys()) * len(HOSTILE)
+    # the numbers beyond 64 bits / float64, non-finite ones and tables are refused everywhere
+    for k in _schema_keys():
+        for v in (10**400, -(10**400), math.inf, math.nan, {"a": 1}, "x" * 2000):
+            assert (k, repr(v)[:20]) in refused, (k, v)
+
+
+def _sample() -> list[tuple[str, object]]:
+    """A deterministic sample of (key, hostile value) across the kinds, for the CLI."""
+    keys = _schema_keys()
+    return [(keys[(7 * i) % len(keys)], HOSTILE[i % len(HOSTILE)]) for i in range(24)]
+
+
+@pytest.mark.parametrize(("key", "value"), _sample(), ids=lambda x: repr(x)[:24])
+def test_hostile_values_through_the_command_line(key, value, tmp_path, capsys):
+    """Through ``dspgd run`` in-process: exit status 2 and one line on stderr naming the
+    key, or a correct run (exit 0 with finite Strehls, or exit 1 saying the run diverged)."""
+    cfg = tmp_path / "fuzz.toml"
+    cfg.write_text(tomli_w.dumps(_hostile_doc(key, value)))
+    expected = _outcome(key, value)
+    capsys.readouterr()
+    code = main(["run", str(cfg), "-o", str(tmp_path / "o"), "-q", "--no-progress"])
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    if expected == "refused":
+        assert code == 2 and err.startswith("dspgd: error: ") and err.count("\n") == 1, err
+        assert not (tmp_path / "o").exists()  # nothing ran
+        return
+    assert code in (0, 1), (code, err)
+    strehl = open_results(tmp_path / "o" / "fuzz.nc")["strehl"].values
+    assert np.isfinite(strehl).all() or "non-finite true Strehl" in err

@@ -326,10 +326,11 @@ def run_loop(
     iterations = check_int("iterations", iterations, minimum=0)
     window = check_int("divergence_window", divergence_window, minimum=0)
     drop = check_real("divergence_drop", divergence_drop, minimum=0.0)
-    diagnosed_iterations(iterations, diagnostics_every)  # checks k before anything runs
-    # the trace: TRACE_ARRAYS float64 arrays of (B, iterations + 1), before any is allocated
-    need = TRACE_ARRAYS * 8 * int(plant.batch) * (iterations + 1)
+    # the trace: TRACE_ARRAYS float64 arrays of (B, iterations + 1) and the frame counts and
+    # diagnosed iterations (int64, bool) of (iterations + 1,), before any is allocated
+    need = (TRACE_ARRAYS * 8 * int(plant.batch) + 17) * (iterations + 1)
     check_bytes("iterations", iterations, need, f"the history of {plant.batch} realization(s)")
+    diagnosed_iterations(iterations, diagnostics_every)  # checks k before anything runs
     loop = _Loop(plant, controller, seed, iterations, peak_strehl, window, drop,
                  diagnostics_every)  # fmt: skip
     state = loop.begin()
