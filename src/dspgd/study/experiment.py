@@ -327,7 +327,7 @@ class ExperimentStudy:
         run = self.runs[e]
         combined = combine(run.resolved, run.pts, [run.parts[k] for k in range(len(run.pts))])
         run.store.write_results(combined)
-        atomic_write_text(run.store.outdir / f"{run.name}.resolved.toml",
+        atomic_write_text(run.store.resolved,
                           combined.attrs["config"], run.store.kept(),
                           run.store.outdir)  # fmt: skip
         self.results[e] = combined

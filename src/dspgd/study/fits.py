@@ -1,14 +1,23 @@
 """Results as FITS files: one per curve, with the config in the headers (``dspgd export``).
 
 One FITS file per curve (method x configuration), ``<experiment>_<method>_<configuration>.fits``,
-written into the output folder (by default the folder of the results file), with
+written into the output folder (by default the folder of the results file), whole and never
+through a link (:func:`dspgd.files.write_with`). ``<configuration>`` is the label made safe for
+a file name (non-ASCII letters transliterated, other characters ``_``); when two labels give
+the same name (``"a b"`` and ``"a/b"``, or names differing only in case) or a label is longer
+than :data:`MAX_LABEL` characters, the names of those labels end in ``+<index>`` (the
+configuration's index in the results, from 0), e.g. ``tiny_spgd_a_b+0.fits``,
+``tiny_spgd_a_b+1.fits``: no file overwrites another. Each file has
+
 
 * ``PRIMARY``: no data; the header holds the experiment (``EXPERIM``, ``FIGURE``, ``METHOD``,
-  ``CONFLAB``, ``NREAL``, ``NITER``, ``SEED``, ``DSPGDVER``) and every scalar of the resolved
+  ``CONFLAB``, ``CONFIDX``, ``NREAL``, ``NITER``, ``SEED``, ``DSPGDVER``) and every scalar of
+  the resolved
   config as ``HIERARCH DSPGD <SECTION> <KEY>`` cards, with the configuration's own settings
   applied (e.g. ``HIERARCH DSPGD MIRROR ACTUATORS = 16``);
 * ``CONFIG``: a table with one column ``LINE``, the resolved config as TOML, line by line
-  (``"\\n".join(lines)`` is re-loadable with :func:`dspgd.config.io.parse_config`);
+  (``"\\n".join(lines)`` is re-loadable with :func:`dspgd.config.io.parse_config`; non-ASCII
+  characters in its strings as TOML ``\\uXXXX`` escapes);
 * one image per recorded quantity (``STREHL``, ``METRIC``, ``RESIDUAL_RMS``, ...), shape
   ``(realization, iteration)`` (``FRAMES``: ``(iteration,)``), ``BUNIT`` from the results file;
 * ``RESIDUAL``: the final residual maps of the saved realizations, ``(map, y, x)``, in radians
@@ -27,18 +36,31 @@ written into the output folder (by default the folder of the results file), with
   (actuators), ``NACTSIDE`` (``N``), ``ACTLAYOU`` and ``PITCH``. Left out for results files
   written before dspgd recorded the commands.
 
+FITS headers are ASCII: text values (``CONFLAB``, the ``HIERARCH`` strings, the title) hold
+non-ASCII characters, quotes and backslashes as JSON escapes (``"\\u00e9"``; the true label
+is ``json.loads('"' + CONFLAB + '"')``), a long label continues over ``CONTINUE`` cards.
+A file that is not a dspgd results file (no ``config``, no ``strehl`` on ``(method_name,
+configuration, realization, iteration)``) is refused in one line, before any file is written.
+
 FITS stores the first numpy axis last (``NAXIS1`` is the fastest, ``x``). astropy is needed
 (``pip install 'dspgd[fits]'``).
 """
 
 from __future__ import annotations
 
+import json
 import re
+import unicodedata
 from pathlib import Path
 
 import numpy as np
 
 from dspgd._compat import tomllib
+from dspgd.errors import ConfigError
+from dspgd.files import check_path, write_with
+
+#: Longest configuration label kept whole in a file name (longer ones: cut, with the index).
+MAX_LABEL = 60
 
 #: Variables exported as one image each, when present.
 QUANTITY_EXTENSIONS = (
@@ -48,8 +70,79 @@ QUANTITY_EXTENSIONS = (
 
 
 def _safe(text: str) -> str:
-    """A file-name-safe version of a method or configuration label."""
-    return re.sub(r"[^A-Za-z0-9._-]+", "_", text).strip("_") or "_"
+    """A file-name-safe version of a method or configuration label: letters transliterated
+    to ASCII (``é`` -> ``e``), any other run of characters outside ``A-Za-z0-9._-`` -> ``_``
+    (never ``+``, which :func:`file_names` keeps for the index)."""
+    plain = unicodedata.normalize("NFKD", text).encode("ascii", "ignore").decode()
+    return re.sub(r"[^A-Za-z0-9._-]+", "_", plain).strip("_.") or "_"
+
+
+def file_names(experiment: str, methods: list[str], labels: list[str]) -> list[list[str]]:
+    """The FITS file names ``[method][configuration]`` (see the module docstring): distinct,
+    also where the file system ignores case."""
+    safe = [_safe(label) for label in labels]
+    folded = [s.casefold() for s in safe]
+    parts = [
+        f"{s[:MAX_LABEL]}+{j}" if len(s) > MAX_LABEL or folded.count(folded[j]) > 1 else s
+        for j, s in enumerate(safe)
+    ]
+    names = [[f"{_safe(experiment)}_{_safe(m)}_{p}.fits" for p in parts] for m in methods]
+    flat = [n.casefold() for row in names for n in row]
+    for i, row in enumerate(names):  # a method id and a label that run together
+        for j, n in enumerate(row):
+            if flat.count(n.casefold()) > 1:
+                row[j] = (
+                    f"{_safe(experiment)}_{_safe(methods[i])}_{safe[j][:MAX_LABEL]}+{i}.{j}.fits"
+                )
+    return names
+
+
+def _ascii(text: str) -> str:
+    """``text`` as printable ASCII for a FITS header: JSON escapes (reversible)."""
+    return json.dumps(str(text), ensure_ascii=True)[1:-1]
+
+
+def _ascii_toml(text: str) -> str:
+    """The TOML ``text`` with its non-ASCII characters as ``\\uXXXX`` escapes (valid in the
+    basic strings the config writer uses; checked by loading both)."""
+    if text.isascii():
+        return text
+    out = "".join(
+        c if c.isascii() else (f"\\u{ord(c):04x}" if ord(c) < 0x10000 else f"\\U{ord(c):08x}")
+        for c in text
+    )
+    try:
+        if tomllib.loads(out) == tomllib.loads(text):
+            return out
+    except ValueError:
+        pass
+    return text.encode("ascii", "backslashreplace").decode("ascii")
+
+
+def _checked_config(ds, results: Path) -> dict:
+    """The resolved config of the results ``ds``, or one :class:`ConfigError`: a file that
+    is not a dspgd results file is refused before anything is written."""
+    what = f"results {str(results)!r}: not a dspgd results file"
+    if "config" not in ds.attrs or "strehl" not in ds:
+        raise ConfigError(f"{what} (no config)")
+    try:
+        cfg = tomllib.loads(str(ds.attrs["config"]))
+    except ValueError:
+        raise ConfigError(f"{what} (its config attribute is not TOML)") from None
+    exp = cfg.get("experiment")
+    if not isinstance(exp, dict) or not isinstance(exp.get("name"), str):
+        raise ConfigError(f"{what} (its config has no [experiment] name)")
+    dims = tuple(ds["strehl"].dims)
+    if (
+        len(dims) != 4
+        or dims[2:] != ("realization", "iteration")
+        or any(d not in ds.coords for d in dims[:2])
+    ):
+        raise ConfigError(
+            f"{what} (strehl has dims {dims}, expected (method_name, configuration, "
+            "realization, iteration))"
+        )
+    return cfg
 
 
 def _flatten(table: dict, prefix: tuple[str, ...] = ()) -> dict[tuple[str, ...], object]:
@@ -115,7 +208,7 @@ def export_fits(
     """
     from astropy.io import fits
 
-    from dspgd.errors import ConfigError
+    from dspgd.study.integrity import check_writable_folder
     from dspgd.study.netcdf_store import open_results
     from dspgd.units import Wavelength
 
@@ -132,20 +225,25 @@ def export_fits(
         ds = open_results(results)
     except (OSError, ValueError) as err:
         raise ConfigError(f"results {str(results)!r}: not a dspgd results file ({err})") from None
-    if "config" not in ds.attrs or "strehl" not in ds:
-        raise ConfigError(f"results {str(results)!r}: not a dspgd results file (no config)")
-    cfg = tomllib.loads(ds.attrs["config"])
+    cfg = _checked_config(ds, results)
     exp = cfg["experiment"]
     mdim, cdim = _dims(ds)
-    out = results.parent if outdir is None else Path(outdir)
-    out.mkdir(parents=True, exist_ok=True)
-    toml_lines = ds.attrs["config"].splitlines()
+    methods = [str(m) for m in ds[mdim].values]
+    labels = [str(c) for c in ds[cdim].values]
+    names = file_names(exp["name"], methods, labels)
+    out = check_writable_folder(results.parent if outdir is None else Path(outdir), "-o")
+    for row in names:
+        for name in row:
+            if not overwrite and check_path(out / name).exists():
+                raise ConfigError(f"{str(out / name)!r}: exists (and overwrite is off)")
+    toml_lines = _ascii_toml(str(ds.attrs["config"])).splitlines()
     psf_maker = _psf_maker(cfg) if psf and "residual" in ds else None
     written = []
-    for i, method in enumerate(str(m) for m in ds[mdim].values):
-        for j, label in enumerate(str(c) for c in ds[cdim].values):
+    for i, method in enumerate(methods):
+        for j, label in enumerate(labels):
             point = ds.isel({mdim: i, cdim: j})
             hdus = [_primary(fits, ds, exp, method, label, _point_config(cfg, label))]
+            hdus[0].header["CONFIDX"] = (j, "index of the configuration in the results")
             lines = np.array(toml_lines or [""])
             hdus.append(
                 fits.BinTableHDU.from_columns(
@@ -167,8 +265,9 @@ def export_fits(
                     hdus.append(_psf_hdu(fits, psf_maker(res), cfg))
             if "final_commands" in point:
                 hdus.append(_commands_hdu(fits, point, method, label, wl))
-            path = out / f"{_safe(exp['name'])}_{_safe(method)}_{_safe(label)}.fits"
-            fits.HDUList(hdus).writeto(path, overwrite=overwrite)
+            hdul = fits.HDUList(hdus)
+            path = write_with(out / names[i][j], lambda tmp, h=hdul: h.writeto(tmp, overwrite=True),
+                              kept=f"the {len(written)} files before it are written")  # fmt: skip
             written.append(path)
     return written
 
@@ -176,11 +275,11 @@ def export_fits(
 def _primary(fits, ds, exp: dict, method: str, label: str, flat: dict):
     h = fits.Header()
     h["ORIGIN"] = ("dspgd", "software that wrote this file")
-    h["DSPGDVER"] = (str(ds.attrs.get("dspgd_version", "?")), "dspgd version of the run")
-    h["EXPERIM"] = (str(exp["name"]), "experiment name")
-    h["FIGURE"] = (str(exp.get("figure") or ""), "figure of the paper (Fu et al.)")
-    h["METHOD"] = (method, "controller (method id)")
-    h["CONFLAB"] = (label, "configuration label")
+    h["DSPGDVER"] = (_ascii(ds.attrs.get("dspgd_version", "?")), "dspgd version of the run")
+    h["EXPERIM"] = (_ascii(exp["name"]), "experiment name")
+    h["FIGURE"] = (_ascii(exp.get("figure") or ""), "figure of the paper (Fu et al.)")
+    h["METHOD"] = (_ascii(method), "controller (method id)")
+    h["CONFLAB"] = (_ascii(label), "configuration label (JSON escapes)")
     h["NREAL"] = (int(ds.sizes["realization"]), "realizations (phase screens)")
     h["NITER"] = (int(ds.sizes["iteration"]) - 1, "controller iterations")
     h["SEED"] = (int(exp.get("seed", 0)), "master random seed")
@@ -189,12 +288,14 @@ def _primary(fits, ds, exp: dict, method: str, label: str, flat: dict):
             continue
         card = "HIERARCH DSPGD " + " ".join(k.upper() for k in key)
         v = _card_value(value)
+        if isinstance(v, str):
+            v = _ascii(v)
         if isinstance(v, str) and len(card) + len(v) > 70:
             v = v[: max(0, 66 - len(card))]  # a HIERARCH card cannot CONTINUE
         h[card] = v
-    title = str(exp.get("title", ""))
+    title = _ascii(exp.get("title", ""))
     if title:
-        h.add_comment(f"{title}")
+        h.add_comment(title)
     return fits.PrimaryHDU(header=h)
 
 
@@ -265,8 +366,8 @@ def _commands_hdu(fits, point, method: str, label: str, wl):
     else:
         h["BUNIT"] = ("m", "mirror surface (reflection: OPD / 2)")
         h["WAVELEN"] = (float(wl.metres), "[m] wavelength of the conversion")
-    h["METHOD"] = (method, "controller (method id)")
-    h["CONFLAB"] = (label, "configuration label")
+    h["METHOD"] = (_ascii(method), "controller (method id)")
+    h["CONFLAB"] = (_ascii(label), "configuration label (JSON escapes)")
     h["NACT"] = (n, "actuators of the mirror")
     if grid:
         h["NACTSIDE"] = (side, "actuators across the square grid (N)")

@@ -143,6 +143,7 @@ class NetCDFStore:
         self.name = name
         self.parts = self.outdir / f"{name}.parts"
         self.results = self.outdir / f"{name}.nc"
+        self.resolved = self.outdir / f"{name}.resolved.toml"
         self.lock = StoreLock(
             self.outdir / f"{name}.lock", f"experiment {name!r} in {str(self.outdir)!r}"
         )
@@ -158,7 +159,7 @@ class NetCDFStore:
             self.outdir.mkdir(parents=True, exist_ok=True)
         except OSError as err:
             raise write_error(self.outdir, err, "nothing was run") from None
-        for path in (self.results, self.lock.path):
+        for path in (self.results, self.resolved, self.lock.path):
             check_path(path, self.outdir)
         check_path(self.parts, self.outdir, folder=True)
         self.lock.acquire()

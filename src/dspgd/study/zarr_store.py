@@ -280,12 +280,18 @@ def prepare(path: str | Path, sweep) -> bool:
     if path.exists():
         _check_links(path)
     if path.exists() and any(path.iterdir()):
-        with open_store(path) as ds:
+        with open_store(path, check=False) as ds:
             attrs = dict(ds.attrs)
+            why = store_problem(ds)
         if attrs.get("store_format") != STORE_FORMAT:
             raise ConfigError(
                 f"store {str(path)!r}: store_format = {attrs.get('store_format')!r}, this dspgd "
                 f"writes format {STORE_FORMAT}; choose another -o (or delete the old store)"
+            )
+        if why is not None and why != "no content digest":
+            raise ConfigError(
+                f"store {str(path)!r}: {why}; do not use it: delete it and run `dspgd sweep` "
+                "again"
             )
         if attrs["sweep_digest"] != sweep.digest():
             from dspgd.config.sweep import parse_sweep
