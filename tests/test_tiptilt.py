@@ -148,4 +148,4 @@ def test_tiptilt_experiment_runs_reduced_through_the_cli(tmp_path):
         lim = ds.fitting_limit.values  # (method, configuration, realization)
         assert np.all(lim[:, 1] >= lim[:, 0] - 1e-9)
     report = (out / "REPORT.md").read_text()  # the tiptilt section: a claim per method + 1
-    assert report.count("issue #12 (beyond the paper)") == 4
+    assert report.count("| beyond the paper |") == 4

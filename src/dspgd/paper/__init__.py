@@ -6,7 +6,10 @@ module                 what
 =====================  ==================================================================
 ``registry``           the built-in experiments and studies (``dspgd/configs/``)
 ``figures``            one figure per experiment: mean true Strehl with its spread
-``report``             ``REPORT.md``: the paper's claims beside the measured numbers
+``view``               summaries of a results file: mean curves, convergence, mirrors
+``claims``             the paper's claims, each judged by its rule, with the way it fails
+``report``             ``REPORT.md``: each experiment's numbers; for the built-in ones the
+                       paper's claims beside them
 ``ranking``            methods ranked by the sensor frames they need (``beyond``)
 ``censored``           medians and bootstrap intervals of censored first-reach times
 ``scaling``            the scaling study: iterations to a Strehl level against N

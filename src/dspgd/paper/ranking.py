@@ -33,6 +33,7 @@ import numpy as np
 import xarray as xr
 
 from dspgd.paper.censored import bootstrap_indices, censored_median, first_reach, interval
+from dspgd.paper.view import md_cell
 
 #: Fractions of the fitting limit the ranking times.
 LEVELS = (0.8, 0.9)
@@ -138,7 +139,7 @@ def ranking_lines(ds: xr.Dataset, configuration: int) -> list[str]:
         counts = "/".join(f"{r.reached[x]}" for x in lvl)
         s = "-" if not math.isfinite(r.strehl_at_budget) else f"{r.strehl_at_budget:.3f}"
         lines.append(
-            f"| {k} | {r.method} | {cells} | {counts} of {r.realizations} | {r.limit:.3f} | "
-            f"{s} | {r.final:.3f} |"
+            f"| {k} | {md_cell(r.method)} | {cells} | {counts} of {r.realizations} | "
+            f"{r.limit:.3f} | {s} | {r.final:.3f} |"
         )
     return lines
