@@ -157,3 +157,128 @@ def test_bad_export_input_is_one_line_and_status_2(results, tmp_path, capsys, ar
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
     assert not (tmp_path / "x").exists() or not any((tmp_path / "x").iterdir())
+
+
+# --- hostile labels and files -----------------------------------------------------------------
+
+HOSTILE = """
+[experiment]
+name = "hostile"
+methods = ["spgd"]
+realizations = 1
+iterations = 2
+[pupil]
+n_pix = 16
+[mirror]
+n_actuators = 4
+[[configuration]]
+label = "a b"
+[[configuration]]
+label = "a/b"
+set = { "noise.metric" = 0.2 }
+[[configuration]]
+label = "Réglage fin — ü"
+set = { "noise.metric" = 0.05 }
+[[configuration]]
+label = "A B"
+set = { "noise.metric" = 0.1 }
+"""
+
+
+@pytest.fixture(scope="module")
+def hostile(tmp_path_factory):
+    """Results of labels that collide as file names, differ only in case, or are not ASCII."""
+    out = tmp_path_factory.mktemp("hostile")
+    (out / "hostile.toml").write_text(HOSTILE)
+    assert main(["run", str(out / "hostile.toml"), "-o", str(out), "-q", "--no-progress"]) == 0
+    return out / "hostile.nc"
+
+
+def _label(header) -> str:
+    import json
+
+    return json.loads(f'"{header["CONFLAB"]}"')
+
+
+def test_labels_that_collide_give_distinct_files_with_the_true_label(hostile, tmp_path, capsys):
+    from dspgd._compat import tomllib
+
+    assert main(["export", str(hostile), "--fits", "-o", str(tmp_path), "--no-psf"]) == 0
+    printed = capsys.readouterr().out.split()
+    names = ["hostile_spgd_a_b+0.fits", "hostile_spgd_a_b+1.fits",
+             "hostile_spgd_Reglage_fin_u.fits", "hostile_spgd_A_B+3.fits"]  # fmt: skip
+    assert [p.rsplit("/", 1)[-1] for p in printed] == names
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(names)  # none overwritten
+    ds = open_results(hostile)
+    labels = [str(c) for c in ds["configuration"].values]
+    for j, name in enumerate(names):
+        with fits.open(tmp_path / name) as hdul:
+            h = hdul[0].header
+            assert _label(h) == labels[j] and h["CONFIDX"] == j
+            assert _label(hdul["COMMANDS"].header) == labels[j]
+            np.testing.assert_array_equal(hdul["STREHL"].data, ds["strehl"].values[0, j])
+            cfg = tomllib.loads("\n".join(hdul["CONFIG"].data["LINE"]))
+            assert [c["label"] for c in cfg["configuration"]] == labels  # the TOML, ASCII
+            assert all(str(card).isascii() for card in h.cards)
+    assert not np.array_equal(ds["strehl"].values[0, 0], ds["strehl"].values[0, 1])
+
+
+def test_a_300_character_label_is_shortened_with_its_index(hostile, tmp_path):
+    from dspgd.study.netcdf_store import write_results
+
+    ds = open_results(hostile)
+    long = "λ" + "x" * 299
+    labels = [str(c) for c in ds["configuration"].values]
+    ds = ds.assign_coords(configuration=[long, *labels[1:]])
+    ds.attrs["config"] = ds.attrs["config"].replace('label = "a b"', f'label = "{long}"')
+    path = tmp_path / "long.nc"
+    write_results(path, ds)
+    out = tmp_path / "fits"
+    assert main(["export", str(path), "--fits", "-o", str(out), "--no-psf"]) == 0
+    first = sorted(out.glob("*+0.fits"))
+    assert [p.name for p in first] == [f"hostile_spgd_{'x' * 60}+0.fits"]  # λ: no ASCII form
+    with fits.open(first[0]) as hdul:
+        assert _label(hdul[0].header) == long  # over CONTINUE cards
+        assert hdul[0].header["CONFIDX"] == 0
+
+
+def _foreign(path, **attrs):
+    import xarray as xr
+
+    ds = xr.Dataset({"strehl": ("time", np.linspace(0.1, 0.9, 5))}, attrs=attrs)
+    ds.to_netcdf(path, engine="netcdf4")
+    return path
+
+
+@pytest.mark.parametrize(
+    "attrs, needle",
+    [
+        ({}, "not a dspgd results file (no config)"),
+        ({"config": "not = [toml"}, "its config attribute is not TOML"),
+        ({"config": 'title = "x"'}, "its config has no [experiment] name"),
+        ({"config": '[experiment]\nname = "x"'}, "strehl has dims ('time',)"),
+    ],
+)
+def test_a_foreign_netcdf_with_a_strehl_variable_is_one_line(tmp_path, capsys, attrs, needle):
+    path = _foreign(tmp_path / "foreign.nc", **attrs)
+    assert main(["export", str(path), "--fits", "-o", str(tmp_path / "fits")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("dspgd: error: ") and err.count("\n") == 1 and needle in err, err
+    assert not (tmp_path / "fits").exists()
+
+
+def test_an_output_that_is_a_file_or_a_planted_link_is_one_line(results, tmp_path, capsys):
+    (tmp_path / "file").write_text("not a folder")
+    assert main(["export", str(results), "--fits", "-o", str(tmp_path / "file")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "exists and is not a folder" in err
+    victim = tmp_path / "victim"
+    victim.write_text("precious\n")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "tiny_spgd_4x4.fits").symlink_to(victim)
+    assert main(["export", str(results), "--fits", "-o", str(out), "--no-psf"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "tiny_spgd_4x4.fits': is a symbolic link" in err
+    assert victim.read_text() == "precious\n"
+    assert [p.name for p in out.iterdir()] == ["tiny_spgd_4x4.fits"]  # checked before any write

@@ -106,3 +106,24 @@ def test_cf_xarray_reads_a_sweep_store(tmp_path):
         for name in store.data_vars:
             assert store[name].attrs.get("units") and store[name].attrs.get("long_name"), name
         assert "final_commands" not in store  # not swept: see dspgd.quantities
+        assert store.attrs["checksum_scheme"] == 2  # task checksums bound to their task
+        assert store.attrs["content_digest"].startswith("dspgd-sha256-v1:")
+
+
+def test_results_and_parts_carry_their_content_digest(ds, tiny_results):
+    """The global attribute ``content_digest``: the scheme and a SHA-256 over the content as
+    it reads back (recomputed here from the Dataset, without the attribute)."""
+    import hashlib
+
+    from dspgd.study.integrity import DIGEST_ATTR, dataset_digest
+    from dspgd.study.netcdf_store import NetCDFStore
+
+    stored = ds.attrs[DIGEST_ATTR]
+    scheme, _, hexdigest = stored.partition(":")
+    assert scheme == "dspgd-sha256-v1" and len(hexdigest) == 64
+    assert stored == dataset_digest(ds)  # open_results checked it; the attribute is skipped
+    parts = sorted((tiny_results.parent / "tiny.parts").glob("*.nc"))
+    assert len(parts) == 6 and NetCDFStore(tiny_results.parent, "tiny").verify() == []
+    for part in parts:  # the .sha256 beside each part: the SHA-256 of its bytes
+        sha = part.with_name(part.name + ".sha256").read_text().split()
+        assert sha == [hashlib.sha256(part.read_bytes()).hexdigest(), part.name]

@@ -12,8 +12,10 @@ def add_parser(subparsers) -> None:
         "export", help="export a results file (.nc) to FITS",
         description="Write the curves, final residual maps, their PSFs and the final mirror "
         "commands of RESULTS (a NetCDF file from `dspgd run` or `dspgd paper`) as FITS files, "
-        "one per method and configuration, with the config in the headers. Needs astropy "
-        "(pip install 'dspgd[fits]').",
+        "one per method and configuration (<experiment>_<method>_<configuration>.fits; labels "
+        "that would give the same name, or longer than 60 characters, end in +<index>), with "
+        "the config in the headers (ASCII: other characters as JSON escapes). Files are "
+        "written whole and never through a link. Needs astropy (pip install 'dspgd[fits]').",
     )  # fmt: skip
     p.add_argument("results", type=Path, help="results file (NetCDF)")
     p.add_argument("--fits", action="store_true", help="write FITS (the only format so far)")

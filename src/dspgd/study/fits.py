@@ -232,9 +232,9 @@ def export_fits(
     labels = [str(c) for c in ds[cdim].values]
     names = file_names(exp["name"], methods, labels)
     out = check_writable_folder(results.parent if outdir is None else Path(outdir), "-o")
-    for row in names:
+    for row in names:  # a planted link or a folder in the way: one line, nothing written
         for name in row:
-            if not overwrite and check_path(out / name).exists():
+            if check_path(out / name).exists() and not overwrite:
                 raise ConfigError(f"{str(out / name)!r}: exists (and overwrite is off)")
     toml_lines = _ascii_toml(str(ds.attrs["config"])).splitlines()
     psf_maker = _psf_maker(cfg) if psf and "residual" in ds else None
