@@ -102,8 +102,7 @@ class MethodPolicy:
         self.core = _core_of(env)
         if self.core.episode.action != "absolute":
             raise ValueError(
-                f"{method}: runs on absolute actions (episode.action="
-                f"{self.core.episode.action!r})"
+                f"{method}: runs on absolute actions (episode.action={self.core.episode.action!r})"
             )
         self.method, self.seed = method, int(seed)
         self.controller = self._controller(method, env, gains)

@@ -201,13 +201,9 @@ class EpisodeAberration:
         if self.kind == "static":
             return np.broadcast_to(self._static[:, None], (self.batch, k) + self._static.shape[1:])
         if self.kind == "frozen-flow":
-            return np.stack(
-                [
-                    np.concatenate([f.phase(int(t - s)) for f, s in zip(self._flows, self._start)])
-                    for t in frames
-                ],
-                axis=1,
-            )
+            rows = zip(self._flows, self._start, strict=True)
+            per_row = [np.stack([f.phase(int(t - s))[0] for t in frames]) for f, s in rows]
+            return np.stack(per_row)
         out = []
         for t in frames:
             if t < self._at:
