@@ -54,6 +54,7 @@ from __future__ import annotations
 import numpy as np
 
 from dspgd._validation import check_int, check_real
+from dspgd.control import _kernels
 from dspgd.control.base import Controller, StepInfo, measure, metric_sense
 from dspgd.control.perturbations import draw_perturbation
 from dspgd.plant.protocol import Plant
@@ -84,14 +85,26 @@ class _AcceleratedSPGD(Controller):
         """The command step ``(B, n)`` for metric differences ``dj`` ``(B,)`` and ``du``."""
         raise NotImplementedError
 
+    def _update_into(self, dj: np.ndarray, du: np.ndarray) -> None:
+        """The compiled :meth:`_update` applied to ``self._u`` in place, limited."""
+        raise NotImplementedError
+
     def step(self, plant: Plant) -> StepInfo:
         self._check_plant(plant)
         u = self._u
-        du = draw_perturbation(self.rng, self.n_commands, self.tau, self.perturbation)
-        reading = measure(plant, np.stack([u + du, u - du], axis=1), self.name)
+        fast = self._fast and (type(self)._update, type(self)._update_into) in _COMPILED
+        if fast:
+            du = self._perturb()
+            reading = measure(plant, self._plus_minus(u, du), self.name)
+        else:
+            du = draw_perturbation(self.rng, self.n_commands, self.tau, self.perturbation)
+            reading = measure(plant, np.stack([u + du, u - du], axis=1), self.name)
         j_plus, j_minus = reading.metric[:, 0], reading.metric[:, 1]
         self.iteration += 1
-        self._u = u + self._update(j_plus - j_minus, du)
+        if fast:
+            self._update_into(j_plus - j_minus, du)
+        else:
+            self._u = u + self._update(j_plus - j_minus, du)
         return StepInfo(
             metric=0.5 * (j_plus + j_minus), perturbation=du, frames=self.frames_per_iteration
         )
@@ -127,6 +140,12 @@ class MomentumSPGD(_AcceleratedSPGD):
         # the SPGD step computed exactly as SPGD computes it, so that beta = 0 is bit-identical
         self._v = self.beta * self._v + (self._sense * self.gamma) * dj[:, None] * du
         return self._v
+
+    def _update_into(self, dj: np.ndarray, du: np.ndarray) -> None:
+        lim = self._limits
+        gain = self._sense * self.gamma
+        args = (lim.lo, lim.hi, lim.max_step, self.held)
+        _kernels.momentum_into(self._u, self._v, du, dj, self.beta, gain, *args)
 
 
 class AdamSPGD(_AcceleratedSPGD):
@@ -182,6 +201,17 @@ class AdamSPGD(_AcceleratedSPGD):
     def _update(self, dj: np.ndarray, du: np.ndarray) -> np.ndarray:
         m_hat, v_hat = self._moments(self._sense * dj[:, None] * du)
         return self._scaled(m_hat, v_hat)
+
+    def _update_into(self, dj: np.ndarray, du: np.ndarray) -> None:
+        b1, b2, n = self.beta1, self.beta2, self.iteration
+        c1 = 1.0 - b1**n
+        nesterov = isinstance(self, NAdamSPGD)
+        lim = self._limits
+        _kernels.adam_into(
+            self._u, self._m, self._v, du, dj, self._sense, b1, b2, c1, 1.0 - b2**n,
+            (1.0 - b1) / c1, self.eps, self.gamma, nesterov,
+            lim.lo, lim.hi, lim.max_step, self.held,
+        )  # fmt: skip
 
 
 class NAdamSPGD(AdamSPGD):
@@ -278,3 +308,17 @@ class CoolMomentumSPGD(_AcceleratedSPGD):
         rho = self.rho
         self._v = rho * self._v + (self._sense * self.gamma * 0.5 * (1.0 + rho)) * dj[:, None] * du
         return self._v
+
+    def _update_into(self, dj: np.ndarray, du: np.ndarray) -> None:
+        rho = self.rho
+        gain = self._sense * self.gamma * 0.5 * (1.0 + rho)
+        lim = self._limits
+        args = (lim.lo, lim.hi, lim.max_step, self.held)
+        _kernels.momentum_into(self._u, self._v, du, dj, rho, gain, *args)
+
+
+#: The (numpy law, compiled law) pairs implemented: a subclass that overrides ``_update``
+#: alone runs its own numpy law.
+_COMPILED = {
+    (cls._update, cls._update_into) for cls in (MomentumSPGD, AdamSPGD, NAdamSPGD, CoolMomentumSPGD)
+}

@@ -32,6 +32,12 @@ unwinding an integral that grew while the actuator could not follow. ``held`` sa
 commands sat at a limit after the last update. Perturbed frames ``u +- du`` may still reach
 past the range by ``tau``: the plant clips what it applies (a bench always does).
 
+Compiled path: with the compiled kernels (:mod:`dspgd._jit`, the default) the controllers
+draw the perturbation, build the command stack and apply the update law with its limits in
+preallocated buffers (:mod:`dspgd.control._kernels`), the same arithmetic as their numpy
+expressions, so a steady-state iteration allocates no array. The arrays of a
+:class:`StepInfo` are then the controller's buffers: valid until the next :meth:`step`.
+
 Warm start: :meth:`Controller.start` accepts ``initial`` commands (e.g. the last commands of
 a previous run), clipped into the range.
 """
@@ -43,9 +49,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dspgd import _jit
 from dspgd._linalg import rowwise_matmul  # noqa: F401 - re-exported for the controllers
 from dspgd._validation import check_choice, check_int, check_real
-from dspgd.control.perturbations import PERTURBATION_KINDS
+from dspgd.control import _kernels
+from dspgd.control.perturbations import PERTURBATION_KINDS, draw_perturbation
 from dspgd.plant.protocol import Plant, Reading
 from dspgd.random import BatchRNG, Stream, as_batch_rng
 
@@ -108,6 +116,8 @@ class Controller(ABC):
         #: Commands held at a limit after the last update, ``(B, n_commands)`` bool.
         self.held: np.ndarray | None = None
         self._state_u: np.ndarray | None = None
+        #: Whether :meth:`step` runs the compiled kernels (set by :meth:`start`).
+        self._fast = False
 
     # The integrator state. Every assignment (``self._u = ...`` in the update laws) goes
     # through the step limit and the range (anti-windup; see the module docstring).
@@ -162,6 +172,7 @@ class Controller(ABC):
         self.held = np.zeros((self.batch, self.n_commands), dtype=bool)
         self._u = np.zeros((self.batch, self.n_commands))
         self._setup(plant)
+        self._kernel_setup()
         if initial is not None:
             self.warm_start(initial)
 
@@ -180,6 +191,7 @@ class Controller(ABC):
         self.max_step = None if step is None else check_gain("plant.max_step", step)
         u, self._state_u = self._state_u, None
         self._u = u
+        self._limits = _kernels.Limits(self.command_lo, self.command_hi, self.max_step)
 
     def warm_start(self, initial: np.ndarray) -> None:
         """Set the commands, clipped into the range.
@@ -231,6 +243,37 @@ class Controller(ABC):
     # ------------------------------------------------------------------ for subclasses
     def _setup(self, plant: Plant) -> None:  # noqa: B027 - optional hook
         """Check the plant and allocate method-specific state (``self._u`` already zero)."""
+
+    def _kernel_setup(self) -> None:
+        """Limits, buffers and generator entry points of the compiled path (after ``_setup``)."""
+        self._fast = _jit.ENABLED
+        self._limits = _kernels.Limits(self.command_lo, self.command_hi, self.max_step)
+        b, n = self.batch, self.n_commands
+        self._du = np.zeros((b, n))
+        self._stack = np.zeros((b, 2, n))
+        self._pointers = None
+        if self._fast and type(self.rng.generators[0].bit_generator).__name__ == "PCG64":
+            self._pointers = _kernels.generator_pointers(self.rng.generators)
+
+    def _perturb(self) -> np.ndarray:
+        """The perturbation ``du`` ``(B, n_commands)`` of this iteration, in ``self._du``: the
+        numbers :func:`~dspgd.control.perturbations.draw_perturbation` draws."""
+        du = self._du
+        if self.perturbation == "bernoulli" and self._pointers is not None:
+            _kernels.bernoulli_into(*self._pointers, float(self.tau), du)
+        elif self.perturbation == "bernoulli":
+            du[...] = draw_perturbation(self.rng, self.n_commands, self.tau, self.perturbation)
+        else:
+            for row, g in zip(du, self.rng.generators, strict=True):
+                g.standard_normal(out=row)
+            du *= self.tau
+        return du
+
+    def _plus_minus(self, u: np.ndarray, du: np.ndarray, zero: bool = False) -> np.ndarray:
+        """``[u + du, u - du]`` (``[u + du, u]`` with ``zero``) in ``self._stack``
+        ``(B, 2, n)``."""
+        (_kernels.pz_into if zero else _kernels.pm_into)(u, du, self._stack)
+        return self._stack
 
     def _set_gains(self, gamma: float, tau: float, perturbation: str) -> None:
         """Validate and store the gain ``gamma``, perturbation amplitude ``tau`` and kind."""

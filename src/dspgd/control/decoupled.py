@@ -45,6 +45,7 @@ from typing import Any
 
 import numpy as np
 
+from dspgd.control import _kernels
 from dspgd.control.base import (
     Controller,
     StepInfo,
@@ -120,6 +121,8 @@ class DecoupledSPGD(Controller):
         self.registration = _registration(self, plant, self._registration_override, self.local_size)
         self._local_sense = local_sense(plant)
         self._sense = metric_sense(plant)
+        self._dj: np.ndarray | None = None
+        self._djc = np.zeros((self.batch, self.n_commands))
 
     def _to_commands(self, dj: np.ndarray) -> np.ndarray:
         """``dj @ R``: local differences ``(B, L)`` -> command space ``(B, n)``."""
@@ -142,11 +145,49 @@ class DecoupledSPGD(Controller):
         return (self._local_sense * self.gamma) * self._to_commands(dj) * du
 
     def step(self, plant: Plant) -> StepInfo:
+        if self._fast and type(self)._update in _COMPILED_LAWS:
+            return self._step_compiled(plant)
         self._check_plant(plant)
         du = draw_perturbation(self.rng, self.n_commands, self.tau, self.perturbation)
         dj, d_global, seen = self._measure_pm(plant, du)
         self._u = self._u + self._update(du, dj, d_global)
         self.iteration += 1
+        return StepInfo(metric=seen, perturbation=du, frames=self.frames_per_iteration)
+
+    #: Whether the update has DSPGD4's global term.
+    _mixed = False
+
+    def _global_gain(self) -> float:
+        """Weight of the global term in the compiled update (``s * eta * gamma``)."""
+        return 0.0
+
+    def _step_compiled(self, plant: Plant) -> StepInfo:
+        """:meth:`step` in preallocated buffers (:mod:`dspgd.control._kernels`)."""
+        self._check_plant(plant)
+        u = self._u
+        du = self._perturb()
+        reading = measure(plant, self._plus_minus(u, du), self.name, local=True)
+        loc = reading.local
+        if loc.shape[2] != self.local_size:
+            raise ValueError(
+                f"{self.name}: plant.measure returned {loc.shape[2]} local metrics: "
+                f"expected local_size={self.local_size}"
+            )
+        if self._dj is None or self._dj.shape != loc[:, 0].shape:
+            self._dj = np.empty(loc[:, 0].shape)
+        dj = np.subtract(loc[:, 0], loc[:, 1], out=self._dj)
+        if self.registration is not None:
+            np.matmul(dj[:, None, :], self.registration, out=self._djc[:, None, :])
+            dj = self._djc
+        j_plus, j_minus = reading.metric[:, 0], reading.metric[:, 1]
+        lim = self._limits
+        _kernels.local_into(
+            u, du, dj, self._local_sense * self.gamma, j_plus - j_minus, self._global_gain(),
+            self._mixed,
+            lim.lo, lim.hi, lim.max_step, self.held,
+        )  # fmt: skip
+        self.iteration += 1
+        seen = 0.5 * (j_plus + j_minus)
         return StepInfo(metric=seen, perturbation=du, frames=self.frames_per_iteration)
 
 
@@ -187,6 +228,15 @@ class MixedDSPGD(DecoupledSPGD):
     def _update(self, du: np.ndarray, dj: np.ndarray, d_global: np.ndarray) -> np.ndarray:
         local = (self._local_sense * self.gamma) * self._to_commands(dj) * du
         return local + (self._sense * self.eta * self.gamma) * d_global[:, None] * du
+
+    _mixed = True
+
+    def _global_gain(self) -> float:
+        return self._sense * self.eta * self.gamma
+
+
+#: The update laws the compiled step implements (a subclass with its own law runs its numpy).
+_COMPILED_LAWS = (DecoupledSPGD._update, MixedDSPGD._update)
 
 
 def dspgd2_pdi(gamma: float, tau: float, **kwargs: Any) -> DecoupledSPGD:

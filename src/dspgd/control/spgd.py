@@ -25,6 +25,7 @@ from __future__ import annotations
 import numpy as np
 
 from dspgd._validation import check_choice
+from dspgd.control import _kernels
 from dspgd.control.base import Controller, StepInfo, measure, metric_sense
 from dspgd.control.perturbations import draw_perturbation
 from dspgd.plant.protocol import Plant
@@ -81,6 +82,8 @@ class SPGD(Controller):
         self._previous = None  # J^{n-1} for reference="previous", shape (B,)
 
     def step(self, plant: Plant) -> StepInfo:
+        if self._fast:
+            return self._step_compiled(plant)
         self._check_plant(plant)
         u = self._u
         du = draw_perturbation(self.rng, self.n_commands, self.tau, self.perturbation)
@@ -100,5 +103,29 @@ class SPGD(Controller):
             self._previous = seen.copy()
         if dj is not None:
             self._u = u + (self._sense * self.gamma) * dj[:, None] * du
+        self.iteration += 1
+        return StepInfo(metric=seen, perturbation=du, frames=self.frames_per_iteration)
+
+    def _step_compiled(self, plant: Plant) -> StepInfo:
+        """:meth:`step` in preallocated buffers (:mod:`dspgd.control._kernels`)."""
+        self._check_plant(plant)
+        u = self._u
+        du = self._perturb()
+        if self.reference == "previous":
+            np.add(u, du, out=self._stack[:, 0])
+            reading = measure(plant, self._stack[:, :1], self.name)
+            seen = reading.metric[:, 0]
+            dj = None if self._previous is None else seen - self._previous
+            self._previous = seen.copy()
+        else:
+            two = self.scheme == "two-sided"
+            reading = measure(plant, self._plus_minus(u, du, zero=not two), self.name)
+            j_plus, j_minus = reading.metric[:, 0], reading.metric[:, 1]
+            dj = j_plus - j_minus
+            seen = 0.5 * (j_plus + j_minus) if two else j_minus
+        if dj is not None:
+            lim = self._limits
+            gain = self._sense * self.gamma
+            _kernels.spgd_into(u, du, dj, gain, lim.lo, lim.hi, lim.max_step, self.held)
         self.iteration += 1
         return StepInfo(metric=seen, perturbation=du, frames=self.frames_per_iteration)

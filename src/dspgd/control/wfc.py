@@ -57,6 +57,7 @@ import contextlib
 import numpy as np
 
 from dspgd._validation import check_choice, check_real
+from dspgd.control import _kernels
 from dspgd.control.base import Controller, StepInfo, check_gain, measure
 from dspgd.control.modal import _modal_matrix
 from dspgd.plant.protocol import Plant
@@ -189,9 +190,11 @@ class WFC(Controller):
                 self.command_covariance = None
         self.interaction_matrix: np.ndarray | None = None
         self.reconstructor: np.ndarray | None = None
+        self._correction: np.ndarray | None = None
 
     def _setup(self, plant: Plant) -> None:
         n = self.n_commands
+        self._correction = None
         if self.modal_matrix is not None and self.modal_matrix.shape[0] != n:
             raise ValueError(
                 f"modal_matrix has shape {self.modal_matrix.shape}: expected ({n}, n_modes) "
@@ -232,7 +235,17 @@ class WFC(Controller):
                 f"{self.name}: plant.measure returned {s.shape[1]} slopes: calibrated with "
                 f"{self.n_slopes}"
             )
-        correction = np.matmul(self.reconstructor, s[:, :, None])[:, :, 0]  # (B, n)
-        self._u = self._u - self.gain * correction
+        if self._fast:
+            # the same BLAS product into a buffer, the integrator and its limits in one pass
+            if self._correction is None:
+                self._correction = np.zeros((self.batch, self.n_commands, 1))
+            np.matmul(self.reconstructor, s[:, :, None], out=self._correction)
+            lim = self._limits
+            corr = self._correction[:, :, 0]
+            args = (lim.lo, lim.hi, lim.max_step, self.held)
+            _kernels.integrate_into(self._u, corr, self.gain, *args)
+        else:
+            correction = np.matmul(self.reconstructor, s[:, :, None])[:, :, 0]  # (B, n)
+            self._u = self._u - self.gain * correction
         self.iteration += 1
         return StepInfo(metric=reading.metric[:, 0], perturbation=None, frames=1)

@@ -1,0 +1,235 @@
+"""Compiled camera-frame metrics: one pass over the raw frame, no allocation.
+
+What a frame does after the device returns it, fused: the ROI is read straight from the raw
+frame, the background subtracted pixel by pixel (in float32, as ``raw.astype(float32) - bg``),
+the saturated pixels counted, and the metric accumulated in float64:
+
+* :func:`focal_metric` -- the far-field metrics J1-J4 of a focal-plane camera ROI (the
+  definitions of :mod:`dspgd.optics.far_field` on camera pixels);
+* :func:`shack_hartmann_into` -- the lenslet gather, the thresholded centre of gravity
+  (:func:`dspgd.sensors.centroids.centre_of_gravity`), ``S_r`` (Eq. 18) and the
+  per-subaperture ``J2`` (:func:`dspgd.sensors.centroids.spot_sharpness`);
+* :func:`block_means_into` -- the block means of a PDI interferogram (the region map of
+  :func:`dspgd.sensors.regions.block_regions`, as a dense weight map).
+
+The numpy expressions they replace accumulate in float32 (``einsum``, the float32 sparse
+product) or pairwise in float64; these kernels accumulate every sum in float64
+(reassociated, so that they vectorise: :func:`dspgd._jit.jit_sums`), so they agree with the
+numpy path to float32 rounding and with a float64 evaluation of the same formulas to
+~1e-12. ``bg`` is an empty ``(0, 0)`` float32 array for no background, ``saturation`` is
+``inf`` for no saturation check.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dspgd._jit import jit, jit_sums
+
+#: Metric codes of :func:`focal_metric`.
+FOCAL_CODES = {"mean_square_radius": 1, "sharpness": 2, "power_in_bucket": 3, "strehl": 4}
+
+
+@jit
+def _pixel(raw, bg, y, x, by, bx):
+    """``float32(raw[y, x]) - bg[by, bx]`` (float32), or the raw value without a background."""
+    v = np.float32(raw[y, x])
+    if bg.size > 0:
+        v = v - bg[by, bx]
+    return v
+
+
+@jit_sums
+def focal_metric(raw, y0, x0, h, w, bg, saturation, code, x, y, inside, reference, out):
+    """One far-field metric of a focal-plane ROI.
+
+    ``raw`` ``(H, W)`` any real dtype; ROI ``[y0:y0+h, x0:x0+w]``; ``bg`` ``(h, w)`` float32
+    or empty; ``x`` ``(w,)``, ``y`` ``(h,)`` pixel coordinates (lambda/D) from the axis and
+    ``inside`` ``(h, w)`` the J3 bucket (float64, 0/1); ``reference`` the J4 (``code`` 4) or
+    J2 (``code`` 2) normalisation. Writes ``out[0]`` the metric (NaN for a dark frame, as
+    ``0 / 0``), ``out[1]`` the fraction of ROI pixels whose raw value is at or above
+    ``saturation``; returns ``out[0]``.
+    """
+    tot = 0.0
+    peak = -np.inf
+    acc = 0.0
+    sx = 0.0
+    sy = 0.0
+    sxx = 0.0
+    syy = 0.0
+    n_sat = 0
+    has_bg = bg.size > 0
+    for i in range(h):
+        row_t = 0.0
+        row_a = 0.0
+        row_x = 0.0
+        row_xx = 0.0
+        for j in range(w):
+            r = raw[y0 + i, x0 + j]
+            n_sat += r >= saturation
+            v = np.float32(r)
+            if has_bg:
+                v = v - bg[i, j]
+            p = np.float64(v)
+            row_t += p
+            if code == 4:
+                if not p <= peak:  # NaN propagates, as numpy's max
+                    peak = p
+            elif code == 2:
+                row_a += p * p
+            elif code == 3:
+                row_a += p * inside[i, j]
+            else:
+                row_x += p * x[j]
+                row_xx += p * (x[j] * x[j])
+        tot += row_t
+        acc += row_a
+        sx += row_x
+        sxx += row_xx
+        sy += row_t * y[i]
+        syy += row_t * (y[i] * y[i])
+    out[1] = n_sat / (h * w)
+    if code == 4:
+        out[0] = peak / tot / reference
+    elif code == 2:
+        out[0] = acc / (tot * tot) / reference
+    elif code == 3:
+        out[0] = acc / tot
+    else:
+        cx = sx / tot
+        cy = sy / tot
+        out[0] = (sxx + syy) / tot - cx * cx - cy * cy
+    return out[0]
+
+
+@jit_sums
+def _spot_peaks(raw, bg, n, size, work):
+    """``work[5]``: the maximum of each of the ``n x n`` cells (see :func:`_cell_sweep`)."""
+    has_bg = bg.size > 0
+    work[5, :] = -np.inf
+    for y in range(n * size):
+        row = (y // size) * n
+        for c in range(n):
+            peak = np.float32(-np.inf)
+            for b in range(size):
+                v = np.float32(raw[y, c * size + b])
+                if has_bg:
+                    v = v - bg[y, c * size + b]
+                peak = max(peak, v)
+            work[5, row + c] = max(work[5, row + c], np.float64(peak))
+
+
+@jit_sums
+def _cell_sweep(raw, bg, n, size, threshold, work):
+    """Per-cell sums of the ``n x n`` lenslet cells of ``size`` pixels in one row-major sweep
+    of ``raw`` (the cells' pixels, ``(n * size, n * size)``, any layout) minus ``bg`` (the
+    same shape, or empty): ``work[0..4]`` = thresholded flux, its x and y moments (pixels
+    from the cell centre), the flux and the sum of squares."""
+    half = (size - 1) / 2.0
+    has_bg = bg.size > 0
+    work[:5, :] = 0.0
+    if threshold > 0.0:
+        _spot_peaks(raw, bg, n, size, work)
+    for y in range(n * size):
+        row = (y // size) * n
+        wy = (y % size) - half
+        for c in range(n):
+            cut = np.float32(threshold) * np.float32(work[5, row + c])
+            rt = 0.0
+            rx = 0.0
+            r1 = 0.0
+            r2 = 0.0
+            for b in range(size):
+                v = np.float32(raw[y, c * size + b])
+                if has_bg:
+                    v = v - bg[y, c * size + b]
+                p = np.float64(v)
+                r1 += p
+                r2 += p * p
+                q = p if (threshold <= 0.0 or v >= cut) else 0.0
+                rt += q
+                rx += q * (b - half)
+            s = row + c
+            work[0, s] += rt
+            work[1, s] += rx
+            work[2, s] += rt * wy
+            work[3, s] += r1
+            work[4, s] += r2
+
+
+@jit_sums
+def shack_hartmann_into(raw, bg, n, size, valid, threshold, ref, j2ref, work, cent, sr, j2):
+    """Shack-Hartmann metrics of one frame.
+
+    ``raw`` ``(n * size, n * size)``: the pixels of the ``n x n`` lenslet cells (a view of the
+    raw frame, any dtype and layout), ``bg`` their background (float32, same shape) or an
+    empty array; ``valid`` ``(S,)`` int64 the valid cells (row-major index); ``work`` a
+    ``(6, n * n)`` float64 scratch array. Centroid coordinates are pixels from the cell
+    centre ``(size - 1) / 2``; with ``threshold > 0`` pixels below ``threshold`` times the
+    spot's maximum (a float32 product) count as 0. Writes ``cent`` ``(2, S)`` (x, y, minus
+    ``ref`` ``(2, S)``), ``sr`` ``(S,)`` = ``hypot`` of the two and ``j2`` ``(S,)`` =
+    ``sum I^2 / (sum I)^2`` divided by ``j2ref`` (empty: 1); a dark spot gives 0.
+    """
+    _cell_sweep(raw, bg, n, size, threshold, work)
+    for k in range(valid.size):
+        s = valid[k]
+        tot = work[0, s]
+        inv = 1.0 / tot if tot > 0.0 else 0.0
+        cx = work[1, s] * inv - ref[0, k]
+        cy = work[2, s] * inv - ref[1, k]
+        cent[0, k] = cx
+        cent[1, k] = cy
+        sr[k] = np.sqrt(cx * cx + cy * cy)
+        den = work[3, s] * work[3, s]
+        q = work[4, s] / den if den > 0.0 else 0.0
+        j2[k] = q / j2ref[k] if j2ref.size > 0 else q
+
+
+@jit
+def count_at_or_above(raw, level):
+    """Pixels of ``raw`` (2-D, any dtype and layout) at or above ``level``."""
+    count = 0
+    for y in range(raw.shape[0]):
+        for x in range(raw.shape[1]):
+            count += raw[y, x] >= level
+    return count
+
+
+@jit_sums
+def block_means_into(raw, y0, x0, bg, n, block, weights, out):
+    """PDI block means: ``out[row * n + col] = sum weights * image`` over block ``(row, col)``
+    of ``block x block`` pixels of the ``(n * block)^2`` ROI at ``(y0, x0)`` of ``raw``;
+    ``weights`` ``(n * block, n * block)`` holds ``1 / count`` on the aperture pixels and 0
+    elsewhere (the region map of :func:`dspgd.sensors.regions.block_regions`)."""
+    out[:] = 0.0
+    has_bg = bg.size > 0
+    for y in range(n * block):
+        row = (y // block) * n
+        for c in range(n):
+            acc = 0.0
+            for b in range(block):
+                x = c * block + b
+                v = np.float32(raw[y0 + y, x0 + x])
+                if has_bg:
+                    v = v - bg[y, x]
+                acc += np.float64(weights[y, x]) * np.float64(v)
+            out[row + c] += acc
+
+
+def block_weights(matrix, n_pix: int) -> np.ndarray:
+    """The dense ``(P, P)`` weight map of a block :class:`~dspgd.sensors.regions.Regions`.
+
+    Parameters
+    ----------
+    matrix : scipy.sparse.csr_matrix, shape (n_regions, P*P)
+        The region weights; every pixel in at most one region.
+    n_pix : int
+        ``P``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (P, P), float32
+        Each pixel's weight in its region (0 outside every region).
+    """
+    dense = np.asarray(matrix.sum(axis=0), dtype=np.float32).reshape(n_pix, n_pix)
+    return np.ascontiguousarray(dense)
