@@ -321,7 +321,7 @@ def test_calibration_round_trip_and_mismatch(tmp_path):
     from dspgd.bench.config import load_bench
 
     path = tmp_path / "b.toml"
-    text = BENCH.format(port=1, extra="").replace("n_actuators = 64", "n_actuators = {n}")
+    text = BENCH.format(port=1, extra="").replace("n_commands = 64", "n_commands = {n}")
     text += '[wfs]\nkind = "pdi"\n[control]\nmethod = "dspgd2-pdi"\n'
     path.write_text(text.format(n=64).replace("[mirror]", 'wfs = "PYRO:wfs@127.0.0.1:1"\n[mirror]'))
     back.check(load_bench(path))  # made for this bench
@@ -342,7 +342,7 @@ BENCH = """
 mirror = "PYRO:mirror@127.0.0.1:{port}"
 camera = "PYRO:camera@127.0.0.1:{port}"
 [mirror]
-n_actuators = 64
+n_commands = 64
 {extra}
 """
 
@@ -351,7 +351,8 @@ n_actuators = 64
     "extra, match",
     [
         ("colour = 1", "unknown key [mirror] colour"),
-        ("actuators = 64", "[mirror] actuators = 64: renamed, write n_actuators = 64 (the "),
+        ("actuators = 64", "[mirror] actuators = 64: renamed, write n_commands = 64 (the "),
+        ("n_actuators = 64", "[mirror] n_actuators = 64: renamed, write n_commands = 64 (the "),
         ("range = [0.0, 'x']", "[mirror] range[1] = 'x': must be a number"),
         ("[control]\ngains = { tau = -1 }", "gains.tau = -1"),
         ("gain = 'nofile.txt'", "no such file"),
@@ -387,11 +388,11 @@ def test_the_virtual_bench_config_names_its_renamed_key(tmp_path):
 
     path = tmp_path / "v.toml"
     path.write_text("[mirror]\nactuators = 8\n")
-    with pytest.raises(ConfigError, match="actuators = 8: renamed, write n_across = 8") as err:
+    with pytest.raises(ConfigError, match="actuators = 8: renamed, write n_actuators = 8") as err:
         load_virtual(path)
     assert len(str(err.value).splitlines()) == 1
-    path.write_text("[mirror]\nn_across = 6\ngeometry = 'fried'\n")
-    assert load_virtual(path)["mirror"].n_across == 6
+    path.write_text("[mirror]\nn_actuators = 6\ngeometry = 'fried'\n")
+    assert load_virtual(path)["mirror"].n_actuators == 6
 
 
 def test_the_docs_key_tables_are_the_config_fields():

@@ -352,7 +352,7 @@ mirror = "{mirror.uri}"
 camera = "{camera.uri}"
 frame_timeout = {timeout}
 [mirror]
-n_actuators = 64
+n_commands = 64
 gain = 0.1
 offset = 0.5
 [safety]

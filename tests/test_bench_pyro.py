@@ -123,7 +123,7 @@ camera = "{server.uri("camera")}"
 {wfs_lines}
 truth = "{server.uri("truth")}"
 [mirror]
-n_actuators = {actuators}
+n_commands = {actuators}
 gain = {refs["gain"]}
 offset = {refs["offset"]}
 [camera]
@@ -158,7 +158,7 @@ def pdi_server(tmp_path_factory):
 # ----------------------------------------------------------------------------- quick
 def test_bad_device_configs_exit_2_before_anything_moves(pdi_server, tmp_path):
     cases = [
-        ("actuators", bench_toml(pdi_server, "spgd", 97, "none"), "n_actuators = 97"),
+        ("actuators", bench_toml(pdi_server, "spgd", 97, "none"), "n_commands = 97"),
         (
             "roi",
             bench_toml(pdi_server, "spgd", 64, "none").replace(

@@ -143,7 +143,7 @@ class Calibration:
         """
         want = {
             "kind": cfg.wfs.kind,
-            "n_actuators": cfg.mirror.n_actuators,
+            "n_actuators": cfg.mirror.n_commands,
             "channels": cfg.wfs.channels,
             "roi": None if cfg.wfs.roi is None else list(cfg.wfs.roi),
         }

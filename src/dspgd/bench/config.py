@@ -17,7 +17,7 @@ Example (the virtual bench of docs/bench.md)::
     wfs = "PYRO:wfs@127.0.0.1:8000"
 
     [mirror]
-    n_actuators = 64        # the device's actuator count (must match the device)
+    n_commands = 64         # the device's actuator count (must match the device)
     gain = 0.1              # device units per radian (or a file with one per actuator)
     offset = 0.5            # the flat pattern (or a file)
     range = [0.0, 1.0]      # what the device accepts
@@ -56,7 +56,11 @@ FOCAL_METRICS = (
 )  # fmt: skip
 
 #: Keys that were renamed: ``{(section, old): new}`` (refused with one line naming the new).
-RENAMED = {("mirror", "actuators"): "n_actuators"}
+#: Keys of an older form -> their name now (refused once, naming the new key). A bench's
+#: mirror counts its commands, ``n_commands`` (every actuator of the device, the length of
+#: each pattern); ``n_actuators`` is the count across a square grid in experiment and
+#: virtual-bench configs, so it is refused here too.
+RENAMED = {("mirror", "actuators"): "n_commands", ("mirror", "n_actuators"): "n_commands"}
 
 
 def _positive(default, units: str, help: str, optional: bool = False):
@@ -102,10 +106,11 @@ class DevicesSection:
 class MirrorSection:
     """``[mirror]``: the device's actuator count and the units ``pattern = offset + gain u``.
 
-    ``n_actuators`` is the count python-microscope's ``DeformableMirror.n_actuators`` reports
-    (every actuator of the device, whatever its layout)."""
+    ``n_commands`` is the count python-microscope's ``DeformableMirror.n_actuators`` reports
+    (every actuator of the device, whatever its layout: the length of each pattern and of the
+    plant's command vector, ``Plant.n_commands``)."""
 
-    n_actuators: int = parameter(
+    n_commands: int = parameter(
         kind="int", minimum=1, help="the device's total actuator count (must match the device)"
     )
     gain: float | str = or_file(
@@ -350,7 +355,7 @@ def load_bench(path: str | Path) -> BenchConfig:
     for key in ("gain", "offset"):  # files read now: a bad file stops before any connection
         if isinstance(getattr(m, key), str):
             try:
-                vectors[key] = load_vector(getattr(m, key), m.n_actuators, f"[mirror] {key}")
+                vectors[key] = load_vector(getattr(m, key), m.n_commands, f"[mirror] {key}")
             except ValueError as exc:
                 raise ConfigError(f"{src}: {exc}") from None
     s["mirror"] = dataclasses.replace(m, **vectors)
@@ -378,7 +383,7 @@ def units(cfg: BenchConfig, n: int | None = None) -> CommandUnits:
     cfg : BenchConfig
         The config.
     n : int, optional
-        Actuators (default ``[mirror] n_actuators``).
+        Actuators (default ``[mirror] n_commands``).
 
     Raises
     ------
@@ -386,7 +391,7 @@ def units(cfg: BenchConfig, n: int | None = None) -> CommandUnits:
         One line (a zero gain, a flat offset outside the range).
     """
     m = cfg.mirror
-    n = m.n_actuators if n is None else n
+    n = m.n_commands if n is None else n
     try:
         return CommandUnits(n, m.gain, m.offset, m.range, m.stroke)
     except ValueError as exc:

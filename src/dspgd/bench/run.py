@@ -212,9 +212,9 @@ def _local(cfg: BenchConfig, wfs, wfs_pipe: ImagePipeline, local, calibration):
 
 def _plant(cfg: BenchConfig, mirror, camera, wfs, dry_run, local, calibration) -> BenchPlant:
     m, c, w, s = cfg.mirror, cfg.camera, cfg.wfs, cfg.safety
-    if mirror.n_actuators != m.n_actuators:
+    if mirror.n_actuators != m.n_commands:
         raise ConfigError(
-            f"{cfg.path}: [mirror] n_actuators = {m.n_actuators}: the device {mirror.name} has "
+            f"{cfg.path}: [mirror] n_commands = {m.n_commands}: the device {mirror.name} has "
             f"{mirror.n_actuators}"
         )
     _check_camera(cfg, "camera", camera)

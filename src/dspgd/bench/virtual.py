@@ -5,8 +5,8 @@
 four python-microscope devices over it, all in ONE device-server process so that they share
 the optics:
 
-* ``mirror``: a ``microscope.abc.DeformableMirror`` of ``n_across`` x ``n_across`` actuators
-  (``n_across + 1`` across for the Fried geometry; patterns in device units, flat at
+* ``mirror``: a ``microscope.abc.DeformableMirror`` of ``n_actuators`` x ``n_actuators``
+  actuators (``n_actuators + 1`` across for the Fried geometry; patterns in device units, flat at
   ``flat``, ``rad_per_unit`` radians of phase per unit). A new pattern is seen by the cameras
   only ``settle_time`` seconds after it was applied (before that they see the previous shape).
 * ``camera``: a ``microscope.abc.Camera``, the focal-plane image (the PSF of the residual,
@@ -83,11 +83,11 @@ class VirtualSection:
 
 @dataclass(frozen=True)
 class VirtualMirrorSection:
-    """``[mirror]``: the simulated mirror. ``n_across`` counts the actuators across the pupil
-    of its square grid (the device serves ``n_across**2`` of them, ``(n_across + 1)**2`` for
-    the Fried geometry)."""
+    """``[mirror]``: the simulated mirror. ``n_actuators`` counts the actuators across the pupil
+    of its square grid, as ``[mirror] n_actuators`` of an experiment config (the device serves
+    ``n_actuators**2`` of them, ``(n_actuators + 1)**2`` for the Fried geometry)."""
 
-    n_across: int = parameter(
+    n_actuators: int = parameter(
         8, kind="int", minimum=2, help="actuators across the pupil (square grid)"
     )
     geometry: str = parameter(
@@ -170,7 +170,7 @@ SECTIONS: dict[str, type] = {
 }
 
 #: Keys that were renamed: ``{(section, old): new}``.
-RENAMED = {("mirror", "actuators"): "n_across"}
+RENAMED = {("mirror", "actuators"): "n_actuators"}
 
 
 def load_virtual(path: str | Path) -> dict:
@@ -192,7 +192,7 @@ class VirtualOptics:
         v, m, ab, cam, w = (cfg[k] for k in ("virtual", "mirror", "aberration", "camera", "wfs"))
         self.cfg = cfg
         self.pupil = pupil = Pupil(v.n_pix, v.diameter)
-        n = m.n_across
+        n = m.n_actuators
         if m.geometry == "fried":
             self.mirror = DeformableMirror(pupil, n + 1, m.coupling, pitch=v.diameter / n)
         else:
@@ -452,7 +452,7 @@ class VirtualTruth(microscope.abc.Device):
             "pixel_scale": 1.0 / o.farfield.padding,
             "gain": 1.0 / o.rad_per_unit,
             "offset": o.flat,
-            "n_actuators": o.n_actuators,
+            "n_commands": o.n_actuators,
         }
 
     def _do_shutdown(self) -> None:
