@@ -22,6 +22,7 @@ from dspgd._version import __version__
 from dspgd.cli import bench, config, export, methods, paper, run, show, sweep, tune
 from dspgd.cli import list as list_
 from dspgd.cli.options import Parser
+from dspgd.study.console import warn
 
 #: subcommand -> its module (each has ``add_parser(subparsers)`` and ``command(args)``)
 COMMANDS = {
@@ -66,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         args.command == "show" and args.verify and show.is_experiment_output(args.store)
     )
     if not verifies_results and (missing := missing_extra(args.command)) is not None:
-        print(f"dspgd: error: {missing}", file=sys.stderr)
+        warn(f"dspgd: error: {missing}")
         return 1
     from dspgd.errors import ConfigError
     from dspgd.study.executors import ClusterError, SchedulerLost
@@ -75,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return module.command(args, t0) if args.command in TIMED else module.command(args)
     except (ConfigError, ClusterError) as err:
-        print(f"dspgd: error: {err}", file=sys.stderr)
+        warn(f"dspgd: error: {err}")
         return 1 if isinstance(err, SchedulerLost) else 2
     except BrokenPipeError:  # `list`/`config`/`show` piped into e.g. `head`: not an error
         from dspgd.study.console import silence_stdout

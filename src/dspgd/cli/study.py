@@ -19,9 +19,10 @@ Exit status as ``dspgd sweep``: 0 done, 1 some tasks failed (listed; rerun to re
 from __future__ import annotations
 
 import argparse
-import sys
 import time
 from pathlib import Path
+
+from dspgd.study.console import warn
 
 
 def is_study(path: Path) -> bool:
@@ -50,7 +51,7 @@ def study_command(path: Path, args: argparse.Namespace, t0: float) -> int:
     missing = missing_extra("sweep")  # every case is a sweep into a Zarr store
     if missing is not None:
         what = missing.replace("dspgd sweep", "the scaling study", 1)
-        print(f"dspgd: error: {what}", file=sys.stderr)
+        warn(f"dspgd: error: {what}")
         return 1
     check_path("-o", args.outdir)
     plan = load_plan(
@@ -79,10 +80,9 @@ def study_command(path: Path, args: argparse.Namespace, t0: float) -> int:
             figure_format=args.format,
         )
     except (Interrupted, KeyboardInterrupt):
-        print(
+        warn(
             f"dspgd: interrupted; the finished tasks and tuned gains are kept in "
-            f"{args.outdir}; run the same command again to resume",
-            file=sys.stderr,
+            f"{args.outdir}; run the same command again to resume"
         )
         return 130
     for f in results["fits"]:

@@ -7,7 +7,6 @@ input) propagates to :func:`dspgd.cli.main.main` (exit status 2, one line).
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from dspgd.cli.options import (
@@ -20,6 +19,7 @@ from dspgd.cli.options import (
     seconds,
     seed,
 )
+from dspgd.study.console import warn
 
 
 def add_parser(sub) -> None:
@@ -135,17 +135,17 @@ def command(args: argparse.Namespace) -> int:
                          progress=progress, log=log,
                          connect_timeout=args.connect_timeout)  # fmt: skip
     except ClusterError as err:  # unreachable (2), or lost midway: tasks not done (1)
-        print(f"dspgd: error: {err}", file=sys.stderr)
+        warn(f"dspgd: error: {err}")
         return 1 if isinstance(err, SchedulerLost) else 2
     except Interrupted as err:
         lost = err.lost_text()
-        print(f"dspgd: interrupted; {len(err.kept)} tasks written this run and every earlier "
-              f"one are kept in {args.store}{lost}; run the same command again to resume",
-              file=sys.stderr)  # fmt: skip
+        warn(f"dspgd: interrupted; {len(err.kept)} tasks written this run and every earlier "
+             f"one are kept in {args.store}{lost}; run the same command again to "
+             "resume")  # fmt: skip
         return 130
     except KeyboardInterrupt:
-        print(f"dspgd: interrupted; finished tasks are kept in {args.store}; run the same "
-              "command again to resume", file=sys.stderr)  # fmt: skip
+        warn(f"dspgd: interrupted; finished tasks are kept in {args.store}; run the same "
+              "command again to resume")  # fmt: skip
         return 130
     where = "in this process" if not done.workers else f"on {done.workers} Dask workers"
     if done.written or done.failed:  # else run_sweep said that everything was done earlier
@@ -175,11 +175,10 @@ def report_failures(failures: list, total: int | None = None) -> int:
     if not failures:
         return 0
     for f in failures:
-        print(f"dspgd: {f}", file=sys.stderr)
+        warn(f"dspgd: {f}")
     of = f" of {total}" if total is not None else ""
-    print(
+    warn(
         f"dspgd: {len(failures)}{of} tasks failed; the others are written; run the same "
-        "command again to retry the failed ones",
-        file=sys.stderr,
+        "command again to retry the failed ones"
     )
     return 1
