@@ -70,6 +70,33 @@ def test_report_has_every_figure(paper_out):
     assert "Bandwidth estimate" in text and "| wfc |" in text
 
 
+@pytest.mark.slow
+def test_report_names_the_mirrors_and_the_way_each_verdict_fails(paper_out):
+    """Fig. 11(b)'s title says 8 x 8, but the Shack-Hartmann methods (Fried registration)
+    and the WFC drive the 9 x 9 Fried mirror: the summary table says so per row, as the
+    results' actuator positions count (64 or 81). Every verdict that is not "holds" says
+    which way it fails; the paper's header counts every verdict row."""
+    import re
+
+    text = (paper_out / "REPORT.md").read_text()
+    part = text.split("(`fig11b`)", 1)[1].split("\n## ", 1)[0]
+    mirror = {"dspgd1": "8 x 8", "dspgd2-pdi": "8 x 8", "dspgd2-sh": "9 x 9 Fried",
+              "dspgd4": "9 x 9 Fried", "wfc": "9 x 9 Fried"}  # fmt: skip
+    ds = open_results(paper_out / "fig11b.nc")
+    for i, m in enumerate(ds["method_name"].values):
+        n = int(np.isfinite(ds["actuator_x"].values[i, 0]).sum())
+        assert n == {"8 x 8": 64, "9 x 9 Fried": 81}[mirror[str(m)]]
+        assert f"| {m} | {ds.configuration.values[0]} | {mirror[str(m)]} |" in part
+    verdict = re.compile(r"\*\*(holds|partly|does not hold)\*\*")
+    rows = [ln for ln in text.splitlines() if verdict.search(ln)]
+    for row in rows:
+        if "**holds**" not in row:
+            assert re.search(r"\*\*(partly|does not hold)\*\*: \w", row), row
+    tally = re.search(r"Verdicts: (\d+) hold, (\d+) partly, (\d+) do not hold", text)
+    assert sum(map(int, tally.groups())) == len(rows)
+    assert "issue" not in text.lower() and "docs/" not in text
+
+
 def test_same_seed_same_results_and_chunking():
     cfg = load_config(builtin_path("fig9"), SMALL)
     pt = [p for p in runner.points(cfg) if p.method == "dspgd2-sh" and p.configuration == 2][0]
