@@ -26,17 +26,25 @@ from dspgd.study.console import warn
 
 
 def is_study(path: Path) -> bool:
-    """Whether the TOML file at ``path`` is a study (it has a ``[scaling]`` table) rather than
+    """Whether the TOML file at ``path`` is a study (it has a ``[scaling]`` or ``[bandwidth]``
+    table, :data:`dspgd.paper.registry.STUDY_TABLES`) rather than
     an experiment config; False when it cannot be read. It reads through the config loader
     (:func:`dspgd.config.io.read_config_text`: a regular file of at most 1 MiB, read once),
     so ``/dev/zero`` or a huge file is refused by the experiment path in one line."""
+    return study_kind_of(path) is not None
+
+
+def study_kind_of(path: Path) -> str | None:
+    """The study the TOML file at ``path`` is (:func:`dspgd.paper.registry.study_kind`:
+    ``"scaling"``, ``"bandwidth"``), None for an experiment config or an unreadable file."""
     from dspgd.config.io import parse_toml, read_config_text
     from dspgd.errors import ConfigError
+    from dspgd.paper.registry import study_kind
 
     try:
-        return isinstance(parse_toml(read_config_text(path), str(path)).get("scaling"), dict)
+        return study_kind(parse_toml(read_config_text(path), str(path)))
     except ConfigError:
-        return False  # the experiment loader says why in one line
+        return None  # the experiment loader says why in one line
 
 
 def study_command(path: Path, args: argparse.Namespace, t0: float) -> int:
@@ -44,9 +52,12 @@ def study_command(path: Path, args: argparse.Namespace, t0: float) -> int:
     the exit status."""
     from dspgd._compat import missing_extra
     from dspgd.cli.options import check_path
-    from dspgd.paper.scaling import load_plan, run_study
     from dspgd.study.console import Console
     from dspgd.study.engine import Interrupted
+
+    if study_kind_of(path) == "bandwidth":
+        return bandwidth_command(path, args, t0)
+    from dspgd.paper.scaling import load_plan, run_study
 
     missing = missing_extra("sweep")  # every case is a sweep into a Zarr store
     if missing is not None:
@@ -94,4 +105,47 @@ def study_command(path: Path, args: argparse.Namespace, t0: float) -> int:
     )
     from dspgd.cli.sweep import report_failures
 
+    return report_failures(failures)
+
+
+def bandwidth_command(path: Path, args: argparse.Namespace, t0: float) -> int:
+    """Run the bandwidth study at ``path`` (:mod:`dspgd.paper.bandwidth`) with the options of
+    ``dspgd paper`` / ``dspgd run``; returns the exit status."""
+    from dspgd._compat import missing_extra
+    from dspgd.cli.options import check_path
+    from dspgd.cli.sweep import report_failures
+    from dspgd.paper.bandwidth import REPORT, load_plan, log_lines, run_study
+    from dspgd.study.console import Console
+    from dspgd.study.engine import Interrupted
+
+    missing = missing_extra("sweep")  # the engine's Dask executor
+    if missing is not None:
+        warn(f"dspgd: error: {missing.replace('dspgd sweep', 'the bandwidth study', 1)}")
+        return 1
+    check_path("-o", args.outdir)
+    plan = load_plan(path, quick=getattr(args, "quick", False), screens=args.screens,
+                     iterations=args.iterations, seed=args.seed)  # fmt: skip
+    log = Console(quiet=args.quiet)
+    log(
+        f"{plan.name}{' --quick' if plan.quick else ''}: {len(plan.points)} points, "
+        f"{plan.realizations} screens each, {len(plan.tasks())} tasks; output {args.outdir}"
+    )
+    try:
+        results, failures = run_study(
+            plan, args.outdir, scheduler=args.scheduler or "local",
+            workers=args.jobs if args.jobs > 1 else None,
+            progress=False if args.no_progress else None, log=log, figure_format=args.format,
+        )  # fmt: skip
+    except (Interrupted, KeyboardInterrupt):
+        warn(
+            f"dspgd: interrupted; the finished tasks are kept in {args.outdir}; run the "
+            "same command again to resume"
+        )
+        return 130
+    for line in log_lines(results):
+        log(f"{plan.name}: {line}")
+    log(
+        f"{plan.name}: wrote {args.outdir / REPORT}, bandwidth.json and "
+        f"bandwidth.{args.format} ({time.perf_counter() - t0:.1f} s in all)"
+    )
     return report_failures(failures)

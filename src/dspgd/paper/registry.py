@@ -39,6 +39,18 @@ def study_names() -> list[str]:
     return sorted(p.stem for p in (config_dir() / "studies").glob("*.toml"))
 
 
+#: The table that marks a study config, by study: a file with a ``[scaling]`` table is the
+#: scaling study (``dspgd.paper.scaling``), one with ``[bandwidth]`` the bandwidth study
+#: (``dspgd.paper.bandwidth``); each package has ``load_plan`` and ``run_study``.
+STUDY_TABLES = ("scaling", "bandwidth")
+
+
+def study_kind(doc: dict) -> str | None:
+    """Which study a parsed TOML document is (the first of :data:`STUDY_TABLES` it has as a
+    table), or None for an experiment config."""
+    return next((k for k in STUDY_TABLES if isinstance(doc.get(k), dict)), None)
+
+
 def study_path(name: str) -> Path:
     """Path of the built-in study ``name``."""
     if name not in study_names():

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from dspgd._linalg import rowwise_matmul
-from dspgd._validation import check_real
+from dspgd._validation import check_int, check_real
 from dspgd.geometry import normalize_columns, registration_matrix
 from dspgd.optics.deformable_mirror import DeformableMirror
 from dspgd.optics.far_field import FarField, get_metric
@@ -139,6 +139,12 @@ class SimulatedPlant:
         :meth:`measure` call first lets it correct the tilt of the residual averaged over the
         call's frames, then forms the frames with its new tilt; its phase is part of every
         residual (:meth:`residual_phase`, :meth:`evaluate`). Its sensor costs no frame.
+    latency : int, default 0
+        Dead frames before the frames of each :meth:`measure` call: the commands of a call
+        reach the mirror ``latency`` frames after the call (the readout, computation and
+        transport of the loop); the turbulence moves on during them and they are not read.
+        The plant clock counts them: a call of ``K`` frames advances it by ``K + latency``.
+        0 (the default) is the loop without dead time of every experiment. Settable.
     """
 
     def __init__(
@@ -158,8 +164,10 @@ class SimulatedPlant:
         padding: int = 2,
         diagnostic_modes: int = 20,
         tiptilt=None,
+        latency: int = 0,
     ) -> None:
         self.aberration = aberration
+        self.latency = latency
         self.tiptilt = tiptilt
         self.mirror = mirror
         self.pupil = mirror.pupil
@@ -248,6 +256,15 @@ class SimulatedPlant:
         self._sensor_rng = BatchRNG(self.seed, self.realizations, stream=Stream.SENSOR)
         self._slopes_rng = BatchRNG(self.seed, self.realizations, stream=Stream.SLOPES)
         self._calibrate_noise()
+
+    @property
+    def latency(self) -> int:
+        """int: dead frames before the frames of each :meth:`measure` call (>= 0)."""
+        return self._latency
+
+    @latency.setter
+    def latency(self, value: int) -> None:
+        self._latency = check_int("latency", value, minimum=0)
 
     @property
     def time(self) -> float:
@@ -365,7 +382,7 @@ class SimulatedPlant:
                 f"commands has shape {c.shape}: expected ({self.batch}, K, {self.n_commands})"
             )
         b, k = c.shape[:2]
-        frames = self.frame + np.arange(k)
+        frames = self.frame + self._latency + np.arange(k)
         act = self._actuator_commands(c)
         if self._command_std.any():
             act = act + (
@@ -393,7 +410,7 @@ class SimulatedPlant:
                 * self._local_std[:, None, None]
             )
         slopes = None if self.slopes_sensor is None else np.concatenate(slopes)
-        self.frame += k
+        self.frame += k + self._latency
         self._last_frame = int(frames[-1])
         return Reading(metric=metric, local=local, slopes=slopes)
 
