@@ -68,6 +68,11 @@ class BenchDriver:
             self._safely(self.plant.reset)
 
     # ------------------------------------------------------------------ frames
+    @property
+    def clock(self) -> int:
+        """int: the frames the bench has taken."""
+        return int(self.plant.frames)
+
     def _safely(self, action, *args):
         """``action(*args)``; on any exception the mirror goes flat, then it propagates."""
         try:

@@ -279,8 +279,7 @@ class BatchCore:
 
     def _clock(self) -> int:
         """The plant's frame count (a simulated plant's clock, a bench's frames)."""
-        plant = self.driver.plant
-        return int(getattr(plant, "frame", getattr(plant, "frames", 0)))
+        return int(self.driver.clock)
 
     def _result(self, obs, fresh: np.ndarray, unmeasured: np.ndarray, reading=None) -> StepResult:
         """The flags and the info of a step (``fresh``: rows at the start of an episode;

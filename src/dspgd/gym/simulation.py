@@ -126,6 +126,11 @@ class SimulatedDriver:
                 plant._local_std[rows] = np.sqrt(nz.metric * loc.var(axis=-1))
 
     # ------------------------------------------------------------------ frames
+    @property
+    def clock(self) -> int:
+        """int: the plant's frame counter (frames since the seeded reset)."""
+        return int(self.plant.frame)
+
     def measure(self, commands: np.ndarray):
         """One frame of commands ``(B, n)``: the plant's :class:`~dspgd.plant.Reading`."""
         return self.plant.measure(commands[:, None, :])
