@@ -117,7 +117,7 @@ def test_fig4_speed_says_slower_or_faster():
     check(
         judge("fig4", fig4(pdi=None), 0),
         "does not hold",
-        ["slower: DSPGD2-PDI converged not within 200 iterations"],
+        ["slower: DSPGD2-PDI did not converge in 200 iterations, the claim says by 30"],
     )
     # SPGD reaches 0.9 x 0.8 = 0.72 at iteration 60, the paper says it needs hundreds
     check(
@@ -328,7 +328,7 @@ def test_fig10_half_strehl_says_slower():
     check(
         judge("fig10", fig10(s1=0.45), 0),
         "does not hold",
-        ["reaches 0.50 not within 200 iterations"],
+        ["slower: DSPGD1 does not reach 0.50 in 200 iterations, the claim says by 40"],
     )
 
 

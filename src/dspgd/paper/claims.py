@@ -22,22 +22,11 @@ from dspgd.study.experiment import STEP_AREA, STEP_WRAPPED_RMS
 
 @dataclass(frozen=True)
 class Claim:
-    """One claim of the paper and its check.
-
-    Attributes
-    ----------
-    where : str
-        The paper's section and figure (``"§2.5, Fig. 4"``), or ``"beyond the paper"``.
-    paper : str
-        What the paper says, with the rule that decides the verdict.
-    measured : str
-        The numbers the rule was applied to.
-    verdict : str
-        ``"holds"``, ``"partly"`` or ``"does not hold"``.
-    why : str
-        Which way the measurement departs from the claim (higher or lower, faster or
-        slower, and by how much); empty for a claim that holds.
-    """
+    """One claim of the paper and its check: ``where`` (the paper's section and figure, or
+    ``"beyond the paper"``), what the ``paper`` says with the rule that decides, the numbers
+    ``measured``, the ``verdict`` (``"holds"``, ``"partly"`` or ``"does not hold"``) and
+    ``why``: which way the measurement departs from the claim (higher or lower, faster or
+    slower, and by how much), empty for a claim that holds."""
 
     where: str
     paper: str
@@ -73,6 +62,18 @@ def _when(k: int | None, total: int) -> str:
     return f"at iteration {k}" if k is not None else f"not within {total} iterations"
 
 
+def _converged(k: int | None, total: int) -> str:
+    if k is None:
+        return f"did not converge in {total} iterations"
+    return f"converged at iteration {k}"
+
+
+def _reaches(k: int | None, level: float, total: int) -> str:
+    if k is None:
+        return f"does not reach {level:.2f} in {total} iterations"
+    return f"reaches {level:.2f} at iteration {k}"
+
+
 def _fig4(v: View) -> list[Claim]:
     out = []
     if v.has("dspgd2-pdi", "dspgd2-sh", "spgd"):
@@ -85,7 +86,7 @@ def _fig4(v: View) -> list[Claim]:
         late = [
             f"slower: {lab} within 40 but not 30 (converged at iteration {k})"
             if k is not None and k <= 40
-            else f"slower: {lab} converged {_when(k, v.iterations)}, the claim says by 30"
+            else f"slower: {lab} {_converged(k, v.iterations)}, the claim says by 30"
             for lab, k in (("DSPGD2-PDI", kp), ("DSPGD2-SH", ks))
             if k is None or k > 30
         ]
@@ -186,8 +187,8 @@ def _fig7(v: View) -> list[Claim]:
         ok = k2 is not None and 50 <= k2 <= 150 and (ks is None or ks >= 150)
         pace = _unless(
             k2 is not None and 50 <= k2 <= 150,
-            f"{'faster' if k2 is not None and k2 < 50 else 'slower'}: M-DSPGD2 converged "
-            f"{_when(k2, v.iterations)}, the claim says about 100 (rule: 50-150)",
+            f"{'faster' if k2 is not None and k2 < 50 else 'slower'}: M-DSPGD2 "
+            f"{_converged(k2, v.iterations)}, the claim says about 100 (rule: 50-150)",
         )
         spgd = _unless(
             ks is None or ks >= 150,
@@ -305,8 +306,8 @@ def _fig10(v: View) -> list[Claim]:
             f"mirror's fitting limit {lim:.3f}",
             _verdict(k50 is not None and k50 <= 40, k50 is not None and k50 <= 80),
             _unless(k50 is not None and k50 <= 40,
-                f"slower: DSPGD1 reaches {FIG10_LEVEL:.2f} {_when(k50, v.iterations)}, the "
-                "claim says by 40" + (" (within 80)" if k50 is not None and k50 <= 80 else "")
+                f"slower: DSPGD1 {_reaches(k50, FIG10_LEVEL, v.iterations)}, the claim says "
+                "by 40" + (" (within 80)" if k50 is not None and k50 <= 80 else "")
             ),
         ))  # fmt: skip
     if v.has("dspgd1", "spgd"):
@@ -479,7 +480,7 @@ def _fig13(v: View) -> list[Claim]:
                      any(k is not None and 20 <= k <= 80 for k in ks)),
             _why(*(
                 f"{'faster' if k is not None and k < 20 else 'slower'}: at {v.labels[j]} "
-                f"DSPGD2-PDI converged {_when(k, v.iterations)}, the claim says 40-60 "
+                f"DSPGD2-PDI {_converged(k, v.iterations)}, the claim says 40-60 "
                 "(rule: 20-80)"
                 for j, k in zip(slow, ks, strict=True) if not (k is not None and 20 <= k <= 80)
             )),
