@@ -36,6 +36,12 @@ from dspgd.paper.registry import builtin_names, figure_order
 from dspgd.paper.view import View, bandwidth_rows, md_cell, md_line
 from dspgd.study.netcdf_store import open_results
 
+#: What the summary tables' mirror column means.
+MIRRORS = (
+    'The summary tables name the mirror each method drives: "N x N", or "N+1 x N+1 Fried" '
+    "for a mirror whose actuators sit on the corners of the N x N subapertures (by default "
+    "the Shack-Hartmann methods, in the Fried registration, and the WFC baseline)."
+)
 #: The report's title and the paragraph that says how it judges (a folder with a built-in
 #: experiment).
 HEAD = [
@@ -44,7 +50,8 @@ HEAD = [
     "Fu, Pott, Shen, Rao, Li: SPGD based on decoupling of the software and hardware. "
     "Strehl is the true peak Strehl of the noiseless residual, mean over realizations; "
     '"converged" = 95 % of the curve\'s total gain. The rule that decides each verdict is '
-    "in the claim's text; the simulation was not tuned to any claim.",
+    "in the claim's text; the simulation was not tuned to any claim. A verdict other than "
+    '"holds" says which way the measurement departs from the claim. ' + MIRRORS,
     "",
 ]
 #: The title and paragraph of a folder of the user's own experiments only.
@@ -53,7 +60,8 @@ OWN_HEAD = [
     "",
     "Strehl is the true peak Strehl of the noiseless residual, mean over realizations; "
     "the fitting limit is that of the mirror each method drives (the least-squares fit of the "
-    "screen); diverged counts the realizations the loop flagged (they are in the means).",
+    "screen); diverged counts the realizations the loop flagged (they are in the means). "
+    + MIRRORS,
     "",
 ]
 
