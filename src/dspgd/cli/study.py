@@ -1,5 +1,5 @@
 """``dspgd paper <study>``: the built-in studies that run as several sweeps with an analysis of
-their own (``dspgd/configs/studies/``; today the scaling study, docs/scaling.md).
+their own (``dspgd/configs/studies/``: the scaling study, docs/scaling.md).
 
 A study file of one's own (a copy of ``dspgd config scaling`` with other values) runs with
 ``dspgd run STUDY.toml -o OUT``. The options of ``dspgd paper``:

@@ -59,36 +59,16 @@ def add_parser(sub) -> None:
         help="worker processes of the embedded cluster, one thread each (default: one per "
         f"core; at most {MAX_PROCESSES})",
     )
-    sweep.add_argument(
-        "--realizations",
-        type=positive_int,
-        default=None,
-        help="realizations per grid point (default: from the config)",
-    )
-    sweep.add_argument(
-        "--chunk",
-        type=chunk_size,
-        default=None,
-        help="realizations per task (default: from the config, else 25)",
-    )
-    sweep.add_argument(
-        "--retries",
-        type=retries,
-        default=None,
-        help="extra tries of a task that raised (default: from the config, else 2)",
-    )
-    sweep.add_argument(
-        "--iterations",
-        type=positive_int,
-        default=None,
-        help="controller iterations (default: from the config)",
-    )
-    sweep.add_argument(
-        "--seed",
-        type=seed,
-        default=None,
-        help="master random seed (default: from the config)",
-    )
+    sweep.add_argument("--realizations", type=positive_int, default=None,
+                       help="realizations per grid point (default: from the config)")  # fmt: skip
+    sweep.add_argument("--chunk", type=chunk_size, default=None, help="realizations per "
+                       "task (default: from the config, else 25)")  # fmt: skip
+    sweep.add_argument("--retries", type=retries, default=None, help="extra tries of a task "
+                       "that raised (default: from the config, else 2)")  # fmt: skip
+    sweep.add_argument("--iterations", type=positive_int, default=None,
+                       help="controller iterations (default: from the config)")  # fmt: skip
+    sweep.add_argument("--seed", type=seed, default=None,
+                       help="master random seed (default: from the config)")  # fmt: skip
     sweep.add_argument(
         "--no-progress",
         action="store_true",

@@ -407,12 +407,7 @@ def parse_sweep(
     exp["residual_maps"] = 0
 
     base = check_sections(raw)
-    sizes = [len(v) for v in axes_raw.values()]
-    if "method" not in axes_raw:
-        sizes.insert(0, len(base["experiment"]["methods"]))
-    n_points = math.prod(sizes)  # before any value is cleaned or any point validated
-    check_points("sweep.axes", " x ".join(map(str, sizes)), n_points, max_points)
-    check_work(n_points, base["experiment"]["realizations"], base["experiment"]["iterations"])
+    _check_size(base, axes_raw, max_points)
     base["overrides"] = check_overrides(raw.get("overrides", {}), base["experiment"]["methods"])
     for method, changes in base["overrides"].items():
         for key in changes:
@@ -440,6 +435,18 @@ def parse_sweep(
     realizations = base["experiment"]["realizations"]
     points = _grid(base, axes_t)
     return Sweep(base, axes_t, realizations, settings["chunk"], settings["retries"], points)
+
+
+def _check_size(base: dict, axes_raw: dict, max_points: int | None) -> None:
+    """The grid's number of points and its cost checked from the lengths of the axes, before
+    any value is cleaned or any point validated
+    (:func:`dspgd.config.resources.check_points`, :func:`~dspgd.config.resources.check_work`)."""
+    sizes = [len(v) for v in axes_raw.values()]
+    if "method" not in axes_raw:
+        sizes.insert(0, len(base["experiment"]["methods"]))
+    n_points = math.prod(sizes)
+    check_points("sweep.axes", " x ".join(map(str, sizes)), n_points, max_points)
+    check_work(n_points, base["experiment"]["realizations"], base["experiment"]["iterations"])
 
 
 def _grid(base: dict, axes: tuple[Axis, ...]) -> tuple[GridPoint, ...]:

@@ -43,21 +43,34 @@ Realization ``b`` is flagged (``History.diverged[b]``, first flagged iteration i
 ``History.divergence_iteration[b]``, -1 where healthy) at iteration ``i`` when
 
 * its commands after the step, or the metric it saw, are not finite (NaN or inf), or
+* its commands explode: after the step some actuator's command exceeds, in magnitude,
+  100 times the realization's command scale, the larger of its starting residual RMS phase
+  (iteration 0) and one wave (2 pi rad). A mirror that corrects a wavefront needs commands
+  of the order of the wavefront itself (its peak-to-valley is a few times its RMS), so a
+  command a hundred times larger corrects nothing: it is a controller running away (a gain
+  far too large: ``gamma = 1e6`` reaches 1e5 rad in one step). This test needs the honest
+  residual, so only a simulated plant (one with ``evaluate``) has it; it applies from the
+  first iteration, at any run length, or
 * its seen metric is worse than its starting value ``m_1`` (the metric of iteration 1, the
   first the loop sees) by more than ``divergence_drop * |m_1|``, in the metric's sense
   (``plant.metric_maximize``), in every one of the last iterations of the run, for at least
   ``divergence_window`` of them (default 20 % over 10 iterations; ``divergence_window=0``
-  turns this test off): the run ends collapsed. ``divergence_iteration`` is then the first
-  iteration of that final stretch. A dip the loop recovers from (a transient of dynamic
-  turbulence, say) is not a failure and is not flagged.
+  turns this test off): the run ends collapsed. A run no longer than the window is judged
+  over what there is: flagged when every iteration after the first is that much worse (two
+  iterations at least; a single iteration has nothing to compare ``m_1`` with).
+  ``divergence_iteration`` is then the first iteration of that final stretch. A dip the
+  loop recovers from (a transient of dynamic turbulence, say) is not a failure and is not
+  flagged.
 
-A realization whose commands or metric turned non-finite has its commands held at their last
-finite value (those before the step that failed) from then on: the plant only ever receives
-those held commands for it, whatever the controller computes, and its recorded diagnostics
-stay those of the held commands (``eta`` and ``eta_step`` are NaN). A collapse changes
-nothing in the run: it is only flagged. Rows of a batch never mix (batch invariance), so a
-diverged realization cannot change the others. The flag is recorded, never averaged away:
-whoever reduces a History must count or exclude flagged realizations explicitly.
+``divergence_iteration`` is the first iteration any of these tests flagged. A realization
+whose commands or metric turned non-finite has its commands held at their last finite value
+(those before the step that failed) from then on: the plant only ever receives those held
+commands for it, whatever the controller computes, and its recorded diagnostics stay those
+of the held commands (``eta`` and ``eta_step`` are NaN). A collapse or an explosion of
+finite commands changes nothing in the run: it is only flagged. Rows of a batch never mix
+(batch invariance), so a diverged realization cannot change the others. The flag is
+recorded, never averaged away: whoever reduces a History must count or exclude flagged
+realizations explicitly.
 
 A plant or controller that raises midway does not lose the run: :func:`run_loop` raises
 :class:`LoopInterrupted` (chained to the original exception) carrying the History of the

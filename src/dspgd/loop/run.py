@@ -299,7 +299,8 @@ def run_loop(
         The collapse test of the module docstring: flagged when the last
         ``divergence_window`` (>= 0; 0 = off) or more iterations all have the seen metric
         worse than the first seen one by more than ``divergence_drop`` (>= 0) times its
-        magnitude.
+        magnitude (a shorter run: every iteration after the first). Independently of both,
+        a realization whose commands exceed :func:`command_bound` is flagged.
     diagnostics_every : int, default 1
         Evaluate the honest diagnostics every k iterations (>= 1), the first and the last
         always; NaN at the others (module docstring; the config's ``[diagnostics] every``).
@@ -313,6 +314,10 @@ def run_loop(
 
     Raises
     ------
+    ValueError
+        Before anything runs, when the History would need more memory than the limit
+        (``DSPGD_MEMORY_LIMIT_GB``, else 80 % of the physical memory): one line naming
+        ``iterations``.
     NonFiniteReading
         When the plant returns a non-finite reading after ``start`` (a plant fault: the
         commands it received were finite); names the field, index and realization, and
