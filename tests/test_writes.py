@@ -341,3 +341,21 @@ def test_truncated_zarr_metadata_is_one_line_without_asyncio_noise(store, tmp_pa
             run.stderr
         )
         assert "delete the store" in run.stderr
+
+
+@needs_zarr
+@pytest.mark.parametrize("chunk", ["done/c/0/0/0", "checksum/c/0/1/1"])
+def test_a_damaged_flag_or_checksum_chunk_is_recomputed(store, tmp_path, capsys, chunk):
+    from dspgd.study.sweep import run_sweep
+    from dspgd.study.zarr_store import verify
+
+    path = _copy_store(store, tmp_path / "s.zarr")
+    (path / chunk).write_bytes(b"garbage" * 3)  # fails to decompress
+    good, bad = verify(path)
+    assert good == 3 and len(bad) == 1 and "unreadable" in bad[0], bad
+    assert main(["show", str(path)]) == 0
+    assert "not trusted" in capsys.readouterr().out
+    logs = []
+    again = run_sweep(parse_sweep(SWEEP), path, scheduler="none", log=logs.append)
+    assert len(again.written) == 1 and any("unreadable" in m and "recomputing" in m for m in logs)
+    assert verify(path) == (4, [])

@@ -290,8 +290,7 @@ def prepare(path: str | Path, sweep) -> bool:
             )
         if why is not None and why != "no content digest":
             raise ConfigError(
-                f"store {str(path)!r}: {why}; do not use it: delete it and run `dspgd sweep` "
-                "again"
+                f"store {str(path)!r}: {why}; do not use it: delete it and run `dspgd sweep` again"
             )
         if attrs["sweep_digest"] != sweep.digest():
             from dspgd.config.sweep import parse_sweep
@@ -337,7 +336,8 @@ def done_mask(ds: xr.Dataset) -> np.ndarray:
 def done_tasks(path: str | Path) -> set[int]:
     """Ids of the tasks whose results are in the store (see :class:`~dspgd.config.sweep.Task`)."""
     with open_store(path) as ds:
-        return {int(i) for i in np.flatnonzero(done_mask(ds).ravel())}
+        sweep = store_sweep(ds)
+    return Writer(path, sweep, mode="r").done_tasks()
 
 
 def realization_mask(ds: xr.Dataset) -> xr.DataArray:
@@ -383,10 +383,28 @@ class Writer:
         self.done = group["done"]
         self.checksum = group["checksum"]
         self.scheme = int(group.attrs.get("checksum_scheme", 1))
+        self.broken: set[int] = set()
+
+    def flags(self) -> tuple[np.ndarray, set[int]]:
+        """``done`` as a bool array ``(*axes, chunk)``, and the ids of the tasks whose flag
+        cannot be read (a damaged chunk: read as not done)."""
+        try:
+            return np.asarray(self.done[...], dtype=bool), set()
+        except Exception:  # noqa: BLE001 - a damaged flag chunk fails to decompress
+            pass
+        flags, broken = np.zeros(self.done.shape, dtype=bool), set()
+        for i, at in enumerate(np.ndindex(*self.done.shape)):
+            try:
+                flags[at] = bool(self.done[at])
+            except Exception:  # noqa: BLE001
+                broken.add(i)
+        return flags, broken
 
     def done_tasks(self) -> set[int]:
-        """Ids of the tasks whose ``done`` flag is set (not verified)."""
-        return {int(i) for i in np.flatnonzero(np.asarray(self.done[...], dtype=bool).ravel())}
+        """Ids of the tasks whose ``done`` flag is set (not verified); the ids of unreadable
+        flags are left in :attr:`broken`."""
+        flags, self.broken = self.flags()
+        return {int(i) for i in np.flatnonzero(flags.ravel())}
 
     def check(self, task: Task) -> str | None:
         """Why the written task cannot be trusted (None: its data matches its checksum)."""
@@ -395,7 +413,11 @@ class Writer:
             arrays = [np.asarray(self.arrays[n][_region(self.sweep, task, n)]) for n in SWEPT]
         except Exception as err:  # noqa: BLE001 - a truncated chunk fails to decompress
             return f"unreadable chunk ({type(err).__name__})"
-        if task_digest(self.sweep, task, arrays, self.scheme) != int(self.checksum[at]):
+        try:
+            stored = int(self.checksum[at])
+        except Exception as err:  # noqa: BLE001 - a damaged checksum chunk
+            return f"unreadable checksum ({type(err).__name__})"
+        if task_digest(self.sweep, task, arrays, self.scheme) != stored:
             return "checksum mismatch (chunk altered, missing or of another task)"
         return None
 
@@ -405,6 +427,11 @@ class Writer:
         done = self.done_tasks()
         by_id = {t.id: t for t in self.sweep.tasks()}
         good = set()
+        for i in sorted(self.broken):
+            if log is not None:
+                log(f"{self.sweep.name}: {self.sweep.describe(by_id[i])}: unreadable done flag; "
+                    "recomputing it")  # fmt: skip
+            self.done[(*self.sweep.points[by_id[i].point].index, by_id[i].chunk)] = False
         for i in sorted(done):
             why = self.check(by_id[i])
             if why is None:
@@ -460,7 +487,9 @@ def _checked(path: str | Path, check: bool = True):
     good, bad = [], []
     if why is not None and why != "no content digest":
         bad.append(f"store coordinates and attributes: {why}")
-    for i in sorted(w.done_tasks()):
+    done = w.done_tasks()
+    bad += [f"{sweep.describe(by_id[i])}: unreadable done flag" for i in sorted(w.broken)]
+    for i in sorted(done):
         why = w.check(by_id[i])
         if why:
             bad.append(f"{sweep.describe(by_id[i])}: {why}")
