@@ -93,7 +93,7 @@ def jit(function: Callable[..., Any]) -> Callable[..., Any]:
     """
     if not ENABLED:
         return function
-    return _NUMBA.njit(cache=True, nogil=True)(function)
+    return _NUMBA.njit(cache=True, nogil=True, error_model="numpy")(function)
 
 
 def jit_sums(function: Callable[..., Any]) -> Callable[..., Any]:
@@ -115,7 +115,9 @@ def jit_sums(function: Callable[..., Any]) -> Callable[..., Any]:
     """
     if not ENABLED:
         return function
-    return _NUMBA.njit(cache=True, nogil=True, fastmath=set(SUM_FLAGS))(function)
+    return _NUMBA.njit(cache=True, nogil=True, error_model="numpy", fastmath=set(SUM_FLAGS))(
+        function
+    )
 
 
 def pick(compiled: Callable[..., Any], reference: Callable[..., Any]) -> Callable[..., Any]:

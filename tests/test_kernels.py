@@ -1,0 +1,350 @@
+"""The compiled kernels give the numpy path's answers: the controllers bit for bit, the frame
+metrics to float32 rounding (and a float64 evaluation of the same formulas to ~1e-12), on
+random inputs and on frames of the virtual bench; the numpy fallback and the switch."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from toy_plants import ToyPlant, full_rank_slopes
+
+from dspgd import _jit
+from dspgd.bench.images import (
+    FocalMetric,
+    ImagePipeline,
+    LensletGrid,
+    PDIImage,
+    ShackHartmannImage,
+)
+from dspgd.bench.safety import CommandUnits
+from dspgd.control import (
+    SPGD,
+    WFC,
+    AdamSPGD,
+    CoolMomentumSPGD,
+    DecoupledSPGD,
+    MixedDSPGD,
+    MomentumSPGD,
+    NAdamSPGD,
+)
+from dspgd.control import _kernels as ck
+from dspgd.optics._kernels import device_pattern_into
+from dspgd.sensors import _kernels as sk
+from dspgd.sensors.centroids import centre_of_gravity, spot_sharpness
+
+ROOT = Path(__file__).parents[1]
+pytestmark = pytest.mark.skipif(not _jit.ENABLED, reason="the numba kernels are not in use")
+EMPTY = np.zeros((0, 0), np.float32)
+
+
+# ----------------------------------------------------------------------------- controllers
+def test_bernoulli_kernel_draws_what_the_generators_draw():
+    gens = [np.random.default_rng(s) for s in (3, 4)]
+    ref = [np.random.default_rng(s) for s in (3, 4)]
+    out = np.empty((2, 1025))
+    for _ in range(3):  # odd lengths: the generators' buffered 32-bit halves carry over
+        ck.bernoulli_into(*ck.generator_pointers(gens), 0.25, out)
+        expect = np.stack([g.integers(0, 2, size=1025) for g in ref]) * 2.0 - 1.0
+        np.testing.assert_array_equal(out, expect * 0.25)
+    assert [g.standard_normal() for g in gens] == [g.standard_normal() for g in ref]
+
+
+def _plant(kind: str, batch: int = 3, n: int = 12, limits: bool = True) -> ToyPlant:
+    if kind == "local":
+        plant = ToyPlant(n, batch, local="pdi")
+    elif kind == "dense":
+        w = np.abs(np.random.default_rng(1).standard_normal((n + 4, n)))
+        plant = ToyPlant(n, batch, local="abs", sample=w, local_to_command=w / w.sum(0))
+    elif kind == "slopes":
+        plant = ToyPlant(n, batch, metric="error", slopes=full_rank_slopes(n, 10))
+    else:
+        plant = ToyPlant(n, batch, metric_noise=0.01)
+    if limits:  # narrow enough that the range and the step limit both act
+        plant.command_range = (-0.3 * np.ones(n), np.linspace(0.02, 1.2, n))
+        plant.max_step = 0.05
+    return plant
+
+
+CONTROLLERS = [
+    ("spgd", lambda: SPGD(2.0, 0.1), "global"),
+    ("spgd-gauss", lambda: SPGD(2.0, 0.1, perturbation="gaussian"), "global"),
+    ("spgd-one-sided", lambda: SPGD(2.0, 0.1, scheme="one-sided"), "global"),
+    ("spgd-previous", lambda: SPGD(2.0, 0.1, scheme="one-sided", reference="previous"), "global"),
+    ("dspgd2", lambda: DecoupledSPGD(1.0, 0.1), "local"),
+    ("dspgd2-dense", lambda: DecoupledSPGD(1.0, 0.1), "dense"),
+    ("dspgd4", lambda: MixedDSPGD(1.0, 0.1, 0.5), "local"),
+    ("dspgd4-eta0", lambda: MixedDSPGD(1.0, 0.1, 0.0), "local"),
+    ("momentum", lambda: MomentumSPGD(1.0, 0.1, 0.6), "global"),
+    ("adam", lambda: AdamSPGD(0.02, 0.1), "global"),
+    ("nadam", lambda: NAdamSPGD(0.02, 0.1), "global"),
+    ("adam-sign", lambda: AdamSPGD(0.02, 0.1, 0.0, 0.0, 0.0), "global"),
+    ("coolmomentum", lambda: CoolMomentumSPGD(1.0, 0.1, 0.9, 30), "global"),
+    ("wfc", lambda: WFC(0.5, 0.05), "slopes"),
+]
+
+
+def _trajectory(make, kind: str, fast: bool, steps: int = 100, limits: bool = True):
+    plant = _plant(kind, limits=limits)
+    ctrl = make()
+    ctrl.start(plant, 7)
+    ctrl._fast = fast
+    seen, held = [], np.zeros_like(ctrl.held)
+    for _ in range(steps):
+        info = ctrl.step(plant)
+        seen.append(np.array(info.metric))
+        held = held | ctrl.held
+    return ctrl.commands, held, np.array(seen)
+
+
+@pytest.mark.parametrize(("label", "make", "kind"), CONTROLLERS, ids=[c[0] for c in CONTROLLERS])
+@pytest.mark.parametrize("limits", [True, False])
+def test_compiled_laws_give_the_numpy_laws_bits(label, make, kind, limits):
+    u_fast, held_fast, seen_fast = _trajectory(make, kind, True, limits=limits)
+    u_ref, held_ref, seen_ref = _trajectory(make, kind, False, limits=limits)
+    assert np.any(u_ref != 0)
+    np.testing.assert_array_equal(u_fast, u_ref)
+    np.testing.assert_array_equal(held_fast, held_ref)
+    np.testing.assert_array_equal(seen_fast, seen_ref)
+    if limits and kind != "slopes":
+        assert held_ref.any()  # the range acted: the anti-windup was exercised
+
+
+def test_a_subclass_with_its_own_law_runs_it():
+    class Halved(DecoupledSPGD):
+        def _update(self, du, dj, d_global):
+            return 0.5 * super()._update(du, dj, d_global)
+
+    plant = _plant("local", limits=False)
+    a, b = Halved(1.0, 0.1), DecoupledSPGD(0.5, 0.1)
+    for c in (a, b):
+        c.start(plant, 1)
+        c.step(plant)
+    np.testing.assert_allclose(a.commands, b.commands, rtol=1e-15)
+
+
+# ----------------------------------------------------------------------------- frames
+def _focal_frames(rng):
+    raw = (rng.random((3, 80, 90)) * 1000).astype(np.uint16)
+    raw[0, 30, 40] = 60000  # one bright pixel: the J4 peak and a saturated pixel
+    return raw
+
+
+@pytest.mark.parametrize("name", ["strehl", "sharpness", "power_in_bucket", "mean_square_radius"])
+def test_focal_metric_kernel_matches_the_pipeline_and_metric(name):
+    rng = np.random.default_rng(0)
+    bg = (rng.random((64, 64)) * 50).astype(np.float32)
+    pipe = ImagePipeline((5, 7, 64, 64), bg, 900)
+    fm = FocalMetric(name, 0.2, 0.01, 0.5, 6.0, axis=(30.0, 33.5))
+    x, y, inside = fm._coords((64, 64))
+    ref = fm.strehl_reference if name == "strehl" else fm.sharpness_reference
+    out = np.zeros(2)
+    for raw in _focal_frames(rng):
+        img, sat = pipe.process(raw)
+        expect = float(fm.evaluate(img))
+        code = sk.FOCAL_CODES[name]
+        got = sk.focal_metric(raw, 5, 7, 64, 64, bg, 900.0, code, x, y, inside, ref, out)
+        assert got == pytest.approx(expect, rel=1e-12)
+        assert out[1] == sat
+        # no background, no saturation level
+        got = sk.focal_metric(raw, 5, 7, 64, 64, EMPTY, np.inf, code, x, y, inside, ref, out)
+        assert got == pytest.approx(float(fm.evaluate(pipe.crop(raw).astype(np.float32))))
+        assert out[1] == 0.0
+
+
+def test_focal_metric_of_a_dark_frame_is_nan():
+    raw = np.zeros((8, 8), np.float32)
+    x = np.arange(8.0)
+    for code in (1, 2, 3, 4):
+        v = sk.focal_metric(
+            raw, 0, 0, 8, 8, EMPTY, np.inf, code, x, x, np.ones((8, 8)), 1.0, np.zeros(2)
+        )
+        assert np.isnan(v)
+
+
+def _sh_reference64(image, grid, sh):
+    """The numpy formulas in float64 (threshold product in float32, as the kernel)."""
+    spots = sh.spots(image).astype(np.float64)
+    peak = spots.max(axis=-1, keepdims=True)
+    cut = (np.float32(sh.threshold) * peak.astype(np.float32)).astype(np.float64)
+    flat = np.where(spots >= cut, spots, 0.0) if sh.threshold > 0 else spots
+    cent = centre_of_gravity(flat, sh._wx.astype(np.float64), sh._wy.astype(np.float64))
+    cent = cent - sh.reference
+    j2 = spot_sharpness(spots) / (1.0 if sh.j2_reference is None else sh.j2_reference)
+    return cent, np.hypot(cent[0], cent[1]), j2
+
+
+def _sh_kernel(image, grid, sh):
+    n, size = grid.n_lenslets, grid.pixels
+    y0, x0 = grid.origin
+    s = sh.n_valid
+    cent, sr, j2 = np.zeros((2, s)), np.zeros(s), np.zeros(s)
+    j2ref = np.zeros(0) if sh.j2_reference is None else sh.j2_reference.astype(np.float64)
+    sk.shack_hartmann_into(
+        image[y0 : y0 + n * size, x0 : x0 + n * size], EMPTY, n, size,
+        sh.valid_indices.astype(np.int64), sh.threshold, sh.reference.astype(np.float64),
+        j2ref, np.zeros((6, n * n)), cent, sr, j2,
+    )  # fmt: skip
+    return cent, sr, j2
+
+
+def _assert_sh_agrees(image, grid, sh):
+    got = _sh_kernel(image, grid, sh)
+    numpy_path = sh.measure(image)
+    exact = _sh_reference64(np.asarray(image, np.float32), grid, sh)
+    for g, key, e in zip(got, ("centroids", "sr", "j2"), exact, strict=True):
+        scale = np.abs(e).max()
+        np.testing.assert_allclose(g, e, rtol=0, atol=1e-12 * scale)
+        # the numpy path sums in float32: agreement to its rounding
+        np.testing.assert_allclose(g, numpy_path[key], rtol=0, atol=1e-6 * scale)
+
+
+@pytest.mark.parametrize("threshold", [0.0, 0.3])
+def test_shack_hartmann_kernel_on_random_frames(threshold):
+    rng = np.random.default_rng(2)
+    n, size = 12, 6
+    grid = LensletGrid(n, size, (3, 2), (size, size), rng.random(n * n) > 0.2)
+    s = int(grid.valid.sum())
+    sh = ShackHartmannImage(
+        grid, threshold, (rng.random((2, s)) * 0.2).astype(np.float32),
+        (rng.random(s) + 0.5).astype(np.float32),
+    )  # fmt: skip
+    for _ in range(3):
+        _assert_sh_agrees(
+            (rng.random((n * size + 7, n * size + 5)) * 100).astype(np.float32), grid, sh
+        )
+
+
+def test_pdi_block_kernel_on_random_frames():
+    rng = np.random.default_rng(3)
+    pdi = PDIImage(96, 12, obstruction=0.2)
+    w = sk.block_weights(pdi.regions.matrix, 96)
+    out = np.zeros(pdi.size)
+    for _ in range(3):
+        raw = (rng.random((96, 96)) * 4000).astype(np.uint16)
+        sk.block_means_into(raw, 0, 0, EMPTY, 12, 8, w, out)
+        exact = pdi.regions.matrix.astype(np.float64) @ raw.astype(np.float64).ravel()
+        np.testing.assert_allclose(out, exact, rtol=1e-12, atol=1e-12 * exact.max())
+        np.testing.assert_allclose(out, pdi.intensities(raw), rtol=0, atol=1e-6 * exact.max())
+    assert out[0] == 0.0 and np.count_nonzero(out) < pdi.size  # corners outside the pupil
+
+
+VIRTUAL = """
+[wfs]
+kind = "{kind}"
+channels = 8
+"""
+
+
+def _virtual_frames(tmp_path, kind: str, frames: int = 3):
+    from dspgd.bench.virtual import VirtualOptics, load_virtual
+
+    path = tmp_path / f"{kind}.toml"
+    path.write_text(VIRTUAL.format(kind=kind))
+    optics = VirtualOptics(load_virtual(str(path)))
+    rng = np.random.default_rng(4)
+    out = []
+    for _ in range(frames):
+        optics.apply(optics.flat + 0.02 * rng.standard_normal(optics.n_actuators))
+        optics.next_frame()
+        out.append((optics.focal_image(), optics.wfs_image()))
+    return out
+
+
+def test_kernels_on_virtual_bench_frames(tmp_path):
+    sh_frames = _virtual_frames(tmp_path, "shack-hartmann")
+    grid = LensletGrid.find(sh_frames[0][1], 8)
+    sh = ShackHartmannImage(grid, 0.1)
+    fm = FocalMetric("strehl", 0.2)
+    shape = sh_frames[0][0].shape
+    x, y, inside = fm._coords(shape)
+    out = np.zeros(2)
+    for focal, wfs in sh_frames:
+        _assert_sh_agrees(wfs, grid, sh)
+        got = sk.focal_metric(focal, 0, 0, *shape, EMPTY, np.inf, 4, x, y, inside, 0.2, out)
+        assert got == pytest.approx(float(fm.evaluate(focal)), rel=1e-12)
+    pdi_frames = _virtual_frames(tmp_path, "pdi")
+    p = pdi_frames[0][1].shape[0]
+    pdi = PDIImage(p, 8)
+    w = sk.block_weights(pdi.regions.matrix, p)
+    res = np.zeros(pdi.size)
+    for _, wfs in pdi_frames:
+        sk.block_means_into(wfs, 0, 0, EMPTY, 8, p // 8, w, res)
+        ref = pdi.intensities(wfs)
+        np.testing.assert_allclose(res, ref, rtol=0, atol=1e-6 * ref.max())
+
+
+def test_device_pattern_kernel_matches_command_units():
+    units = CommandUnits(50, gain=np.linspace(-0.2, 0.3, 50) + 0.01, offset=0.5, stroke=2.0)
+    rng = np.random.default_rng(5)
+    applied, pattern = np.zeros(50), np.zeros(50)
+    lo, hi = units.range
+    for scale in (0.5, 5.0):
+        u = rng.standard_normal(50) * scale
+        n_out = device_pattern_into(
+            u, lo, hi, units.gain, units.offset, *units.device_range, applied, pattern
+        )
+        c, expect_out = units.clip(u)
+        np.testing.assert_array_equal(applied, c)
+        np.testing.assert_array_equal(pattern, np.clip(units.to_device(c), *units.device_range))
+        assert n_out == expect_out
+    u[3] = np.nan
+    before = pattern.copy()
+    assert (
+        device_pattern_into(u, lo, hi, units.gain, units.offset, 0.0, 1.0, applied, pattern) == -1
+    )
+    np.testing.assert_array_equal(pattern, before)  # nothing written
+
+
+# ----------------------------------------------------------------------------- the switch
+SCRIPT = """
+import numpy as np, sys
+sys.path.insert(0, {tests!r})
+from toy_plants import ToyPlant
+import dspgd.kernels
+from dspgd.control import MixedDSPGD
+plant = ToyPlant(9, 2, local="pdi")
+plant.command_range, plant.max_step = (-0.5, 0.5), 0.05
+c = MixedDSPGD(1.0, 0.1, 0.3)
+c.start(plant, 3)
+for _ in range(50):
+    c.step(plant)
+print(dspgd.kernels.backend(), c.commands.tobytes().hex())
+"""
+
+
+def _run(env: dict, extra_path: str | None = None) -> subprocess.CompletedProcess:
+    full = dict(os.environ, **env)
+    if extra_path:
+        full["PYTHONPATH"] = extra_path + os.pathsep + full.get("PYTHONPATH", "")
+    code = SCRIPT.format(tests=str(ROOT / "tests"))
+    return subprocess.run([sys.executable, "-c", code], env=full, capture_output=True, text=True)
+
+
+def test_numpy_kernels_by_switch_and_as_fallback(tmp_path):
+    fast = _run({"DSPGD_KERNELS": "numba"})
+    ref = _run({"DSPGD_KERNELS": "numpy"})
+    assert fast.returncode == 0 and ref.returncode == 0, fast.stderr + ref.stderr
+    kind_fast, bits_fast = fast.stdout.split()
+    kind_ref, bits_ref = ref.stdout.split()
+    assert (kind_fast, kind_ref) == ("numba", "numpy")
+    assert bits_fast == bits_ref  # the same commands, bit for bit
+    # numba not importable: the numpy path, and one line saying how to get the compiled one
+    fake = tmp_path / "fake" / "numba"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text("raise ImportError('no numba here')\n")
+    missing = _run({"DSPGD_KERNELS": ""}, str(tmp_path / "fake"))
+    assert missing.returncode == 0, missing.stderr
+    assert missing.stdout.split() == ["numpy", bits_ref]
+    lines = [line for line in missing.stderr.splitlines() if "numba" in line]
+    assert len(lines) == 1 and "pip install numba" in lines[0]
+
+
+def test_a_bad_switch_value_names_itself():
+    res = _run({"DSPGD_KERNELS": "fortran"})
+    assert res.returncode != 0
+    assert "DSPGD_KERNELS='fortran'" in res.stderr and "numba, numpy" in res.stderr
