@@ -18,9 +18,9 @@ SLOW = {"paper_figure", "dask_sweep"}
 NEEDS = {"hcipy_users": ("hcipy",), "dask_sweep": ("distributed", "zarr")}
 
 
-def test_the_five_tutorials_are_there():
+def test_the_six_tutorials_are_there():
     assert {p.stem for p in TUTORIALS} == {
-        "first_loop", "hcipy_users", "paper_figure", "dask_sweep", "tune_gains",
+        "first_loop", "hcipy_users", "paper_figure", "dask_sweep", "tune_gains", "gym_policy",
     }  # fmt: skip
 
 
