@@ -29,6 +29,14 @@ imports it first. See docs/gym.md.
 
 from __future__ import annotations
 
+import importlib.util
+
+if importlib.util.find_spec("gymnasium") is None:  # one line naming the install
+    raise ImportError(
+        "dspgd.gym needs gymnasium: pip install 'dspgd[gym]' (or, from a checkout, "
+        "pip install '.[gym]')"
+    )
+
 from dspgd.gym.baselines import MethodPolicy, rollout
 from dspgd.gym.envs import SensorlessEnv, SensorlessVectorEnv, bench_env
 from dspgd.gym.options import default_aberration, default_system, resolve
