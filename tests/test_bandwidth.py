@@ -1,0 +1,181 @@
+"""The bandwidth study: its plan, its numbers (crossings, rates, the integrator's theory),
+the plant's latency option and the study run end to end through ``dspgd run`` (resumed)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from dspgd.errors import ConfigError
+from dspgd.methods import System, get_method
+from dspgd.optics.pupil import Pupil
+from dspgd.optics.turbulence import FrozenFlow, ZernikeAR1
+from dspgd.paper import registry
+from dspgd.paper.bandwidth import (
+    DELTA_UNIT,
+    crossing,
+    delta_grid,
+    integrator_crossing,
+    integrator_rejection,
+    load_plan,
+    rate_needed,
+)
+from dspgd.plant.aberrations import ModalProcess
+from dspgd.random import BatchRNG
+
+
+def test_registered_and_dispatched():
+    assert "bandwidth" in registry.study_names()
+    assert registry.select("bandwidth") == ["bandwidth"]
+    assert registry.study_kind({"bandwidth": {}}) == "bandwidth"
+    assert registry.study_kind({"scaling": {}}) == "scaling"
+    assert registry.study_kind({"experiment": {}}) is None
+
+
+def test_builtin_plan_and_quick():
+    full = load_plan()
+    s = full.settings
+    # the delta grid covers every (wind, rate, overhead) of the study, 1 mm (Fig. 13) on it
+    deltas = [d for _, d in delta_grid(s)]
+    assert deltas[0] <= min(s["wind_speeds"]) / max(s["rates"])
+    most = max(s["overhead_us"].values()) * 1e-6
+    assert deltas[-1] >= max(s["wind_speeds"]) * (1 / min(s["rates"]) + most)
+    assert any(math.isclose(d, DELTA_UNIT) for d in deltas)
+    assert {"spgd", "dspgd2-pdi", "dspgd4", "wfc"} <= set(s["methods"])
+    assert s["latencies"] == [0, 1, 2]
+    # the overhead default is docs/bench.md's measured value per frame at N = 8
+    assert s["overhead_us"]["spgd"] == 284.0 and s["overhead_us"]["dspgd4"] == 1141.0
+    quick = load_plan(quick=True)
+    assert quick.quick and len(quick.tasks()) < len(full.tasks()) / 20
+    assert quick.setup.n_pix == 64 and full.setup.n_pix == 128
+
+
+@pytest.mark.parametrize(
+    ("table", "key", "value", "needle"),
+    [
+        ("bandwidth", "methods", ["nope"], "bandwidth.methods"),
+        ("bandwidth", "levels", [1.5], "bandwidth.levels"),
+        ("bandwidth", "latencies", [-1], "bandwidth.latencies"),
+        ("turbulence", "kinds", ["frozen-9"], "turbulence.kinds"),
+        ("quick", "colour", 1, "quick.colour"),
+    ],
+)
+def test_config_errors_are_one_line(tmp_path, table, key, value, needle):
+    import tomli_w
+
+    from dspgd._compat import tomllib
+
+    raw = tomllib.loads(registry.study_path("bandwidth").read_text())
+    raw[table][key] = value
+    path = tmp_path / "bad.toml"
+    path.write_text(tomli_w.dumps(raw))
+    with pytest.raises(ConfigError) as err:
+        load_plan(path, quick=table == "quick")
+    assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+def test_crossing_and_rates():
+    d = np.array([1e-4, 1e-3, 1e-2, 1e-1])
+    ratio = np.array([0.95, 0.9, 0.5, 0.1])
+    # the level is met on the grid: delta* is the grid value; between: log-linear
+    assert crossing(d, ratio, 0.5) == pytest.approx(1e-2, rel=1e-12)
+    assert crossing(d, ratio, 0.7) == pytest.approx(math.sqrt(1e-3 * 1e-2), rel=1e-9)
+    assert crossing(d, ratio, 0.99) == 0.0  # censored low: never held
+    assert crossing(d, ratio, 0.05) == math.inf  # censored high: held everywhere
+    # rate needed: V / delta* without overhead; 1 / (delta* / V - o) with it
+    assert rate_needed(1e-3, 2.0, 0.0) == pytest.approx(2000.0)
+    assert rate_needed(1e-3, 2.0, 250e-6) == pytest.approx(4000.0)
+    assert rate_needed(1e-3, 4.0, 250e-6) == math.inf  # the overhead alone moves delta*
+    assert rate_needed(0.0, 1.0, 0.0) == math.inf
+
+
+def test_integrator_theory():
+    """|1 / (1 + g z^-1 / (1 - z^-1))|^2 = 1 at cos(2 pi nu) = 1 - g / 2 (d = 1)."""
+    for g in (0.2, 0.5, 1.0):
+        expected = math.acos(1 - g / 2) / (2 * math.pi)
+        assert integrator_crossing(g, 1) == pytest.approx(expected, abs=1e-5)
+        assert integrator_rejection(np.array([expected]), g, 1)[0] == pytest.approx(1, abs=1e-9)
+    # low frequencies: (2 pi nu / g)^2; a longer delay crosses earlier
+    assert integrator_rejection(np.array([1e-4]), 0.5)[0] == pytest.approx(
+        (2 * math.pi * 1e-4 / 0.5) ** 2, rel=1e-3
+    )
+    assert integrator_crossing(0.5, 2) < integrator_crossing(0.5, 1)
+
+
+def test_plant_depends_on_wind_over_rate_only():
+    """The study's grid in delta = V / f: (V, f) and (2 V, 2 f) give the same turbulence."""
+    pupil = Pupil(n_pix=32, diameter=0.8)
+    a = FrozenFlow(pupil, 6.0, 1.0, 1000.0, batch=2, seed=BatchRNG(4, range(2)))
+    b = FrozenFlow(pupil, 6.0, 2.0, 2000.0, batch=2, seed=BatchRNG(4, range(2)))
+    for k in (0, 7, 33):
+        np.testing.assert_array_equal(a.phase(k), b.phase(k))
+    m1 = ZernikeAR1(1.0, frame_rate=1000.0, max_radial_order=4)
+    m2 = ZernikeAR1(2.0, frame_rate=2000.0, max_radial_order=4)
+    np.testing.assert_allclose(m1.correlation, m2.correlation, rtol=1e-14)
+
+
+def _ar1_plant(latency: int | None):
+    system = System(pupil=Pupil(n_pix=32), frame_rate=1000.0)
+    model = ZernikeAR1(1.0, max_radial_order=4, form="physical")
+    source = ModalProcess(model, model.basis(system.pupil), 3, [0, 1])
+    plant = get_method("spgd").plant(source, system, 3, [0, 1])
+    if latency is not None:
+        plant.latency = latency
+    return plant
+
+
+def test_latency_is_dead_frames_and_zero_changes_nothing():
+    rng = np.random.default_rng(0)
+    n = _ar1_plant(None).n_commands
+    c = rng.normal(0, 0.1, (2, 3, n))
+    base, zero, two = _ar1_plant(None), _ar1_plant(0), _ar1_plant(2)
+    assert base.latency == 0
+    r_base, r_zero = base.measure(c), zero.measure(c)
+    np.testing.assert_array_equal(r_base.metric, r_zero.metric)  # the default: no change
+    assert base.frame == 3
+    # with 2 dead frames the call's frames are frames 2, 3, 4 and the clock ends at 5
+    r_two = two.measure(c)
+    assert two.frame == 5
+    ref = _ar1_plant(0)
+    ref.measure(c[:, :2])  # frames 0, 1 (not read by the latent plant)
+    np.testing.assert_array_equal(ref.measure(c).metric, r_two.metric)  # frames 2, 3, 4
+    with pytest.raises(ValueError, match="latency"):
+        two.latency = -1
+
+
+def test_dspgd_run_copy_and_resume(tmp_path, capsys):
+    """``dspgd run bandwidth-copy.toml``: a reduced copy runs, writes its report, figure and
+    JSON, and a second run reads every task from its files."""
+    import tomli_w
+
+    from dspgd._compat import tomllib
+    from dspgd.cli import main
+
+    raw = tomllib.loads(registry.study_path("bandwidth").read_text())
+    raw["bench"].update(n_pix=32, channels=8)
+    b = raw["bandwidth"]
+    b.update(methods=["wfc"], beyond=["adam-spgd"], latencies=[0], wind_speeds=[1.0, 2.0],
+             rates=[1000.0, 4000.0], delta_factor=4.0, realizations=2, chunk=2,
+             gain_factors=[1.0], bootstrap=20)  # fmt: skip
+    raw["turbulence"]["kinds"] = ["frozen-1"]
+    b["fig13"]["turbulence"] = "frozen-1"  # the marked point on the kind that runs
+    path = tmp_path / "bandwidth-copy.toml"
+    path.write_text(tomli_w.dumps(raw))
+    out = tmp_path / "out"
+    args = ["run", str(path), "-o", str(out), "--scheduler", "none", "--iterations", "12",
+            "--no-progress"]  # fmt: skip
+    assert main(args) == 0
+    text = (out / "BANDWIDTH.md").read_text()
+    assert "## frozen-1: 80 % of the fitting limit, latency 0" in text and "| WFC |" in text
+    assert (out / "bandwidth.png").stat().st_size > 1000
+    doc = json.loads((out / "bandwidth.json").read_text())
+    assert doc["best_beyond"] == "adam-spgd"
+    wfc = next(c for c in doc["curves"] if c["method"] == "wfc")
+    assert all(0 < r <= 1.05 for r in wfc["ratio"])
+    capsys.readouterr()
+    assert main(args) == 0
+    seen = capsys.readouterr()
+    assert "6 of 6 tasks done earlier, 0 to run" in seen.out + seen.err
