@@ -20,6 +20,7 @@ from dspgd.config.build import AberrationParameters
 from dspgd.gym.parameters import EpisodeParameters
 from dspgd.gym.screens import EpisodeAberration
 from dspgd.methods import System, build_plant
+from dspgd.optics.fourier import single_thread_blas
 from dspgd.plant.simulation import SimulatedPlant
 from dspgd.random import realization_seed
 
@@ -136,8 +137,11 @@ class SimulatedDriver:
         return self.plant.measure(commands[:, None, :])
 
     def _last_residual(self, commands: np.ndarray) -> np.ndarray:
+        """The noiseless residual ``(B, P, P)`` of the last frame (the mirror's small
+        products on one BLAS thread, as the plant's frames)."""
         frame = np.array([self.plant.frame - 1])
-        return self.plant.residual_phase(commands[:, None, :], frame)[:, 0]
+        with single_thread_blas():
+            return self.plant.residual_phase(commands[:, None, :], frame)[:, 0]
 
     def strehl(self, commands: np.ndarray) -> np.ndarray | None:
         """The true Strehl ratio ``(B,)`` of the last frame with ``commands`` (None when off)."""
