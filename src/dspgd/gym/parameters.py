@@ -9,8 +9,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np
-
 from dspgd.parameters import check_parameters, parameter
 
 #: The actuator stroke of the registered environments (rad of mirror phase): the actions are
@@ -95,8 +93,3 @@ class EpisodeParameters:
             raise ValueError(
                 f"episode.flow_direction={self.flow_direction!r}: must be 0, 90, 180 or 270"
             )
-
-    @property
-    def bounded_step(self) -> float:
-        """float: the incremental action bound as float32 would hold it (rad)."""
-        return float(np.float32(self.max_step))
