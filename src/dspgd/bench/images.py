@@ -11,6 +11,14 @@ the simulated grid, so the same formulas are written here as public functions on
 pixels (:func:`centre_of_gravity`, :func:`spot_sharpness`, :class:`FocalMetric`); they give
 the simulation's numbers on the virtual bench's images (tests/test_bench.py).
 
+Raw frames straight to metrics: :meth:`FocalMetric.evaluate_raw`,
+:meth:`ShackHartmannImage.measure_raw` and :meth:`PDIImage.intensities_raw` take the camera's
+raw frame and its :class:`ImagePipeline` and do the crop, the background, the saturation count
+and the metric in one compiled pass (:mod:`dspgd.bench.raw_frames`), into buffers that the next
+frame overwrites: the same numbers as ``pipeline.process`` followed by the numpy metric, to
+float32 rounding (the numpy path sums in float32 or pairwise). With ``DSPGD_KERNELS=numpy``
+(:mod:`dspgd._jit`) they run the numpy path.
+
 Conventions: images are float32 after :class:`ImagePipeline`; ROI ``(y0, x0, height,
 width)`` in sensor pixels; Shack-Hartmann centroids in camera pixels from the centre of the
 lenslet cell (``(L - 1) / 2``), axis 0 = x, axis 1 = y, as in
@@ -23,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from dspgd.bench import raw_frames
 from dspgd.optics.pupil import Pupil
 from dspgd.sensors.centroids import centre_of_gravity, spot_sharpness
 from dspgd.sensors.regions import block_regions
@@ -97,6 +106,11 @@ class ImagePipeline:
             img = img - bg
         return img, sat
 
+    def window(self, shape: tuple[int, int]) -> tuple[int, int, int, int]:
+        """The ROI ``(y0, x0, height, width)`` in a raw frame of ``shape`` (the whole frame
+        without a ROI)."""
+        return (0, 0, int(shape[0]), int(shape[1])) if self.roi is None else self.roi
+
 
 # ----------------------------------------------------------------------------- focal plane
 FOCAL_METRICS = {
@@ -159,8 +173,13 @@ class FocalMetric:
             y = ((np.arange(h) - ay) * self.pixel_scale).astype(np.float64)
             x = ((np.arange(w) - ax) * self.pixel_scale).astype(np.float64)
             inside = (y[:, None] ** 2 + x[None, :] ** 2) <= self.bucket_radius**2
-            self._grid = (shape, x, y, inside.astype(np.float64))
+            self._grid = (shape, x, y, np.ascontiguousarray(inside, dtype=np.float64))
         return self._grid[1:]
+
+    def evaluate_raw(self, raw: np.ndarray, pipeline: ImagePipeline) -> tuple[float, float]:
+        """:meth:`evaluate` of ``pipeline.process(raw)`` and its saturation, in one pass
+        (:func:`dspgd.bench.raw_frames.focal_metric`)."""
+        return raw_frames.focal_metric(self, raw, pipeline)
 
     def evaluate(self, image: np.ndarray) -> np.ndarray:
         """The metric of processed focal-plane images.
@@ -401,6 +420,13 @@ class ShackHartmannImage:
         flat = image.reshape(image.shape[:-2] + (-1,))
         return flat[..., self._idx]
 
+    def measure_raw(
+        self, raw: np.ndarray, pipeline: ImagePipeline
+    ) -> tuple[dict[str, np.ndarray], float]:
+        """:meth:`measure` of ``pipeline.process(raw)`` and its saturation, in one pass, into
+        buffers the next call overwrites (:func:`dspgd.bench.raw_frames.shack_hartmann`)."""
+        return raw_frames.shack_hartmann(self, raw, pipeline)
+
     def measure(self, image: np.ndarray) -> dict[str, np.ndarray]:
         """Shack-Hartmann metrics of processed frames.
 
@@ -462,3 +488,8 @@ class PDIImage:
             Mean intensity over the aperture pixels of each block.
         """
         return np.asarray(self.regions.apply(np.asarray(image, np.float32)), np.float64)
+
+    def intensities_raw(self, raw: np.ndarray, pipeline: ImagePipeline) -> tuple[np.ndarray, float]:
+        """:meth:`intensities` of ``pipeline.process(raw)`` and its saturation, in one pass,
+        into a buffer the next call overwrites (:func:`dspgd.bench.raw_frames.pdi`)."""
+        return raw_frames.pdi(self, raw, pipeline)

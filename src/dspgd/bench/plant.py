@@ -23,9 +23,11 @@ import time
 import numpy as np
 import scipy.sparse as sparse
 
+from dspgd import _jit
 from dspgd.bench.images import FocalMetric, ImagePipeline, PDIImage, ShackHartmannImage
 from dspgd.bench.safety import CommandUnits, Watchdog
 from dspgd.errors import SafetyError
+from dspgd.optics._kernels import device_pattern_into
 from dspgd.plant.protocol import Reading
 
 
@@ -60,6 +62,28 @@ class PDILocal:
             A PDI has no slopes.
         """
         return self.pdi.intensities(image), None
+
+    def evaluate_raw(self, raw: np.ndarray, pipeline: ImagePipeline):
+        """:meth:`evaluate` of ``pipeline.process(raw)`` in one pass, and the saturation.
+
+        Parameters
+        ----------
+        raw : numpy.ndarray
+            The raw wavefront-sensor frame.
+        pipeline : ImagePipeline
+            Its ROI, background and saturation level.
+
+        Returns
+        -------
+        values : numpy.ndarray, shape (size,), float64
+            The local metrics (a buffer the next frame overwrites).
+        centroids : None
+            A PDI has no slopes.
+        saturated : float
+            Fraction of saturated ROI pixels.
+        """
+        values, sat = self.pdi.intensities_raw(raw, pipeline)
+        return values, None, sat
 
 
 class ShackHartmannLocal:
@@ -106,7 +130,9 @@ class ShackHartmannLocal:
         centroids : numpy.ndarray, shape (2, n_valid), float64
             Centroids in pixels from the reference.
         """
-        m = self.sh.measure(image)
+        return self._reduce(self.sh.measure(image))
+
+    def _reduce(self, m: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
         values = np.asarray(m[self.kind], np.float64)
         if self.membership is not None:
             if self.kind == "sr":
@@ -114,6 +140,58 @@ class ShackHartmannLocal:
             else:
                 values = self._member @ values
         return values, np.asarray(m["centroids"], np.float64)
+
+    def evaluate_raw(self, raw: np.ndarray, pipeline: ImagePipeline):
+        """:meth:`evaluate` of ``pipeline.process(raw)`` in one pass, and the saturation.
+
+        Parameters
+        ----------
+        raw : numpy.ndarray
+            The raw wavefront-sensor frame.
+        pipeline : ImagePipeline
+            Its ROI, background and saturation level.
+
+        Returns
+        -------
+        values : numpy.ndarray, shape (size,), float64
+            The local metrics (without a membership matrix, a buffer the next frame
+            overwrites).
+        centroids : numpy.ndarray, shape (2, n_valid), float64
+            Centroids in pixels from the reference (a buffer, likewise).
+        saturated : float
+            Fraction of saturated ROI pixels.
+        """
+        m, sat = self.sh.measure_raw(raw, pipeline)
+        values, cent = self._reduce(m)
+        return values, cent, sat
+
+
+#: Frames whose latencies :meth:`BenchPlant.statistics` keeps for the median and the p99.
+LATENCY_WINDOW = 1 << 16
+
+
+class FrameTimes:
+    """Frame latencies in a fixed ring (no allocation per frame): the count, the total and
+    the largest of all frames, the latencies of the last :data:`LATENCY_WINDOW` frames."""
+
+    def __init__(self) -> None:
+        self._ring = np.zeros(LATENCY_WINDOW)
+        self.count = 0
+        self.total = 0.0
+        self.largest = 0.0
+        self.last = 0.0
+
+    def add(self, latency: float, stamp: float) -> None:
+        """Record one frame: its latency (s) and when it ended (``perf_counter`` s)."""
+        self._ring[self.count % LATENCY_WINDOW] = latency
+        self.count += 1
+        self.total += latency
+        self.largest = max(self.largest, latency)
+        self.last = stamp
+
+    def window(self) -> np.ndarray:
+        """The latencies of the last ``min(count, LATENCY_WINDOW)`` frames (s)."""
+        return self._ring[: min(self.count, LATENCY_WINDOW)]
 
 
 class BenchPlant:
@@ -194,8 +272,10 @@ class BenchPlant:
         self.clipped = 0
         self.frames = 0
         self.last_applied = np.zeros(self.n_commands)
-        self._latency: list[float] = []
-        self._stamps: list[float] = []
+        self._applied = np.zeros(self.n_commands)
+        self._pattern = np.zeros(self.n_commands)
+        self._readings: dict[int, Reading] = {}
+        self._timing = FrameTimes()
         #: Per frame of the last :meth:`measure` call: camera timestamps (s).
         self.last_timestamps: list[float] = []
         #: Mean local metrics of the frames of the last :meth:`measure` call (or None).
@@ -293,12 +373,13 @@ class BenchPlant:
         start = time.perf_counter()
         if self._t0 is None:
             self._t0 = start
-        self.apply(u)
+        self._apply_frame(u)
         if self.settle_time > 0:
             while time.perf_counter() - start < self.settle_time:
                 pass
-        image, stamp = self.grab(self.camera, self.camera_pipeline)
-        metric = float(self.metric.evaluate(image))
+        raw, stamp = self.camera.grab()
+        metric, sat = self.metric.evaluate_raw(raw, self.camera_pipeline)
+        self.watchdog.check(self.camera.name, raw, stamp, sat)
         if not np.isfinite(metric):
             raise SafetyError(
                 f"{self.camera.name}: metric {self.metric.name} = {metric} (a frame with no "
@@ -306,18 +387,52 @@ class BenchPlant:
             )
         local = cent = None
         if self.local is not None:
-            wimage, _ = self.grab(self.wfs, self.wfs_pipeline)
-            local, cent = self.local.evaluate(wimage)
+            wraw, wstamp = self.wfs.grab()
+            local, cent, wsat = self.local.evaluate_raw(wraw, self.wfs_pipeline)
+            self.watchdog.check(self.wfs.name, wraw, wstamp, wsat)
             if not np.all(np.isfinite(local)):
                 raise SafetyError(
                     f"{self.wfs.name}: {np.count_nonzero(~np.isfinite(local))} local metrics are "
                     "not finite (a frame with no light on the sensor)"
                 )
         end = time.perf_counter()
-        self._latency.append(end - start)
-        self._stamps.append(end)
+        self._timing.add(end - start, end)
         self.frames += 1
         return metric, local, cent, stamp
+
+    def _apply_frame(self, u: np.ndarray) -> None:
+        """:meth:`apply` into the plant's buffers (the kernel
+        :func:`~dspgd.optics._kernels.device_pattern_into`; the numpy :meth:`apply` without
+        the compiled kernels). The pattern handed to the mirror is rewritten every frame: a
+        mirror that keeps it must copy it (over Pyro it is a copy)."""
+        if not _jit.ENABLED or self.dry_run:
+            self.apply(u)
+            return
+        units = self.units
+        lo, hi = units.range
+        n_out = device_pattern_into(
+            u, lo, hi, units.gain, units.offset, *units.device_range, self._applied,
+            self._pattern,
+        )  # fmt: skip
+        if n_out < 0:
+            raise SafetyError("commands contain NaN or inf: not applied")
+        self.clipped += n_out
+        self.mirror.apply(self._pattern)
+        self.last_applied = self._applied
+
+    def _reading(self, k: int) -> Reading:
+        """The :class:`Reading` of a ``K``-frame call: kept and refilled for ``K <= 2`` (the
+        steady state), new for a longer call (a calibration)."""
+        r = self._readings.get(k)
+        if r is None:
+            r = Reading(metric=np.zeros((1, k)))
+            if self.local is not None:
+                r.local = np.zeros((1, k, self.local_size))
+                if isinstance(self.local, ShackHartmannLocal):
+                    r.slopes = np.zeros((1, k, 2, self.local.sh.n_valid))
+            if k <= 2:
+                self._readings[k] = r
+        return r
 
     def measure(self, commands: np.ndarray) -> Reading:
         """Apply ``K`` command vectors, one frame each (the :class:`dspgd.plant.Plant` call).
@@ -331,25 +446,28 @@ class BenchPlant:
         -------
         Reading
             ``metric`` ``(1, K)``, ``local`` ``(1, K, local_size)`` and ``slopes`` (the
-            Shack-Hartmann centroids, pixels) where the bench has them.
+            Shack-Hartmann centroids, pixels) where the bench has them. For ``K <= 2`` its
+            arrays are the plant's buffers, refilled by the next call.
         """
         c = np.asarray(commands, dtype=np.float64)
         if c.ndim != 3 or c.shape[0] != 1 or c.shape[2] != self.n_commands:
             raise ValueError(f"commands has shape {c.shape}: expected (1, K, {self.n_commands})")
-        metric, local, cent, stamps = [], [], [], []
-        for u in c[0]:
-            j, loc, ce, t = self.frame(u)
-            metric.append(j)
-            local.append(loc)
-            cent.append(ce)
+        k = c.shape[1]
+        reading = self._reading(k)
+        stamps = self.last_timestamps
+        stamps.clear()
+        for f in range(k):
+            j, loc, ce, t = self.frame(c[0, f])
+            reading.metric[0, f] = j
+            if loc is not None:
+                reading.local[0, f] = loc
+                if reading.slopes is not None:
+                    reading.slopes[0, f] = ce
             stamps.append(t)
-        self.last_timestamps = stamps
-        self.last_local = None if self.local is None else np.mean(local, axis=0)
-        reading = Reading(metric=np.array([metric]))
         if self.local is not None:
-            reading.local = np.array([local])
-            if cent[0] is not None:
-                reading.slopes = np.array([cent])
+            if self.last_local is None or self.last_local.shape != (self.local_size,):
+                self.last_local = np.zeros(self.local_size)
+            np.mean(reading.local[0], axis=0, out=self.last_local)
         return reading
 
     # ------------------------------------------------------------------ diagnostics
@@ -363,17 +481,18 @@ class BenchPlant:
             ``latency_median``, ``latency_p99``, ``latency_max`` (only ``frames`` before the
             first frame).
         """
-        lat = np.array(self._latency)
-        if lat.size == 0:
+        t = self._timing
+        if t.count == 0:
             return {"frames": 0}
-        span = self._stamps[-1] - self._t0
+        lat = t.window()
+        span = t.last - self._t0
         return {
-            "frames": int(lat.size),
-            "rate": float(lat.size / span) if span > 0 else float("nan"),
-            "latency_mean": float(lat.mean()),
+            "frames": int(t.count),
+            "rate": float(t.count / span) if span > 0 else float("nan"),
+            "latency_mean": float(t.total / t.count),
             "latency_median": float(np.median(lat)),
             "latency_p99": float(np.percentile(lat, 99)),
-            "latency_max": float(lat.max()),
+            "latency_max": float(t.largest),
             "clipped": int(self.clipped),
             "bad_frames": int(self.watchdog.bad_total),
         }

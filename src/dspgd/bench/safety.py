@@ -15,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from dspgd import _jit
 from dspgd.errors import SafetyError
+from dspgd.sensors._kernels import frames_equal
 
 
 def load_vector(path: str | Path, size: int, name: str) -> np.ndarray:
@@ -222,11 +224,11 @@ class Watchdog:
         prev = self._last.get(camera)
         if prev is not None and timestamp <= prev[0]:
             why = f"stale frame (timestamp {timestamp:.6f} not after {prev[0]:.6f})"
-        elif self.check_frozen and prev is not None and np.array_equal(prev[1], image):
+        elif self.check_frozen and prev is not None and _same_frame(prev[1], image):
             why = "frozen frame (identical to the previous one)"
         elif saturated > self.saturation_fraction:
             why = f"saturated frame ({100 * saturated:.2f} % of the ROI pixels)"
-        self._last[camera] = (timestamp, image)
+        self._last[camera] = (timestamp, _kept(prev, image) if self.check_frozen else None)
         if why is None:
             self.bad_in_row = 0
             return True
@@ -235,3 +237,24 @@ class Watchdog:
         if self.bad_in_row >= self.max_bad_frames:
             raise SafetyError(f"{camera}: {self.bad_in_row} bad frames in a row, last: {why}")
         return False
+
+
+def _same_frame(previous: np.ndarray | None, image: np.ndarray) -> bool:
+    """Whether ``image`` is bit-identical to the kept copy of the previous frame."""
+    image = np.asarray(image)
+    if previous is None or previous.shape != image.shape or previous.dtype != image.dtype:
+        return False
+    if image.ndim == 2 and _jit.ENABLED:
+        return bool(frames_equal(previous, image))  # stops at the first difference
+    return bool(np.array_equal(previous, image))
+
+
+def _kept(prev: tuple | None, image: np.ndarray) -> np.ndarray:
+    """A copy of ``image`` for the next frozen-frame check, in the previous copy's buffer
+    when it fits (no allocation per frame; the camera may reuse its own buffer)."""
+    image = np.asarray(image)
+    buf = None if prev is None else prev[1]
+    if buf is None or buf.shape != image.shape or buf.dtype != image.dtype:
+        return image.copy()
+    np.copyto(buf, image)
+    return buf

@@ -233,3 +233,14 @@ def block_weights(matrix, n_pix: int) -> np.ndarray:
     """
     dense = np.asarray(matrix.sum(axis=0), dtype=np.float32).reshape(n_pix, n_pix)
     return np.ascontiguousarray(dense)
+
+
+@jit
+def frames_equal(a, b):
+    """Whether two frames of one shape are bit-identical (``a == b`` everywhere; NaN is
+    unequal), stopping at the first difference."""
+    for y in range(a.shape[0]):
+        for x in range(a.shape[1]):
+            if a[y, x] != b[y, x]:
+                return False
+    return True
