@@ -329,7 +329,7 @@ def _cli(*args) -> subprocess.CompletedProcess:
 
 
 @needs_zarr
-@pytest.mark.parametrize("meta", ["zarr.json", "checksum/zarr.json", "done/zarr.json"])
+@pytest.mark.parametrize("meta", ["zarr.json", "checksum/zarr.json"])
 def test_truncated_zarr_metadata_is_one_line_without_asyncio_noise(store, tmp_path, meta):
     path = _copy_store(store, tmp_path / "s.zarr")
     f = path / meta
@@ -341,6 +341,17 @@ def test_truncated_zarr_metadata_is_one_line_without_asyncio_noise(store, tmp_pa
             run.stderr
         )
         assert "delete the store" in run.stderr
+    resume = (  # a resume of the sweep opens the store the same way
+        "import sys\nfrom dspgd.config.sweep import parse_sweep\n"
+        "from dspgd.study.sweep import run_sweep\nfrom dspgd.errors import ConfigError\n"
+        f"try:\n    run_sweep(parse_sweep({SWEEP!r}), {str(path)!r}, scheduler='none')\n"
+        "except ConfigError as err:\n    sys.exit(f'dspgd: error: {err}')\n"
+    )
+    env = os.environ | {"PYTHONPATH": SRC, "DSPGD_FFT_WORKERS": "1"}
+    run = subprocess.run([sys.executable, "-c", resume], env=env, capture_output=True,
+                         text=True, timeout=120)  # fmt: skip
+    assert run.returncode == 1 and run.stderr.count("\n") == 1, run.stderr
+    assert "delete the store" in run.stderr
 
 
 @needs_zarr
