@@ -156,6 +156,8 @@ def _flatten(table: dict, prefix: tuple[str, ...] = ()) -> dict[tuple[str, ...],
 
 
 def _card_value(v):
+    if isinstance(v, float) and not np.isfinite(v):
+        return str(v)  # FITS headers hold no inf or NaN: their text
     if isinstance(v, (bool, int, float, str)):
         return v
     return str(v)  # lists: their Python text
