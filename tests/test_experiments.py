@@ -91,7 +91,9 @@ def test_report_names_the_mirrors_and_the_way_each_verdict_fails(paper_out):
     rows = [ln for ln in text.splitlines() if verdict.search(ln)]
     for row in rows:
         if "**holds**" not in row:
-            assert re.search(r"\*\*(partly|does not hold)\*\*: \w", row), row
+            assert re.search(
+                r"\*\*(partly|does not hold)\*\* \(3 realizations: indicative\): \w", row
+            ), row
     tally = re.search(r"Verdicts: (\d+) hold, (\d+) partly, (\d+) do not hold", text)
     assert sum(map(int, tally.groups())) == len(rows)
     assert "issue" not in text.lower() and "docs/" not in text

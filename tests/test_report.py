@@ -726,9 +726,10 @@ def test_a_folder_with_built_in_and_own_experiments(own, tmp_path):
     own_part = text.split("(`mine`)", 1)[1].split("\n## ", 1)[0]
     rows = [r for r in fig_part.splitlines() if r.startswith("| §5.2, Fig. 11(a) |")]
     assert len(rows) == len(claims) == 1
-    assert f"**{claims[0].verdict}**" in rows[0]
-    if claims[0].why:
-        assert f"**{claims[0].verdict}**: {md_cell(claims[0].why)}" in rows[0]
+    # spgd after 3 iterations is far below Strehl 0.9 on both "finer" mirrors
+    assert claims[0].verdict == "does not hold" and claims[0].why.startswith("lower: a|b ")
+    tag = " (2 realizations: indicative)"
+    assert rows[0].endswith(f"**does not hold**{tag}: {md_cell(claims[0].why)} |")
     assert "| where |" not in own_part and "| method | configuration | mirror |" in own_part
     assert_tables_whole(text)
 

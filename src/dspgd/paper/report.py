@@ -270,8 +270,8 @@ def _figure_lines(path: Path, exp: dict) -> list[str]:
 
 
 def _claim_lines(claims: list[Claim], tag: str) -> list[str]:
-    """The table of ``claims`` with their verdicts (``tag`` after each verdict); none without
-    a claim."""
+    """The table of ``claims`` with their verdicts (``tag`` after each verdict, then the way
+    it fails); none without a claim."""
     if not claims:
         return []
     lines = ["| where | the paper says | measured | verdict |", "|---|---|---|---|"]
@@ -279,7 +279,7 @@ def _claim_lines(claims: list[Claim], tag: str) -> list[str]:
         why = f": {c.why}" if c.why else ""
         cells = [c.where, c.paper, c.measured]
         lines.append(
-            "| " + " | ".join(map(md_cell, cells)) + f" | **{c.verdict}**{md_cell(why)}{tag} |"
+            "| " + " | ".join(map(md_cell, cells)) + f" | **{c.verdict}**{tag}{md_cell(why)} |"
         )
     return lines + [""]
 
