@@ -90,9 +90,8 @@ def test_method_policy_refuses_incremental_actions():
 @pytest.mark.slow
 def test_random_policy_and_baselines_reach_run_loops_strehl():
     """Known screens (episode 0 of ids 0-1 under seed 7): random commands within the stroke
-    stay far below the flat mirror's Strehl (speckle); after 40 iterations SPGD and DSPGD2-PDI reach
-    run_loop's Strehl ratios (the same numbers), well above the start."""
-    iterations = 40
+    stay far below the flat mirror's Strehl (speckle); each baseline reaches run_loop's Strehl
+    ratios (the same numbers), well above the start."""
     start = _reference(dg.SensorlessVectorEnv(2), "spgd", 0, [0, 1]).strehl[:, 0]
     env = dg.SensorlessVectorEnv(2, steps=50, strehl="peak")
     rng = np.random.default_rng(0)
@@ -101,10 +100,37 @@ def test_random_policy_and_baselines_reach_run_loops_strehl():
     # a phase of many radians over ~64 independent patches: speckle, peak ~ a few / 64
     assert np.all(out["strehl"].mean(axis=0) < 0.25 * start)
     assert np.all(out["strehl"] < 0.5 * start)
-    for method, options in (("spgd", {}), ("dspgd2-pdi", {"observe_local": True})):
+    baselines = (
+        ("spgd", 40, {}),
+        ("dspgd2-pdi", 40, {"observe_local": True}),
+        ("dspgd4", 40, {"observe_local": True}),
+        ("modal-sensorless", 8, {}),  # 39 frames an iteration
+    )
+    for method, iterations, options in baselines:
         env = dg.SensorlessVectorEnv(2, method, reset_frame=False, steps=1000, **options)
         policy = _policy_run(env, method, iterations)
         h = _reference(env, method, iterations, [0, 1])
         final = env.plant.evaluate(policy.commands)["strehl"]
         np.testing.assert_array_equal(final, h.strehl[:, -1])
         assert np.all(final > 1.4 * start), (method, final, start)
+
+
+def test_method_policy_restarts_with_the_vector_envs_episodes():
+    """Over two episodes of a vector env: the policy restarts at the autoreset, and its second
+    episode is run_loop's on the episode's realizations (ids + 2**32)."""
+    env = dg.SensorlessVectorEnv(2, "spgd", steps=6, reset_frame=False)
+    obs, _ = env.reset(seed=SEED)
+    policy = dg.MethodPolicy("spgd", env, seed=LOOP_SEED)
+    for _ in range(6 + 1 + 6):  # an episode, the autoreset step, an episode
+        obs, *_, info = env.step(policy(obs))
+    policy.finish(obs)
+    assert (info["realization"] == np.array([0, 1]) + dg.EPISODE_STRIDE).all()
+    h = _reference(env, "spgd", 3, [dg.EPISODE_STRIDE, 1 + dg.EPISODE_STRIDE])
+    np.testing.assert_array_equal(np.stack(policy.metrics, axis=1), h.metric[:, 1:])
+    np.testing.assert_array_equal(policy.commands, h.final_commands)
+    ended = dg.SensorlessVectorEnv(2, "spgd", steps=50, target=0.3, reset_frame=False)
+    obs, _ = ended.reset(seed=SEED)
+    policy = dg.MethodPolicy("spgd", ended, seed=LOOP_SEED)
+    with pytest.raises(ValueError, match="restart together"):
+        for _ in range(50):
+            obs, *_ = ended.step(policy(obs))

@@ -12,7 +12,8 @@ ratio equal ``run_loop``'s on the same seeds and realizations, bit for bit; with
 frame, the frames are one later (the same numbers on static noiseless screens).
 
 The controller starts at the first action of an episode (:meth:`MethodPolicy.reset` after
-each ``env.reset``) with the perturbation streams of ``run_loop``
+each ``env.reset``; after a vector env's episodes end, the policy restarts by itself at its
+autoreset) with the perturbation streams of ``run_loop``
 (``BatchRNG(seed, realizations, stream=Stream.LOOP)``). The environment's actions must be
 absolute; a vector env's sub-environments restart together (no ``target``).
 """
@@ -184,6 +185,18 @@ class MethodPolicy:
         numpy.ndarray, shape (B, n) or (n,), float64
             The next frame's commands (rad).
         """
+        pending = self.core.pending
+        if pending.any():  # the episodes ended: the next step restarts them
+            if not pending.all():
+                raise ValueError(
+                    f"{self.method}: sub-environments {np.flatnonzero(pending).tolist()} ended "
+                    "alone; a method policy needs the sub-environments to restart together "
+                    "(no episode.target)"
+                )
+            self.finish(observation)
+            self.reset()
+            action = np.zeros((self.core.batch, self.core.n))
+            return action if _batched(observation) else action[0]
         if self._thread is None:
             self._start()
         else:
