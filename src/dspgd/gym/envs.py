@@ -251,9 +251,10 @@ def bench_env(bench: Any, method: str | None = None, **fields: Any) -> Sensorles
     SensorlessEnv
         The environment.
     """
-    if method is None:
-        cfg = getattr(bench, "control", None)
-        method = getattr(cfg, "method", None) or "spgd"
     if isinstance(bench, str | Path):
-        bench = Path(bench)
+        from dspgd.bench.config import load_bench  # the bench extra
+
+        bench = load_bench(bench)
+    if method is None:
+        method = getattr(getattr(bench, "control", None), "method", None) or "spgd"
     return SensorlessEnv(method, bench=bench, **fields)
