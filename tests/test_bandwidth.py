@@ -92,6 +92,18 @@ def test_crossing_and_rates():
     assert rate_needed(0.0, 1.0, 0.0) == math.inf
 
 
+def test_verdict_rule():
+    from dspgd.paper.bandwidth import PAPER_BAND, verdict_text
+
+    assert PAPER_BAND == (20.0, 80.0)
+    assert verdict_text(40.0, 25.0, 60.0, False).startswith("consistent")
+    assert verdict_text(30.0, 10.0, 90.0, False).startswith("consistent")  # meets the band
+    assert "smaller" in verdict_text(8.0, 5.0, 12.0, False)
+    assert "larger" in verdict_text(200.0, 120.0, math.inf, False)  # open above, still decided
+    assert verdict_text(7.0, 5.0, math.inf, False).startswith("not decided")
+    assert verdict_text(40.0, 25.0, 60.0, True).startswith("not measurable")
+
+
 def test_integrator_theory():
     """|1 / (1 + g z^-1 / (1 - z^-1))|^2 = 1 at cos(2 pi nu) = 1 - g / 2 (d = 1)."""
     for g in (0.2, 0.5, 1.0):

@@ -32,6 +32,7 @@ from dspgd.paper.bandwidth.analysis import (
     crossing,
     rate_needed,
     verdict,
+    verdict_text,
 )
 from dspgd.paper.bandwidth.plan import DELTA_UNIT, Plan, Point, delta_grid, load_plan, study_path
 from dspgd.paper.bandwidth.plot import plot
@@ -94,5 +95,6 @@ __all__ = [
     "run_task",
     "study_path",
     "verdict",
+    "verdict_text",
     "write_report",
 ]

@@ -159,6 +159,16 @@ def _needed(plan: Plan, curves: list[dict]) -> list[dict]:
     return out
 
 
+def grid(plan: Plan, curve: dict) -> list[dict]:
+    """The ratio of one curve at every (wind speed, loop rate) of the study, read at
+    ``delta = V (1 / rate + overhead)`` (``ideal``: no overhead)."""
+    d, r = np.asarray(curve["deltas"]), np.asarray(curve["ratio"])
+    o = plan.settings["overhead_us"][curve["method"]] * 1e-6
+    return [{"wind_speed": v, "rate": f, "ideal": ratio_at(d, r, v / f),
+             "overhead": ratio_at(d, r, v * (1 / f + o))}
+            for v in plan.settings["wind_speeds"] for f in plan.settings["rates"]]  # fmt: skip
+
+
 def _fig13(plan: Plan, curves: list[dict]) -> dict:
     f = plan.settings["fig13"]
     rows = []
@@ -204,17 +214,26 @@ def verdict(plan: Plan, needed: list[dict]) -> list[dict]:
             boot = w["_boot"] / n["_boot"]
             value = w["delta_star"] / n["delta_star"] if n["delta_star"] else math.inf
         lo, hi = interval(boot)
-        if n["censored"] or w["censored"]:
-            text = "not measurable on this grid (a delta* is censored)"
-        elif hi < PAPER_BAND[0]:
-            text = f"the WFC's advantage is smaller than the paper's {PAPER_RATIO:g}"
-        elif lo > PAPER_BAND[1]:
-            text = f"the WFC's advantage is larger than the paper's {PAPER_RATIO:g}"
-        else:
-            text = f"consistent with the paper's {PAPER_RATIO:g}"
+        text = verdict_text(value, lo, hi, bool(n["censored"] or w["censored"]))
         out.append({"turbulence": turbulence, "level": level, "method": dspgd,
                     "ratio": value, "interval": [lo, hi], "verdict": text})  # fmt: skip
     return out
+
+
+def verdict_text(value: float, lo: float, hi: float, censored: bool) -> str:
+    """The verdict on a rate ratio ``value`` with 95 % interval ``[lo, hi]``: consistent
+    with the paper when the interval is finite and meets :data:`PAPER_BAND`; smaller or
+    larger when it lies wholly below or above it (an open end allowed); otherwise not
+    decided (the interval is open: some replicates are censored by the grid)."""
+    if censored:
+        return "not measurable on this grid (a delta* is censored)"
+    if hi < PAPER_BAND[0]:
+        return f"the WFC's advantage is smaller than the paper's {PAPER_RATIO:g}"
+    if lo > PAPER_BAND[1]:
+        return f"the WFC's advantage is larger than the paper's {PAPER_RATIO:g}"
+    if math.isfinite(lo) and math.isfinite(hi) and lo > 0:
+        return f"consistent with the paper's {PAPER_RATIO:g}"
+    return f"not decided: the interval is open (point estimate {value:.3g})"
 
 
 def rejection_table(plan: Plan, curves: list[dict], wind: float = 1.0) -> list[dict]:
@@ -250,6 +269,8 @@ def rejection_table(plan: Plan, curves: list[dict], wind: float = 1.0) -> list[d
 def analyse(plan: Plan, out: Path) -> dict:
     """Every number of the report (JSON-ready)."""
     curves = _curves(plan, out)
+    for c in curves:
+        c["grid"] = grid(plan, c)
     needed = _needed(plan, curves)
     fig13 = _fig13(plan, curves)
     results = {

@@ -35,13 +35,21 @@ def plot(results: dict, path: Path, latency: int = 0) -> Path:
     axes[0][0].legend(fontsize=7, loc="upper left")
     fig.suptitle(
         f"Rate needed{' (quick)' if results['quick'] else ''}: solid no overhead, "
-        f"dashed with overhead; latency {latency}; star: Fig. 13",
+        f"dashed with overhead; latency {latency}; star: Fig. 13 "
+        "(a curve below it holds the level there)",
         fontsize=10,
     )
     write_with(path, lambda tmp: fig.savefig(tmp, format=path.suffix.lstrip("."), dpi=110),
                root=path.parent)  # fmt: skip
     plt.close(fig)
     return path
+
+
+def _lowest(results: dict) -> float:
+    """The smallest finite rate of the figure, or the study's smallest rate."""
+    rates = [r[k] for n in results["needed"] for r in n["rates"] for k in ("ideal", "overhead")]
+    finite = [v for v in rates if math.isfinite(v) and v > 0]
+    return min([min(results["rates"]), *finite])
 
 
 def _panel(ax: Any, results: dict, turbulence: str, level: float, latency: int,
@@ -66,7 +74,7 @@ def _panel(ax: Any, results: dict, turbulence: str, level: float, latency: int,
     ax.set_yscale("log")
     winds = results["wind_speeds"]
     ax.set_xlim(min(winds) / 1.3, max(winds) * 1.3)
-    ax.set_ylim(min(results["rates"]) / 4, max(results["rates"]) * 4)
+    ax.set_ylim(_lowest(results) / 2, max(results["rates"]) * 4)
     ax.set_xlabel("wind speed (m/s)")
     ax.set_ylabel("frames per second needed")
     ax.set_title(f"{turbulence}, {100 * level:.0f} % of the fitting limit", fontsize=9)

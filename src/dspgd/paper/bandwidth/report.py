@@ -25,6 +25,8 @@ def rate_text(value: float, censored: str | None, bound: float) -> str:
 def _k(value: float) -> str:
     if math.isinf(value):
         return "inf"
+    if value >= 1e6:
+        return f"{value / 1e6:.3g} M"
     return f"{value / 1e3:.3g} k" if value >= 1e3 else f"{value:.3g}"
 
 
@@ -93,6 +95,7 @@ def report_text(results: dict) -> str:
                 out += [f"## {turbulence}: {100 * level:.0f} % of the fitting limit, "
                         f"latency {latency}", ""]  # fmt: skip
                 out += _needed_table(results, turbulence, level, latency) + [""]
+        out += _strehl_table(results, turbulence, 0)
     out += _fig13_text(results) + _verdict_text(results) + _rejection_text(results)
     c = results["cost"]
     out += [
@@ -157,8 +160,9 @@ def _rejection_text(results: dict) -> list[str]:
         "## Rejection bandwidth on one-layer frozen flow (1 m/s, latency 0)",
         "",
         "0 dB crossing of PSD(residual) / PSD(open loop) per Noll mode, in Hz at the loop "
-        "rate (n/a: below 0 dB up to the iteration Nyquist frequency); WFC theory: the "
-        "classical integrator at its gain, d = 1.",
+        "rate (n/a: below 0 dB up to the iteration Nyquist frequency; none: at or above "
+        "0 dB at the lowest frequency, no rejection); WFC theory: the classical integrator "
+        "at its gain, d = 1.",
         "",
         "| method | rate (frames/s) | "
         + " | ".join(f"Z{m} (Hz)" for m in modes)
@@ -166,12 +170,47 @@ def _rejection_text(results: dict) -> list[str]:
         "|" + "---|" * (len(modes) + 3),
     ]
     for r in rows:
-        cells = [("n/a" if math.isnan(r["modes"][m]["hz"]) else f"{r['modes'][m]['hz']:.3g}")
-                 for m in modes]  # fmt: skip
+        cells = [_hz(r["modes"][m]["hz"]) for m in modes]
         th = f"{r['theory']['hz']:.3g}" if "theory" in r else ""
         out.append(
             f"| {_label(r['method'])} | {_k(r['rate'])} | " + " | ".join(cells) + f" | {th} |"
         )
+    return out + [""]
+
+
+def _hz(value: float) -> str:
+    if math.isnan(value):
+        return "n/a"
+    return "none" if value == 0 else f"{value:.3g}"
+
+
+def _strehl_table(results: dict, turbulence: str, latency: int) -> list[str]:
+    """Steady-state Strehl (mean over screens and window, +- its spread over screens) per
+    method and displacement; ``~``: not settled."""
+    curves = [c for c in results["curves"]
+              if (c["turbulence"], c["latency"]) == (turbulence, latency)]  # fmt: skip
+    shown = list(results["methods"]) + ([results["best_beyond"]] if results["best_beyond"] else [])
+    curves = [c for c in curves if c["method"] in shown]
+    if not curves:
+        return []
+    deltas = curves[0]["deltas"]
+    out = [
+        f"### {turbulence}: steady-state Strehl, latency {latency}",
+        "",
+        "Mean true Strehl +- its standard deviation over screens; last row: the "
+        "instantaneous fitting limit of the 8 x 8 mirror; `~`: not settled.",
+        "",
+        "| method | " + " | ".join(f"{1e3 * d:.3g} mm" for d in deltas) + " |",
+        "|" + "---|" * (len(deltas) + 1),
+    ]
+    for c in curves:
+        cells = [
+            f"{'~' if not ok else ''}{m:.3f} +- {sd:.3f}"
+            for m, sd, ok in zip(c["strehl"], c["strehl_sd"], c["settled"], strict=True)
+        ]
+        out.append(f"| {_label(c['method'])} | " + " | ".join(cells) + " |")
+    limit = next((c for c in curves if c["method"] != "wfc"), curves[0])["limit"]
+    out.append("| fitting limit | " + " | ".join(f"{v:.3f}" for v in limit) + " |")
     return out + [""]
 
 
