@@ -32,6 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from dspgd.errors import ConfigError
+from dspgd.files import write_with
 
 
 @dataclass
@@ -92,9 +93,12 @@ class Calibration:
             meta["grid"] = {k: v for k, v in self.grid.items() if k != "valid"}
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npz")
-        np.savez(tmp, metadata=np.array(json.dumps(meta)), **arrays)
-        tmp.replace(path)
+
+        def save(tmp: Path) -> None:
+            with open(tmp, "wb") as f:  # a file object: np.savez adds .npz to a bare path
+                np.savez(f, metadata=np.array(json.dumps(meta)), **arrays)
+
+        write_with(path, save)
 
     @classmethod
     def load(cls, path: str | Path) -> Calibration:

@@ -34,6 +34,7 @@ from dspgd.bench.plant import BenchPlant, PDILocal, ShackHartmannLocal
 from dspgd.bench.runlog import LastRecord, RunLog, last_commands, save_fits
 from dspgd.bench.safety import Watchdog
 from dspgd.errors import ConfigError, DeviceLost, SafetyError
+from dspgd.files import write_with
 from dspgd.random import BatchRNG, Stream
 
 LOG_NAME = "run.nc"
@@ -320,7 +321,12 @@ def save_commands(out: Path, name: str, plant: BenchPlant, u: np.ndarray, header
     header : dict
         FITS header cards.
     """
-    np.save(out / f"{name}.npy", u)
+
+    def save(tmp: Path) -> None:
+        with open(tmp, "wb") as f:  # a file object: np.save adds .npy to a bare path
+            np.save(f, u)
+
+    write_with(out / f"{name}.npy", save, root=out)
     c, _ = plant.units.clip(u)
     save_fits(out / f"{name}.fits", u, plant.units.to_device(c), header)
 

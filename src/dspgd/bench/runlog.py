@@ -19,6 +19,8 @@ from typing import NamedTuple
 import netCDF4
 import numpy as np
 
+from dspgd.files import check_path, write_with
+
 
 class RunLog:
     """A NetCDF run log (create, or append with ``resume``).
@@ -45,7 +47,7 @@ class RunLog:
         attrs: dict,
         resume: bool = False,
     ) -> None:
-        self.path = Path(path)
+        self.path = check_path(Path(path))  # the log is streamed: never through a link
         if resume:
             self.ds = netCDF4.Dataset(self.path, "a")
             if self.ds.dimensions["actuator"].size != n_commands:
@@ -196,7 +198,4 @@ def save_fits(path: str | Path, commands: np.ndarray, pattern: np.ndarray, heade
         primary.header[key[:8].upper()] = value
     pat = fits.ImageHDU(np.asarray(pattern, np.float64), name="PATTERN")
     pat.header["BUNIT"] = "device units"
-    path = Path(path)
-    tmp = path.with_suffix(".tmp.fits")
-    fits.HDUList([primary, pat]).writeto(tmp, overwrite=True)
-    tmp.replace(path)
+    write_with(Path(path), lambda tmp: fits.HDUList([primary, pat]).writeto(tmp, overwrite=True))
