@@ -173,7 +173,9 @@ def test_preflight_names_every_planted_link(tmp_path, name):
     assert "\n" not in str(err.value) and victim.read_text() == "precious\n"
 
 
-@pytest.mark.parametrize("name", ["tiny.nc", "tiny.parts", "tiny.lock", "tiny.resolved.toml"])
+@pytest.mark.parametrize(
+    "name", ["tiny.nc", "tiny.parts", "tiny.lock", "tiny.resolved.toml", "tiny.png", "REPORT.md"]
+)
 def test_a_run_never_writes_through_a_link(finished, tmp_path, capsys, name):
     victim = tmp_path / "victim.nc"  # a results file of another run: REPORT.md may read it
     victim.write_bytes((finished / "tiny.nc").read_bytes())
@@ -193,6 +195,19 @@ def test_a_run_never_writes_through_a_link(finished, tmp_path, capsys, name):
     assert victim.read_bytes() == before
     assert not (tmp_path / "elsewhere").exists() or not any((tmp_path / "elsewhere").iterdir())
     assert not (out / "tiny.parts").is_dir() or (out / "tiny.parts").is_symlink()
+
+
+def test_a_rerun_with_another_config_leaves_no_old_figure(tmp_path, capsys):
+    cfg = tmp_path / "tiny.toml"
+    out = tmp_path / "out"
+    both = TINY.replace('name = "tiny"', 'name = "tiny"\nfigure_x = ["iteration", "frames"]')
+    cfg.write_text(both)
+    assert main(["run", str(cfg), "-o", str(out), "-q", "--no-progress"]) == 0
+    assert (out / "tiny.png").is_file() and (out / "tiny-frames.png").is_file()
+    cfg.write_text(TINY.replace("iterations = 2", "iterations = 3"))  # one abscissa only
+    assert main(["run", str(cfg), "-o", str(out), "-q", "--no-progress"]) == 0
+    assert (out / "tiny.png").is_file() and not (out / "tiny-frames.png").exists()
+    assert "tiny-frames" not in (out / "REPORT.md").read_text()
 
 
 def test_stale_figures_of_the_same_name_are_removed(tmp_path):

@@ -18,9 +18,10 @@ import numpy as np
 from dspgd.study.console import warn
 
 
-def preflight(resolved: list[dict], out: Path) -> None:
-    """Checks before any work: names, the output folder, stray files that REPORT.md would
-    read, and configs named like a built-in experiment but holding another study."""
+def preflight(resolved: list[dict], out: Path, fmt: str = "png", x_axis: str | None = None) -> None:
+    """Checks before any work: names, the output folder, links planted at any name the run
+    writes, stray files that REPORT.md would read, and configs named like a built-in
+    experiment but holding another study."""
     from dspgd.cli.options import check_path
     from dspgd.config.names import check_name
     from dspgd.errors import ConfigError
@@ -33,6 +34,9 @@ def preflight(resolved: list[dict], out: Path) -> None:
     for cfg in resolved:
         _check_builtin_name(cfg)
     check_writable_folder(out, "-o")
+    from dspgd.study.experiment import preflight_outputs
+
+    preflight_outputs(resolved, out, fmt=fmt, x_axis=x_axis)
     _check_results_files(out)
 
 
@@ -94,6 +98,7 @@ class Finisher:
 
     def __call__(self, cfg: dict, ds, t: float) -> None:
         from dspgd.paper.figures import FigureTooLarge, plot_experiment
+        from dspgd.study.experiment import figure_names, remove_stale_figures
         from dspgd.study.integrity import write_error
 
         out, fmt = self.args.outdir, self.args.format
@@ -101,8 +106,9 @@ class Finisher:
         axes = cfg["experiment"]["figure_x"]
         if self.args.x_axis is not None:
             axes = [self.args.x_axis] + [a for a in axes if a != self.args.x_axis]
-        for k, axis in enumerate(axes):
-            figure = out / (f"{name}.{fmt}" if k == 0 else f"{name}-{axis}.{fmt}")
+        written = []
+        for axis, file in zip(axes, figure_names(cfg, fmt, self.args.x_axis), strict=True):
+            figure = out / file
             try:
                 plot_experiment(ds, figure, format=fmt, x=axis)
             except FigureTooLarge as err:  # e.g. 3000 panels: skipped, said in one line
@@ -111,6 +117,9 @@ class Finisher:
             except OSError as err:
                 kept = f"the results {out / (name + '.nc')} are kept"
                 raise write_error(figure, err, kept) from None
+            written.append(file)
+        # a rerun under this name with another config (or a skipped figure) leaves no old one
+        remove_stale_figures(out, name, written)
         self.log(f"{name}: wrote {out / (name + '.nc')} and .{fmt} "
                  f"({time.perf_counter() - t:.1f} s)")  # fmt: skip
         self.peaks.extend(point_peaks(ds, name))
@@ -174,7 +183,7 @@ def run_configs(configs: list[tuple[str, Path]], args: argparse.Namespace, t0: f
 
     resolved = [load_config(path, overrides_of(args)) for _, path in configs]
     out = args.outdir
-    preflight(resolved, out)
+    preflight(resolved, out, fmt=args.format, x_axis=args.x_axis)
     log = Console(quiet=args.quiet)
     finish = Finisher(args, log)
     for batch in batches(resolved, args):

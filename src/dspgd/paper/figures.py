@@ -30,6 +30,7 @@ import numpy as np
 import xarray as xr
 
 from dspgd._compat import tomllib
+from dspgd.files import write_with
 from dspgd.methods import get_method, method_names
 from dspgd.study.experiment import has_steps
 
@@ -202,11 +203,13 @@ def plot_experiment(
         title = title[: MAX_TITLE - 3] + "..."
     fig.suptitle(title, fontsize=10, wrap=True)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(
-        path, format=fmt, dpi=dpi or FORMATS[fmt], bbox_inches="tight", pad_inches=0.12,
-        facecolor="white",
-    )  # fmt: skip
-    plt.close(fig)
+    try:  # whole, never through a link planted at the figure's name
+        write_with(path, lambda tmp: fig.savefig(
+            tmp, format=fmt, dpi=dpi or FORMATS[fmt], bbox_inches="tight", pad_inches=0.12,
+            facecolor="white",
+        ), root=path.parent)  # fmt: skip
+    finally:
+        plt.close(fig)
     return path
 
 

@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from dspgd.files import write_with
+
 
 def plot(results: dict, path: Path) -> Path:
     """Log-log plot of the median K (with intervals and fitted lines) per method: the
@@ -36,8 +38,11 @@ def plot(results: dict, path: Path) -> Path:
         "open triangles = censored at the budget",
         fontsize=10,
     )
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    fmt = Path(path).suffix.lstrip(".") or "png"
+    try:  # whole, never through a link planted at the figure's name
+        write_with(path, lambda tmp: fig.savefig(tmp, format=fmt, dpi=110))
+    finally:
+        plt.close(fig)
     return path
 
 
