@@ -381,6 +381,28 @@ def parse_sweep(
     for key in axes_raw:
         _check_axis_key(key, keys)
         _check_axis_values(key, axes_raw[key])
+    _merge_experiment(exp, settings, axes_raw)
+
+    base = check_sections(raw)
+    _check_size(base, axes_raw, max_points)
+    base["overrides"] = check_overrides(raw.get("overrides", {}), base["experiment"]["methods"])
+    for method, changes in base["overrides"].items():
+        for key in changes:
+            if key in axes_raw:
+                raise _fail(
+                    f"overrides.{method}.{key}",
+                    changes[key],
+                    "is also a sweep axis (the override would replace the axis value)",
+                )
+    axes_t = _axes(base, axes_raw)
+    realizations = base["experiment"]["realizations"]
+    points = _grid(base, axes_t)
+    return Sweep(base, axes_t, realizations, settings["chunk"], settings["retries"], points)
+
+
+def _merge_experiment(exp: dict, settings: dict, axes_raw: dict) -> None:
+    """Fold the sweep's method axis and realizations into ``[experiment]`` (each given in one
+    place only), and refuse residual maps (a sweep stores none)."""
     if "method" in axes_raw:
         methods = axes_raw["method"]
         for m in methods:
@@ -406,17 +428,10 @@ def parse_sweep(
         )
     exp["residual_maps"] = 0
 
-    base = check_sections(raw)
-    _check_size(base, axes_raw, max_points)
-    base["overrides"] = check_overrides(raw.get("overrides", {}), base["experiment"]["methods"])
-    for method, changes in base["overrides"].items():
-        for key in changes:
-            if key in axes_raw:
-                raise _fail(
-                    f"overrides.{method}.{key}",
-                    changes[key],
-                    "is also a sweep axis (the override would replace the axis value)",
-                )
+
+def _axes(base: dict, axes_raw: dict) -> tuple[Axis, ...]:
+    """The grid's axes, each value checked as the config would take it (method first, unless
+    the methods are an axis of their own)."""
     axes = [Axis("method", tuple(base["experiment"]["methods"]))]
     if "method" in axes_raw:
         axes = []
@@ -431,10 +446,7 @@ def parse_sweep(
         if len(set(clean)) != len(clean):
             raise _fail(f"sweep.axes.{key}", values, "lists a value twice")
         axes.append(Axis(key, tuple(clean)))
-    axes_t = tuple(axes)
-    realizations = base["experiment"]["realizations"]
-    points = _grid(base, axes_t)
-    return Sweep(base, axes_t, realizations, settings["chunk"], settings["retries"], points)
+    return tuple(axes)
 
 
 def _check_size(base: dict, axes_raw: dict, max_points: int | None) -> None:
