@@ -17,3 +17,5 @@ python:
         - sweep
         - fits
         - peers
+        - gym
+        - bench

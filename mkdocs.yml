@@ -27,11 +27,13 @@ nav:
       - "3. A paper figure, read with xarray": tutorials/paper_figure.py
       - "4. A parameter study on Dask": tutorials/dask_sweep.py
       - "5. Choosing gains with tune_gains": tutorials/tune_gains.py
+      - "6. Training a policy in the Gymnasium environment": tutorials/gym_policy.py
   - User guide:
       - Experiments and results: experiments.md
       - Parameter studies: sweeps.md
       - "Scaling study (beyond the paper)": scaling.md
       - The lab bench: bench.md
+      - Gymnasium environments: gym.md
       - Reliability: reliability.md
       - Methods: methods.md
       - Physics: physics.md

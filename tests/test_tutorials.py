@@ -14,8 +14,12 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 TUTORIALS = sorted((ROOT / "docs" / "tutorials").glob("*.py"))
 #: the ones that run a paper experiment or a Dask cluster (> 10 s on 2 cores)
-SLOW = {"paper_figure", "dask_sweep"}
-NEEDS = {"hcipy_users": ("hcipy",), "dask_sweep": ("distributed", "zarr")}
+SLOW = {"paper_figure", "dask_sweep", "gym_policy"}
+NEEDS = {
+    "hcipy_users": ("hcipy",),
+    "dask_sweep": ("distributed", "zarr"),
+    "gym_policy": ("gymnasium", "cma", "microscope", "Pyro4"),
+}
 
 
 def test_the_six_tutorials_are_there():
