@@ -154,8 +154,9 @@ def aberration(
         return ModalProcess(model, model.basis(pupil), setup.seed, realizations)
     layers = [(1.0, 1.0, 0.0)] if turbulence == "frozen-1" else list(setup.layers)
     flows = []
-    for i, (weight, factor, direction) in enumerate(layers):
-        rng = BatchRNG(setup.seed, realizations, stream=int(Stream.SCREENS) + 1 + i)
+    # the layers draw in turn from each realization's screen stream (batch-invariant)
+    rng = BatchRNG(setup.seed, realizations, stream=Stream.SCREENS)
+    for weight, factor, direction in layers:
         flows.append(
             FrozenFlow(
                 pupil, setup.d_over_r0 * weight ** (3 / 5), wind * factor, REFERENCE_RATE,

@@ -31,7 +31,7 @@ from dspgd.paper.bandwidth.simulate import Setup, run_point
 from dspgd.study.lock import StoreLock
 
 #: Format tag of the task files (bumped when their content changes meaning).
-FORMAT = "dspgd-bandwidth-1"
+FORMAT = "dspgd-bandwidth-2"
 
 
 def task_path(out: Path, point: Point, chunk: int) -> Path:
