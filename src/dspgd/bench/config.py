@@ -219,7 +219,7 @@ class ControlSection:
 
     method: str = parameter("spgd", kind="str", choices=BENCH_METHODS, help="controller")
     iterations: int = parameter(100, kind="int", minimum=1, help="controller iterations")
-    gains: dict = table(kind="float", help="gains of the method (defaults: docs/methods.md)")
+    gains: dict = table(kind="float", help="gains of the method (defaults: dspgd methods)")
 
     def __post_init__(self) -> None:
         check_section(self)

@@ -195,7 +195,7 @@ def check_memory(method: str, cfg: dict, system: System, where: str = "") -> Non
         key, value = "experiment.realizations", cfg["experiment"]["realizations"]
     raise ConfigError(
         f"{where}{key} = {value!r}: {method} needs about {need / 1e9:.3g} GB at peak, above "
-        f"the limit of {limit / 1e9:.3g} GB ({source}; docs/experiments.md)"
+        f"the limit of {limit / 1e9:.3g} GB ({source}; the Experiments page of the docs)"
     )
 
 
