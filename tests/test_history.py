@@ -69,3 +69,26 @@ def test_plot_draws_the_mean_and_a_band(history, tmp_path):
 def test_plot_rejects_unknown_quantity(history):
     with pytest.raises(ValueError, match="quantity = 'nope'"):
         history.plot("nope")
+
+
+@pytest.mark.parametrize("quantity", ["strehl", "fitting_limit_now", "residual_rms"])
+def test_plot_keeps_its_labels_inside_the_figure(quantity):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    b, n = 3, 5
+    rng = np.random.default_rng(0)
+    h = History(
+        strehl=rng.uniform(0.2, 0.9, (b, n + 1)), strehl_on_axis=rng.uniform(0.2, 0.9, (b, n + 1)),
+        metric=rng.uniform(0.2, 0.9, (b, n + 1)), residual_rms=rng.uniform(0.1, 1, (b, n + 1)),
+        eta=np.full((b, n + 1), np.nan), eta_step=np.full((b, n + 1), np.nan),
+        frames=np.arange(n + 1) * 2, fitting_limit_now=rng.uniform(0.8, 0.9, (b, n + 1)),
+    )  # fmt: skip
+    ax = h.plot(quantity)
+    fig = ax.figure
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    for label in (ax.yaxis.label, ax.xaxis.label):
+        box = label.get_window_extent(renderer)
+        assert box.y0 >= fig.bbox.y0 - 0.5 and box.y1 <= fig.bbox.y1 + 0.5, quantity
+        assert box.x0 >= fig.bbox.x0 - 0.5 and box.x1 <= fig.bbox.x1 + 0.5, quantity

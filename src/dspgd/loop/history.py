@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -284,9 +285,17 @@ class History:
         meta = _attrs(quantity)
         unit = meta.get("units", "1")
         ax.set_xlabel("sensor frames" if x == "frames" else "iteration")
-        ax.set_ylabel(meta.get("long_name", quantity) + ("" if unit == "1" else f" ({unit})"))
+        ylabel = meta.get("long_name", quantity) + ("" if unit == "1" else f" ({unit})")
+        # wrapped to the axes' height, so that a long name is never clipped
+        ax.set_ylabel(textwrap.fill(ylabel, width=_label_width(ax)), fontsize=9)
         if quantity.startswith("strehl"):
             ax.set_ylim(0, 1)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
         return ax
+
+
+def _label_width(ax) -> int:
+    """Characters of a 9-point y-label line that fit along the height of ``ax``."""
+    height_in = ax.get_position().height * ax.figure.get_figheight()
+    return max(12, int(height_in * 72 / (9 * 0.6)) - 2)  # ~0.6 em per character
