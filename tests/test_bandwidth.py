@@ -117,6 +117,20 @@ def test_integrator_theory():
     assert integrator_crossing(0.5, 2) < integrator_crossing(0.5, 1)
 
 
+def test_crossing_0db_reads_the_integrators_crossing():
+    """The study's 0 dB reading (quarter-octave bands, log-log interpolation) on the
+    integrator's own rejection: within 3 % of the exact crossing; a loop that never rejects
+    reads 0 and one below 0 dB everywhere reads NaN."""
+    from dspgd.paper.bandwidth import crossing_0db
+
+    nu = np.arange(1, 513) / 1024
+    for g in (0.3, 0.5):
+        got = crossing_0db(nu, integrator_rejection(nu, g))
+        assert got == pytest.approx(integrator_crossing(g), rel=0.03)
+    assert crossing_0db(nu, np.full(nu.size, 2.0)) == 0.0
+    assert math.isnan(crossing_0db(nu, np.full(nu.size, 0.5)))
+
+
 def test_plant_depends_on_wind_over_rate_only():
     """The study's grid in delta = V / f: (V, f) and (2 V, 2 f) give the same turbulence."""
     pupil = Pupil(n_pix=32, diameter=0.8)

@@ -34,9 +34,8 @@ def plot(results: dict, path: Path, latency: int = 0) -> Path:
             _panel(axes[i][j], results, turbulence, level, latency, colors)
     axes[0][0].legend(fontsize=7, loc="upper left")
     fig.suptitle(
-        f"Rate needed{' (quick)' if results['quick'] else ''}: solid no overhead, "
-        f"dashed with overhead; latency {latency}; star: Fig. 13 "
-        "(a curve below it holds the level there)",
+        f"Rate needed{' (quick)' if results['quick'] else ''}, latency {latency}: solid "
+        "without overhead, dashed with it\nstar: Fig. 13 (a curve below it holds the level)",
         fontsize=10,
     )
     write_with(path, lambda tmp: fig.savefig(tmp, format=path.suffix.lstrip("."), dpi=110),
