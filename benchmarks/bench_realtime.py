@@ -14,19 +14,21 @@ interferogram of 8 px per region), replayed in a cycle of 8.
 
 Three paths:
 
-``compiled``
-    The compiled kernels end to end (:mod:`dspgd._jit`): controllers in preallocated buffers,
-    :func:`dspgd.optics._kernels.device_pattern_into`, and the frame metrics of
-    :mod:`dspgd.sensors._kernels` read straight from the raw frame (ROI and background in
-    the same pass), in :class:`KernelFramePlant`: the frame of
-    :class:`dspgd.bench.plant.BenchPlant` with its image metrics on the kernels.
 ``bench``
-    :class:`dspgd.bench.plant.BenchPlant` as it is (numpy image pipeline and metrics,
-    watchdog), the same replay frames through :class:`~dspgd.bench.devices.CallableCamera`.
+    :class:`dspgd.bench.plant.BenchPlant` itself, on the replay frames through
+    :class:`~dspgd.bench.devices.CallableCamera` (no device layer): the compiled kernels
+    (:mod:`dspgd._jit`) unless ``DSPGD_KERNELS=numpy`` is set, with a background, a
+    saturation level and the frozen-frame check, as on a bench.
+``kernels``
+    The kernels alone in :class:`KernelFramePlant`: what ``bench`` does per frame without
+    its bookkeeping (watchdog, latency record, the reading's checks): the floor the Python
+    layer leaves.
 ``microscope``
     ``bench`` with the replay devices as python-microscope devices
     (:class:`dspgd.bench.replay.ReplayCamera`, :class:`~dspgd.bench.replay.ReplayMirror`):
-    the device layer's hand-over (fetch and dispatch threads) included. SPGD only.
+    the device layer's hand-over (its fetch and dispatch threads) included. SPGD only.
+
+Run it once more with ``DSPGD_KERNELS=numpy`` for the numpy reference of ``bench``.
 
 It also reports the kernels' start-up: the first call of every kernel in a fresh process with
 an empty numba cache (compile) and with the cache written by the first (load).
@@ -45,9 +47,16 @@ import time
 import numpy as np
 from threadpoolctl import threadpool_limits
 
+from dspgd import _jit
 from dspgd.bench import methods as bench_methods
 from dspgd.bench.devices import CallableCamera, CallableMirror, MicroscopeCamera, MicroscopeMirror
-from dspgd.bench.images import FocalMetric, LensletGrid, PDIImage, ShackHartmannImage
+from dspgd.bench.images import (
+    FocalMetric,
+    ImagePipeline,
+    LensletGrid,
+    PDIImage,
+    ShackHartmannImage,
+)
 from dspgd.bench.plant import BenchPlant, PDILocal, ShackHartmannLocal
 from dspgd.bench.replay import ReplayCamera, ReplayFrames, ReplayMirror
 from dspgd.bench.safety import CommandUnits, Watchdog
@@ -223,9 +232,12 @@ def bench_plant(method: str, n: int, rng, microscope: bool = False) -> BenchPlan
         mirror, camera = CallableMirror(lambda p: None, n_act), CallableCamera(focal.grabber())
     if wfs is not None:
         wcam = CallableCamera(wfs.grabber(), "wfs")
+    bg = np.full((ROI, ROI), 150.0, np.float32)
     return BenchPlant(
-        mirror, camera, CommandUnits(n_act, 0.1, 0.5), FocalMetric("strehl"), wfs=wcam,
-        local=local, local_to_command=reg, watchdog=Watchdog(check_frozen=False),
+        mirror, camera, CommandUnits(n_act, 0.1, 0.5), FocalMetric("strehl"),
+        camera_pipeline=ImagePipeline(None, bg, 65000), wfs=wcam,
+        wfs_pipeline=ImagePipeline(None, None, 65000), local=local, local_to_command=reg,
+        watchdog=Watchdog(),
     )  # fmt: skip
 
 
@@ -305,23 +317,30 @@ def main() -> int:
     ap.add_argument("--iterations", type=int, default=2000)
     ap.add_argument("--sizes", type=int, nargs="+", default=[8, 16, 32])
     ap.add_argument("--methods", nargs="+", default=list(METHODS))
-    ap.add_argument("--no-bench", action="store_true", help="skip the BenchPlant path")
+    ap.add_argument("--kernels-only", action="store_true", help="only the kernels path")
     ap.add_argument("--json", help="write the numbers here")
     args = ap.parse_args()
-    results: dict = {"load": os.getloadavg(), "startup": startup(), "loops": []}
-    s = results["startup"]
-    print(f"kernels start-up: {s['compile_s']:.2f} s compiling, {s['cached_s']:.2f} s cached")
+    results: dict = {"load": os.getloadavg(), "kernels": _jit.backend(), "loops": []}
+    print(f"kernels: {_jit.backend()}")
+    if _jit.ENABLED:
+        s = results["startup"] = startup()
+        print(
+            f"kernels' start-up (import + first calls): {s['compile_s']:.2f} s compiling, "
+            f"{s['cached_s']:.2f} s from the cache (import alone {s['cached_import_s']:.2f} s)"
+        )
     print(f"{'method':12s}{'N':>4s}{'path':>12s}{'median us':>11s}{'p99 us':>9s}{'rate Hz':>10s}")
     for method in args.methods:
         for n in args.sizes:
-            paths = [("compiled", compiled_plant)]
-            if not args.no_bench:
-                paths.append(("bench", bench_plant))
-            if not args.no_bench and method == "spgd" and n == args.sizes[0]:
+            paths = [("bench", bench_plant)]
+            if _jit.ENABLED and not args.kernels_only:
+                paths.append(("kernels", compiled_plant))
+            elif _jit.ENABLED:
+                paths = [("kernels", compiled_plant)]
+            if not args.kernels_only and method == "spgd" and n == args.sizes[0]:
                 paths.append(("microscope", lambda m, n, r: bench_plant(m, n, r, True)))
             for label, make in paths:
                 plant = make(method, n, np.random.default_rng(n))
-                iters = args.iterations if label == "compiled" else max(args.iterations // 10, 50)
+                iters = args.iterations if label != "microscope" else max(args.iterations // 10, 50)
                 row = time_loop(plant, method, iters)
                 if label == "microscope":
                     plant.camera.close()

@@ -348,3 +348,14 @@ def test_a_bad_switch_value_names_itself():
     res = _run({"DSPGD_KERNELS": "fortran"})
     assert res.returncode != 0
     assert "DSPGD_KERNELS='fortran'" in res.stderr and "numba, numpy" in res.stderr
+
+
+@pytest.mark.parametrize("level", [-3.0, 0.0, 900.0, 900.5, 999.0, 70000.0])
+@pytest.mark.parametrize("dtype", [np.uint16, np.int32, np.float32])
+def test_saturated_fraction_of_raw_frames_is_the_pipelines(level, dtype):
+    from dspgd.bench import raw_frames
+
+    raw = (np.random.default_rng(6).random((40, 50)) * 1000).astype(dtype)
+    raw[3, 4] = 900
+    pipe = ImagePipeline((2, 3, 30, 40), None, level)
+    assert raw_frames.saturated(pipe, raw) == pipe.process(raw)[1]

@@ -29,6 +29,7 @@ from dspgd.bench.safety import CommandUnits, Watchdog
 from dspgd.errors import SafetyError
 from dspgd.optics._kernels import device_pattern_into
 from dspgd.plant.protocol import Reading
+from dspgd.sensors import _kernels as sk
 
 
 class PDILocal:
@@ -390,7 +391,7 @@ class BenchPlant:
             wraw, wstamp = self.wfs.grab()
             local, cent, wsat = self.local.evaluate_raw(wraw, self.wfs_pipeline)
             self.watchdog.check(self.wfs.name, wraw, wstamp, wsat)
-            if not np.all(np.isfinite(local)):
+            if not (sk.all_finite(local) if _jit.ENABLED else np.all(np.isfinite(local))):
                 raise SafetyError(
                     f"{self.wfs.name}: {np.count_nonzero(~np.isfinite(local))} local metrics are "
                     "not finite (a frame with no light on the sensor)"

@@ -102,7 +102,13 @@ def saturated(pipeline, raw: np.ndarray) -> float:
     if pipeline.saturation is None:
         return 0.0
     cut = pipeline.crop(raw)
-    return sk.count_at_or_above(cut, pipeline.saturation) / cut.size
+    threshold = pipeline.saturation
+    if cut.dtype.kind in "ui":  # an integer frame: the level as the smallest count at or above it
+        top = np.iinfo(cut.dtype).max
+        if threshold > top:
+            return 0.0
+        threshold = cut.dtype.type(max(np.ceil(threshold), np.iinfo(cut.dtype).min))
+    return sk.count_at_or_above(cut, threshold) / cut.size
 
 
 def focal_metric(metric, raw: np.ndarray, pipeline) -> tuple[float, float]:

@@ -6,7 +6,8 @@ the saturated pixels counted, and the metric accumulated in float64:
 
 * :func:`focal_metric` -- the far-field metrics J1-J4 of a focal-plane camera ROI (the
   definitions of :mod:`dspgd.optics.far_field` on camera pixels);
-* :func:`shack_hartmann_into` -- the lenslet gather, the thresholded centre of gravity
+* :func:`shack_hartmann_into` (:func:`cell_sweep`, :func:`spot_metrics_into`) -- the lenslet
+  gather, the thresholded centre of gravity
   (:func:`dspgd.sensors.centroids.centre_of_gravity`), ``S_r`` (Eq. 18) and the
   per-subaperture ``J2`` (:func:`dspgd.sensors.centroids.spot_sharpness`);
 * :func:`block_means_into` -- the block means of a PDI interferogram (the region map of
@@ -21,6 +22,8 @@ numpy path to float32 rounding and with a float64 evaluation of the same formula
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 
@@ -102,75 +105,88 @@ def focal_metric(raw, y0, x0, h, w, bg, saturation, code, x, y, inside, referenc
     return out[0]
 
 
-@jit_sums
-def _spot_peaks(raw, bg, n, size, work):
-    """``work[5]``: the maximum of each of the ``n x n`` cells (see :func:`_cell_sweep`)."""
-    has_bg = bg.size > 0
-    work[5, :] = -np.inf
-    for y in range(n * size):
-        row = (y // size) * n
-        for c in range(n):
-            peak = np.float32(-np.inf)
-            for b in range(size):
-                v = np.float32(raw[y, c * size + b])
-                if has_bg:
-                    v = v - bg[y, c * size + b]
-                peak = max(peak, v)
-            work[5, row + c] = max(work[5, row + c], np.float64(peak))
+@functools.cache
+def cell_sweep(size: int):
+    """The per-cell sums of ``n x n`` lenslet cells of ``size`` pixels, compiled for that
+    ``size`` (a constant trip count the compiler unrolls and vectorises; one cached machine
+    code per size).
 
+    The returned ``sweep(raw, bg, n, threshold, work)`` sweeps ``raw`` (the cells' pixels,
+    ``(n * size, n * size)``, any dtype and layout) minus ``bg`` (the same shape, float32,
+    or empty) row by row and writes ``work[0..4]`` = thresholded flux, its x and y moments
+    (pixels from the cell centre ``(size - 1) / 2``), the flux and the sum of squares, and
+    with ``threshold > 0`` ``work[5]`` = each spot's maximum (pixels below ``threshold``
+    times it, a float32 product, count as 0 in the thresholded sums; a NaN pixel is left out
+    of the maximum, and makes the flux and ``J2`` NaN).
 
-@jit_sums
-def _cell_sweep(raw, bg, n, size, threshold, work):
-    """Per-cell sums of the ``n x n`` lenslet cells of ``size`` pixels in one row-major sweep
-    of ``raw`` (the cells' pixels, ``(n * size, n * size)``, any layout) minus ``bg`` (the
-    same shape, or empty): ``work[0..4]`` = thresholded flux, its x and y moments (pixels
-    from the cell centre), the flux and the sum of squares."""
-    half = (size - 1) / 2.0
-    has_bg = bg.size > 0
-    work[:5, :] = 0.0
-    if threshold > 0.0:
-        _spot_peaks(raw, bg, n, size, work)
-    for y in range(n * size):
-        row = (y // size) * n
-        wy = (y % size) - half
-        for c in range(n):
-            cut = np.float32(threshold) * np.float32(work[5, row + c])
-            rt = 0.0
-            rx = 0.0
-            r1 = 0.0
-            r2 = 0.0
-            for b in range(size):
-                v = np.float32(raw[y, c * size + b])
-                if has_bg:
-                    v = v - bg[y, c * size + b]
-                p = np.float64(v)
-                r1 += p
-                r2 += p * p
-                q = p if (threshold <= 0.0 or v >= cut) else 0.0
-                rt += q
-                rx += q * (b - half)
-            s = row + c
-            work[0, s] += rt
-            work[1, s] += rx
-            work[2, s] += rt * wy
-            work[3, s] += r1
-            work[4, s] += r2
+    Parameters
+    ----------
+    size : int
+        Pixels across one cell.
 
-
-@jit_sums
-def shack_hartmann_into(raw, bg, n, size, valid, threshold, ref, j2ref, work, cent, sr, j2):
-    """Shack-Hartmann metrics of one frame.
-
-    ``raw`` ``(n * size, n * size)``: the pixels of the ``n x n`` lenslet cells (a view of the
-    raw frame, any dtype and layout), ``bg`` their background (float32, same shape) or an
-    empty array; ``valid`` ``(S,)`` int64 the valid cells (row-major index); ``work`` a
-    ``(6, n * n)`` float64 scratch array. Centroid coordinates are pixels from the cell
-    centre ``(size - 1) / 2``; with ``threshold > 0`` pixels below ``threshold`` times the
-    spot's maximum (a float32 product) count as 0. Writes ``cent`` ``(2, S)`` (x, y, minus
-    ``ref`` ``(2, S)``), ``sr`` ``(S,)`` = ``hypot`` of the two and ``j2`` ``(S,)`` =
-    ``sum I^2 / (sum I)^2`` divided by ``j2ref`` (empty: 1); a dark spot gives 0.
+    Returns
+    -------
+    callable
+        The compiled sweep.
     """
-    _cell_sweep(raw, bg, n, size, threshold, work)
+    size = int(size)
+    half = (size - 1) / 2.0
+
+    def sweep(raw, bg, n, threshold, work):
+        has_bg = bg.size > 0
+        zero = np.float32(0.0)
+        work[:, :] = 0.0
+        if threshold > 0.0:
+            work[5, :] = -np.inf
+            for y in range(n * size):
+                row = (y // size) * n
+                for c in range(n):
+                    peak = np.float32(-np.inf)
+                    if has_bg:  # two loops: the branch stays out of the pixel loop
+                        for b in range(size):
+                            v = np.float32(raw[y, c * size + b]) - bg[y, c * size + b]
+                            peak = v if v > peak else peak  # a select: it vectorises
+                    else:
+                        for b in range(size):
+                            v = np.float32(raw[y, c * size + b])
+                            peak = v if v > peak else peak
+                    if peak > work[5, row + c]:
+                        work[5, row + c] = peak
+        for y in range(n * size):
+            row = (y // size) * n
+            wy = (y % size) - half
+            for c in range(n):
+                cut = np.float32(-np.inf)
+                if threshold > 0.0:
+                    cut = np.float32(threshold) * np.float32(work[5, row + c])
+                rt = 0.0
+                rx = 0.0
+                r1 = 0.0
+                r2 = 0.0
+                for b in range(size):
+                    v = np.float32(raw[y, c * size + b]) - (bg[y, c * size + b] if has_bg else zero)
+                    p = np.float64(v)
+                    r1 += p
+                    r2 += p * p
+                    q = p * np.float64(v >= cut)  # arithmetic, not a branch: it vectorises
+                    rt += q
+                    rx += q * (b - half)
+                s = row + c
+                work[0, s] += rt
+                work[1, s] += rx
+                work[2, s] += rt * wy
+                work[3, s] += r1
+                work[4, s] += r2
+
+    return jit_sums(sweep)
+
+
+@jit
+def spot_metrics_into(work, valid, ref, j2ref, cent, sr, j2):
+    """Centroids, ``S_r`` and ``J2`` of the valid cells from the sums of :func:`cell_sweep`:
+    ``cent`` ``(2, S)`` (x, y, minus ``ref`` ``(2, S)``), ``sr`` ``(S,)`` = ``hypot`` of the
+    two, ``j2`` ``(S,)`` = ``sum I^2 / (sum I)^2`` divided by ``j2ref`` (empty: 1); a dark
+    spot gives 0. ``valid`` ``(S,)`` int64: the valid cells' row-major indices."""
     for k in range(valid.size):
         s = valid[k]
         tot = work[0, s]
@@ -185,14 +201,37 @@ def shack_hartmann_into(raw, bg, n, size, valid, threshold, ref, j2ref, work, ce
         j2[k] = q / j2ref[k] if j2ref.size > 0 else q
 
 
-@jit
+def shack_hartmann_into(raw, bg, n, size, valid, threshold, ref, j2ref, work, cent, sr, j2):
+    """Shack-Hartmann metrics of one frame: :func:`cell_sweep` then
+    :func:`spot_metrics_into`.
+
+    ``raw`` ``(n * size, n * size)``: the pixels of the ``n x n`` lenslet cells (a view of the
+    raw frame, any dtype and layout), ``bg`` their background (float32, same shape) or an
+    empty array; ``valid`` ``(S,)`` int64 the valid cells (row-major index); ``work`` a
+    ``(6, n * n)`` float64 scratch array; outputs as :func:`spot_metrics_into`.
+    """
+    cell_sweep(size)(raw, bg, n, threshold, work)
+    spot_metrics_into(work, valid, ref, j2ref, cent, sr, j2)
+
+
+@jit_sums
 def count_at_or_above(raw, level):
-    """Pixels of ``raw`` (2-D, any dtype and layout) at or above ``level``."""
+    """Pixels of ``raw`` (2-D, any dtype and layout) at or above ``level`` (give ``level`` in
+    ``raw``'s dtype: the comparison then vectorises)."""
     count = 0
     for y in range(raw.shape[0]):
         for x in range(raw.shape[1]):
             count += raw[y, x] >= level
     return count
+
+
+@jit
+def all_finite(values):
+    """Whether every entry of a 1-D array is finite."""
+    for i in range(values.size):
+        if not np.isfinite(values[i]):
+            return False
+    return True
 
 
 @jit_sums
