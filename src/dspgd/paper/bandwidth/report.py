@@ -96,7 +96,8 @@ def report_text(results: dict) -> str:
                         f"latency {latency}", ""]  # fmt: skip
                 out += _needed_table(results, turbulence, level, latency) + [""]
         out += _strehl_table(results, turbulence, 0)
-    out += _fig13_text(results) + _verdict_text(results) + _rejection_text(results)
+    out += _fig13_text(results) + _grid_text(results)
+    out += _verdict_text(results) + _rejection_text(results)
     c = results["cost"]
     out += [
         "## Cost",
@@ -130,6 +131,36 @@ def _fig13_text(results: dict) -> list[str]:
     best = results["best_beyond"]
     name = _label(best) if best else "none"
     out += ["", f"Best method beyond the paper at this setting: {name}.", ""]
+    return out
+
+
+def _grid_text(results: dict) -> list[str]:
+    """The ratio at every (wind speed, loop rate) with the overhead, for DSPGD2-PDI and the
+    WFC on the Fig. 13 turbulence at its latency; the Fig. 13 cell in bold."""
+    f = results["fig13"]["setting"]
+    out = []
+    for c in results["curves"]:
+        if c["method"] not in ("dspgd2-pdi", "wfc"):
+            continue
+        if (c["turbulence"], c["latency"]) != (f["turbulence"], f["latency"]):
+            continue
+        rates = results["rates"]
+        out += [
+            f"### {_label(c['method'])}: ratio to the fitting limit with its overhead, "
+            f"{f['turbulence']}, latency {f['latency']}",
+            "",
+            "| wind speed | " + " | ".join(f"{_k(r)} fps" for r in rates) + " |",
+            "|" + "---|" * (len(rates) + 1),
+        ]
+        for v in results["wind_speeds"]:
+            cells = []
+            for r in rates:
+                g = next(x for x in c["grid"] if (x["wind_speed"], x["rate"]) == (v, r))
+                text = "" if math.isnan(g["overhead"]) else f"{g['overhead']:.2f}"
+                mark = (v, r) == (f["wind_speed"], f["rate"]) and text
+                cells.append(f"**{text}**" if mark else text)
+            out.append(f"| {v:g} m/s | " + " | ".join(cells) + " |")
+        out.append("")
     return out
 
 
