@@ -19,6 +19,8 @@ Workloads (P = 128, D = 0.8 m, one Kolmogorov screen with D/r0 = 6, seed 1):
 * SH-32: one diffractive Shack-Hartmann reading, 32 x 32 lenslets, centroids included.
 * FFT floor: the two 256 x 256 complex64 FFTs of one SPGD iteration alone, with the fastest
   FFT here (scipy.fft and pyfftw, 1 or 2 threads, the best kept).
+* bench frame: the software overhead per frame of a bench loop on replay frames (SPGD and
+  DSPGD2-SH, benchmarks/bench_realtime.py), the compiled kernels against the numpy path.
 
 Timing: after a warm-up, ``rounds`` rounds; in each round every implementation of a workload
 runs one chunk in turn (interleaved), and the median over rounds of the time per iteration
@@ -180,6 +182,47 @@ def sh_workload(screen, names, rounds) -> list[dict]:
     ]  # fmt: skip
 
 
+def bench_frames(ns, rounds: int) -> list[dict]:
+    """Software overhead per frame of a bench loop on replay frames (the ``bench`` path of
+    benchmarks/bench_realtime.py: BenchPlant with a background, a saturation level and the
+    frozen-frame check), the compiled kernels against the numpy path, interleaved in one
+    process (``dspgd._jit.ENABLED`` switched around each call)."""
+    import bench_realtime as br
+
+    from dspgd import _jit
+
+    if not _jit.ENABLED:
+        print("bench frames: numba not in use, skipped")
+        return []
+    rows = []
+    for method in ("spgd", "dspgd2-sh"):
+        for n in ns:
+            impls = {}
+            for label, enabled in (("compiled", True), ("numpy", False)):
+                _jit.ENABLED = enabled
+                plant = br.bench_plant(method, n, np.random.default_rng(n))
+                ctrl = br.bench_methods.build(method, plant, {})
+                ctrl.start(plant, 0)
+
+                def step(ctrl=ctrl, plant=plant, enabled=enabled):
+                    _jit.ENABLED = enabled
+                    ctrl.step(plant)
+
+                impls[label] = step
+            try:
+                t = _interleaved(impls, 50, rounds, 20)
+            finally:
+                _jit.ENABLED = True
+            rows.append(
+                {
+                    "workload": "bench frame", "method": method, "N": n,
+                    "us_per_frame": {k: v / 2 * 1e6 for k, v in t.items()},
+                    "speedup": t["numpy"] / t["compiled"],
+                }
+            )  # fmt: skip
+    return rows
+
+
 def markdown(res: dict) -> str:
     m = res["machine"]
     lines = [
@@ -243,6 +286,12 @@ def markdown(res: dict) -> str:
                 f"SPGD-128 N = {r['N']}, B = 1: dspgd {r['ms_per_iteration']:.3f} ms per "
                 f"iteration = {r['ms_per_iteration'] / (fl[best] * 1e3):.2f}x the FFT floor."
             )
+    for r in res.get("bench_frames", []):
+        us = r["us_per_frame"]
+        lines.append(
+            f"Bench frame, {r['method']} N = {r['N']} (replay frames): {us['compiled']:.1f} us "
+            f"compiled, {us['numpy']:.1f} us numpy ({r['speedup']:.1f}x)."
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -286,6 +335,8 @@ def main(argv: list[str] | None = None) -> None:
     )
     print("SH-32 ...", flush=True)
     res["sh"] = sh_workload(screens[0], names, rounds)
+    print("bench frames ...", flush=True)
+    res["bench_frames"] = bench_frames(ns, rounds)
     res["peak_rss_mb"] = peak_rss_mb()
     res["load"] = [load0, " ".join(f"{x:.1f}" for x in os.getloadavg())]
     res["ratios"] = ratios(res)
@@ -327,6 +378,8 @@ def ratios(res: dict) -> dict[str, float]:
     for r in res["sh"]:
         if r["implementation"] != "dspgd":
             out[f"SH-32 vs {r['implementation']}"] = r["dspgd_speedup"]
+    for r in res.get("bench_frames", []):
+        out[f"bench frame {r['method']} N={r['N']}: numpy / compiled"] = r["speedup"]
     floor = min(res["fft_floor"].values())
     for r in res["spgd"]:
         if r["implementation"] == "dspgd" and r["B"] == 1:
