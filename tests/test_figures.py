@@ -92,8 +92,9 @@ def test_frames_axis_plots_against_frames(tiny):
     ax = fig.axes[0]
     mdim, cdim = figures._dims(tiny)
     frames = tiny["frames"].isel({mdim: 1, cdim: 0}).values
-    pdi = f"{PAPER_NAMES['dspgd2-pdi']} [4x4"  # the registry label, then the configuration
-    line = next(ln for ln in ax.get_lines() if ln.get_label().startswith(pdi))
+    pdi = PAPER_NAMES["dspgd2-pdi"]  # the registry label, its mirror, then the configuration
+    line = next(ln for ln in ax.get_lines()
+                if ln.get_label().startswith(pdi + " (") and "[4x4" in ln.get_label())  # fmt: skip
     np.testing.assert_array_equal(line.get_xdata(), frames)
     assert "frames" in ax.get_xlabel()
     plt.close(fig)
@@ -148,3 +149,25 @@ def test_report_warns_under_ten_realizations(tiny, tmp_path):
     assert "1 figure(s) from fewer than 10 realizations" in text
     verdicts = [ln for ln in text.splitlines() if ln.count("**") >= 2 and ln.startswith("| §")]
     assert verdicts and all("(3 realizations: indicative)" in ln for ln in verdicts)
+
+
+def test_each_curve_names_the_mirror_it_drives_and_its_fitting_limit_is_marked(tmp_path):
+    from dspgd.config.io import parse_config
+    from dspgd.study.experiment import run_experiment
+
+    cfg = parse_config(
+        '[experiment]\nname = "mirrors"\nmethods = ["dspgd2-pdi", "dspgd2-sh"]\n'
+        "realizations = 2\niterations = 2\n[pupil]\nn_pix = 32\n[mirror]\nn_actuators = 4\n"
+    )
+    ds = run_experiment(cfg, tmp_path)
+    fig = figures._curves(ds, ["strehl"], "single", plt, "iteration")
+    ax = fig.axes[0]
+    labels = [ln.get_label() for ln in ax.get_lines() if not ln.get_label().startswith("_")]
+    assert labels == [f"{PAPER_NAMES['dspgd2-pdi']} (4 x 4)",
+                      f"{PAPER_NAMES['dspgd2-sh']} (5 x 5 Fried)"]  # fmt: skip
+    # one dotted line per curve at its fitting limit
+    dotted = sorted(ln.get_ydata()[0] for ln in ax.get_lines() if ln.get_linestyle() == ":")
+    limits = sorted(float(ds["fitting_limit"].isel(method_name=i, configuration=0).mean())
+                    for i in range(2))  # fmt: skip
+    np.testing.assert_allclose(dotted, limits)
+    plt.close(fig)

@@ -233,6 +233,13 @@ def check_sections(raw: dict, where: str = "") -> dict:
     return out
 
 
+def gains_in_force(method: str, config: dict) -> dict[str, float]:
+    """Every gain of ``method`` under ``config`` (a resolved or point config): its
+    ``[gains.<method>]`` table completed by the method's defaults."""
+    spec = get_method(method)
+    return spec.check_gains(config.get("gains", {}).get(method, {}), prefix=f"gains.{method}.")
+
+
 def _check_gains(gains: Any, where: str) -> dict:
     if not isinstance(gains, dict):
         raise _fail(where, gains, "must be a table of [gains.<method>] tables")

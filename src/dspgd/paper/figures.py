@@ -126,23 +126,55 @@ def _dims(ds: xr.Dataset) -> tuple[str, str]:
     return dims[0], dims[1]
 
 
+def _mirrors(ds: xr.Dataset) -> list[list[str]]:
+    """The mirror each curve drives (``"8 x 8"``, ``"9 x 9 Fried"``; "" where the results do
+    not say), by method and configuration (:meth:`dspgd.paper.view.View.mirror`)."""
+    from dspgd.paper.view import View
+
+    mdim, cdim = _dims(ds)
+    nm, nc = ds.sizes[mdim], ds.sizes[cdim]
+    try:
+        v = View(ds)
+        out = [[v.mirror(str(m), j) for j in range(nc)] for m in ds[mdim].values]
+    except (KeyError, ValueError, IndexError):  # results of another layout: no mirror named
+        return [[""] * nc for _ in range(nm)]
+    return [["" if x == "-" else x for x in row] for row in out]
+
+
 def _panels(ds: xr.Dataset, mode: str) -> list[tuple[str, list[tuple[str, int, int]]]]:
-    """``[(panel title, [(curve label, method index, configuration index), ...]), ...]``."""
+    """``[(panel title, [(curve label, method index, configuration index), ...]), ...]``;
+    each curve's label names the mirror it drives (``DSPGD2-SH (9 x 9 Fried)``)."""
     mdim, cdim = _dims(ds)
     methods = [paper_name(str(m)) for m in ds[mdim].values]
     confs = [str(c) for c in ds[cdim].values]
+    mirrors = _mirrors(ds)
+
+    def on(text: str, i: int, j: int) -> str:
+        return f"{text} ({mirrors[i][j]})" if mirrors[i][j] else text
+
     nm, nc = len(methods), len(confs)
     if mode == "auto":
         mode = "method" if nm > 1 and nc > 1 else "single"
     if mode == "method":
-        return [(m, [(c, i, j) for j, c in enumerate(confs)]) for i, m in enumerate(methods)]
+        return [(m, [(on(c, i, j), i, j) for j, c in enumerate(confs)])
+                for i, m in enumerate(methods)]  # fmt: skip
     if mode == "configuration":
-        return [(c, [(m, i, j) for i, m in enumerate(methods)]) for j, c in enumerate(confs)]
+        return [(c, [(on(m, i, j), i, j) for i, m in enumerate(methods)])
+                for j, c in enumerate(confs)]  # fmt: skip
     curves = []
     for i, m in enumerate(methods):
         for j, c in enumerate(confs):
-            curves.append((m if nc == 1 else f"{m} [{c}]", i, j))
+            curves.append((on(m, i, j) if nc == 1 else f"{on(m, i, j)} [{c}]", i, j))
     return [("", curves)]
+
+
+def _fitting_limit(ds: xr.Dataset, sel: dict) -> float:
+    """The mean static fitting limit of one curve (NaN where there is none: dynamic
+    turbulence, or results without it)."""
+    if "fitting_limit" not in ds:
+        return float("nan")
+    values = np.asarray(ds["fitting_limit"].isel(sel).values, dtype=float)
+    return float(values.mean()) if values.size and np.isfinite(values).all() else float("nan")
 
 
 def _format(path: Path, format: str | None) -> str:
@@ -226,6 +258,7 @@ def _curves(ds: xr.Dataset, quantities: list[str], mode: str, plt, x: str):
     it = ds["iteration"].values if "iteration" in ds.coords else np.arange(ds.sizes["iteration"])
     n_real = ds.sizes["realization"]
     every = int(ds.attrs.get("diagnostics_every", 1))
+    marked = False
     for r, q in enumerate(quantities):
         for c, (title, curves) in enumerate(panels):
             ax = axes[r, c]
@@ -247,6 +280,10 @@ def _curves(ds: xr.Dataset, quantities: list[str], mode: str, plt, x: str):
                 (line,) = ax.plot(t, mean, label=label, lw=1.4, ls=style)
                 if n_real > 1:
                     ax.fill_between(t, lo, hi, color=line.get_color(), alpha=0.15, lw=0)
+                lim = _fitting_limit(ds, sel) if q.startswith("strehl") else float("nan")
+                if np.isfinite(lim):  # the curve's fitting limit, dotted in its colour
+                    ax.axhline(lim, color=line.get_color(), ls=":", lw=0.9)
+                    marked = True
             log = x == "frames" and min(ends) > 0 and max(ends) > _LOG_FRAMES * min(ends)
             if log:  # frame budgets an order of magnitude apart: a log axis shows them all
                 ax.set_xscale("symlog", linthresh=10)
@@ -264,6 +301,8 @@ def _curves(ds: xr.Dataset, quantities: list[str], mode: str, plt, x: str):
     band = "mean and 10-90 % band of" if n_real > 1 else "one realization,"
     note = few_note(n_real)
     text = f"{band} {n_real} realizations" + (f"; {note}" if note else "")
+    if marked:
+        text += "; dotted: each curve's fitting limit (its mirror's best fit of the screens)"
     fig.supxlabel(text, fontsize=8, color="firebrick" if note else "0.35")
     return fig
 

@@ -17,6 +17,7 @@ are not part of any result comparison or resume key.
 
 from __future__ import annotations
 
+import copy
 import json
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
@@ -33,6 +34,7 @@ from dspgd.config import io
 from dspgd.config.names import check_name
 from dspgd.config.points import Point, Task, experiment_points, point_key
 from dspgd.config.resources import measured_peak
+from dspgd.config.schema import gains_in_force
 from dspgd.files import check_outputs, remove_file
 from dspgd.loop import LoopInterrupted
 from dspgd.quantities import QUANTITIES, annotate
@@ -391,14 +393,17 @@ def combine(resolved: dict, pts: list[Point], parts: list[xr.Dataset]) -> xr.Dat
         "configuration",
         [json.dumps(c["set"], sort_keys=True) for c in resolved["configuration"]],
     )
+    _record_gains(ds, resolved, by, methods, len(labels))
     exp = resolved["experiment"]
+    in_force = copy.deepcopy(resolved)  # the config attribute lists every gain in force
+    in_force["gains"] = {m: gains_in_force(m, resolved) for m in methods}
     ds.attrs = {
         "title": exp["title"],
         "experiment": exp["name"],
         "figure": exp["figure"],
         "seed": exp["seed"],
         "dspgd_version": __version__,
-        "config": io.config_to_toml(resolved),
+        "config": io.config_to_toml(in_force),
         "strehl": "true peak Strehl of the noiseless residual (not the controller's metric)",
         "diagnostics_every": resolved["diagnostics"]["every"],
         "peak_rss_mb": round(float(np.nanmax(ds["peak_rss"].values, initial=0.0)) / 1e6, 1),
@@ -406,3 +411,27 @@ def combine(resolved: dict, pts: list[Point], parts: list[xr.Dataset]) -> xr.Dat
     }
     annotate(ds)
     return ds
+
+
+def _record_gains(ds: xr.Dataset, resolved: dict, by: dict, methods: list[str], n: int) -> None:
+    """The gains each curve used, as variables ``gain_<name>`` on ``(method_name,
+    configuration)`` (NaN where a method has no such gain), with the gain's units."""
+    from dspgd.methods import get_method
+
+    points = {(p.method, p.configuration): p for p in experiment_points(resolved)}
+    names: dict[str, str] = {}
+    for m in methods:
+        for g in get_method(m).gains:
+            names.setdefault(g.name, g.units or "1")
+    for name, units in names.items():
+        values = np.full((len(methods), n), np.nan)
+        for i, m in enumerate(methods):
+            for j in range(n):
+                gains = gains_in_force(m, points[m, j].config)
+                if name in gains:
+                    values[i, j] = float(gains[name])
+        ds[f"gain_{name}"] = (
+            (METHOD_DIM, "configuration"),
+            values,
+            {"units": units, "long_name": f"gain {name} of the method (NaN: it has none)"},
+        )
