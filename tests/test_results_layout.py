@@ -127,3 +127,35 @@ def test_results_and_parts_carry_their_content_digest(ds, tiny_results):
     for part in parts:  # the .sha256 beside each part: the SHA-256 of its bytes
         sha = part.with_name(part.name + ".sha256").read_text().split()
         assert sha == [hashlib.sha256(part.read_bytes()).hexdigest(), part.name]
+
+
+def test_the_gains_each_curve_used_are_in_the_results(tmp_path):
+    from dspgd._compat import tomllib
+    from dspgd.config.io import load_config, parse_config
+    from dspgd.methods import get_method
+    from dspgd.study.experiment import run_experiment
+
+    text = (
+        '[experiment]\nname = "gains"\nmethods = ["spgd", "modal-sensorless"]\n'
+        "realizations = 2\niterations = 2\n[pupil]\nn_pix = 32\n[mirror]\nn_actuators = 4\n"
+        "[gains.spgd]\ngamma = 32.0\n"
+        '[[configuration]]\nlabel = "base"\n'
+        '[[configuration]]\nlabel = "hot"\nset = { "gains.spgd.gamma" = 96.0 }\n'
+    )
+    ds = run_experiment(parse_config(text), tmp_path)
+    gamma = ds["gain_gamma"].sel(method_name="spgd").values
+    assert list(gamma) == [32.0, 96.0]  # per configuration, the gain in force
+    tau = get_method("spgd").gain("tau").default
+    assert list(ds["gain_tau"].sel(method_name="spgd").values) == [tau, tau]  # its default
+    assert np.isnan(ds["gain_gamma"].sel(method_name="modal-sensorless").values).all()
+    bias = get_method("modal-sensorless").gain("bias")
+    assert ds["gain_bias"].sel(method_name="modal-sensorless").values[0] == bias.default
+    assert ds["gain_bias"].attrs["units"] == (bias.units or "1")
+    # resolved.toml lists every gain in force, and reproduces the same numbers
+    resolved = tomllib.loads((tmp_path / "gains.resolved.toml").read_text())
+    assert resolved["gains"]["spgd"] == {"gamma": 32.0, "tau": tau}
+    assert set(resolved["gains"]["modal-sensorless"]) == set(
+        get_method("modal-sensorless").gain_names
+    )
+    again = run_experiment(load_config(tmp_path / "gains.resolved.toml"), tmp_path / "again")
+    np.testing.assert_array_equal(again["strehl"].values, ds["strehl"].values)
