@@ -176,9 +176,6 @@ def test_the_shipped_text_is_all_checked():
     assert "results/scaling-full/README.md" in names and len(names) > 15
 
 
-@pytest.mark.xfail(
-    strict=False, reason="comments of the built-in configs under src/ not yet rewritten"
-)
 def test_builtin_configs_speak_about_the_package():
     found = []
     for path in sorted((SRC / "configs").rglob("*.toml")):
@@ -186,7 +183,6 @@ def test_builtin_configs_speak_about_the_package():
     assert not found, "narration in the built-in configs:\n" + "\n".join(found)
 
 
-@pytest.mark.xfail(strict=False, reason="docstrings and messages under src/ not yet rewritten")
 def test_source_strings_speak_about_the_package():
     found = []
     for path in sorted(SRC.rglob("*.py")):
