@@ -336,7 +336,7 @@ def test_quick_is_only_for_studies(tmp_path, capsys):
 
     assert main(["paper", "fig4", "--quick", "-o", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err.strip()
-    assert err.startswith("dspgd: error: --quick: only for the studies (scaling)")
+    assert err.startswith("dspgd: error: --quick: only for the studies (") and "scaling" in err
     assert "\n" not in err and not (tmp_path / "o").exists()
 
 

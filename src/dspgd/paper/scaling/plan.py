@@ -19,7 +19,7 @@ from typing import Any
 
 import tomli_w
 
-from dspgd._compat import tomllib
+from dspgd.config.io import parse_toml, read_config_text
 from dspgd.config.sweep import Sweep, parse_sweep
 from dspgd.errors import ConfigError
 from dspgd.methods import method_names
@@ -185,10 +185,7 @@ def load_plan(
         One line naming the key, the value and what is allowed.
     """
     path = Path(path) if path is not None else study_path()
-    try:
-        raw = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as err:
-        raise ConfigError(f"study {str(path)!r}: cannot read ({err})") from None
+    raw = parse_toml(read_config_text(path), str(path))  # bounded, one line on any problem
     settings = copy.deepcopy(raw.pop("scaling", None))
     reduction = raw.pop("quick", {})
     if not isinstance(settings, dict):
