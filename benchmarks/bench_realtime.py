@@ -120,7 +120,7 @@ class KernelFramePlant:
         self._pdi_w = None
         if local == "pdi":
             pdi = PDIImage(n * PDI_PX, n)
-            self._pdi_w = sk.block_weights(pdi.regions.matrix, n * PDI_PX)
+            self._pdi_w = sk.block_map(pdi.regions.matrix, n * PDI_PX)
         self._readings: dict[int, Reading] = {}
         self.frames = 0
 
@@ -153,8 +153,7 @@ class KernelFramePlant:
             self._apply(self._pattern)
             raw, _ = self._focal()
             j = sk.focal_metric(
-                raw, 0, 0, ROI, ROI, self._bg, np.inf, 4, self._x, self._x, self._inside, 1.0,
-                self._out,
+                raw, self._bg, np.inf, 4, self._x, self._x, self._inside, 1.0, self._out,
             )  # fmt: skip
             if not np.isfinite(j):
                 raise SafetyError(f"focal metric {j}")
@@ -284,10 +283,10 @@ ck.pz_into(u, u, np.zeros((1, 2, 4)))
 g = np.random.default_rng(0)
 ck.bernoulli_into(*ck.generator_pointers([g]), 1.0, u)
 raw = np.ones((16, 16), np.uint16); bg = np.zeros((0, 0), np.float32); x = np.arange(16.0)
-sk.focal_metric(raw, 0, 0, 16, 16, bg, np.inf, 4, x, x, np.ones((16, 16)), 1.0, np.zeros(2))
+sk.focal_metric(raw, bg, np.inf, 4, x, x, np.ones((16, 16)), 1.0, np.zeros(2))
 sk.shack_hartmann_into(raw, bg, 2, 8, np.arange(4), 0.1, np.zeros((2, 4)), e,
                        np.zeros((6, 4)), np.zeros((2, 4)), np.zeros(4), np.zeros(4))
-sk.block_means_into(raw, 0, 0, bg, 2, 8, np.ones((16, 16), np.float32), np.zeros(4))
+sk.block_means_into(raw, 0, 0, bg, 2, 8, (np.ones((16, 16), np.uint8), np.ones(4)), np.zeros(4))
 sk.count_at_or_above(raw, 1.0)
 ok.device_pattern_into(np.zeros(4), -np.ones(4), np.ones(4), np.ones(4), np.zeros(4),
                        -1.0, 1.0, np.zeros(4), np.zeros(4))

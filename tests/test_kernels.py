@@ -147,11 +147,11 @@ def test_focal_metric_kernel_matches_the_pipeline_and_metric(name):
         img, sat = pipe.process(raw)
         expect = float(fm.evaluate(img))
         code = sk.FOCAL_CODES[name]
-        got = sk.focal_metric(raw, 5, 7, 64, 64, bg, 900.0, code, x, y, inside, ref, out)
+        got = sk.focal_metric(raw[5:69, 7:71], bg, 900.0, code, x, y, inside, ref, out)
         assert got == pytest.approx(expect, rel=1e-12)
         assert out[1] == sat
         # no background, no saturation level
-        got = sk.focal_metric(raw, 5, 7, 64, 64, EMPTY, np.inf, code, x, y, inside, ref, out)
+        got = sk.focal_metric(raw[5:69, 7:71], EMPTY, np.inf, code, x, y, inside, ref, out)
         assert got == pytest.approx(float(fm.evaluate(pipe.crop(raw).astype(np.float32))))
         assert out[1] == 0.0
 
@@ -160,9 +160,7 @@ def test_focal_metric_of_a_dark_frame_is_nan():
     raw = np.zeros((8, 8), np.float32)
     x = np.arange(8.0)
     for code in (1, 2, 3, 4):
-        v = sk.focal_metric(
-            raw, 0, 0, 8, 8, EMPTY, np.inf, code, x, x, np.ones((8, 8)), 1.0, np.zeros(2)
-        )
+        v = sk.focal_metric(raw, EMPTY, np.inf, code, x, x, np.ones((8, 8)), 1.0, np.zeros(2))
         assert np.isnan(v)
 
 
@@ -222,7 +220,7 @@ def test_shack_hartmann_kernel_on_random_frames(threshold):
 def test_pdi_block_kernel_on_random_frames():
     rng = np.random.default_rng(3)
     pdi = PDIImage(96, 12, obstruction=0.2)
-    w = sk.block_weights(pdi.regions.matrix, 96)
+    w = sk.block_map(pdi.regions.matrix, 96)
     out = np.zeros(pdi.size)
     for _ in range(3):
         raw = (rng.random((96, 96)) * 4000).astype(np.uint16)
@@ -265,12 +263,12 @@ def test_kernels_on_virtual_bench_frames(tmp_path):
     out = np.zeros(2)
     for focal, wfs in sh_frames:
         _assert_sh_agrees(wfs, grid, sh)
-        got = sk.focal_metric(focal, 0, 0, *shape, EMPTY, np.inf, 4, x, y, inside, 0.2, out)
+        got = sk.focal_metric(focal, EMPTY, np.inf, 4, x, y, inside, 0.2, out)
         assert got == pytest.approx(float(fm.evaluate(focal)), rel=1e-12)
     pdi_frames = _virtual_frames(tmp_path, "pdi")
     p = pdi_frames[0][1].shape[0]
     pdi = PDIImage(p, 8)
-    w = sk.block_weights(pdi.regions.matrix, p)
+    w = sk.block_map(pdi.regions.matrix, p)
     res = np.zeros(pdi.size)
     for _, wfs in pdi_frames:
         sk.block_means_into(wfs, 0, 0, EMPTY, 8, p // 8, w, res)

@@ -142,7 +142,8 @@ def focal_metric(metric, raw: np.ndarray, pipeline) -> tuple[float, float]:
         out = metric._out = np.zeros(2)
     bg = roi_background(pipeline, raw.shape)
     code = sk.FOCAL_CODES[metric.name]
-    value = sk.focal_metric(raw, y0, x0, h, w, bg, level(pipeline), code, x, y, inside, ref, out)
+    roi = raw[y0 : y0 + h, x0 : x0 + w]
+    value = sk.focal_metric(roi, bg, level(pipeline), code, x, y, inside, ref, out)
     return float(value), float(out[1])
 
 
@@ -235,7 +236,7 @@ def pdi(image_map, raw: np.ndarray, pipeline) -> tuple[np.ndarray, float]:
         image, sat = pipeline.process(raw)
         return image_map.intensities(image), sat
     if getattr(image_map, "_weights", None) is None:
-        image_map._weights = sk.block_weights(image_map.regions.matrix, p)
+        image_map._weights = sk.block_map(image_map.regions.matrix, p)
         image_map._out = np.zeros(image_map.size)
     n = image_map.regions.grid[0]
     bg = roi_background(pipeline, raw.shape)

@@ -10,8 +10,8 @@ the saturated pixels counted, and the metric accumulated in float64:
   gather, the thresholded centre of gravity
   (:func:`dspgd.sensors.centroids.centre_of_gravity`), ``S_r`` (Eq. 18) and the
   per-subaperture ``J2`` (:func:`dspgd.sensors.centroids.spot_sharpness`);
-* :func:`block_means_into` -- the block means of a PDI interferogram (the region map of
-  :func:`dspgd.sensors.regions.block_regions`, as a dense weight map).
+* :func:`block_means_into` (:func:`block_sweep`) -- the block means of a PDI interferogram
+  (the region map of :func:`dspgd.sensors.regions.block_regions`, :func:`block_map`).
 
 The numpy expressions they replace accumulate in float32 (``einsum``, the float32 sparse
 product) or pairwise in float64; these kernels accumulate every sum in float64
@@ -43,15 +43,15 @@ def _pixel(raw, bg, y, x, by, bx):
 
 
 @jit_sums
-def focal_metric(raw, y0, x0, h, w, bg, saturation, code, x, y, inside, reference, out):
+def focal_metric(roi, bg, saturation, code, x, y, inside, reference, out):
     """One far-field metric of a focal-plane ROI.
 
-    ``raw`` ``(H, W)`` any real dtype; ROI ``[y0:y0+h, x0:x0+w]``; ``bg`` ``(h, w)`` float32
-    or empty; ``x`` ``(w,)``, ``y`` ``(h,)`` pixel coordinates (lambda/D) from the axis and
-    ``inside`` ``(h, w)`` the J3 bucket (float64, 0/1); ``reference`` the J4 (``code`` 4) or
-    J2 (``code`` 2) normalisation. Writes ``out[0]`` the metric (NaN for a dark frame, as
-    ``0 / 0``), ``out[1]`` the fraction of ROI pixels whose raw value is at or above
-    ``saturation``; returns ``out[0]``.
+    ``roi`` ``(h, w)``: the ROI of the raw frame (a view, any real dtype and layout); ``bg``
+    ``(h, w)`` float32 or empty; ``x`` ``(w,)``, ``y`` ``(h,)`` pixel coordinates (lambda/D)
+    from the axis; ``inside`` ``(h, w)`` the J3 bucket (float64, 0/1); ``reference`` the J4
+    (``code`` 4) or J2 (``code`` 2) normalisation. Writes ``out[0]`` the metric (NaN for a
+    dark frame, as ``0 / 0``) and ``out[1]`` the fraction of ROI pixels whose raw value is
+    at or above ``saturation``; returns ``out[0]``.
     """
     tot = 0.0
     peak = -np.inf
@@ -62,17 +62,17 @@ def focal_metric(raw, y0, x0, h, w, bg, saturation, code, x, y, inside, referenc
     syy = 0.0
     n_sat = 0
     has_bg = bg.size > 0
+    h, w = roi.shape
     for i in range(h):
         row_t = 0.0
         row_a = 0.0
         row_x = 0.0
         row_xx = 0.0
         for j in range(w):
-            r = raw[y0 + i, x0 + j]
+            r = roi[i, j]
             n_sat += r >= saturation
             v = np.float32(r)
-            if has_bg:
-                v = v - bg[i, j]
+            v = v - bg[i, j] if has_bg else v
             p = np.float64(v)
             row_t += p
             if code == 4:
@@ -134,7 +134,6 @@ def cell_sweep(size: int):
 
     def sweep(raw, bg, n, threshold, work):
         has_bg = bg.size > 0
-        zero = np.float32(0.0)
         work[:, :] = 0.0
         if threshold > 0.0:
             work[5, :] = -np.inf
@@ -164,7 +163,8 @@ def cell_sweep(size: int):
                 r1 = 0.0
                 r2 = 0.0
                 for b in range(size):
-                    v = np.float32(raw[y, c * size + b]) - (bg[y, c * size + b] if has_bg else zero)
+                    v = np.float32(raw[y, c * size + b])
+                    v = v - bg[y, c * size + b] if has_bg else v
                     p = np.float64(v)
                     r1 += p
                     r2 += p * p
@@ -234,44 +234,92 @@ def all_finite(values):
     return True
 
 
-@jit_sums
-def block_means_into(raw, y0, x0, bg, n, block, weights, out):
-    """PDI block means: ``out[row * n + col] = sum weights * image`` over block ``(row, col)``
-    of ``block x block`` pixels of the ``(n * block)^2`` ROI at ``(y0, x0)`` of ``raw``;
-    ``weights`` ``(n * block, n * block)`` holds ``1 / count`` on the aperture pixels and 0
-    elsewhere (the region map of :func:`dspgd.sensors.regions.block_regions`)."""
-    out[:] = 0.0
-    has_bg = bg.size > 0
-    for y in range(n * block):
-        row = (y // block) * n
-        for c in range(n):
-            acc = 0.0
-            for b in range(block):
-                x = c * block + b
-                v = np.float32(raw[y0 + y, x0 + x])
-                if has_bg:
-                    v = v - bg[y, x]
-                acc += np.float64(weights[y, x]) * np.float64(v)
-            out[row + c] += acc
+@functools.cache
+def block_sweep(block: int):
+    """The masked block sums of a PDI interferogram, compiled for blocks of ``block`` pixels
+    (a constant trip count the compiler unrolls and vectorises).
+
+    The returned ``sweep(roi, bg, n, mask, out)`` writes ``out[row * n + col]`` = the sum of
+    ``float32(roi) - bg`` over the pixels of block ``(row, col)`` of the ``(n * block)^2``
+    ``roi`` (a view of the raw frame, any dtype and layout) where ``mask`` (``uint8``, the
+    ROI's shape) is 1 (``bg`` the ROI's background, float32, or empty).
+
+    Parameters
+    ----------
+    block : int
+        Pixels across one block.
+
+    Returns
+    -------
+    callable
+        The compiled sweep.
+    """
+    block = int(block)
+
+    def sweep(roi, bg, n, mask, out):
+        out[:] = 0.0
+        has_bg = bg.size > 0
+        for y in range(n * block):
+            row = (y // block) * n
+            for c in range(n):
+                acc = 0.0
+                if has_bg:  # two loops: no load under a condition in the pixel loop
+                    for b in range(block):
+                        x = c * block + b
+                        v = np.float32(roi[y, x]) - bg[y, x]
+                        acc += np.float64(v) * mask[y, x]
+                else:
+                    for b in range(block):
+                        x = c * block + b
+                        acc += np.float64(np.float32(roi[y, x])) * mask[y, x]
+                out[row + c] += acc
+
+    return jit_sums(sweep)
 
 
-def block_weights(matrix, n_pix: int) -> np.ndarray:
-    """The dense ``(P, P)`` weight map of a block :class:`~dspgd.sensors.regions.Regions`.
+@jit
+def scale_into(values, factors):
+    """``values *= factors`` (1-D)."""
+    for i in range(values.size):
+        values[i] *= factors[i]
+
+
+def block_means_into(raw, y0, x0, bg, n, block, regions, out):
+    """PDI block means: ``out[row * n + col]`` = the mean of ``float32(raw) - bg`` over the
+    aperture pixels of block ``(row, col)`` (``block x block`` pixels) of the
+    ``(n * block)^2`` ROI at ``(y0, x0)`` of ``raw``: :func:`block_sweep`, then each sum
+    times its region's weight. ``regions`` is ``(mask, weights)`` of :func:`block_map`."""
+    mask, weights = regions
+    side = n * block
+    block_sweep(block)(raw[y0 : y0 + side, x0 : x0 + side], bg, n, mask, out)
+    scale_into(out, weights)
+
+
+def block_map(matrix, n_pix: int) -> tuple[np.ndarray, np.ndarray]:
+    """The aperture mask and the region weights of a block
+    :class:`~dspgd.sensors.regions.Regions` (:func:`~dspgd.sensors.regions.block_regions`).
 
     Parameters
     ----------
     matrix : scipy.sparse.csr_matrix, shape (n_regions, P*P)
-        The region weights; every pixel in at most one region.
+        The region weights (``1 / count`` on each region's aperture pixels).
     n_pix : int
         ``P``.
 
     Returns
     -------
-    numpy.ndarray, shape (P, P), float32
-        Each pixel's weight in its region (0 outside every region).
+    mask : numpy.ndarray, shape (P, P), uint8
+        1 on the pixels of a region.
+    weights : numpy.ndarray, shape (n_regions,), float64
+        Each region's pixel weight (its float32 ``1 / count``, widened; 0 for an empty one).
     """
-    dense = np.asarray(matrix.sum(axis=0), dtype=np.float32).reshape(n_pix, n_pix)
-    return np.ascontiguousarray(dense)
+    m = matrix.tocsr()
+    mask = np.zeros(n_pix * n_pix, np.uint8)
+    mask[m.indices] = 1
+    weights = np.zeros(m.shape[0])
+    rows = np.repeat(np.arange(m.shape[0]), np.diff(m.indptr))
+    weights[rows] = m.data.astype(np.float64)
+    return mask.reshape(n_pix, n_pix), weights
 
 
 @jit
