@@ -152,9 +152,7 @@ class KernelFramePlant:
                 raise SafetyError("commands contain NaN or inf: not applied")
             self._apply(self._pattern)
             raw, _ = self._focal()
-            j = sk.focal_metric(
-                raw, self._bg, np.inf, 4, self._x, self._x, self._inside, 1.0, self._out,
-            )  # fmt: skip
+            j = sk.focal_metric(raw, self._bg, 4, self._x, self._x, self._inside, 1.0)
             if not np.isfinite(j):
                 raise SafetyError(f"focal metric {j}")
             r.metric[0, f] = j
@@ -283,7 +281,7 @@ ck.pz_into(u, u, np.zeros((1, 2, 4)))
 g = np.random.default_rng(0)
 ck.bernoulli_into(*ck.generator_pointers([g]), 1.0, u)
 raw = np.ones((16, 16), np.uint16); bg = np.zeros((0, 0), np.float32); x = np.arange(16.0)
-sk.focal_metric(raw, bg, np.inf, 4, x, x, np.ones((16, 16)), 1.0, np.zeros(2))
+sk.focal_metric(raw, np.zeros((16, 16), np.float32), 4, x, x, np.ones((16, 16)), 1.0)
 sk.shack_hartmann_into(raw, bg, 2, 8, np.arange(4), 0.1, np.zeros((2, 4)), e,
                        np.zeros((6, 4)), np.zeros((2, 4)), np.zeros(4), np.zeros(4))
 sk.block_means_into(raw, 0, 0, bg, 2, 8, (np.ones((16, 16), np.uint8), np.ones(4)), np.zeros(4))

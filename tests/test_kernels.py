@@ -142,25 +142,26 @@ def test_focal_metric_kernel_matches_the_pipeline_and_metric(name):
     fm = FocalMetric(name, 0.2, 0.01, 0.5, 6.0, axis=(30.0, 33.5))
     x, y, inside = fm._coords((64, 64))
     ref = fm.strehl_reference if name == "strehl" else fm.sharpness_reference
-    out = np.zeros(2)
+    zeros = np.zeros((64, 64), np.float32)
     for raw in _focal_frames(rng):
         img, sat = pipe.process(raw)
         expect = float(fm.evaluate(img))
         code = sk.FOCAL_CODES[name]
-        got = sk.focal_metric(raw[5:69, 7:71], bg, 900.0, code, x, y, inside, ref, out)
+        got = sk.focal_metric(raw[5:69, 7:71], bg, code, x, y, inside, ref)
         assert got == pytest.approx(expect, rel=1e-12)
-        assert out[1] == sat
-        # no background, no saturation level
-        got = sk.focal_metric(raw[5:69, 7:71], EMPTY, np.inf, code, x, y, inside, ref, out)
+        # the pipeline's path: the same value and saturation
+        assert fm.evaluate_raw(raw, pipe) == (pytest.approx(expect, rel=1e-12), sat)
+        assert sat > 0  # the bright pixel of the first frame, and the counts >= 900
+        # no background
+        got = sk.focal_metric(raw[5:69, 7:71], zeros, code, x, y, inside, ref)
         assert got == pytest.approx(float(fm.evaluate(pipe.crop(raw).astype(np.float32))))
-        assert out[1] == 0.0
 
 
 def test_focal_metric_of_a_dark_frame_is_nan():
     raw = np.zeros((8, 8), np.float32)
     x = np.arange(8.0)
     for code in (1, 2, 3, 4):
-        v = sk.focal_metric(raw, EMPTY, np.inf, code, x, x, np.ones((8, 8)), 1.0, np.zeros(2))
+        v = sk.focal_metric(raw, np.zeros((8, 8), np.float32), code, x, x, np.ones((8, 8)), 1.0)
         assert np.isnan(v)
 
 
@@ -260,10 +261,10 @@ def test_kernels_on_virtual_bench_frames(tmp_path):
     fm = FocalMetric("strehl", 0.2)
     shape = sh_frames[0][0].shape
     x, y, inside = fm._coords(shape)
-    out = np.zeros(2)
+    zeros = np.zeros(shape, np.float32)
     for focal, wfs in sh_frames:
         _assert_sh_agrees(wfs, grid, sh)
-        got = sk.focal_metric(focal, EMPTY, np.inf, 4, x, y, inside, 0.2, out)
+        got = sk.focal_metric(focal, zeros, 4, x, y, inside, 0.2)
         assert got == pytest.approx(float(fm.evaluate(focal)), rel=1e-12)
     pdi_frames = _virtual_frames(tmp_path, "pdi")
     p = pdi_frames[0][1].shape[0]

@@ -13,6 +13,8 @@ The methods ``evaluate_raw`` / ``measure_raw`` / ``intensities_raw`` of the metr
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from dspgd import _jit
@@ -102,13 +104,25 @@ def saturated(pipeline, raw: np.ndarray) -> float:
     if pipeline.saturation is None:
         return 0.0
     cut = pipeline.crop(raw)
-    threshold = pipeline.saturation
-    if cut.dtype.kind in "ui":  # an integer frame: the level as the smallest count at or above it
-        top = np.iinfo(cut.dtype).max
-        if threshold > top:
-            return 0.0
-        threshold = cut.dtype.type(max(np.ceil(threshold), np.iinfo(cut.dtype).min))
+    threshold = _level_in(pipeline, cut.dtype)
+    if threshold is None:
+        return 0.0
     return sk.count_at_or_above(cut, threshold) / cut.size
+
+
+def _level_in(pipeline, dtype: np.dtype):
+    """The saturation level in a frame's dtype (cached on the pipeline): for integer counts
+    the smallest count at or above it (None when no count reaches it), so that the
+    comparison stays in the frame's type."""
+    cached = getattr(pipeline, "_level_cache", None)
+    if cached is not None and cached[0] == (dtype, pipeline.saturation):
+        return cached[1]
+    level = pipeline.saturation
+    if dtype.kind in "ui":
+        info = np.iinfo(dtype)
+        level = None if level > info.max else dtype.type(max(np.ceil(level), info.min))
+    pipeline._level_cache = ((dtype, pipeline.saturation), level)
+    return level
 
 
 def focal_metric(metric, raw: np.ndarray, pipeline) -> tuple[float, float]:
@@ -137,14 +151,20 @@ def focal_metric(metric, raw: np.ndarray, pipeline) -> tuple[float, float]:
     y0, x0, h, w = pipeline.window(raw.shape)
     x, y, inside = metric._coords((h, w))
     ref = metric.strehl_reference if metric.name == "strehl" else metric.sharpness_reference
-    out = getattr(metric, "_out", None)
-    if out is None:
-        out = metric._out = np.zeros(2)
     bg = roi_background(pipeline, raw.shape)
-    code = sk.FOCAL_CODES[metric.name]
+    if not bg.size:
+        bg = _zeros((h, w))
     roi = raw[y0 : y0 + h, x0 : x0 + w]
-    value = sk.focal_metric(roi, bg, level(pipeline), code, x, y, inside, ref, out)
-    return float(value), float(out[1])
+    value = sk.focal_metric(roi, bg, sk.FOCAL_CODES[metric.name], x, y, inside, ref)
+    return float(value), saturated(pipeline, raw)
+
+
+@functools.cache
+def _zeros(shape: tuple[int, int]) -> np.ndarray:
+    """A read-only float32 zero background of ``shape`` (one per shape)."""
+    z = np.zeros(shape, np.float32)
+    z.setflags(write=False)
+    return z
 
 
 def _sh_buffers(sh) -> dict:

@@ -43,66 +43,61 @@ def _pixel(raw, bg, y, x, by, bx):
 
 
 @jit_sums
-def focal_metric(roi, bg, saturation, code, x, y, inside, reference, out):
+def focal_metric(roi, bg, code, x, y, inside, reference):
     """One far-field metric of a focal-plane ROI.
 
     ``roi`` ``(h, w)``: the ROI of the raw frame (a view, any real dtype and layout); ``bg``
-    ``(h, w)`` float32 or empty; ``x`` ``(w,)``, ``y`` ``(h,)`` pixel coordinates (lambda/D)
-    from the axis; ``inside`` ``(h, w)`` the J3 bucket (float64, 0/1); ``reference`` the J4
-    (``code`` 4) or J2 (``code`` 2) normalisation. Writes ``out[0]`` the metric (NaN for a
-    dark frame, as ``0 / 0``) and ``out[1]`` the fraction of ROI pixels whose raw value is
-    at or above ``saturation``; returns ``out[0]``.
+    ``(h, w)`` float32, its background (zeros for none: subtracting 0 changes no value);
+    ``x`` ``(w,)``, ``y`` ``(h,)`` pixel coordinates (lambda/D) from the axis; ``inside``
+    ``(h, w)`` the J3 bucket (float64, 0/1); ``reference`` the J4 (``code`` 4) or J2
+    (``code`` 2) normalisation. Returns the metric: NaN for a dark frame (``0 / 0``) and for
+    a frame with a NaN pixel (through the flux). One loop per metric, each with only the
+    sums it needs.
     """
-    tot = 0.0
-    peak = -np.inf
-    acc = 0.0
-    sx = 0.0
-    sy = 0.0
-    sxx = 0.0
-    syy = 0.0
-    n_sat = 0
-    has_bg = bg.size > 0
     h, w = roi.shape
+    tot = 0.0
+    a = 0.0
+    b = 0.0
+    c = 0.0
+    d = 0.0
+    peak = -np.inf
     for i in range(h):
-        row_t = 0.0
-        row_a = 0.0
-        row_x = 0.0
-        row_xx = 0.0
-        for j in range(w):
-            r = roi[i, j]
-            n_sat += r >= saturation
-            v = np.float32(r)
-            v = v - bg[i, j] if has_bg else v
-            p = np.float64(v)
-            row_t += p
-            if code == 4:
-                if not p <= peak:  # NaN propagates, as numpy's max
-                    peak = p
-            elif code == 2:
-                row_a += p * p
-            elif code == 3:
-                row_a += p * inside[i, j]
-            else:
-                row_x += p * x[j]
-                row_xx += p * (x[j] * x[j])
-        tot += row_t
-        acc += row_a
-        sx += row_x
-        sxx += row_xx
-        sy += row_t * y[i]
-        syy += row_t * (y[i] * y[i])
-    out[1] = n_sat / (h * w)
+        t = 0.0
+        if code == 4:
+            pk = -np.inf
+            for j in range(w):
+                p = np.float64(np.float32(roi[i, j]) - bg[i, j])
+                t += p
+                pk = p if p > pk else pk
+            peak = pk if pk > peak else peak
+        elif code == 2:
+            for j in range(w):
+                p = np.float64(np.float32(roi[i, j]) - bg[i, j])
+                t += p
+                a += p * p
+        elif code == 3:
+            for j in range(w):
+                p = np.float64(np.float32(roi[i, j]) - bg[i, j])
+                t += p
+                a += p * inside[i, j]
+        else:
+            for j in range(w):
+                p = np.float64(np.float32(roi[i, j]) - bg[i, j])
+                t += p
+                a += p * x[j]
+                b += p * (x[j] * x[j])
+            c += t * y[i]
+            d += t * (y[i] * y[i])
+        tot += t
     if code == 4:
-        out[0] = peak / tot / reference
-    elif code == 2:
-        out[0] = acc / (tot * tot) / reference
-    elif code == 3:
-        out[0] = acc / tot
-    else:
-        cx = sx / tot
-        cy = sy / tot
-        out[0] = (sxx + syy) / tot - cx * cx - cy * cy
-    return out[0]
+        return peak / tot / reference
+    if code == 2:
+        return a / (tot * tot) / reference
+    if code == 3:
+        return a / tot
+    cx = a / tot
+    cy = c / tot
+    return (b + d) / tot - cx * cx - cy * cy
 
 
 @functools.cache
@@ -162,15 +157,24 @@ def cell_sweep(size: int):
                 rx = 0.0
                 r1 = 0.0
                 r2 = 0.0
-                for b in range(size):
-                    v = np.float32(raw[y, c * size + b])
-                    v = v - bg[y, c * size + b] if has_bg else v
-                    p = np.float64(v)
-                    r1 += p
-                    r2 += p * p
-                    q = p * np.float64(v >= cut)  # arithmetic, not a branch: it vectorises
-                    rt += q
-                    rx += q * (b - half)
+                if has_bg:  # two loops: no load under a condition in the pixel loop
+                    for b in range(size):
+                        v = np.float32(raw[y, c * size + b]) - bg[y, c * size + b]
+                        p = np.float64(v)
+                        r1 += p
+                        r2 += p * p
+                        q = p * np.float64(v >= cut)  # arithmetic, not a branch: it vectorises
+                        rt += q
+                        rx += q * (b - half)
+                else:
+                    for b in range(size):
+                        v = np.float32(raw[y, c * size + b])
+                        p = np.float64(v)
+                        r1 += p
+                        r2 += p * p
+                        q = p * np.float64(v >= cut)
+                        rt += q
+                        rx += q * (b - half)
                 s = row + c
                 work[0, s] += rt
                 work[1, s] += rx
