@@ -32,6 +32,7 @@ nav:
       - Experiments and results: experiments.md
       - Parameter studies: sweeps.md
       - "Scaling study (beyond the paper)": scaling.md
+      - "Bandwidth study (beyond the paper)": bandwidth.md
       - The lab bench: bench.md
       - Gymnasium environments: gym.md
       - Reliability: reliability.md

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import xarray as xr
 
-from dspgd.cli.main import main
+import dspgd
+from dspgd.study.show import summary
 
 STUDY = """
 [experiment]
@@ -46,16 +47,17 @@ if __name__ == "__main__":
 # %% [markdown]
 # ## On this machine
 #
-# `dspgd sweep` starts an embedded Dask cluster (one worker process per core by default;
-# `--workers 1` here) and stops it at the end. In a shell:
-# `dspgd sweep study.toml -o study.zarr --workers 1`.
+# `run_sweep` (and `dspgd sweep` in a shell: `dspgd sweep study.toml -o study.zarr
+# --workers 1`) starts an embedded Dask cluster (one worker process per core by default;
+# one here) and stops it at the end; `summary` is what `dspgd show` prints.
 
 # %%
 if __name__ == "__main__":
+    sweep = dspgd.load_sweep(config)  # checked before anything is scheduled
     local = work / "local.zarr"
-    argv = ["sweep", str(config), "-o", str(local), "--workers", "1"]
-    assert main([*argv, "-q", "--no-progress"]) == 0
-    main(["show", str(local), "--level", "0.5"])
+    run = dspgd.run_sweep(sweep, local, scheduler="local", workers=1, progress=False)
+    assert run.complete and not run.failed
+    print(summary(local, level=0.5))
 
 # %% [markdown]
 # ## On a scheduler
@@ -71,8 +73,8 @@ from distributed import LocalCluster
 if __name__ == "__main__":
     with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None) as cluster:
         remote = work / "remote.zarr"
-        argv = ["sweep", str(config), "-o", str(remote), "--scheduler", cluster.scheduler_address]
-        assert main([*argv, "-q", "--no-progress"]) == 0
+        run = dspgd.run_sweep(sweep, remote, scheduler=cluster.scheduler_address, progress=False)
+        assert run.complete and not run.failed
 
 # %% [markdown]
 # The store is plain Zarr: open it with xarray. The two runs, split differently and run on

@@ -31,8 +31,9 @@ from pathlib import Path
 
 ds = history.to_xarray()
 print(ds["strehl"].attrs)  # units and long_name on every variable
-out = Path(tempfile.mkdtemp())
+out = Path(tempfile.mkdtemp())  # a new folder; print it to find the files
 history.save(out / "history.nc")
 ax = history.plot()  # mean and 10-90 % band over the screens
 ax.figure.savefig(out / "history.png", dpi=150)
+print(f"wrote {out / 'history.nc'} and {out / 'history.png'}")
 assert strehl[40] > 0.8 > strehl[0]

@@ -13,7 +13,8 @@
 # dspgd paper fig11b -o paper-out --screens 2 --iterations 10
 # ```
 #
-# and the same from Python:
+# and the same from Python, with the public API (`load_config`, `run_experiment`,
+# `plot_experiment`, `open_results`):
 
 # %%
 import tempfile
@@ -21,11 +22,16 @@ from pathlib import Path
 
 import xarray as xr
 
-from dspgd.cli.main import main
+import dspgd
+from dspgd.paper.registry import builtin_path
+from dspgd.paper.report import write_report
 
 out = Path(tempfile.mkdtemp()) / "paper-out"
-status = main(["paper", "fig11b", "-o", str(out), "--screens", "2", "--iterations", "10", "-q"])
-assert status == 0
+config = dspgd.load_config(builtin_path("fig11b"), {"realizations": 2, "iterations": 10})
+results = dspgd.run_experiment(config, out)  # resumable: finished curves are kept in out
+dspgd.plot_experiment(results, out / "fig11b.png")
+write_report(out)
+print(out)
 print(sorted(p.name for p in out.iterdir()))
 
 # %% [markdown]
@@ -58,9 +64,6 @@ ds.close()
 # The figure itself, as PDF for a paper, and against sensor frames:
 
 # %%
-from dspgd.paper.figures import plot_experiment
-from dspgd.study.netcdf_store import open_results
-
-results = open_results(out / "fig11b.nc")
-print(plot_experiment(results, out / "fig11b.pdf"))
-print(plot_experiment(results, out / "fig11b-frames.png", x="frames"))
+results = dspgd.open_results(out / "fig11b.nc")
+print(dspgd.plot_experiment(results, out / "fig11b.pdf"))
+print(dspgd.plot_experiment(results, out / "fig11b-frames.png", x="frames"))

@@ -2,34 +2,29 @@
 
 The stable surface, importable from the top level (``from dspgd import Pupil, build, run_loop``):
 
-====================================  ========================================================
-name                                  what
-====================================  ========================================================
-:class:`Pupil`                        aperture grid (``n_pix`` samples across ``D`` metres)
-:class:`ZernikeBasis`                 Noll-indexed orthonormal Zernike modes on a pupil
-:class:`ModeBasis`                    any set of modes on a pupil: fit, projection, Gram matrix
-:func:`kolmogorov_screens`,           turbulence phase screens (rad), batched
-:func:`von_karman_screens`,
-:func:`zernike_screens`
-:class:`ZernikeAR1`, :class:`FrozenFlow`  evolving turbulence
-:class:`DeformableMirror`             continuous face-sheet mirror (commands -> phase)
-:class:`FarField`                     PSF, Strehl and the SPGD metrics J1-J4
-:class:`ShackHartmann`,               wavefront sensors and the detector model
-:class:`PointDiffractionInterferometer`,
-:class:`Detector`
-:class:`StaticAberration`             a fixed stack of aberrations to correct
-:class:`System`, :func:`build`        the paper's methods by name: plant and controller
-:func:`run_loop`, :class:`History`    close the loop and record what happened
-:func:`tune_gains`                    grid search of a controller's gains
-:class:`Wavelength`                   phase (rad) <-> OPD (m) <-> mirror surface (m), r0 scaling
-:func:`load_config`,                  an experiment config (TOML) read and validated
-:func:`parse_config`
-:func:`run_experiment`                run an experiment config into a folder (resumable)
-:func:`open_results`                  read a results file (NetCDF) into an xarray Dataset
-:func:`plot_experiment`               the figure of an experiment's results
-:func:`load_sweep`, :func:`run_sweep` a parameter study on Dask into a Zarr store
-:class:`ConfigError`                  bad input: one line naming the field, value and rule
-====================================  ========================================================
+| name | what |
+|---|---|
+| :class:`Pupil` | aperture grid (``n_pix`` samples across ``D`` metres) |
+| :class:`ZernikeBasis` | Noll-indexed orthonormal Zernike modes on a pupil |
+| :class:`ModeBasis` | any set of modes on a pupil: fit, projection, Gram matrix |
+| :func:`kolmogorov_screens`, :func:`von_karman_screens` | turbulence phase screens (rad) |
+| :func:`zernike_screens` | screens of Zernike statistics (rad), batched |
+| :class:`ZernikeAR1`, :class:`FrozenFlow` | evolving turbulence |
+| :class:`DeformableMirror` | continuous face-sheet mirror (commands -> phase) |
+| :class:`FarField` | PSF, Strehl and the SPGD metrics J1-J4 |
+| :class:`ShackHartmann`, :class:`PointDiffractionInterferometer` | wavefront sensors |
+| :class:`Detector` | the detector model: photon and read noise |
+| :class:`StaticAberration` | a fixed stack of aberrations to correct |
+| :class:`System`, :func:`build` | the paper's methods by name: plant and controller |
+| :func:`run_loop`, :class:`History` | close the loop and record what happened |
+| :func:`tune_gains` | grid search of a controller's gains |
+| :class:`Wavelength` | phase (rad) <-> OPD (m) <-> mirror surface (m), r0 scaling |
+| :func:`load_config`, :func:`parse_config` | an experiment config (TOML) read and validated |
+| :func:`run_experiment` | run an experiment config into a folder (resumable) |
+| :func:`open_results` | read a results file (NetCDF) into an xarray Dataset |
+| :func:`plot_experiment` | the figure of an experiment's results |
+| :func:`load_sweep`, :func:`run_sweep` | a parameter study on Dask into a Zarr store |
+| :class:`ConfigError` | bad input: one line naming the field, value and rule |
 
 Names are imported on first use (module ``__getattr__``), so ``import dspgd`` stays cheap: it
 imports neither the optics nor Dask. Everything else lives in the sub-packages, one floor

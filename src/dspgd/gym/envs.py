@@ -68,12 +68,13 @@ class SensorlessVectorEnv(VectorEnv):
     env_ids : sequence of int, optional
         The id of each sub-environment (default ``0 .. B-1``); with the seed it alone sets
         what the sub-environment sees.
-    system, aberration, episode : optional
-        :class:`~dspgd.methods.System`, :class:`~dspgd.config.build.AberrationParameters`,
-        :class:`~dspgd.gym.parameters.EpisodeParameters` (defaults in
-        :mod:`dspgd.gym.options`).
+    bench : BenchPlant, optional
+        Run on this bench instead of the simulated plant (see :func:`bench_env`).
     **fields : Any
-        Single fields of those (:func:`dspgd.gym.options.resolve`).
+        ``system`` (a :class:`~dspgd.methods.System`), ``aberration`` (an
+        :class:`~dspgd.config.build.AberrationParameters`), ``episode`` (an
+        :class:`~dspgd.gym.parameters.EpisodeParameters`), or single fields of those
+        (defaults in :mod:`dspgd.gym.options`; :func:`dspgd.gym.options.resolve`).
     """
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
