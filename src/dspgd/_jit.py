@@ -17,7 +17,9 @@ install that skipped it.
 The numba kernels are compiled with ``cache=True`` (the machine code is stored beside the
 module in ``__pycache__`` and loaded by the next process), ``nogil=True`` (they release the
 GIL, so two threads run two realization blocks on two cores) and without ``fastmath``
-(IEEE arithmetic in the written order: the compiled path gives the numpy path's bits).
+(IEEE arithmetic in the written order: the compiled path gives the numpy path's bits). The
+cache is keyed by each kernel module's source: a change of the flags here alone does not
+invalidate it (delete the ``*.nbi`` / ``*.nbc`` files beside the kernel modules after one).
 """
 
 from __future__ import annotations
