@@ -98,6 +98,25 @@ def jit(function: Callable[..., Any]) -> Callable[..., Any]:
     return _NUMBA.njit(cache=True, nogil=True, error_model="numpy")(function)
 
 
+def jit_inline(function: Callable[..., Any]) -> Callable[..., Any]:
+    """As :func:`jit`, for a helper that the kernels calling it inline (its body compiled
+    into theirs, so that their loops stay one loop).
+
+    Parameters
+    ----------
+    function : callable
+        A function written in the numba subset of Python.
+
+    Returns
+    -------
+    callable
+        The compiled dispatcher, or ``function`` itself when the numpy kernels are in use.
+    """
+    if not ENABLED:
+        return function
+    return _NUMBA.njit(cache=True, nogil=True, error_model="numpy", inline="always")(function)
+
+
 def jit_sums(function: Callable[..., Any]) -> Callable[..., Any]:
     """As :func:`jit`, with the sums free to vectorise (:data:`SUM_FLAGS`).
 

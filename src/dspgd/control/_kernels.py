@@ -25,7 +25,7 @@ import ctypes
 
 import numpy as np
 
-from dspgd._jit import ENABLED, jit
+from dspgd._jit import ENABLED, jit, jit_inline
 
 if ENABLED:
     from llvmlite import ir
@@ -104,23 +104,20 @@ def pz_into(u, du, out):
             out[b, 1, i] = u[b, i]
 
 
-@jit
+@jit_inline
 def _limited(old, new, lo, hi, max_step, held, b, i):
-    """``new`` through the step limit and the range (the ``Controller._u`` setter)."""
+    """``new`` through the step limit and the range (the ``Controller._u`` setter): the
+    selects of ``np.clip`` (a NaN stays NaN)."""
     v = new
     if max_step > 0.0:
         d = v - old
-        if d < -max_step:
-            d = -max_step
-        elif d > max_step:
-            d = max_step
+        d = -max_step if d < -max_step else d
+        d = max_step if d > max_step else d
         v = old + d
     if lo.size > 0:
-        if v < lo[i]:
-            v = lo[i]
-        elif v > hi[i]:
-            v = hi[i]
-        held[b, i] = (v <= lo[i]) or (v >= hi[i])
+        v = lo[i] if v < lo[i] else v
+        v = hi[i] if v > hi[i] else v
+        held[b, i] = (v <= lo[i]) | (v >= hi[i])
     return v
 
 
