@@ -9,6 +9,7 @@ from conftest import REDUCED
 
 import dspgd.study.experiment as runner
 from dspgd.config.io import load_config, parse_config
+from dspgd.config.schema import gains_in_force
 from dspgd.paper.figures import plot_experiment
 from dspgd.paper.registry import builtin_path, paper_names
 from dspgd.paper.report import View, write_report
@@ -54,7 +55,9 @@ def test_reduced_experiment_outputs(paper_out, name):
     assert list(ds["method_name"].values) == cfg["experiment"]["methods"]
     assert list(ds.configuration.values) == [c["label"] for c in cfg["configuration"]]
     assert ds.attrs["seed"] == 1 and ds.attrs["dspgd_version"]
-    assert parse_config(ds.attrs["config"]) == cfg  # the resolved config, re-loadable
+    # the resolved config, re-loadable, with every method's gains in force
+    in_force = {m: gains_in_force(m, cfg) for m in cfg["experiment"]["methods"]}
+    assert parse_config(ds.attrs["config"]) == {**cfg, "gains": in_force}
     s = ds["strehl"].values
     assert np.all((s > 0) & (s <= 1.0 + 1e-9))
     assert ds["residual"].dims == ("method_name", "configuration", "map_realization", "y", "x")

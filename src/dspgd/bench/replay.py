@@ -151,7 +151,7 @@ class ReplayMirror(
     ----------
     n_actuators : int
         Actuators.
-    **kwargs
+    **kwargs : Any
         python-microscope device arguments.
 
     Attributes
@@ -187,7 +187,7 @@ class ReplayCamera(microscope._utils.OnlyTriggersOnceOnSoftwareMixin, microscope
     ----------
     frames : ReplayFrames or numpy.ndarray
         The frames ``(F, H, W)``, replayed in order and cycled.
-    **kwargs
+    **kwargs : Any
         python-microscope device arguments.
     """
 
