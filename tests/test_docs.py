@@ -24,9 +24,13 @@ def test_docs_build_strict(tmp_path):
         env={"NO_MKDOCS_2_WARNING": "1", "PATH": "/usr/bin:/bin", "HOME": str(tmp_path)},
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
-    for name in ("first_loop", "hcipy_users", "paper_figure", "dask_sweep", "tune_gains"):
-        html = (site / "tutorials" / name / "index.html").read_text()
-        assert "language-python" in html or "highlight" in html
+    for script in sorted((ROOT / "docs" / "tutorials").glob("*.py")):
+        html = (site / "tutorials" / script.stem / "index.html").read_text()
+        assert "highlight" in html, script.stem  # the code
+        # every tutorial page shows what its cells printed (mkdocs-jupyter ran them)
+        assert html.count("jp-OutputArea-output") >= 2, script.stem
+    figure = (site / "tutorials" / "first_loop" / "index.html").read_text()
+    assert "data:image/png;base64" in figure  # and the figures they drew
     api = (site / "api" / "index.html").read_text()
     for name in (
         "Pupil",
