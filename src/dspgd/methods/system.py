@@ -188,6 +188,20 @@ def _shared(pupil: Pupil) -> Pupil:
     return _PUPILS.setdefault(key, pupil)
 
 
+def _check_tiptilt(system: System) -> None:
+    """The tip/tilt stage's own rule: its ``"sh"`` sensor has ``system.channels`` lenslets
+    across (the method's sensor channels, or N when matched), which must divide the pupil grid;
+    ``ValueError`` naming ``tiptilt.sensor`` otherwise."""
+    tt, p, n = system.tiptilt, system.n_pix, system.channels
+    if tt.stage and tt.sensor == "sh" and (p % n or n > p // 2):
+        allowed = [k for k in range(1, p // 2 + 1) if p % k == 0]
+        raise ValueError(
+            f"tiptilt.sensor = 'sh': its {n} lenslets across (sensor.channels, or "
+            f"mirror.n_actuators when matched) must divide pupil.n_pix = {p} (allowed: "
+            f"{allowed}); or tiptilt.sensor = 'centroid', which takes any grid"
+        )
+
+
 @dataclass(frozen=True)
 class System:
     """The simulated bench shared by all methods (see the module docstring).
@@ -246,6 +260,7 @@ class System:
                 f"mirror.n_actuators={self.mirror.n_actuators}: must be <= pupil.n_pix / 2 = "
                 f"{limit} (2 pixels per actuator pitch)"
             )
+        _check_tiptilt(self)
 
     # --- shortcuts ---
 
