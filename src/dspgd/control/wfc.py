@@ -43,7 +43,23 @@ coefficients (``command_covariance`` then has shape ``(M_modes, M_modes)``).
 
 Each iteration measures the slopes at the current commands (1 frame) and integrates::
 
-    u <- u - gain * R @ s(u)
+    u <- u - gain * R @ s(u)                    (leak = 0, the default)
+    u <- u - gain * R @ s(u) - leak * u         (leak > 0)
+
+An integrator undoes a regularised reconstructor in time: its fixed point is ``R s(u) = 0``,
+the weighted least-squares solution, whatever the weights, so a mode the MAP reconstructor
+passes with a small weight ``w_k`` is still driven to its least-squares value ``1 / sigma_k``
+times the aliased slopes, only slowly (time constant ``1 / (gain w_k)`` iterations). On the
+Fried geometry the modes of the pupil's edge (corner actuators, waffle-like patterns) have
+``w_k ~ 0.02``: the Strehl peaks within ~10 iterations, then loses a few percent over the next
+hundreds as these modes grow. Two options stop them (both off by default):
+
+* ``min_mode_gain`` (the better one): :func:`filter_weak_modes` removes from ``R`` the modes
+  of ``R D`` whose gain is below the threshold; they get no correction at all and the others
+  keep theirs. 0.5 is the natural threshold: the MAP weight ``sigma_k^2 / (sigma_k^2 + 1)``
+  is 0.5 where the data and the prior weigh the same.
+* ``leak`` ``l``: stops a mode where ``gain w_k < l``; the fixed point is ``u = -(l I + gain
+  R D)^-1 gain R s_0``, which leaves a well-seen mode under-corrected by ``l / (l + gain)``.
 
 On a linear plant ``s(u) = G (u - u*)`` with ``G`` of full column rank, ``D = G`` and the error
 decays as ``(1 - gain)^k``. Every realization of the batch gets its own ``D`` and ``R``
@@ -103,6 +119,41 @@ def map_reconstructor(
     return np.swapaxes(np.linalg.solve(m, dc), 1, 2)
 
 
+def filter_weak_modes(
+    reconstructor: np.ndarray, interaction: np.ndarray, min_gain: float
+) -> np.ndarray:
+    """``F R``: the reconstructor with the modes of ``R D`` whose gain is below ``min_gain``
+    removed, for each ``(R, D)`` of a batch.
+
+    ``R D = X diag(w) X^-1`` (``w_k`` the fraction of a mode's error that one iteration of
+    reconstruction sees: 1 for a mode the least-squares inverse sees, ``sigma_k^2 / (sigma_k^2
+    + 1)`` under the MAP reconstructor, 0 for a mode the sensor does not see).
+    ``F = X diag(w_k >= min_gain) X^-1`` keeps the others: a removed mode gets no correction
+    at all, so an integrator cannot drive it to its least-squares value.
+
+    Parameters
+    ----------
+    reconstructor : numpy.ndarray, shape (B, n, 2S)
+        ``R``, command units per slope unit.
+    interaction : numpy.ndarray, shape (B, 2S, n)
+        ``D``, slope units per command unit.
+    min_gain : float
+        The smallest modal gain kept, in (0, 1).
+
+    Returns
+    -------
+    numpy.ndarray, shape (B, n, 2S)
+        ``F R``.
+    """
+    out = np.empty_like(reconstructor)
+    for b in range(reconstructor.shape[0]):
+        w, x = np.linalg.eig(reconstructor[b] @ interaction[b])
+        keep = w.real >= min_gain
+        f = (x[:, keep] @ np.linalg.inv(x)[keep]).real  # (n, n), the oblique projector
+        out[b] = f @ reconstructor[b]
+    return out
+
+
 class WFC(Controller):
     """Wavefront-conjugation integrator with a calibrated least-squares reconstructor.
 
@@ -125,6 +176,12 @@ class WFC(Controller):
         ``"map"``: slope-error variance, scalar or ``(2S,)`` (x then y), > 0, slope units^2.
     modal_matrix : numpy.ndarray, shape (n_commands, M_modes), optional
         Optional ``M`` (``(n_commands, M_modes)``) for a modal reconstructor ``M pinv(D M)``.
+    leak : float, default 0.0
+        Integrator leak ``l`` in [0, 1): ``u <- u - gain R s - l u`` (module docstring); 0 is
+        the plain integrator.
+    min_mode_gain : float, default 0.0
+        In [0, 1): remove from ``R`` the modes of ``R D`` with a gain below it
+        (:func:`filter_weak_modes`); 0 keeps ``R`` as it is.
 
     Attributes
     ----------
@@ -148,8 +205,14 @@ class WFC(Controller):
         reconstructor: str = "tsvd",
         command_covariance: np.ndarray | None = None,
         noise_variance: float | np.ndarray | None = None,
+        leak: float = 0.0,
+        min_mode_gain: float = 0.0,
     ) -> None:
         super().__init__()
+        self.min_mode_gain = check_real(
+            "min_mode_gain", min_mode_gain, minimum=0.0, maximum=1.0, inclusive_max=False
+        )
+        self.leak = check_real("leak", leak, minimum=0.0, maximum=1.0, inclusive_max=False)
         self.gain = check_real(
             "gain", gain, minimum=0.0, maximum=2.0, inclusive=False, inclusive_max=False
         )
@@ -223,7 +286,10 @@ class WFC(Controller):
         else:
             r = map_reconstructor(d, self.command_covariance, self.noise_variance)
         # (B, n, 2S)
-        self.reconstructor = r if self.modal_matrix is None else np.matmul(self.modal_matrix, r)
+        r = r if self.modal_matrix is None else np.matmul(self.modal_matrix, r)
+        if self.min_mode_gain > 0.0:
+            r = filter_weak_modes(r, self.interaction_matrix, self.min_mode_gain)
+        self.reconstructor = r
         self.calibration_frames = 2 * n
 
     def step(self, plant: Plant) -> StepInfo:
@@ -242,10 +308,14 @@ class WFC(Controller):
             np.matmul(self.reconstructor, s[:, :, None], out=self._correction)
             lim = self._limits
             corr = self._correction[:, :, 0]
+            if self.leak > 0.0:
+                corr += (self.leak / self.gain) * self._u  # -gain corr = -gain R s - leak u
             args = (lim.lo, lim.hi, lim.max_step, self.held)
             _kernels.integrate_into(self._u, corr, self.gain, *args)
         else:
             correction = np.matmul(self.reconstructor, s[:, :, None])[:, :, 0]  # (B, n)
+            if self.leak > 0.0:
+                correction = correction + (self.leak / self.gain) * self._u
             self._u = self._u - self.gain * correction
         self.iteration += 1
         return StepInfo(metric=reading.metric[:, 0], perturbation=None, frames=1)
