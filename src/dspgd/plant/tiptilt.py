@@ -21,6 +21,13 @@ Model
   call are then formed with the new ``t``: the DM loop sees the residual after the stage.
   The stage has its own camera; its readings are not counted in the DM loop's frames.
 
+Use. Every method takes the stage: ``tiptilt.stage = true`` in any config (a ``[tiptilt]``
+section, a configuration's ``set``, an override or a sweep axis). It matters on screens with
+tilt (``aberration.kind = "kolmogorov"``): dspgd2-pdi needs it, dspgd4 and dspgd2-sh gain, the
+global-metric methods neither see nor correct tilt, the WFC corrects it itself (the methods
+page of the documentation, "Tip/tilt stage", has the measured numbers). The ``"sh"`` sensor's
+lenslets must divide the pupil grid (a config where they do not is refused in one line).
+
 Known answers (``tests/test_tiptilt.py``): with ``gain = 1`` a pure tilt is removed exactly in
 one update, and a screen without mean gradient (defocus, astigmatism, spherical ...) leaves
 the stage at 0. Coma has a mean gradient (G-tilt without Z-tilt) and moves it, as it moves a
