@@ -6,6 +6,7 @@ a Dask scheduler, and a collapse in the first iterations flagged."""
 from __future__ import annotations
 
 import http.server
+import importlib.util
 import math
 import os
 import subprocess
@@ -85,7 +86,8 @@ def test_a_3000_deep_dotted_key_is_one_line(table, tmp_path, capsys):
         if table == "configuration"
         else f"[overrides.spgd]\n{deep} = 1\n"
     )
-    with pytest.raises(ConfigError, match="nested more than 16 deep"):
+    # tomllib (3.11+) parses it and the schema refuses it; tomli (3.10) refuses it itself
+    with pytest.raises(ConfigError, match="nested (more than 16|too) deep"):
         parse_config(TINY + extra)
     # the same depth handed over as Python tables: the key's parts are bounded
     from dspgd.config.schema import check_overrides
@@ -281,6 +283,9 @@ def test_a_stdout_that_fails_does_not_stop_the_run(tmp_path):
 # --- a port that is not a Dask scheduler --------------------------------------------------
 
 
+@pytest.mark.skipif(
+    importlib.util.find_spec("zarr") is None, reason="sweeps need zarr 3 (Python >= 3.11)"
+)
 @pytest.mark.parametrize("scheme", ["http", "tcp"])
 def test_an_http_server_as_scheduler_gives_one_line_and_nothing_after(scheme, tmp_path):
     server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), http.server.SimpleHTTPRequestHandler)

@@ -468,7 +468,7 @@ class BenchPlant:
         if self.local is not None:
             if self.last_local is None or self.last_local.shape != (self.local_size,):
                 self.last_local = np.zeros(self.local_size)
-            np.mean(reading.local[0], axis=0, out=self.last_local)
+            _mean_of_rows(reading.local[0], self.last_local)
         return reading
 
     # ------------------------------------------------------------------ diagnostics
@@ -497,3 +497,14 @@ class BenchPlant:
             "clipped": int(self.clipped),
             "bad_frames": int(self.watchdog.bad_total),
         }
+
+
+def _mean_of_rows(rows: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``rows.mean(axis=0)`` into ``out`` without a temporary (older numpy's mean with ``out``
+    of another dtype allocates one): the rows added in order, then divided by their count,
+    as numpy's reduction over the first axis does."""
+    np.copyto(out, rows[0])
+    for row in rows[1:]:
+        np.add(out, row, out=out)
+    np.divide(out, rows.shape[0], out=out)
+    return out

@@ -111,16 +111,20 @@ def study_command(path: Path, args: argparse.Namespace, t0: float) -> int:
 def bandwidth_command(path: Path, args: argparse.Namespace, t0: float) -> int:
     """Run the bandwidth study at ``path`` (:mod:`dspgd.paper.bandwidth`) with the options of
     ``dspgd paper`` / ``dspgd run``; returns the exit status."""
-    from dspgd._compat import missing_extra
+    import importlib.util
+
     from dspgd.cli.options import check_path
     from dspgd.cli.sweep import report_failures
     from dspgd.paper.bandwidth import REPORT, load_plan, log_lines, run_study
     from dspgd.study.console import Console
     from dspgd.study.engine import Interrupted
+    from dspgd.study.executors import IN_PROCESS
 
-    missing = missing_extra("sweep")  # the engine's Dask executor
-    if missing is not None:
-        warn(f"dspgd: error: {missing.replace('dspgd sweep', 'the bandwidth study', 1)}")
+    # its store is its own (no Zarr): only a Dask scheduler needs the sweep extra (Dask)
+    on_dask = (args.scheduler or "local") not in IN_PROCESS
+    if on_dask and importlib.util.find_spec("distributed") is None:
+        warn("dspgd: error: the bandwidth study on Dask needs dask[distributed]: pip install "
+             "'dspgd[sweep]', or run it in this process with --scheduler none")  # fmt: skip
         return 1
     check_path("-o", args.outdir)
     plan = load_plan(path, quick=getattr(args, "quick", False), screens=args.screens,
