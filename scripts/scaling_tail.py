@@ -1,22 +1,26 @@
 """The censored tail of the scaling study, rerun with a longer budget and classified.
 
-For each case named, the case's own sweep (the study's config, the tuned gain of
-``results/scaling-full/tuning.json``) runs with ``--scale`` times its iteration budget, in this
-process (``scheduler="none"``), into a store under ``--out``. Every screen that the committed
-summary (``results/scaling-full/cases/<case>.json``) leaves short of a level is classified:
+For each case named, the screens that the committed summary
+(``results/scaling-full/cases/<case>.json``) leaves short of a level, and two screens it
+resolved (a check), run again in this process (:func:`dspgd.study.compute.run_point` of the
+case's own sweep point: the study's config, the tuned gain of
+``results/scaling-full/tuning.json``) with ``--scale`` times the case's iteration budget, the
+true Strehl evaluated at the study's rule for that budget. Each screen still short of a level
+is classified:
 
-* ``budget``: it reaches the level within the longer budget (its K is printed);
-* ``stall``: it does not, and the seen metric gains less than ``--flat`` (relative) over the last
-  half of the longer run while the true Strehl stays below the level: a local maximum or a
-  plateau of the update at this gain;
-* ``slow``: it does not, but its seen metric still rises (more than ``--flat``) over the last
-  half: the budget is still too short.
+* ``budget``: it reaches the level within the longer budget (its K is given);
+* ``slow``: it does not, but its seen metric still gains more than ``--flat`` (relative) over
+  the second half of the longer run: the budget is still too short;
+* ``stall``: it does not, and the seen metric gains less than ``--flat`` over that half (or
+  falls): a plateau or local maximum of the update at this gain.
 
-The first iterations of the longer run are those of the committed run (the same screens, the
-same per-realization streams): the script checks that each screen's K that the summary holds is
-found again, so the classification is of the committed study's screens.
+Every screen draws from its own streams, so a screen run alone is the study's screen: the
+script checks that the K the summary holds is found again (within the resolution of the
+evaluations). ``--refit METHOD LEVEL`` refits the study's mirror axis with the K of the
+results in ``--out`` in place of the committed ones (the study's bootstrap and verdict rule).
 
-Run: ``python scripts/scaling_tail.py mirror-spgd-N08 --scale 4 -o scaling-tail``.
+Run: ``python scripts/scaling_tail.py mirror-spgd-N08 --scale 4 -o scaling-tail``, then
+``python scripts/scaling_tail.py --refit spgd 0.9 -o scaling-tail``.
 """
 
 from __future__ import annotations
