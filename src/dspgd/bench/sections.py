@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from dspgd._compat import tomllib
+from dspgd.config.io import parse_toml, read_config_text
 from dspgd.errors import ConfigError
 from dspgd.parameters import Limits, check_parameters, parameter
 
@@ -183,14 +183,11 @@ def key_table(classes: dict[str, type]) -> str:
 
 
 def read_toml(path: str | Path) -> dict:
-    """A TOML file parsed (one-line :class:`ConfigError` when missing or not TOML)."""
+    """A TOML file parsed (one-line :class:`ConfigError` when missing, not a regular file of at
+    most 1 MiB, or not TOML)."""
     path = Path(path)
-    try:
-        return tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
+    # the config loader's bounded read: a regular file of at most 1 MiB, nesting bounded
+    return parse_toml(read_config_text(path), str(path))
 
 
 def _section(source: str, name: str, cls: type, given: dict, renamed: dict[str, str]) -> Any:

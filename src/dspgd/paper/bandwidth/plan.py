@@ -13,8 +13,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from dspgd._compat import tomllib
+from dspgd.config.io import parse_toml, read_config_text
 from dspgd.config.points import Task
+from dspgd.config.settings import check_number as _number
+from dspgd.config.settings import check_numbers as _numbers
+from dspgd.config.settings import setting_error as _fail
 from dspgd.errors import ConfigError
 from dspgd.methods import get_method, method_names
 from dspgd.paper.bandwidth.simulate import TURBULENCE, Setup
@@ -153,33 +156,6 @@ def study_path() -> Path:
     return _registry_study_path("bandwidth")
 
 
-def _fail(key: str, value: Any, rule: str) -> ConfigError:
-    return ConfigError(f"{key} = {value!r}: {rule}")
-
-
-def _numbers(key: str, value: Any, minimum: float, integer: bool = False) -> list:
-    kinds = (int,) if integer else (int, float)
-    ok = (
-        isinstance(value, list)
-        and value
-        and all(isinstance(v, kinds) and not isinstance(v, bool) and v >= minimum for v in value)
-    )
-    if not ok or len(set(value)) != len(value):
-        what = "whole numbers" if integer else "numbers"
-        raise _fail(key, value, f"must be a non-empty list of distinct {what} >= {minimum:g}")
-    return sorted(value)
-
-
-def _number(key: str, value: Any, minimum: float, integer: bool = False,
-            maximum: float = math.inf) -> float:  # fmt: skip
-    kinds = (int,) if integer else (int, float)
-    if isinstance(value, bool) or not isinstance(value, kinds) or not minimum <= value <= maximum:
-        what = "a whole number" if integer else "a number"
-        bound = f" <= {maximum:g}" if maximum < math.inf else ""
-        raise _fail(key, value, f"must be {what} >= {minimum:g}{bound}")
-    return value
-
-
 def load_plan(
     path: str | Path | None = None,
     quick: bool = False,
@@ -213,10 +189,7 @@ def load_plan(
         One line naming the key, the value and what is allowed.
     """
     path = Path(path) if path is not None else study_path()
-    try:
-        raw = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as err:
-        raise ConfigError(f"study {str(path)!r}: cannot read ({err})") from None
+    raw = parse_toml(read_config_text(path), str(path))  # bounded, one line on any problem
     s = copy.deepcopy(raw.get("bandwidth"))
     if not isinstance(s, dict):
         raise _fail("bandwidth", s, "the study needs a [bandwidth] table")

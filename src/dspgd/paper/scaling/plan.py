@@ -20,6 +20,9 @@ from typing import Any
 import tomli_w
 
 from dspgd.config.io import parse_toml, read_config_text
+from dspgd.config.settings import check_number as _number
+from dspgd.config.settings import check_numbers
+from dspgd.config.settings import setting_error as _fail
 from dspgd.config.sweep import Sweep, parse_sweep
 from dspgd.errors import ConfigError
 from dspgd.methods import method_names
@@ -120,23 +123,8 @@ class Plan:
         return str(self.base["experiment"]["name"])
 
 
-def _fail(key: str, value: Any, rule: str) -> ConfigError:
-    return ConfigError(f"{key} = {value!r}: {rule}")
-
-
 def _int_list(key: str, value: Any, minimum: int) -> list[int]:
-    ok = isinstance(value, list) and value and all(isinstance(v, int) for v in value)
-    if not ok or min(value) < minimum or len(set(value)) != len(value):
-        raise _fail(key, value, f"must be a non-empty list of distinct whole numbers >= {minimum}")
-    return sorted(value)
-
-
-def _number(key: str, value: Any, minimum: float, integer: bool = False) -> float:
-    kinds = (int,) if integer else (int, float)
-    if isinstance(value, bool) or not isinstance(value, kinds) or not value >= minimum:
-        what = "a whole number" if integer else "a number"
-        raise _fail(key, value, f"must be {what} >= {minimum:g}")
-    return value
+    return check_numbers(key, value, minimum, integer=True)
 
 
 def study_path() -> Path:
