@@ -6,12 +6,6 @@ actions clipped into the range, the mirror flat on close)."""
 
 from __future__ import annotations
 
-import os
-import signal
-import socket
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -21,11 +15,10 @@ pytest.importorskip("gymnasium")
 pytest.importorskip("microscope")
 pytest.importorskip("Pyro4")
 
+from test_bench_pyro import Server  # noqa: E402 - the virtual bench in its own session
+
 import dspgd.gym as dg  # noqa: E402
 from dspgd.errors import SafetyError  # noqa: E402
-
-SRC = str(Path(__file__).resolve().parents[1] / "src")
-ENV = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
 
 #: The virtual bench: the simulated environment's default screen (Noll 4-20, D/r0 = 6,
 #: 1.2 rad RMS) is realization 0 of seed 1, its 8 x 8 mirror, 128 pixel pupil, 2x padding.
@@ -38,64 +31,9 @@ kind = "none"
 """
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Server:
-    """``dspgd bench serve-virtual`` in a subprocess of its own session (stopped by PID)."""
-
-    def __init__(self, folder: Path) -> None:
-        self.port = _free_port()
-        config = folder / "virtual.toml"
-        config.write_text(VIRTUAL.replace("PORT", str(self.port)))
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "dspgd", "bench", "serve-virtual", str(config),
-             "--dir", str(folder / "server")],
-            env=ENV, start_new_session=True,
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-        )  # fmt: skip
-        import microscope.clients  # noqa: F401 - the pickle serializer
-        import Pyro4
-
-        deadline = time.monotonic() + 90
-        while True:
-            try:
-                with Pyro4.Proxy(self.uri("truth")) as p:
-                    p._pyroTimeout = 2
-                    p.frame()
-                return
-            except Exception:
-                if time.monotonic() > deadline or self.proc.poll() is not None:
-                    self.stop()
-                    raise RuntimeError("virtual bench did not start") from None
-                time.sleep(0.3)
-
-    def uri(self, name: str) -> str:
-        return f"PYRO:{name}@127.0.0.1:{self.port}"
-
-    def truth(self, method: str):
-        import Pyro4
-
-        with Pyro4.Proxy(self.uri("truth")) as p:
-            p._pyroTimeout = 10
-            return getattr(p, method)()
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, signal.SIGKILL)
-                self.proc.wait(timeout=10)
-
-
 @pytest.fixture(scope="module")
 def server(tmp_path_factory):
-    s = Server(tmp_path_factory.mktemp("gym_bench"))
+    s = Server(tmp_path_factory.mktemp("gym_bench"), VIRTUAL)
     yield s
     s.stop()
 
