@@ -63,3 +63,15 @@ def test_parser_lists_commands():
     for command in ("run", "paper", "list", "config"):
         assert command in text
     assert "radians" in text
+
+
+def test_every_subcommand_module_has_the_one_interface():
+    # a new subcommand is a module with add_parser(subparsers) and command(args), listed in
+    # COMMANDS (the design page says so): the parser offers exactly those subcommands
+    from dspgd.cli import main as cli_main
+
+    for name, module in cli_main.COMMANDS.items():
+        assert callable(getattr(module, "add_parser", None)), name
+        assert callable(getattr(module, "command", None)), name
+    sub = next(a for a in cli_main.build_parser()._actions if a.dest == "command")
+    assert set(sub.choices) == set(cli_main.COMMANDS)

@@ -12,7 +12,7 @@ import sys
 from pathlib import Path
 
 
-def add_bench_parser(subparsers) -> argparse.ArgumentParser:
+def add_parser(subparsers) -> argparse.ArgumentParser:
     """Add ``bench`` and its subcommands to a ``subparsers`` object of argparse."""
     p = subparsers.add_parser("bench", help="close the loop on a lab bench (or a virtual one)")
     sub = p.add_subparsers(dest="bench_command", required=True)
@@ -38,7 +38,7 @@ def add_bench_parser(subparsers) -> argparse.ArgumentParser:
     return p
 
 
-def bench_command(args) -> int:
+def command(args) -> int:
     """Run a parsed ``dspgd bench ...`` command; returns the exit status."""
     from dspgd.errors import ConfigError, DeviceLost
 
@@ -78,8 +78,8 @@ def bench_command(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     """``python -m dspgd.cli.bench ...`` (the same as ``dspgd bench ...``)."""
     parser = argparse.ArgumentParser(prog="dspgd")
-    add_bench_parser(parser.add_subparsers(dest="command", required=True))
-    return bench_command(parser.parse_args(argv))
+    add_parser(parser.add_subparsers(dest="command", required=True))
+    return command(parser.parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -37,8 +37,6 @@ COMMANDS = {
     "tune": tune,
     "bench": bench,
 }
-if not hasattr(bench, "command"):  # the bench module's own names
-    bench.add_parser, bench.command = bench.add_bench_parser, bench.bench_command
 
 #: Subcommands that take the run's start time (their closing line reports the total).
 TIMED = {"run", "paper"}
