@@ -68,7 +68,9 @@ def test_parser_lists_commands():
 def test_every_subcommand_module_has_the_one_interface():
     # a new subcommand is a module with add_parser(subparsers) and command(args), listed in
     # COMMANDS (the design page says so): the parser offers exactly those subcommands
-    from dspgd.cli import main as cli_main
+    import importlib
+
+    cli_main = importlib.import_module("dspgd.cli.main")  # the module (dspgd.cli.main is main())
 
     for name, module in cli_main.COMMANDS.items():
         assert callable(getattr(module, "add_parser", None)), name
