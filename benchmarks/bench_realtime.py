@@ -31,7 +31,8 @@ Three paths:
 Run it once more with ``DSPGD_KERNELS=numpy`` for the numpy reference of ``bench``.
 
 It also reports the kernels' start-up: the first call of every kernel in a fresh process with
-an empty numba cache (compile) and with the cache written by the first (load).
+an empty numba cache (compile) and with the cache written by the first (load), and, with
+``wfc``, the memory-read bandwidth that bounds it (:func:`read_bandwidth`).
 """
 
 from __future__ import annotations
@@ -109,14 +110,19 @@ class KernelFramePlant:
         x = np.arange(ROI) - (ROI - 1) / 2
         self._x = x
         self._inside = np.ones((ROI, ROI))
-        self._out = np.zeros(2)
+        self._focal_geom = np.array([ROI, 0, 0, ROI, ROI, 0, 0], np.int64)
+        self._lanes = np.zeros((sk.SH_LANES, max(ROI, n * LENSLET_PX, n * PDI_PX)))
+        self._level = np.uint16(65000)
         self._applied = np.zeros(units.n)
         self._pattern = np.zeros(units.n)
         self._n = n
         self._valid = np.arange(n * n, dtype=np.int64)
         self._work = np.zeros((6, n * n))
-        self._empty = np.zeros((0, 0), np.float32)
-        self._zref, self._noj2 = np.zeros((2, n * n)), np.zeros(0)
+        self._refs = np.ones((3, n * n))
+        self._refs[:2] = 0.0
+        self._sh_out = np.zeros((4, n * n))
+        side = n * (PDI_PX if local == "pdi" else LENSLET_PX)
+        self._wfs_geom = np.array([side, 0, 0, side, side, 0, 0], np.int64)
         self._pdi_w = None
         if local == "pdi":
             pdi = PDIImage(n * PDI_PX, n)
@@ -152,7 +158,10 @@ class KernelFramePlant:
                 raise SafetyError("commands contain NaN or inf: not applied")
             self._apply(self._pattern)
             raw, _ = self._focal()
-            j = sk.focal_metric(raw, self._bg, 4, self._x, self._x, self._inside, 1.0)
+            j, _ = sk.focal_metric(
+                raw, self._focal_geom, self._bg, 4, self._x, self._x, self._inside, 1.0,
+                self._level, self._lanes[0],
+            )  # fmt: skip
             if not np.isfinite(j):
                 raise SafetyError(f"focal metric {j}")
             r.metric[0, f] = j
@@ -163,16 +172,20 @@ class KernelFramePlant:
 
     def _local(self, r: Reading, f: int) -> None:
         raw, _ = self._wfs()
+        flat = raw.reshape(-1)
         if self.local_kind == "pdi":
-            sk.block_means_into(raw, 0, 0, self._empty, self._n, PDI_PX, self._pdi_w, r.local[0, f])
+            sk.block_means_into(
+                flat, None, self._wfs_geom, self._n, PDI_PX, self._pdi_w, self._level,
+                self._lanes[0], r.local[0, f],
+            )  # fmt: skip
             return
-        s = r.slopes[0, f]
-        sr = r.local[0, f] if self.local_kind == "sr" else self._work[5]
-        j2 = r.local[0, f] if self.local_kind == "j2" else self._work[5]
+        out = self._sh_out
         sk.shack_hartmann_into(
-            raw, self._empty, self._n, LENSLET_PX, self._valid, 0.1, self._zref, self._noj2,
-            self._work, s, sr, j2,
+            flat, None, self._wfs_geom, self._n, LENSLET_PX, 0.1, self._level, self._lanes,
+            self._work, self._valid, self._refs, out,
         )  # fmt: skip
+        r.slopes[0, f] = out[:2]
+        r.local[0, f] = out[2] if self.local_kind == "sr" else out[3]
 
 
 def _spots(n: int, frames: int, rng) -> np.ndarray:
@@ -280,12 +293,15 @@ ck.pm_into(u, u, np.zeros((1, 2, 4)))
 ck.pz_into(u, u, np.zeros((1, 2, 4)))
 g = np.random.default_rng(0)
 ck.bernoulli_into(*ck.generator_pointers([g]), 1.0, u)
-raw = np.ones((16, 16), np.uint16); bg = np.zeros((0, 0), np.float32); x = np.arange(16.0)
-sk.focal_metric(raw, np.zeros((16, 16), np.float32), 4, x, x, np.ones((16, 16)), 1.0)
-sk.shack_hartmann_into(raw, bg, 2, 8, np.arange(4), 0.1, np.zeros((2, 4)), e,
-                       np.zeros((6, 4)), np.zeros((2, 4)), np.zeros(4), np.zeros(4))
-sk.block_means_into(raw, 0, 0, bg, 2, 8, (np.ones((16, 16), np.uint8), np.ones(4)), np.zeros(4))
-sk.count_at_or_above(raw, 1.0)
+raw = np.ones((16, 16), np.uint16); x = np.arange(16.0); lv = np.uint16(9)
+geom = np.array([16, 0, 0, 16, 16, 0, 0], np.int64); lanes = np.zeros((sk.SH_LANES, 16))
+sk.focal_metric(raw, geom, np.zeros((16, 16), np.float32), 4, x, x, np.ones((16, 16)), 1.0,
+                lv, lanes[0])
+sk.shack_hartmann_into(raw.reshape(-1), None, geom, 2, 8, 0.1, lv, lanes, np.zeros((6, 4)),
+                       np.arange(4), np.ones((3, 4)), np.zeros((4, 4)))
+sk.block_means_into(raw.reshape(-1), None, geom, 2, 8, (np.ones(256, np.uint8), np.ones(4)),
+                    lv, lanes[0], np.zeros(4))
+sk.count_at_or_above(raw, lv)
 ok.device_pattern_into(np.zeros(4), -np.ones(4), np.ones(4), np.ones(4), np.zeros(4),
                        -1.0, 1.0, np.zeros(4), np.zeros(4))
 print(t_import, time.perf_counter() - t)
@@ -306,6 +322,30 @@ def startup() -> dict[str, float]:
             t_import, total = (float(v) for v in res.stdout.split())
             out[f"{label}_s"] = total
             out[f"{label}_import_s"] = t_import
+    return out
+
+
+def read_bandwidth(repeats: int = 200) -> dict[str, float]:
+    """What bounds WFC: one read of its reconstructor's size, timed (median, one thread).
+
+    ``r @ s`` is the reconstructor (``1024 x 2048`` float64, 16.8 MB, N = 32) times a slope
+    vector, ``r.sum()`` a plain read of the same array; bandwidth = bytes / median time.
+    """
+    rng = np.random.default_rng(0)
+    r = rng.standard_normal((1024, 2048))
+    s = rng.standard_normal(2048)
+    out = {"bytes": float(r.nbytes)}
+    with threadpool_limits(1):
+        for label, fn in (("matvec", lambda: r @ s), ("sum", r.sum)):
+            fn()
+            times = np.empty(repeats)
+            for i in range(repeats):
+                t = time.perf_counter_ns()
+                fn()
+                times[i] = (time.perf_counter_ns() - t) / 1e3
+            med = float(np.median(times))
+            out[f"{label}_us"] = med
+            out[f"{label}_gb_s"] = r.nbytes / med / 1e3
     return out
 
 
@@ -346,7 +386,15 @@ def main() -> int:
                     f"{method:12s}{n:4d}{label:>12s}{row['median_us']:11.1f}{row['p99_us']:9.1f}"
                     f"{row['rate_hz']:10.0f}"
                 )
-    print(f"load average: {results['load']}")
+    if "wfc" in args.methods:
+        b = results["bandwidth"] = read_bandwidth()
+        print(
+            f"wfc's bound: a {b['bytes'] / 1e6:.1f} MB float64 array read in "
+            f"{b['sum_us']:.0f} us (sum, {b['sum_gb_s']:.1f} GB/s), times a vector in "
+            f"{b['matvec_us']:.0f} us ({b['matvec_gb_s']:.1f} GB/s)"
+        )
+    results["load_after"] = os.getloadavg()
+    print(f"load average: {results['load']} before, {results['load_after']} after")
     if args.json:
         with open(args.json, "w") as fh:
             json.dump(results, fh, indent=1)

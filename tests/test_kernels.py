@@ -39,7 +39,7 @@ from dspgd.sensors.centroids import centre_of_gravity, spot_sharpness
 
 ROOT = Path(__file__).parents[1]
 pytestmark = pytest.mark.skipif(not _jit.ENABLED, reason="the numba kernels are not in use")
-EMPTY = np.zeros((0, 0), np.float32)
+NO_LEVEL = np.uint16(65535)
 
 
 # ----------------------------------------------------------------------------- controllers
@@ -134,35 +134,59 @@ def _focal_frames(rng):
     return raw
 
 
+def _geom(raw, roi, origin=(0, 0)):
+    """The kernels' frame geometry: ``(W, y0, x0, h, w, gy, gx)``."""
+    return np.array([raw.shape[1], *roi, *origin], np.int64)
+
+
+def _focal(raw, roi, bg, code, coords, ref, level=NO_LEVEL):
+    x, y, inside = coords
+    lanes = np.zeros(roi[3])
+    return sk.focal_metric(raw, _geom(raw, roi), bg, code, x, y, inside, ref, level, lanes)
+
+
 @pytest.mark.parametrize("name", ["strehl", "sharpness", "power_in_bucket", "mean_square_radius"])
 def test_focal_metric_kernel_matches_the_pipeline_and_metric(name):
     rng = np.random.default_rng(0)
     bg = (rng.random((64, 64)) * 50).astype(np.float32)
     pipe = ImagePipeline((5, 7, 64, 64), bg, 900)
     fm = FocalMetric(name, 0.2, 0.01, 0.5, 6.0, axis=(30.0, 33.5))
-    x, y, inside = fm._coords((64, 64))
+    coords = fm._coords((64, 64))
     ref = fm.strehl_reference if name == "strehl" else fm.sharpness_reference
     zeros = np.zeros((64, 64), np.float32)
+    code = sk.FOCAL_CODES[name]
     for raw in _focal_frames(rng):
         img, sat = pipe.process(raw)
         expect = float(fm.evaluate(img))
-        code = sk.FOCAL_CODES[name]
-        got = sk.focal_metric(raw[5:69, 7:71], bg, code, x, y, inside, ref)
+        got, count = _focal(raw, (5, 7, 64, 64), bg, code, coords, ref, np.uint16(900))
         assert got == pytest.approx(expect, rel=1e-12)
+        assert count == np.count_nonzero(raw[5:69, 7:71] >= 900)
         # the pipeline's path: the same value and saturation
         assert fm.evaluate_raw(raw, pipe) == (pytest.approx(expect, rel=1e-12), sat)
         assert sat > 0  # the bright pixel of the first frame, and the counts >= 900
         # no background
-        got = sk.focal_metric(raw[5:69, 7:71], zeros, code, x, y, inside, ref)
+        got, _ = _focal(raw, (5, 7, 64, 64), zeros, code, coords, ref)
         assert got == pytest.approx(float(fm.evaluate(pipe.crop(raw).astype(np.float32))))
 
 
-def test_focal_metric_of_a_dark_frame_is_nan():
-    raw = np.zeros((8, 8), np.float32)
+def test_focal_metric_of_a_dark_frame_or_a_nan_pixel_is_nan():
     x = np.arange(8.0)
-    for code in (1, 2, 3, 4):
-        v = sk.focal_metric(raw, np.zeros((8, 8), np.float32), code, x, x, np.ones((8, 8)), 1.0)
-        assert np.isnan(v)
+    for frame in (np.zeros((8, 8), np.float32), np.where(np.eye(8) > 0, np.nan, 1.0)):
+        raw = frame.astype(np.float32)
+        for code in (1, 2, 3, 4):
+            coords = (x, x, np.ones((8, 8)))
+            v, _ = _focal(raw, (0, 0, 8, 8), np.zeros((8, 8), np.float32), code, coords, 1.0, 1e9)
+            assert np.isnan(v)
+
+
+def test_a_roi_outside_the_frame_takes_the_numpy_path():
+    # the kernels would read past the frame: the numpy path's clipped ROI instead
+    raw = (np.random.default_rng(7).random((40, 40)) * 100).astype(np.uint16)
+    pipe = ImagePipeline((30, 30, 16, 16), None, 50)
+    fm = FocalMetric("strehl")
+    image, sat = pipe.process(raw)
+    assert image.shape == (10, 10) and sat > 0
+    assert fm.evaluate_raw(raw, pipe) == (float(fm.evaluate(image)), sat)
 
 
 def _sh_reference64(image, grid, sh):
@@ -177,22 +201,27 @@ def _sh_reference64(image, grid, sh):
     return cent, np.hypot(cent[0], cent[1]), j2
 
 
-def _sh_kernel(image, grid, sh):
+def _sh_kernel(image, grid, sh, level=None):
+    """The kernel on a whole frame (ROI = frame): centroids, S_r, J2 and the count."""
     n, size = grid.n_lenslets, grid.pixels
-    y0, x0 = grid.origin
     s = sh.n_valid
-    cent, sr, j2 = np.zeros((2, s)), np.zeros(s), np.zeros(s)
-    j2ref = np.zeros(0) if sh.j2_reference is None else sh.j2_reference.astype(np.float64)
-    sk.shack_hartmann_into(
-        image[y0 : y0 + n * size, x0 : x0 + n * size], EMPTY, n, size,
-        sh.valid_indices.astype(np.int64), sh.threshold, sh.reference.astype(np.float64),
-        j2ref, np.zeros((6, n * n)), cent, sr, j2,
+    refs = np.ones((3, s))
+    refs[:2] = sh.reference
+    if sh.j2_reference is not None:
+        refs[2] = sh.j2_reference
+    out = np.zeros((4, s))
+    image = np.ascontiguousarray(image)
+    level = image.dtype.type(0) if level is None else level
+    count = sk.shack_hartmann_into(
+        image.reshape(-1), None, _geom(image, (0, 0, *image.shape), grid.origin), n, size,
+        sh.threshold, level, np.zeros((sk.SH_LANES, n * size)), np.zeros((6, n * n)),
+        sh.valid_indices.astype(np.int64), refs, out,
     )  # fmt: skip
-    return cent, sr, j2
+    return (out[:2], out[2], out[3]), count
 
 
 def _assert_sh_agrees(image, grid, sh):
-    got = _sh_kernel(image, grid, sh)
+    got, _ = _sh_kernel(image, grid, sh)
     numpy_path = sh.measure(image)
     exact = _sh_reference64(np.asarray(image, np.float32), grid, sh)
     for g, key, e in zip(got, ("centroids", "sr", "j2"), exact, strict=True):
@@ -218,18 +247,112 @@ def test_shack_hartmann_kernel_on_random_frames(threshold):
         )
 
 
+@pytest.mark.parametrize("threshold", [0.0, 0.2])
+@pytest.mark.parametrize("origin", [(0, 0), (3, 5)])
+def test_shack_hartmann_of_raw_frames_with_a_roi_background_and_saturation(threshold, origin):
+    # the ROI inside a larger frame, the grid on the ROI's edge (origin 0: the first row and
+    # column of cells touch it; origin (3, 5): the last ones do), a background, saturated
+    # pixels inside the cells and outside them: the pipeline and numpy metrics
+    from dspgd.bench import raw_frames
+
+    rng = np.random.default_rng(8)
+    n, size = 6, 8
+    span = n * size
+    roi = (4, 9, span + origin[0], span + origin[1])
+    raw = (rng.random((roi[0] + roi[2] + 6, roi[1] + roi[3] + 3)) * 900 + 100).astype(np.uint16)
+    raw[roi[0] + origin[0] + 2, roi[1] + origin[1] + 3] = 4095  # in the first cell
+    raw[roi[0] + roi[2] - 1, roi[1] + roi[3] - 1] = 4095  # the ROI's last pixel
+    raw[roi[0], roi[1] + roi[3] - 1] = 4095  # its first row, last column
+    raw[0, 0] = 4095  # outside the ROI: not counted
+    bg = (rng.random(roi[2:]) * 60).astype(np.float32)
+    pipe = ImagePipeline(roi, bg, 4000)
+    grid = LensletGrid(n, size, origin, (size, size), rng.random(n * n) > 0.1)
+    sh = ShackHartmannImage(grid, threshold, j2_reference=np.full(grid.valid.sum(), 0.5))
+    image, sat = pipe.process(raw)
+    got, got_sat = raw_frames.shack_hartmann(sh, raw, pipe)
+    assert got_sat == sat == pytest.approx(3 / (roi[2] * roi[3]))
+    expect = sh.measure(image)
+    exact = _sh_reference64(image, grid, sh)
+    for key, e in zip(("centroids", "sr", "j2"), exact, strict=True):
+        scale = np.abs(e).max()
+        np.testing.assert_allclose(got[key], e, rtol=0, atol=1e-12 * scale)
+        np.testing.assert_allclose(got[key], expect[key], rtol=0, atol=1e-6 * scale)
+
+
+def test_a_non_finite_pixel_makes_its_cell_nan_and_only_it():
+    rng = np.random.default_rng(9)
+    n, size = 4, 8
+    grid = LensletGrid(n, size, (0, 0), (size, size), np.ones(n * n, bool))
+    image = (rng.random((n * size, n * size)) * 100 + 1).astype(np.float32)
+    image[size + 2, 2 * size + 5] = np.nan  # cell (1, 2)
+    image[3 * size, 3 * size] = np.inf  # cell (3, 3)
+    for threshold in (0.0, 0.3):
+        (cent, sr, j2), _ = _sh_kernel(image, grid, ShackHartmannImage(grid, threshold))
+        bad = np.zeros(n * n, bool)
+        bad[[1 * n + 2, 3 * n + 3]] = True
+        for row in (cent[0], cent[1], sr, j2):
+            np.testing.assert_array_equal(np.isnan(row), bad)
+        assert not sk.all_finite(sr) and not sk.all_finite(j2)
+        assert sk.all_finite(sr[~bad]) and sk.all_finite(j2[~bad])
+
+
+def test_all_finite_and_frames_equal():
+    v = np.ones(1001)
+    assert sk.all_finite(v) and sk.all_finite(np.zeros(0))
+    for at in (0, 500, 1000):
+        for bad in (np.nan, np.inf, -np.inf):
+            w = v.copy()
+            w[at] = bad
+            assert not sk.all_finite(w)
+    a = (np.random.default_rng(10).random((64, 70)) * 1000).astype(np.uint16)
+    assert sk.frames_equal(a, a.copy())
+    for y, x in ((0, 0), (31, 17), (63, 69)):  # first, middle, last pixel
+        b = a.copy()
+        b[y, x] += 1
+        assert not sk.frames_equal(a, b)
+    f = a.astype(np.float32)
+    f[5, 5] = np.nan
+    assert not sk.frames_equal(f, f.copy())  # NaN is unequal: never a frozen frame
+
+
+def _pdi_kernel(raw, pdi, n, bg=None, level=NO_LEVEL, corner=(0, 0)):
+    p = pdi.pupil.n_pix
+    out = np.zeros(pdi.size)
+    count = sk.block_means_into(
+        raw.reshape(-1), bg, _geom(raw, (*corner, p, p)), n, p // n,
+        sk.block_map(pdi.regions.matrix, p), level, np.zeros(p), out,
+    )  # fmt: skip
+    return out, count
+
+
 def test_pdi_block_kernel_on_random_frames():
     rng = np.random.default_rng(3)
     pdi = PDIImage(96, 12, obstruction=0.2)
-    w = sk.block_map(pdi.regions.matrix, 96)
-    out = np.zeros(pdi.size)
     for _ in range(3):
         raw = (rng.random((96, 96)) * 4000).astype(np.uint16)
-        sk.block_means_into(raw, 0, 0, EMPTY, 12, 8, w, out)
+        out, count = _pdi_kernel(raw, pdi, 12, level=np.uint16(3900))
+        assert count == np.count_nonzero(raw >= 3900) > 0
         exact = pdi.regions.matrix.astype(np.float64) @ raw.astype(np.float64).ravel()
         np.testing.assert_allclose(out, exact, rtol=1e-12, atol=1e-12 * exact.max())
         np.testing.assert_allclose(out, pdi.intensities(raw), rtol=0, atol=1e-6 * exact.max())
     assert out[0] == 0.0 and np.count_nonzero(out) < pdi.size  # corners outside the pupil
+
+
+def test_pdi_of_raw_frames_with_a_roi_and_background_is_the_pipelines():
+    from dspgd.bench import raw_frames
+
+    rng = np.random.default_rng(11)
+    pdi = PDIImage(64, 8)
+    raw = (rng.random((75, 70)) * 4000).astype(np.uint16)
+    raw[5, 3] = raw[5 + 63, 3 + 63] = 4095
+    pipe = ImagePipeline((5, 3, 64, 64), (rng.random((64, 64)) * 30).astype(np.float32), 4095)
+    image, sat = pipe.process(raw)
+    got, got_sat = raw_frames.pdi(pdi, raw, pipe)
+    assert got_sat == sat == 2 / 64**2
+    ref = pdi.intensities(image)
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-6 * ref.max())
+    exact = pdi.regions.matrix.astype(np.float64) @ image.astype(np.float64).ravel()
+    np.testing.assert_allclose(got, exact, rtol=1e-12, atol=1e-12 * exact.max())
 
 
 VIRTUAL = """
@@ -260,19 +383,17 @@ def test_kernels_on_virtual_bench_frames(tmp_path):
     sh = ShackHartmannImage(grid, 0.1)
     fm = FocalMetric("strehl", 0.2)
     shape = sh_frames[0][0].shape
-    x, y, inside = fm._coords(shape)
+    coords = fm._coords(shape)
     zeros = np.zeros(shape, np.float32)
     for focal, wfs in sh_frames:
         _assert_sh_agrees(wfs, grid, sh)
-        got = sk.focal_metric(focal, zeros, 4, x, y, inside, 0.2)
+        got, _ = _focal(focal, (0, 0, *shape), zeros, 4, coords, 0.2, 1e30)
         assert got == pytest.approx(float(fm.evaluate(focal)), rel=1e-12)
     pdi_frames = _virtual_frames(tmp_path, "pdi")
     p = pdi_frames[0][1].shape[0]
     pdi = PDIImage(p, 8)
-    w = sk.block_map(pdi.regions.matrix, p)
-    res = np.zeros(pdi.size)
     for _, wfs in pdi_frames:
-        sk.block_means_into(wfs, 0, 0, EMPTY, 8, p // 8, w, res)
+        res, _ = _pdi_kernel(np.ascontiguousarray(wfs), pdi, 8, level=1e30)
         ref = pdi.intensities(wfs)
         np.testing.assert_allclose(res, ref, rtol=0, atol=1e-6 * ref.max())
 

@@ -18,6 +18,7 @@ pixels, for the wavefront-conjugation baseline).
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -381,7 +382,7 @@ class BenchPlant:
         raw, stamp = self.camera.grab()
         metric, sat = self.metric.evaluate_raw(raw, self.camera_pipeline)
         self.watchdog.check(self.camera.name, raw, stamp, sat)
-        if not np.isfinite(metric):
+        if not math.isfinite(metric):
             raise SafetyError(
                 f"{self.camera.name}: metric {self.metric.name} = {metric} (a frame with no "
                 "light, or a background above the signal)"

@@ -2,27 +2,26 @@
 
 What :class:`~dspgd.bench.images.ImagePipeline` followed by a metric of
 :mod:`dspgd.bench.images` computes (the ROI, the background, the saturated fraction, the
-metric), done by the kernels of :mod:`dspgd.sensors._kernels` on the raw frame itself, into
-buffers kept on the metric object and overwritten by the next frame: no image is cut, cast
-or allocated. The numbers are the numpy path's to float32 rounding (that path sums in float32
-or pairwise; the kernels sum in float64). With ``DSPGD_KERNELS=numpy`` (:mod:`dspgd._jit`), or
-for a frame that is not 2-D and real, the numpy path runs.
+metric), done by the kernels of :mod:`dspgd.sensors._kernels` on the raw frame itself, in
+one pass that also counts the saturated pixels, into buffers kept on the metric object and
+overwritten by the next frame: no image is cut, cast or allocated. The numbers are the numpy
+path's to float32 rounding (that path sums in float32 or pairwise; the kernels sum in
+float64). With ``DSPGD_KERNELS=numpy`` (:mod:`dspgd._jit`), or for a frame that is not 2-D
+and real (or whose lenslet grid does not fit in the ROI), the numpy path runs.
+
+What a frame's kernel call needs besides the frame (the ROI, the background, the saturation
+level in the frame's dtype, the buffers) is kept on the metric object as a :class:`Plan`,
+rebuilt when the frame's shape or dtype or the pipeline changes.
 
 The methods ``evaluate_raw`` / ``measure_raw`` / ``intensities_raw`` of the metrics call these.
 """
 
 from __future__ import annotations
 
-import functools
-
 import numpy as np
 
 from dspgd import _jit
 from dspgd.sensors import _kernels as sk
-
-#: No background / no reference: the kernels' empty arrays.
-NO_IMAGE = np.zeros((0, 0), np.float32)
-NO_VECTOR = np.zeros(0)
 
 
 def compiled(raw: np.ndarray) -> bool:
@@ -36,13 +35,14 @@ def compiled(raw: np.ndarray) -> bool:
     Returns
     -------
     bool
-        True for a 2-D real frame when the compiled kernels are in use.
+        True for a 2-D real frame (not float16) when the compiled kernels are in use.
     """
-    return _jit.ENABLED and raw.ndim == 2 and raw.dtype.kind in "uif"
+    kind = raw.dtype.kind
+    return _jit.ENABLED and raw.ndim == 2 and kind in "uif" and raw.dtype != np.float16
 
 
-def roi_background(pipeline, shape: tuple[int, int]) -> np.ndarray:
-    """The background over the ROI of a raw frame of ``shape``, cached on the pipeline.
+def roi_background(pipeline, shape: tuple[int, int]) -> np.ndarray | None:
+    """The background over the ROI of a raw frame of ``shape``.
 
     Parameters
     ----------
@@ -53,37 +53,47 @@ def roi_background(pipeline, shape: tuple[int, int]) -> np.ndarray:
 
     Returns
     -------
-    numpy.ndarray, shape (height, width) or (0, 0), float32
-        What ``pipeline.process`` subtracts (C order), or an empty array without a
-        background.
+    numpy.ndarray, shape (height, width), float32, or None
+        What ``pipeline.process`` subtracts (C order); None without a background.
     """
     if pipeline.background is None:
-        return NO_IMAGE
-    cached = getattr(pipeline, "_bg_cache", None)
-    if cached is None or cached[0] != shape or cached[1] is not pipeline.background:
-        h, w = pipeline.window(shape)[2:]
-        bg = pipeline.background
-        if bg.shape[-2:] != (h, w):
-            bg = pipeline.crop(bg)
-        cached = (shape, pipeline.background, np.ascontiguousarray(bg, np.float32))
-        pipeline._bg_cache = cached
-    return cached[2]
+        return None
+    h, w = pipeline.window(shape)[2:]
+    bg = pipeline.background
+    if bg.shape[-2:] != (h, w):
+        bg = pipeline.crop(bg)
+    return np.ascontiguousarray(bg, np.float32)
 
 
-def level(pipeline) -> float:
-    """The saturation level for the kernels.
+def level_in(pipeline, dtype: np.dtype) -> tuple[object, bool]:
+    """The saturation level for the kernels, in a frame's dtype.
 
     Parameters
     ----------
     pipeline : ImagePipeline
         The camera's pipeline.
+    dtype : numpy.dtype
+        The raw frame's dtype.
 
     Returns
     -------
-    float
-        ``pipeline.saturation``, or ``inf`` without one.
+    level : scalar
+        For integer counts the smallest count at or above ``pipeline.saturation`` (so that
+        the comparison stays in the frame's type), for floats the level itself; 0 when it
+        is not used.
+    used : bool
+        False without a saturation level, or when no count of ``dtype`` reaches it (the
+        fraction is then 0).
     """
-    return np.inf if pipeline.saturation is None else pipeline.saturation
+    level = pipeline.saturation
+    if level is None:
+        return dtype.type(0), False
+    if dtype.kind in "ui":
+        info = np.iinfo(dtype)
+        if level > info.max:
+            return dtype.type(0), False
+        return dtype.type(max(np.ceil(level), info.min)), True
+    return level, True
 
 
 def saturated(pipeline, raw: np.ndarray) -> float:
@@ -101,28 +111,74 @@ def saturated(pipeline, raw: np.ndarray) -> float:
     float
         As ``pipeline.process`` reports it (0 without a saturation level).
     """
-    if pipeline.saturation is None:
+    level, used = level_in(pipeline, raw.dtype)
+    if not used:
         return 0.0
     cut = pipeline.crop(raw)
-    threshold = _level_in(pipeline, cut.dtype)
-    if threshold is None:
-        return 0.0
-    return sk.count_at_or_above(cut, threshold) / cut.size
+    return sk.count_at_or_above(cut, level) / cut.size
 
 
-def _level_in(pipeline, dtype: np.dtype):
-    """The saturation level in a frame's dtype (cached on the pipeline): for integer counts
-    the smallest count at or above it (None when no count reaches it), so that the
-    comparison stays in the frame's type."""
-    cached = getattr(pipeline, "_level_cache", None)
-    if cached is not None and cached[0] == (dtype, pipeline.saturation):
-        return cached[1]
-    level = pipeline.saturation
-    if dtype.kind in "ui":
-        info = np.iinfo(dtype)
-        level = None if level > info.max else dtype.type(max(np.ceil(level), info.min))
-    pipeline._level_cache = ((dtype, pipeline.saturation), level)
-    return level
+class Plan:
+    """The constants of one metric's kernel call for frames of one shape and dtype.
+
+    Parameters
+    ----------
+    pipeline : ImagePipeline
+        The camera's pipeline (the plan holds for it as long as its ROI, background and
+        saturation level are those it was built with).
+    raw : numpy.ndarray, shape (H, W)
+        A frame of the camera.
+
+    Attributes
+    ----------
+    window : tuple of int
+        The ROI ``(y0, x0, h, w)``.
+    geom : numpy.ndarray, shape (7,), int64
+        ``(W, y0, x0, h, w, 0, 0)``: the frame's row length and the ROI (the kernels' layout;
+        the last two are set by the metric).
+    background : numpy.ndarray, shape (h, w), float32, or None
+        The ROI's background.
+    level : scalar
+        The saturation level in the frame's dtype (:func:`level_in`).
+    scale : float
+        ``1 / (h * w)`` where the level is used, else 0: the saturated fraction per pixel.
+    """
+
+    def __init__(self, pipeline, raw: np.ndarray) -> None:
+        self.key = (raw.shape, raw.dtype, pipeline.roi, pipeline.saturation)
+        self.pipeline = pipeline
+        self.background_of = pipeline.background
+        self.window = tuple(int(v) for v in pipeline.window(raw.shape))
+        y0, x0, h, w = self.window
+        self.geom = np.array([raw.shape[1], y0, x0, h, w, 0, 0], np.int64)
+        self.background = roi_background(pipeline, raw.shape)
+        self.level, used = level_in(pipeline, raw.dtype)
+        self.scale = 1.0 / (h * w) if used else 0.0
+        #: Whether the ROI lies in the frame (else the numpy path runs).
+        self.fits = y0 >= 0 and x0 >= 0 and y0 + h <= raw.shape[0] and x0 + w <= raw.shape[1]
+
+    def holds(self, pipeline, raw: np.ndarray) -> bool:
+        """Whether the plan is still the one for ``raw`` through ``pipeline``."""
+        return (
+            pipeline is self.pipeline
+            and pipeline.background is self.background_of
+            and self.key == (raw.shape, raw.dtype, pipeline.roi, pipeline.saturation)
+        )
+
+
+def _plan(owner, pipeline, raw: np.ndarray, build):
+    """``owner``'s plan for ``raw`` (``build(Plan)`` completes a new one; None: numpy path)."""
+    plan = getattr(owner, "_raw_plan", None)
+    if plan is None or not plan.holds(pipeline, raw):
+        plan = Plan(pipeline, raw)
+        plan = build(plan) if plan.fits else None
+        owner._raw_plan = plan
+    return plan
+
+
+def _flat(raw: np.ndarray) -> np.ndarray:
+    """The frame as the sweeps read it: flattened (a view of a C-ordered frame)."""
+    return raw.reshape(-1)
 
 
 def focal_metric(metric, raw: np.ndarray, pipeline) -> tuple[float, float]:
@@ -148,45 +204,54 @@ def focal_metric(metric, raw: np.ndarray, pipeline) -> tuple[float, float]:
     if not compiled(raw):
         image, sat = pipeline.process(raw)
         return float(metric.evaluate(image)), sat
-    y0, x0, h, w = pipeline.window(raw.shape)
-    x, y, inside = metric._coords((h, w))
-    ref = metric.strehl_reference if metric.name == "strehl" else metric.sharpness_reference
-    bg = roi_background(pipeline, raw.shape)
-    if not bg.size:
-        bg = _zeros((h, w))
-    roi = raw[y0 : y0 + h, x0 : x0 + w]
-    value = sk.focal_metric(roi, bg, sk.FOCAL_CODES[metric.name], x, y, inside, ref)
-    return float(value), saturated(pipeline, raw)
+
+    def build(plan: Plan) -> Plan:
+        h, w = plan.window[2:]
+        plan.coords = metric._coords((h, w))
+        if plan.background is None:
+            plan.background = np.zeros((h, w), np.float32)
+        plan.lanes = np.zeros(w)
+        plan.code = sk.FOCAL_CODES[metric.name]
+        return plan
+
+    p = _plan(metric, pipeline, raw, build)
+    if p is None:
+        image, sat = pipeline.process(raw)
+        return float(metric.evaluate(image)), sat
+    x, y, inside = p.coords
+    ref = metric.strehl_reference if p.code == 4 else metric.sharpness_reference
+    value, count = sk.focal_metric(
+        raw, p.geom, p.background, p.code, x, y, inside, ref, p.level, p.lanes
+    )
+    return value, count * p.scale
 
 
-@functools.cache
-def _zeros(shape: tuple[int, int]) -> np.ndarray:
-    """A read-only float32 zero background of ``shape`` (one per shape)."""
-    z = np.zeros(shape, np.float32)
-    z.setflags(write=False)
-    return z
-
-
-def _sh_buffers(sh) -> dict:
-    """Output buffers and the references in float64 (re-read when they are replaced)."""
-    b = getattr(sh, "_kernel_buffers", None)
-    if b is None or b["ref_of"] is not sh.reference or b["j2_of"] is not sh.j2_reference:
-        s, n = sh.n_valid, sh.grid.n_lenslets
-        cent, sr, j2 = np.zeros((2, s)), np.zeros(s), np.zeros(s)
-        j2ref = NO_VECTOR
-        if sh.j2_reference is not None:
-            j2ref = np.ascontiguousarray(sh.j2_reference, np.float64)
-        b = {
-            "ref_of": sh.reference,
-            "j2_of": sh.j2_reference,
-            "ref": np.ascontiguousarray(sh.reference, np.float64).reshape(2, s),
-            "j2ref": j2ref,
-            "valid": np.ascontiguousarray(sh.valid_indices, np.int64),
-            "work": np.zeros((6, n * n)),
-            "out": {"centroids": cent, "sr": sr, "j2": j2},
-        }
-        sh._kernel_buffers = b
-    return b
+def _sh_plan(sh, plan: Plan) -> Plan | None:
+    """Complete a Shack-Hartmann plan: the grid's square in the ROI, the references in
+    float64, the buffers (None when the square does not fit in the ROI)."""
+    gy, gx = (int(v) for v in sh.grid.origin)
+    n, size = int(sh.grid.n_lenslets), int(sh.grid.pixels)
+    span = n * size
+    h, w = plan.window[2:]
+    if gy < 0 or gx < 0 or gy + span > h or gx + span > w:
+        return None
+    s = sh.n_valid
+    plan.geom[5:] = gy, gx
+    plan.n, plan.size = n, size
+    plan.sweep = sk.cell_sweep(size)
+    if plan.background is not None:
+        plan.background = plan.background.reshape(-1)
+    refs = np.ones((3, s))
+    refs[:2] = np.asarray(sh.reference, np.float64).reshape(2, s)
+    if sh.j2_reference is not None:
+        refs[2] = np.asarray(sh.j2_reference, np.float64)
+    plan.refs, plan.ref_of, plan.j2_of = refs, sh.reference, sh.j2_reference
+    plan.valid = np.ascontiguousarray(sh.valid_indices, np.int64)
+    plan.lanes = np.zeros((sk.SH_LANES, span))
+    plan.work = np.zeros((6, n * n))
+    plan.buffer = np.zeros((4, s))
+    plan.out = {"centroids": plan.buffer[:2], "sr": plan.buffer[2], "j2": plan.buffer[3]}
+    return plan
 
 
 def shack_hartmann(sh, raw: np.ndarray, pipeline) -> tuple[dict[str, np.ndarray], float]:
@@ -210,24 +275,18 @@ def shack_hartmann(sh, raw: np.ndarray, pipeline) -> tuple[dict[str, np.ndarray]
         The fraction ``pipeline.process`` reports.
     """
     raw = np.asarray(raw)
-    if not compiled(raw):
+    p = None
+    if compiled(raw):
+        p = getattr(sh, "_raw_plan", None)
+        if p is None or p.ref_of is not sh.reference or p.j2_of is not sh.j2_reference:
+            sh._raw_plan = None
+        p = _plan(sh, pipeline, raw, lambda plan: _sh_plan(sh, plan))
+    if p is None:
         image, sat = pipeline.process(raw)
         return sh.measure(image), sat
-    b = _sh_buffers(sh)
-    y0, x0 = pipeline.window(raw.shape)[:2]
-    gy, gx = sh.grid.origin
-    size = sh.grid.pixels
-    span = sh.grid.n_lenslets * size
-    bg = roi_background(pipeline, raw.shape)
-    if bg.size:
-        bg = bg[gy : gy + span, gx : gx + span]
-    cells = raw[y0 + gy : y0 + gy + span, x0 + gx : x0 + gx + span]
-    out = b["out"]
-    sk.shack_hartmann_into(
-        cells, bg, sh.grid.n_lenslets, size, b["valid"], sh.threshold, b["ref"], b["j2ref"],
-        b["work"], out["centroids"], out["sr"], out["j2"],
-    )  # fmt: skip
-    return out, saturated(pipeline, raw)
+    count = p.sweep(_flat(raw), p.background, p.geom, p.n, sh.threshold, p.level, p.lanes, p.work)
+    sk.spot_metrics_into(p.work, p.valid, p.refs, p.buffer)
+    return p.out, count * p.scale
 
 
 def pdi(image_map, raw: np.ndarray, pipeline) -> tuple[np.ndarray, float]:
@@ -250,15 +309,25 @@ def pdi(image_map, raw: np.ndarray, pipeline) -> tuple[np.ndarray, float]:
         The fraction ``pipeline.process`` reports.
     """
     raw = np.asarray(raw)
-    p = image_map.pupil.n_pix
-    y0, x0, h, w = pipeline.window(raw.shape)
-    if not compiled(raw) or (h, w) != (p, p):
+
+    def build(plan: Plan) -> Plan | None:
+        n_pix = image_map.pupil.n_pix
+        if plan.window[2:] != (n_pix, n_pix):
+            return None
+        plan.n = int(image_map.regions.grid[0])
+        plan.sweep = sk.block_sweep(n_pix // plan.n)
+        plan.mask, plan.weights = sk.block_map(image_map.regions.matrix, n_pix)
+        if plan.background is not None:
+            plan.background = plan.background.reshape(-1)
+        plan.lanes = np.zeros(n_pix)
+        plan.out = np.zeros(image_map.size)
+        return plan
+
+    p = _plan(image_map, pipeline, raw, build) if compiled(raw) else None
+    if p is None:
         image, sat = pipeline.process(raw)
         return image_map.intensities(image), sat
-    if getattr(image_map, "_weights", None) is None:
-        image_map._weights = sk.block_map(image_map.regions.matrix, p)
-        image_map._out = np.zeros(image_map.size)
-    n = image_map.regions.grid[0]
-    bg = roi_background(pipeline, raw.shape)
-    sk.block_means_into(raw, y0, x0, bg, n, p // n, image_map._weights, image_map._out)
-    return image_map._out, saturated(pipeline, raw)
+    count = p.sweep(
+        _flat(raw), p.background, p.geom, p.n, p.mask, p.weights, p.level, p.lanes, p.out
+    )
+    return p.out, count * p.scale
