@@ -37,8 +37,7 @@ def compiled(raw: np.ndarray) -> bool:
     bool
         True for a 2-D real frame (not float16) when the compiled kernels are in use.
     """
-    kind = raw.dtype.kind
-    return _jit.ENABLED and raw.ndim == 2 and kind in "uif" and raw.dtype != np.float16
+    return _jit.ENABLED and raw.ndim == 2 and raw.dtype.kind in "uif" and raw.dtype != np.float16
 
 
 def roi_background(pipeline, shape: tuple[int, int]) -> np.ndarray | None:
@@ -145,33 +144,42 @@ class Plan:
     """
 
     def __init__(self, pipeline, raw: np.ndarray) -> None:
-        self.key = (raw.shape, raw.dtype, pipeline.roi, pipeline.saturation)
+        self.shape, self.dtype = raw.shape, raw.dtype
+        self.roi, self.saturation = pipeline.roi, pipeline.saturation
         self.pipeline = pipeline
         self.background_of = pipeline.background
+        #: Whether the frames go through the kernels (else the numpy path).
+        self.kernel = compiled(raw)
+        if not self.kernel:
+            return
         self.window = tuple(int(v) for v in pipeline.window(raw.shape))
         y0, x0, h, w = self.window
         self.geom = np.array([raw.shape[1], y0, x0, h, w, 0, 0], np.int64)
         self.background = roi_background(pipeline, raw.shape)
         self.level, used = level_in(pipeline, raw.dtype)
         self.scale = 1.0 / (h * w) if used else 0.0
-        #: Whether the ROI lies in the frame (else the numpy path runs).
-        self.fits = y0 >= 0 and x0 >= 0 and y0 + h <= raw.shape[0] and x0 + w <= raw.shape[1]
+        # a ROI that leaves the frame: the numpy path (it clips the ROI)
+        self.kernel = y0 >= 0 and x0 >= 0 and y0 + h <= raw.shape[0] and x0 + w <= raw.shape[1]
 
     def holds(self, pipeline, raw: np.ndarray) -> bool:
         """Whether the plan is still the one for ``raw`` through ``pipeline``."""
         return (
             pipeline is self.pipeline
             and pipeline.background is self.background_of
-            and self.key == (raw.shape, raw.dtype, pipeline.roi, pipeline.saturation)
+            and raw.shape == self.shape
+            and raw.dtype == self.dtype
+            and pipeline.roi == self.roi
+            and pipeline.saturation == self.saturation
         )
 
 
-def _plan(owner, pipeline, raw: np.ndarray, build):
-    """``owner``'s plan for ``raw`` (``build(Plan)`` completes a new one; None: numpy path)."""
+def _plan(owner, pipeline, raw: np.ndarray, build) -> Plan:
+    """``owner``'s plan for ``raw``: the kept one while it holds, else a new one that
+    ``build(plan)`` completes (it returns False where the frames take the numpy path)."""
     plan = getattr(owner, "_raw_plan", None)
     if plan is None or not plan.holds(pipeline, raw):
         plan = Plan(pipeline, raw)
-        plan = build(plan) if plan.fits else None
+        plan.kernel = plan.kernel and build(plan)
         owner._raw_plan = plan
     return plan
 
@@ -201,21 +209,18 @@ def focal_metric(metric, raw: np.ndarray, pipeline) -> tuple[float, float]:
         The fraction ``pipeline.process`` reports.
     """
     raw = np.asarray(raw)
-    if not compiled(raw):
-        image, sat = pipeline.process(raw)
-        return float(metric.evaluate(image)), sat
 
-    def build(plan: Plan) -> Plan:
+    def build(plan: Plan) -> bool:
         h, w = plan.window[2:]
         plan.coords = metric._coords((h, w))
         if plan.background is None:
             plan.background = np.zeros((h, w), np.float32)
         plan.lanes = np.zeros(w)
         plan.code = sk.FOCAL_CODES[metric.name]
-        return plan
+        return True
 
     p = _plan(metric, pipeline, raw, build)
-    if p is None:
+    if not p.kernel:
         image, sat = pipeline.process(raw)
         return float(metric.evaluate(image)), sat
     x, y, inside = p.coords
@@ -226,15 +231,15 @@ def focal_metric(metric, raw: np.ndarray, pipeline) -> tuple[float, float]:
     return value, count * p.scale
 
 
-def _sh_plan(sh, plan: Plan) -> Plan | None:
+def _sh_plan(sh, plan: Plan) -> bool:
     """Complete a Shack-Hartmann plan: the grid's square in the ROI, the references in
-    float64, the buffers (None when the square does not fit in the ROI)."""
+    float64, the buffers (False when the square does not fit in the ROI)."""
     gy, gx = (int(v) for v in sh.grid.origin)
     n, size = int(sh.grid.n_lenslets), int(sh.grid.pixels)
     span = n * size
     h, w = plan.window[2:]
     if gy < 0 or gx < 0 or gy + span > h or gx + span > w:
-        return None
+        return False
     s = sh.n_valid
     plan.geom[5:] = gy, gx
     plan.n, plan.size = n, size
@@ -251,7 +256,7 @@ def _sh_plan(sh, plan: Plan) -> Plan | None:
     plan.work = np.zeros((6, n * n))
     plan.buffer = np.zeros((4, s))
     plan.out = {"centroids": plan.buffer[:2], "sr": plan.buffer[2], "j2": plan.buffer[3]}
-    return plan
+    return True
 
 
 def shack_hartmann(sh, raw: np.ndarray, pipeline) -> tuple[dict[str, np.ndarray], float]:
@@ -275,13 +280,12 @@ def shack_hartmann(sh, raw: np.ndarray, pipeline) -> tuple[dict[str, np.ndarray]
         The fraction ``pipeline.process`` reports.
     """
     raw = np.asarray(raw)
-    p = None
-    if compiled(raw):
-        p = getattr(sh, "_raw_plan", None)
-        if p is None or p.ref_of is not sh.reference or p.j2_of is not sh.j2_reference:
-            sh._raw_plan = None
-        p = _plan(sh, pipeline, raw, lambda plan: _sh_plan(sh, plan))
-    if p is None:
+    p = getattr(sh, "_raw_plan", None)
+    if p is not None and p.kernel:
+        if p.ref_of is not sh.reference or p.j2_of is not sh.j2_reference:
+            sh._raw_plan = None  # new references
+    p = _plan(sh, pipeline, raw, lambda plan: _sh_plan(sh, plan))
+    if not p.kernel:
         image, sat = pipeline.process(raw)
         return sh.measure(image), sat
     count = p.sweep(_flat(raw), p.background, p.geom, p.n, sh.threshold, p.level, p.lanes, p.work)
@@ -310,10 +314,10 @@ def pdi(image_map, raw: np.ndarray, pipeline) -> tuple[np.ndarray, float]:
     """
     raw = np.asarray(raw)
 
-    def build(plan: Plan) -> Plan | None:
+    def build(plan: Plan) -> bool:
         n_pix = image_map.pupil.n_pix
         if plan.window[2:] != (n_pix, n_pix):
-            return None
+            return False
         plan.n = int(image_map.regions.grid[0])
         plan.sweep = sk.block_sweep(n_pix // plan.n)
         plan.mask, plan.weights = sk.block_map(image_map.regions.matrix, n_pix)
@@ -321,10 +325,10 @@ def pdi(image_map, raw: np.ndarray, pipeline) -> tuple[np.ndarray, float]:
             plan.background = plan.background.reshape(-1)
         plan.lanes = np.zeros(n_pix)
         plan.out = np.zeros(image_map.size)
-        return plan
+        return True
 
-    p = _plan(image_map, pipeline, raw, build) if compiled(raw) else None
-    if p is None:
+    p = _plan(image_map, pipeline, raw, build)
+    if not p.kernel:
         image, sat = pipeline.process(raw)
         return image_map.intensities(image), sat
     count = p.sweep(
