@@ -190,3 +190,52 @@ def test_a_100_frame_bench_trajectory_is_the_numpy_one(method, tmp_path):
     assert scale > 0
     # the metrics agree to float32 rounding, the commands to float32 rounding of the state
     np.testing.assert_allclose(u["numba"], u["numpy"], rtol=0, atol=1e-6 * scale)
+
+
+# ----------------------------------------------------------------------------- checks
+def _with_wfs_frames(plant, change):
+    """``plant`` with its wavefront-sensor camera replaying ``change(frames)`` instead."""
+    first = plant.wfs.grab()[0]
+    frames = np.stack([first] + [plant.wfs.grab()[0] for _ in range(5)])
+    plant.wfs = CallableCamera(ReplayFrames(change(frames.copy())).grabber(), "wfs")
+    return plant
+
+
+@pytest.mark.parametrize("method", ["dspgd2-pdi", "dspgd2-sh"])
+def test_a_saturated_or_frozen_wfs_frame_counts_as_bad(method):
+    def change(frames):
+        frames[2, 5:9, 5:9] = 65535  # 16 px of 4096 >= 65000: 0.39 % > 0.1 %
+        frames[3] = frames[2]  # the next one identical: frozen
+        return frames
+
+    plant = _with_wfs_frames(replay_plant(method, 8), change)
+    u = np.zeros((1, 2, 64))
+    plant.measure(u)  # frames 0, 1: good
+    assert plant.watchdog.bad_total == 0
+    plant.measure(u)  # frames 2 (saturated), 3 (frozen); the focal frames between are good
+    assert plant.watchdog.bad_total == 2 and plant.watchdog.bad_in_row == 1
+    plant.measure(u)  # frames 4, 5: good again
+    assert plant.watchdog.bad_total == 2 and plant.watchdog.bad_in_row == 0
+
+
+@pytest.mark.parametrize("method", ["dspgd2-pdi", "dspgd2-sh", "dspgd4"])
+def test_a_nan_pixel_of_the_wfs_stops_the_bench(method):
+    from dspgd.errors import SafetyError
+
+    def change(frames):
+        frames = frames.astype(np.float32)
+        frames[1, 20, 30] = np.nan  # inside a lenslet cell / the PDI aperture
+        return frames
+
+    plant = _with_wfs_frames(replay_plant(method, 8), change)
+    plant.measure(np.zeros((1, 1, 64)))
+    with pytest.raises(SafetyError, match="not finite"):
+        plant.measure(np.zeros((1, 1, 64)))
+
+
+@pytest.mark.parametrize("k", [1, 2, 3])
+def test_the_mean_local_metrics_are_numpys_mean(k):
+    plant = replay_plant("dspgd2-sh", 8)
+    rng = np.random.default_rng(12)
+    r = plant.measure(rng.standard_normal((1, k, 64)) * 0.05)
+    np.testing.assert_array_equal(plant.last_local, r.local[0].mean(axis=0))

@@ -500,7 +500,7 @@ class BenchPlant:
         }
 
 
-def _mean_of_rows(rows: np.ndarray, out: np.ndarray) -> np.ndarray:
+def _mean_rows_numpy(rows: np.ndarray, out: np.ndarray) -> np.ndarray:
     """``rows.mean(axis=0)`` into ``out`` without a temporary (older numpy's mean with ``out``
     of another dtype allocates one): the rows added in order, then divided by their count,
     as numpy's reduction over the first axis does."""
@@ -509,3 +509,20 @@ def _mean_of_rows(rows: np.ndarray, out: np.ndarray) -> np.ndarray:
         np.add(out, row, out=out)
     np.divide(out, rows.shape[0], out=out)
     return out
+
+
+@_jit.jit
+def _mean_rows_compiled(rows, out):
+    """:func:`_mean_rows_numpy` in one compiled pass (the same additions in the same order,
+    then the same division: the same bits)."""
+    k = rows.shape[0]
+    for i in range(rows.shape[1]):
+        acc = rows[0, i]
+        for r in range(1, k):
+            acc += rows[r, i]
+        out[i] = acc / k
+    return out
+
+
+#: ``rows.mean(axis=0)`` into ``out`` (``rows`` ``(K, n)``, ``out`` ``(n,)``, float64).
+_mean_of_rows = _jit.pick(_mean_rows_compiled, _mean_rows_numpy)
