@@ -288,8 +288,10 @@ def shack_hartmann(sh, raw: np.ndarray, pipeline) -> tuple[dict[str, np.ndarray]
     if not p.kernel:
         image, sat = pipeline.process(raw)
         return sh.measure(image), sat
-    count = p.sweep(_flat(raw), p.background, p.geom, p.n, sh.threshold, p.level, p.lanes, p.work)
-    sk.spot_metrics_into(p.work, p.valid, p.refs, p.buffer)
+    count = p.sweep(
+        _flat(raw), p.background, p.geom, p.n, sh.threshold, p.level, p.lanes, p.work,
+        p.valid, p.refs, p.buffer,
+    )  # fmt: skip
     return p.out, count * p.scale
 
 

@@ -157,21 +157,58 @@ def count_outside(flat, geom, span, level):
     return count
 
 
+@jit
+def spot_metrics_into(work, valid, refs, out):
+    """Centroids, ``S_r`` and ``J2`` of the valid cells from the sums of :func:`cell_sweep`.
+
+    ``valid`` ``(S,)`` int64: the valid cells' row-major indices; ``refs`` ``(3, S)``: the
+    reference centroids (x, y) and the ``J2`` reference (ones for none); ``out`` ``(4, S)``:
+    rows 0-1 the centroids minus the reference, row 2 ``S_r`` = their ``hypot``, row 3
+    ``J2`` = ``sum I^2 / (sum I)^2`` over its reference. A dark spot has centroid 0 (before
+    the reference) and ``J2`` 0; a cell with a pixel that is not finite gets NaN in all
+    four rows. Three loops, so that the arithmetic runs on contiguous rows (it vectorises):
+    the per-cell quotients of every cell (into ``work[0..2]``, overwritten), the valid
+    cells' gather, their ``S_r`` and ``J2``.
+    """
+    for s in range(work.shape[1]):
+        tot = work[0, s]
+        flux = work[3, s]
+        inv = 1.0 / tot if tot > 0.0 else 0.0
+        den = flux * flux
+        q = work[4, s] / den if den > 0.0 else 0.0
+        bad = not np.isfinite(flux)
+        work[0, s] = np.nan if bad else work[1, s] * inv
+        work[1, s] = np.nan if bad else work[2, s] * inv
+        work[2, s] = np.nan if bad else q
+    for k in range(valid.size):
+        s = valid[k]
+        out[0, k] = work[0, s] - refs[0, k]
+        out[1, k] = work[1, s] - refs[1, k]
+        out[3, k] = work[2, s]
+    for k in range(valid.size):
+        cx = out[0, k]
+        cy = out[1, k]
+        out[2, k] = np.sqrt(cx * cx + cy * cy)
+        out[3, k] = out[3, k] / refs[2, k]
+
+
 @functools.cache
 def cell_sweep(size: int):
     """The per-cell sums of ``n x n`` lenslet cells of ``size`` pixels, compiled for that
     ``size`` (one cached machine code per size), with the saturation count of the ROI.
 
-    The returned ``sweep(flat, bg, geom, n, threshold, level, lanes, work)`` reads the raw
+    The returned ``sweep(flat, bg, geom, n, threshold, level, lanes, work, valid, refs,
+    out)`` reads the raw
     frame ``flat`` (flattened, any dtype; ``geom`` as :func:`count_outside`: the cells'
     square of ``n * size`` pixels at ``(gy, gx)`` of the ROI) minus ``bg`` (the ROI's
     background flattened, float32, or ``None``) band by band, and writes ``work[0..4]`` =
     thresholded flux, its x and y moments (pixels from the cell centre ``(size - 1) / 2``),
     the flux and the sum of squares, and with ``threshold > 0`` ``work[5]`` = each spot's
     maximum (pixels below ``threshold`` times it, a float32 product, count as 0 in the
-    thresholded sums; a NaN pixel is left out of the maximum and makes the flux NaN). It
-    returns the ROI's pixels at or above ``level``. ``lanes`` is a ``(SH_LANES, n * size)``
-    float64 scratch.
+    thresholded sums; a NaN pixel is left out of the maximum and makes the flux NaN), then
+    the valid cells' metrics into ``out`` (:func:`spot_metrics_into`, which takes ``valid``,
+    ``refs`` and ``out``). It returns the ROI's pixels at or above ``level``. ``lanes`` is a
+    ``(SH_LANES, n * size)`` float64 scratch.
 
     Parameters
     ----------
@@ -186,7 +223,7 @@ def cell_sweep(size: int):
     size = int(size)
     half = (size - 1) / 2.0
 
-    def sweep(flat, bg, geom, n, threshold, level, lanes, work):
+    def sweep(flat, bg, geom, n, threshold, level, lanes, work, valid, refs, out):
         ww, y0, x0, w, gy, gx = geom[0], geom[1], geom[2], geom[4], geom[5], geom[6]
         span = n * size
         count = count_outside(flat, geom, span, level)
@@ -256,58 +293,22 @@ def cell_sweep(size: int):
                 work[2, s] = f2
                 work[3, s] = f3
                 work[4, s] = f4
+        spot_metrics_into(work, valid, refs, out)
         return count
 
     return jit_sums(sweep)
 
 
-@jit
-def spot_metrics_into(work, valid, refs, out):
-    """Centroids, ``S_r`` and ``J2`` of the valid cells from the sums of :func:`cell_sweep`.
-
-    ``valid`` ``(S,)`` int64: the valid cells' row-major indices; ``refs`` ``(3, S)``: the
-    reference centroids (x, y) and the ``J2`` reference (ones for none); ``out`` ``(4, S)``:
-    rows 0-1 the centroids minus the reference, row 2 ``S_r`` = their ``hypot``, row 3
-    ``J2`` = ``sum I^2 / (sum I)^2`` over its reference. A dark spot has centroid 0 (before
-    the reference) and ``J2`` 0; a cell with a pixel that is not finite gets NaN in all
-    four rows. Three loops, so that the arithmetic runs on contiguous rows (it vectorises):
-    the per-cell quotients of every cell (into ``work[0..2]``, overwritten), the valid
-    cells' gather, their ``S_r`` and ``J2``.
-    """
-    for s in range(work.shape[1]):
-        tot = work[0, s]
-        flux = work[3, s]
-        inv = 1.0 / tot if tot > 0.0 else 0.0
-        den = flux * flux
-        q = work[4, s] / den if den > 0.0 else 0.0
-        bad = not np.isfinite(flux)
-        work[0, s] = np.nan if bad else work[1, s] * inv
-        work[1, s] = np.nan if bad else work[2, s] * inv
-        work[2, s] = np.nan if bad else q
-    for k in range(valid.size):
-        s = valid[k]
-        out[0, k] = work[0, s] - refs[0, k]
-        out[1, k] = work[1, s] - refs[1, k]
-        out[3, k] = work[2, s]
-    for k in range(valid.size):
-        cx = out[0, k]
-        cy = out[1, k]
-        out[2, k] = np.sqrt(cx * cx + cy * cy)
-        out[3, k] = out[3, k] / refs[2, k]
-
-
 def shack_hartmann_into(flat, bg, geom, n, size, threshold, level, lanes, work, valid, refs, out):
-    """Shack-Hartmann metrics of one frame: :func:`cell_sweep` then
-    :func:`spot_metrics_into` (arguments as theirs).
+    """Shack-Hartmann metrics of one frame: :func:`cell_sweep` for cells of ``size`` pixels
+    (arguments as its sweep's).
 
     Returns
     -------
     int
         The ROI's pixels at or above ``level``.
     """
-    count = cell_sweep(size)(flat, bg, geom, n, threshold, level, lanes, work)
-    spot_metrics_into(work, valid, refs, out)
-    return count
+    return cell_sweep(size)(flat, bg, geom, n, threshold, level, lanes, work, valid, refs, out)
 
 
 @jit_sums
