@@ -18,7 +18,10 @@ Workloads (P = 128, D = 0.8 m, one Kolmogorov screen with D/r0 = 6, seed 1):
 * DSPGD-PDI / DSPGD-SH: the paper's decoupled loops (``dspgd.methods``), N = 8, 16, 32.
 * SH-32: one diffractive Shack-Hartmann reading, 32 x 32 lenslets, centroids included.
 * FFT floor: the two 256 x 256 complex64 FFTs of one SPGD iteration alone, with the fastest
-  FFT here (scipy.fft and pyfftw, 1 or 2 threads, the best kept).
+  FFT here (scipy.fft and pyfftw, 1 or 2 threads, the best kept). SPGD-128 at B = 1 is
+  reported against the fastest one-thread floor, and the batched rate against the two-core
+  floor rate (two cores, each at the one-thread floor: ``2 / floor`` realization-iterations
+  per second).
 * bench frame: the software overhead per frame of a bench loop on replay frames (SPGD and
   DSPGD2-SH, benchmarks/bench_realtime.py), the compiled kernels against the numpy path.
 
@@ -280,11 +283,21 @@ def markdown(res: dict) -> str:
         f"FFT floor (two 256 x 256 complex64 FFTs, one SPGD iteration): {fl[best] * 1e3:.3f} ms "
         f"({best}); " + ", ".join(f"{k} {v * 1e3:.3f} ms" for k, v in fl.items()) + ".",
     ]
+    one = one_thread_floor(fl)
     for r in res["spgd"]:
         if r["implementation"] == "dspgd" and r["B"] == 1:
             lines.append(
                 f"SPGD-128 N = {r['N']}, B = 1: dspgd {r['ms_per_iteration']:.3f} ms per "
-                f"iteration = {r['ms_per_iteration'] / (fl[best] * 1e3):.2f}x the FFT floor."
+                f"iteration = {r['ms_per_iteration'] / (one * 1e3):.2f}x the one-thread FFT "
+                "floor."
+            )
+    for r in res["spgd"]:
+        if r["implementation"] == "dspgd" and r["B"] > 1:
+            rate = r["realization_iterations_per_s"]
+            lines.append(
+                f"SPGD-128 batched N = {r['N']}, B = {r['B']}: {rate:.0f} realization-iterations "
+                f"per s = {rate * one / 2:.0%} of the two-core FFT floor rate "
+                f"({2 / one:.0f} per s: two cores, each at the one-thread floor)."
             )
     for r in res.get("bench_frames", []):
         us = r["us_per_frame"]
@@ -380,11 +393,20 @@ def ratios(res: dict) -> dict[str, float]:
             out[f"SH-32 vs {r['implementation']}"] = r["dspgd_speedup"]
     for r in res.get("bench_frames", []):
         out[f"bench frame {r['method']} N={r['N']}: numpy / compiled"] = r["speedup"]
-    floor = min(res["fft_floor"].values())
+    one = one_thread_floor(res["fft_floor"])
     for r in res["spgd"]:
         if r["implementation"] == "dspgd" and r["B"] == 1:
-            out[f"FFT floor / SPGD-128 N={r['N']}"] = floor * 1e3 / r["ms_per_iteration"]
+            out[f"one-thread FFT floor / SPGD-128 N={r['N']}"] = one * 1e3 / r["ms_per_iteration"]
+        elif r["implementation"] == "dspgd":
+            rate = r["realization_iterations_per_s"]
+            out[f"SPGD-128 batched N={r['N']} / two-core FFT floor rate"] = rate * one / 2
     return out
+
+
+def one_thread_floor(floors: dict[str, float]) -> float:
+    """The fastest one-thread FFT floor of a run (s per SPGD iteration; any if none is)."""
+    one = [v for k, v in floors.items() if k.endswith(" 1 thread(s)")]
+    return min(one or floors.values())
 
 
 def check(new: dict[str, float], base: dict[str, float]) -> list[str]:

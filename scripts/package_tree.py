@@ -58,6 +58,7 @@ FLOORS: list[tuple[str, tuple[str, ...]]] = [
             "dspgd.files",
             "dspgd.kernels",
             "dspgd._jit",
+            "dspgd._transpose",
         ),
     ),
 ]

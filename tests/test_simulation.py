@@ -175,7 +175,7 @@ def test_large_calls_run_in_row_blocks_with_the_same_bits(monkeypatch):
     """A call whose phase stack exceeds MAX_STACK_BYTES runs in blocks of realizations: the
     metric (with noise), the noisy-detector local metric and the slopes are bit-identical to
     one block, and the clock advances alike."""
-    import dspgd.plant.simulation as simulation
+    import dspgd.plant.realization_blocks as realization_blocks
     from dspgd.sensors.detector import Detector
 
     ph = screens(3)
@@ -190,7 +190,8 @@ def test_large_calls_run_in_row_blocks_with_the_same_bits(monkeypatch):
     whole = plant()
     assert whole._row_blocks(3, 4) == [slice(0, 3)]
     ref = [whole.measure(u), whole.measure(u[:, :1])]
-    monkeypatch.setattr(simulation, "MAX_STACK_BYTES", 4 * 64 * 64 * 4)  # one row per block
+    # one row per block (the blocks then run on the thread pool where there are 2 cores)
+    monkeypatch.setattr(realization_blocks, "MAX_STACK_BYTES", 4 * 64 * 64 * 4)
     blocks = plant()
     assert blocks._row_blocks(3, 4) == [slice(0, 1), slice(1, 2), slice(2, 3)]
     got = [blocks.measure(u), blocks.measure(u[:, :1])]

@@ -36,6 +36,8 @@ import threading
 import numpy
 import scipy.fft
 
+from dspgd._transpose import transpose_into
+
 #: The array namespace of the physics code (NumPy).
 xp = numpy
 
@@ -64,15 +66,59 @@ def array_namespace(*arrays) -> object:
 # --- threads --------------------------------------------------------------------------------
 
 
+_SERIAL = threading.local()
+
+
+class serial_section:  # noqa: N801 - used as a context manager, like contextlib's
+    """Context manager: inside it, on this thread, :func:`default_workers` is 1.
+
+    A realization block that already runs on one of several threads (the plant's blocks of
+    rows, :meth:`~dspgd.plant.simulation.SimulatedPlant.measure`) transforms its own images
+    on its own thread, so that no call waits on the pool it runs in. Nested uses are fine.
+    """
+
+    def __enter__(self) -> serial_section:
+        _SERIAL.depth = getattr(_SERIAL, "depth", 0) + 1
+        return self
+
+    def __exit__(self, *exc) -> None:
+        _SERIAL.depth -= 1
+
+
+def in_serial_section() -> bool:
+    """Whether this thread is inside a :class:`serial_section`.
+
+    Returns
+    -------
+    bool
+        True inside one.
+    """
+    return getattr(_SERIAL, "depth", 0) > 0
+
+
 def default_workers() -> int:
-    """Threads per FFT call: ``DSPGD_FFT_WORKERS`` if set, else the number of usable cores."""
+    """Threads per FFT call: 1 inside a :class:`serial_section`, else ``DSPGD_FFT_WORKERS`` if
+    set, else the number of usable cores."""
+    if getattr(_SERIAL, "depth", 0):
+        return 1
     env = os.environ.get("DSPGD_FFT_WORKERS")
     if env:
         return max(1, int(env))
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # pragma: no cover - non-Linux
-        return max(1, os.cpu_count() or 1)
+    return _usable_cores()
+
+
+_CORES: list[int] = []  # [pid, usable cores] of this process, once found
+
+
+def _usable_cores() -> int:
+    """The cores this process may run on (found once per process: a hot path asks often)."""
+    if not _CORES or _CORES[0] != os.getpid():
+        try:
+            n = len(os.sched_getaffinity(0))
+        except AttributeError:  # pragma: no cover - non-Linux
+            n = os.cpu_count() or 1
+        _CORES[:] = [os.getpid(), max(1, n)]
+    return _CORES[1]
 
 
 def fftw_threads() -> int:
@@ -89,12 +135,18 @@ def fftw_threads() -> int:
 # --- FFT library choice ---------------------------------------------------------------------
 
 
+_PYFFTW: list[bool] = []  # the answer of _pyfftw_available, once found
+
+
 def _pyfftw_available() -> bool:
-    try:
-        import pyfftw  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    if not _PYFFTW:
+        try:
+            import pyfftw  # noqa: F401
+        except ImportError:
+            _PYFFTW.append(False)
+        else:
+            _PYFFTW.append(True)
+    return _PYFFTW[0]
 
 
 def fft_backend() -> str:
@@ -245,7 +297,8 @@ class FFTWBlockPlan:
     1. the ``P`` rows of every image, in the input buffer ``(block, P, Q)`` whose columns
        ``P:`` stay zero, are transformed along x (``P`` length-``Q`` transforms) into the
        first ``P`` rows of the output buffer;
-    2. that result is copied transposed into the middle buffer ``(block, Q, Q)`` (its
+    2. that result is copied transposed (:func:`~dspgd._transpose.transpose_into`, 8 x 8
+       tiles) into the middle buffer ``(block, Q, Q)`` (its
        columns ``P:`` stay zero), whose ``Q`` rows are then transformed along y into the
        output buffer.
 
@@ -297,7 +350,7 @@ class FFTWBlockPlan:
         self._first, self._second = _estimate_plans(build)
         src[:] = 0
         mid[:] = 0
-        self._rows_t = rows.transpose(0, 2, 1)  # (block, Q, P): the first pass, transposed
+        self._rows = rows  # (block, P, Q): the first pass, copied transposed into mid
         self._mid_left = mid[:, :, :p]
         self._spectrum = self.output.transpose(0, 2, 1)  # (block, Q, Q) as [ky, kx]
 
@@ -326,7 +379,7 @@ class FFTWBlockPlan:
             view of the output buffer (slots beyond those written hold stale values).
         """
         self._first.execute()
-        numpy.copyto(self._mid_left, self._rows_t)
+        transpose_into(self._rows, self._mid_left)
         self._second.execute()
         return self._spectrum
 

@@ -33,14 +33,11 @@ from dspgd.parameters import check_parameters, parameter
 from dspgd.plant.aberrations import AberrationSource, StaticAberration
 from dspgd.plant.local_metrics import PDIIntensity, SubapertureRadius, SubapertureSharpness
 from dspgd.plant.protocol import Reading
+from dspgd.plant.realization_blocks import map_blocks, row_blocks
 from dspgd.random import BatchRNG, Stream
 
 #: Largest noise ratio R_noise of :class:`NoiseModel` (noise std = the initial signal).
 MAX_NOISE_RATIO = 1.0
-
-#: Largest float32 phase stack one ``measure`` call forms at once (bytes): a call with more
-#: frames x realizations runs in blocks of realizations (same bits, bounded memory).
-MAX_STACK_BYTES = 64 * 2**20
 
 __all__ = [
     "NoiseModel",
@@ -394,12 +391,7 @@ class SimulatedPlant:
             incident = np.broadcast_to(np.zeros((1, 1, p, p), np.float32), (b, k, p, p))
         else:
             incident = self.aberration.phase(frames)  # (B, K, P, P); a view if static
-        metric, local, slopes = [], [], []
-        for rows in self._row_blocks(b, k):
-            m, lo, sl = self._frames_of_rows(rows, incident[rows] + self.mirror.phase(act[rows]))
-            metric.append(m)
-            local.append(lo)
-            slopes.append(sl)
+        metric, local, slopes = self._blocks_of_rows(incident, act)
         metric = np.concatenate(metric)
         if self._metric_std.any():
             metric = metric + self._noise_rng.standard_normal((k,)) * self._metric_std[:, None]
@@ -414,16 +406,27 @@ class SimulatedPlant:
         self._last_frame = int(frames[-1])
         return Reading(metric=metric, local=local, slopes=slopes)
 
+    def _blocks_of_rows(self, incident: np.ndarray, act: np.ndarray) -> tuple[list, list, list]:
+        """Metric, local metric and slopes of every block of rows (:meth:`_row_blocks`), in
+        order (:func:`~dspgd.plant.realization_blocks.map_blocks`: on several threads when
+        there are several blocks)."""
+
+        def frames(rows: slice) -> tuple:
+            ph = self.mirror.phase(act[rows])  # the residual phase ...
+            if ph.dtype != np.result_type(ph, incident) or ph.shape != incident[rows].shape:
+                return self._frames_of_rows(rows, incident[rows] + ph)
+            ph += incident[rows]  # ... in the mirror's array: the same sums, one array fewer
+            return self._frames_of_rows(rows, ph)
+
+        parts = map_blocks(frames, self._row_blocks(*act.shape[:2]))
+        metric, local, slopes = (list(x) for x in zip(*parts, strict=True))
+        return metric, local, slopes
+
     def _row_blocks(self, b: int, k: int) -> list[slice]:
-        """Realization blocks of one ``measure`` call: all ``B`` rows at once, or, when the
-        call's phase stack would exceed :data:`MAX_STACK_BYTES` (e.g. the WFC's 2n-frame
-        calibration of 50 screens), blocks of rows that fit. Rows are independent (each draws
-        only from its own generators), so every block size gives the same bits."""
-        if self.tiptilt is not None:  # the stage updates from all rows' mean residual at once
-            return [slice(0, b)]
-        per_row = k * self.pupil.n_pix**2 * 4  # float32 phase of one realization's frames
-        step = max(1, min(b, MAX_STACK_BYTES // max(per_row, 1)))
-        return [slice(r, min(r + step, b)) for r in range(0, b, step)]
+        """Realization blocks of one ``measure`` call
+        (:func:`~dspgd.plant.realization_blocks.row_blocks`; one block with a tip/tilt stage,
+        which updates from all rows' mean residual at once)."""
+        return row_blocks(b, k, self.pupil.n_pix, together=self.tiptilt is not None)
 
     def _frames_of_rows(
         self, rows: slice, phase: np.ndarray

@@ -26,6 +26,7 @@ import scipy.fft
 
 import dspgd.backend as _be
 from dspgd.backend import default_workers, fft_backend
+from dspgd.optics._kernels import field_into
 
 xp = _be.xp
 
@@ -130,7 +131,7 @@ def fft2_padded(
     field = xp.asarray(field)
     if name == "pyfftw" and _fftw_usable(field, size):
         return _fftw_padded(field, size, workers)
-    w = default_workers() if workers is None else workers
+    w = default_workers() if workers is None or _be.in_serial_section() else workers
     src = field.reshape((-1,) + field.shape[-2:])
     if src.shape[0] <= CHUNK_IMAGES:
         return _scipy_padded(field, size, w)
@@ -175,7 +176,7 @@ def _fftw_blocks(n: int, p: int, q: int, body, workers: int | None) -> None:
     (docs/benchmarks.md)."""
     size = fftw_block(q)
     blocks = range(0, n, size)
-    w = default_workers() if workers is None else workers
+    w = default_workers() if workers is None or _be.in_serial_section() else workers
     w = max(1, min(w, len(blocks) // MIN_BLOCKS_PER_THREAD))
 
     def run(share) -> None:
@@ -307,18 +308,26 @@ def padded_peak_from_phase(
     lead, p = ph.shape[:-2], ph.shape[-1]
     stack = ph.reshape((-1,) + ph.shape[-2:])
 
-    amp = xp.asarray(amplitude)  # float64 A: the products in float64, as in pupil_field
+    amp = xp.asarray(amplitude)  # A in its own precision: the products as in pupil_field
+    fused = amp.dtype in (np.float32, np.float64) and amp.ndim <= 2
+    if fused and amp.shape != ph.shape[-2:]:
+        amp = np.broadcast_to(amp, ph.shape[-2:])
 
     def fill(images, start, k):
-        # cos, sin into a contiguous temporary (numpy's SIMD loops), times A into the
-        # strided real and imaginary views: the field's values, in fewer passes than
-        # writing cos/sin strided and multiplying the complex buffer (one temporary per
-        # call: calls may run on several threads)
-        t = xp.empty((k,) + ph.shape[-2:], dtype=np.float32)
-        xp.cos(stack[start : start + k], out=t)
-        xp.multiply(t, amp, out=images.real)
-        xp.sin(stack[start : start + k], out=t)
-        xp.multiply(t, amp, out=images.imag)
+        # cos, sin into contiguous temporaries (numpy's SIMD loops), then A cos + i A sin
+        # into the plan's slots in one interleaved pass (optics._kernels.field_into): the
+        # field's values, bit for bit (temporaries per call: calls may run on several
+        # threads)
+        c = xp.empty((k,) + ph.shape[-2:], dtype=np.float32)
+        xp.cos(stack[start : start + k], out=c)
+        if fused:
+            s = xp.empty_like(c)
+            xp.sin(stack[start : start + k], out=s)
+            field_into(c, s, amp, images)
+            return
+        xp.multiply(c, amp, out=images.real)
+        xp.sin(stack[start : start + k], out=c)
+        xp.multiply(c, amp, out=images.imag)
 
     square = ph.shape[-2] == p and xp.ndim(amplitude) <= 2
     peak = _fftw_peaks(stack.shape[0], p, size, fill, backend, workers) if square else None
@@ -446,7 +455,7 @@ def ifft2_cropped(f: np.ndarray, p: int, workers: int | None = None) -> np.ndarr
     numpy.ndarray, shape (..., p, p), complex
         The cropped inverse transforms.
     """
-    w = default_workers() if workers is None else workers
+    w = default_workers() if workers is None or _be.in_serial_section() else workers
     u = _be.ifft(f, axis=-2, workers=w, overwrite_x=True)[..., :p, :]  # (..., p, Q)
     return _be.ifft(u, axis=-1, workers=w, overwrite_x=True)[..., :p]
 

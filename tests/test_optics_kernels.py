@@ -1,0 +1,65 @@
+"""The simulator's compiled optics kernels give the numpy reference's bits.
+
+``field_into`` (the complex field written into an FFT buffer) and ``transpose_into`` (the
+pruned FFT's middle step) have a numba kernel and a numpy reference; both must give the same
+bits for any shape, any strides and both amplitude precisions, and the FFT plan that uses
+them must still equal an independent FFT (numpy.fft) of the zero-padded field.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from dspgd import _jit
+from dspgd._transpose import _transpose_compiled, _transpose_numpy
+from dspgd.optics._kernels import _field_into_compiled, _field_into_numpy
+from dspgd.optics.fourier import padded_peak_from_phase, pupil_field
+
+pytestmark = pytest.mark.skipif(not _jit.ENABLED, reason="numba kernels not in use")
+
+
+@pytest.mark.parametrize("shape", [(1, 128, 256), (3, 13, 29), (2, 8, 8), (1, 5, 3), (4, 16, 40)])
+def test_transpose_into_is_the_numpy_copy(shape):
+    rng = np.random.default_rng(0)
+    k, p, q = shape
+    src = (rng.standard_normal(shape) + 1j * rng.standard_normal(shape)).astype(np.complex64)
+    big = np.full((k, q, q + 3), np.nan + 1j, np.complex64)  # strided destination
+    a, b = big[:, :, :p], big.copy()[:, :, :p]
+    _transpose_compiled(src, a)
+    _transpose_numpy(src, b)
+    np.testing.assert_array_equal(a.view(np.uint64), b.view(np.uint64))
+    np.testing.assert_array_equal(a, src.transpose(0, 2, 1))
+    assert np.isnan(big[:, :, p:].real).all()  # nothing written beyond the P columns
+
+
+@pytest.mark.parametrize("amp_dtype", [np.float32, np.float64])
+def test_field_into_is_the_numpy_product_bit_for_bit(amp_dtype):
+    rng = np.random.default_rng(1)
+    k, p, q = 3, 24, 48
+    phase = (10 * rng.standard_normal((k, p, p))).astype(np.float32)
+    amp = rng.random((p, p)).astype(amp_dtype)
+    amp[:3] = 0  # zeros outside an aperture
+    c, s = np.cos(phase), np.sin(phase)
+    out1 = np.zeros((k, p, q), np.complex64)[:, :, :p]  # FFT input slots: strided
+    out2 = np.zeros((k, p, q), np.complex64)[:, :, :p]
+    _field_into_compiled(c, s, amp, out1)
+    _field_into_numpy(c, s, amp, out2)
+    np.testing.assert_array_equal(out1.view(np.uint64), out2.view(np.uint64))
+    # and pupil_field's values (the field every other path forms)
+    np.testing.assert_array_equal(out1, pupil_field(phase, amp))
+
+
+def test_the_peak_from_phase_is_an_independent_fft_peak():
+    rng = np.random.default_rng(2)
+    p, q = 64, 128
+    phase = rng.standard_normal((5, p, p)).astype(np.float32)
+    amp = (np.hypot(*np.meshgrid(np.arange(p) - p / 2 + 0.5, np.arange(p) - p / 2 + 0.5))
+           < p / 2).astype(np.float32)  # fmt: skip
+    peak = padded_peak_from_phase(phase, amp, q)
+    field = amp * np.exp(1j * phase.astype(np.float64))
+    ref = np.abs(np.fft.fft2(field, s=(q, q))).max(axis=(-2, -1)) ** 2
+    np.testing.assert_allclose(peak, ref, rtol=2e-6)
+    # batch invariance: each image alone gives the same bits
+    for i in (0, 4):
+        assert padded_peak_from_phase(phase[i : i + 1], amp, q)[0] == peak[i]
