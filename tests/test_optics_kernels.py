@@ -41,13 +41,16 @@ def test_field_into_is_the_numpy_product_bit_for_bit(amp_dtype):
     amp = rng.random((p, p)).astype(amp_dtype)
     amp[:3] = 0  # zeros outside an aperture
     c, s = np.cos(phase), np.sin(phase)
-    out1 = np.zeros((k, p, q), np.complex64)[:, :, :p]  # FFT input slots: strided
-    out2 = np.zeros((k, p, q), np.complex64)[:, :, :p]
-    _field_into_compiled(c, s, amp, out1)
-    _field_into_numpy(c, s, amp, out2)
-    np.testing.assert_array_equal(out1.view(np.uint64), out2.view(np.uint64))
-    # and pupil_field's values (the field every other path forms)
-    np.testing.assert_array_equal(out1, pupil_field(phase, amp))
+    for out1, out2 in (
+        (np.ones((k, p, q), np.complex64), np.ones((k, p, q), np.complex64)),  # FFT buffers
+        (np.ones((k, p, q), np.complex64)[:, :, :p], np.ones((k, p, q), np.complex64)[:, :, :p]),
+    ):
+        _field_into_compiled(c, s, amp, out1)
+        _field_into_numpy(c, s, amp, out2)
+        np.testing.assert_array_equal(out1.view(np.uint64), out2.view(np.uint64))
+        # pupil_field's values (the field every other path forms), the padding untouched
+        np.testing.assert_array_equal(out1[:, :, :p], pupil_field(phase, amp))
+        assert (out1[:, :, p:] == 1).all()
 
 
 def test_the_peak_from_phase_is_an_independent_fft_peak():
@@ -63,3 +66,43 @@ def test_the_peak_from_phase_is_an_independent_fft_peak():
     # batch invariance: each image alone gives the same bits
     for i in (0, 4):
         assert padded_peak_from_phase(phase[i : i + 1], amp, q)[0] == peak[i]
+
+
+TRAJECTORY = """
+import numpy as np
+import dspgd.kernels
+from dspgd.loop import run_loop
+from dspgd.methods import System, build
+from dspgd.optics.pupil import Pupil
+from dspgd.optics.turbulence import kolmogorov_screens
+from dspgd.plant.aberrations import StaticAberration
+out = [dspgd.kernels.backend()]
+for method in ("spgd", "dspgd2-pdi", "dspgd2-sh"):
+    screens = kolmogorov_screens(Pupil(64, 0.8), 6.0, batch=3, seed=4).astype(np.float32)
+    system = System().with_(n_actuators=8, n_pix=64)
+    plant, ctl = build(method, StaticAberration(screens), system, seed=2)
+    hist = run_loop(plant, ctl, 100, seed=3)
+    out.append(ctl.commands.tobytes().hex())
+    out.append(np.asarray(hist.strehl).tobytes().hex())
+print(" ".join(out))
+"""
+
+
+@pytest.mark.slow
+def test_a_100_iteration_trajectory_is_the_numpy_paths_bit_for_bit():
+    """The simulator with every compiled kernel (field, transpose, controller updates) and
+    with the numpy reference (``DSPGD_KERNELS=numpy``): the same commands and the same true
+    Strehl ratios after 100 iterations of three methods, bit for bit."""
+    import os
+    import subprocess
+    import sys
+
+    runs = {}
+    for kernels in ("numba", "numpy"):
+        env = dict(os.environ, DSPGD_KERNELS=kernels)
+        res = subprocess.run([sys.executable, "-c", TRAJECTORY], env=env, capture_output=True,
+                             text=True, timeout=600)  # fmt: skip
+        assert res.returncode == 0, res.stderr
+        runs[kernels] = res.stdout.split()
+    assert runs["numba"][0] == "numba" and runs["numpy"][0] == "numpy"
+    assert runs["numba"][1:] == runs["numpy"][1:]

@@ -219,7 +219,8 @@ class BatchCore:
             The rows' observations, rewards, flags and info.
         """
         restart = np.flatnonzero(self.pending) if autoreset else np.array([], np.int64)
-        active = np.setdiff1d(np.arange(self.batch), restart)
+        # the rows that go on (every row, most steps: a slice, no index array)
+        active = np.setdiff1d(np.arange(self.batch), restart) if len(restart) else slice(None)
         new = self.apply(actions)
         if len(restart):
             self.episodes[restart] += 1

@@ -28,14 +28,15 @@ def _field_into_compiled(cos_phase, sin_phase, amplitude, out):
 
 
 def _field_into_numpy(cos_phase, sin_phase, amplitude, out):
-    np.multiply(cos_phase, amplitude, out=out.real)
-    np.multiply(sin_phase, amplitude, out=out.imag)
+    images = out[..., : cos_phase.shape[-1]]
+    np.multiply(cos_phase, amplitude, out=images.real)
+    np.multiply(sin_phase, amplitude, out=images.imag)
 
 
 def field_into(
     cos_phase: np.ndarray, sin_phase: np.ndarray, amplitude: np.ndarray, out: np.ndarray
 ) -> None:
-    """Write ``amplitude * (cos_phase + i sin_phase)`` into ``out``.
+    """Write ``amplitude * (cos_phase + i sin_phase)`` into the first ``P`` columns of ``out``.
 
     Each part is the product of a float32 cosine (or sine) and the amplitude, computed in
     the amplitude's precision and rounded to float32, as numpy's
@@ -47,8 +48,10 @@ def field_into(
         ``cos(phi)`` and ``sin(phi)`` of ``k`` phase maps.
     amplitude : numpy.ndarray, shape (P, P), float32 or float64
         Real field amplitude.
-    out : numpy.ndarray, shape (k, P, P), complex64
-        The field (any strides, e.g. the image slots of an FFT input buffer); overwritten.
+    out : numpy.ndarray, shape (k, P, Q), complex64, Q >= P
+        The field's buffer, e.g. an FFT input buffer whose columns ``P:`` hold the zero
+        padding (left as they are); its first ``P`` columns are overwritten. A C-contiguous
+        buffer is written at full speed (any strides work).
     """
     _FIELD_INTO(cos_phase, sin_phase, amplitude, out)
 

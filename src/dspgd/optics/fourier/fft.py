@@ -313,9 +313,9 @@ def padded_peak_from_phase(
     if fused and amp.shape != ph.shape[-2:]:
         amp = np.broadcast_to(amp, ph.shape[-2:])
 
-    def fill(images, start, k):
+    def fill(rows, start, k):
         # cos, sin into contiguous temporaries (numpy's SIMD loops), then A cos + i A sin
-        # into the plan's slots in one interleaved pass (optics._kernels.field_into): the
+        # into the plan's buffer in one interleaved pass (optics._kernels.field_into): the
         # field's values, bit for bit (temporaries per call: calls may run on several
         # threads)
         c = xp.empty((k,) + ph.shape[-2:], dtype=np.float32)
@@ -323,8 +323,9 @@ def padded_peak_from_phase(
         if fused:
             s = xp.empty_like(c)
             xp.sin(stack[start : start + k], out=s)
-            field_into(c, s, amp, images)
+            field_into(c, s, amp, rows)
             return
+        images = rows[:, :, :p]
         xp.multiply(c, amp, out=images.real)
         xp.sin(stack[start : start + k], out=c)
         xp.multiply(c, amp, out=images.imag)
@@ -397,8 +398,8 @@ def _intensity(f: np.ndarray) -> np.ndarray:
 def _copy_fill(stack: np.ndarray):
     """The ``fill`` of :func:`_fftw_map` that copies images of ``stack`` ``(n, P, P)``."""
 
-    def fill(images, start, k):
-        images[...] = stack[start : start + k]
+    def fill(rows, start, k):
+        rows[:, :, : stack.shape[-1]] = stack[start : start + k]
 
     return fill
 
@@ -418,9 +419,10 @@ def _fftw_map(
     n: int, p: int, q: int, fill, reduce, backend: str | None, dtype=np.int64,
     workers: int | None = None, shape: tuple[int, ...] = (),
 ):  # fmt: skip
-    """``reduce(spectra)`` over ``n`` images through FFTW blocks, ``fill(slots, start, k)``
-    writing images ``start .. start + k`` into the plan's input slots (``fill`` may run on
-    several threads at once, each with its own slots): ``(n, *shape)`` of ``dtype`` (``shape``
+    """``reduce(spectra)`` over ``n`` images through FFTW blocks, ``fill(rows, start, k)``
+    writing images ``start .. start + k`` into the first ``P`` columns of the plan's input
+    buffer ``rows`` ``(k, P, Q)`` (C-contiguous; ``fill`` may run on several threads at
+    once, each with its own buffer): ``(n, *shape)`` of ``dtype`` (``shape``
     what ``reduce`` gives per image); None when FFTW is not in use (scipy backend, or an
     image larger than the grid)."""
     if (backend or fft_backend()) != "pyfftw" or p > q:
@@ -428,7 +430,7 @@ def _fftw_map(
     out = xp.empty((n, *shape), dtype=dtype)
 
     def body(plan, start, k):
-        fill(plan.images(k), start, k)
+        fill(plan.input[:k], start, k)
         out[start : start + k] = reduce(plan.execute()[:k])
 
     _fftw_blocks(n, p, q, body, workers)
