@@ -175,11 +175,12 @@ class Plan:
 
 def _plan(owner, pipeline, raw: np.ndarray, build) -> Plan:
     """``owner``'s plan for ``raw``: the kept one while it holds, else a new one that
-    ``build(plan)`` completes (it returns False where the frames take the numpy path)."""
+    ``build(owner, plan)`` completes (it returns False where the frames take the numpy
+    path)."""
     plan = getattr(owner, "_raw_plan", None)
     if plan is None or not plan.holds(pipeline, raw):
         plan = Plan(pipeline, raw)
-        plan.kernel = plan.kernel and build(plan)
+        plan.kernel = plan.kernel and build(owner, plan)
         owner._raw_plan = plan
     return plan
 
@@ -187,6 +188,18 @@ def _plan(owner, pipeline, raw: np.ndarray, build) -> Plan:
 def _flat(raw: np.ndarray) -> np.ndarray:
     """The frame as the sweeps read it: flattened (a view of a C-ordered frame)."""
     return raw.reshape(-1)
+
+
+def _focal_plan(metric, plan: Plan) -> bool:
+    """Complete a focal-metric plan: the pixel coordinates, a zero background for none,
+    the scratch."""
+    h, w = plan.window[2:]
+    plan.coords = metric._coords((h, w))
+    if plan.background is None:
+        plan.background = np.zeros((h, w), np.float32)
+    plan.lanes = np.zeros(w)
+    plan.code = sk.FOCAL_CODES[metric.name]
+    return True
 
 
 def focal_metric(metric, raw: np.ndarray, pipeline) -> tuple[float, float]:
@@ -209,17 +222,7 @@ def focal_metric(metric, raw: np.ndarray, pipeline) -> tuple[float, float]:
         The fraction ``pipeline.process`` reports.
     """
     raw = np.asarray(raw)
-
-    def build(plan: Plan) -> bool:
-        h, w = plan.window[2:]
-        plan.coords = metric._coords((h, w))
-        if plan.background is None:
-            plan.background = np.zeros((h, w), np.float32)
-        plan.lanes = np.zeros(w)
-        plan.code = sk.FOCAL_CODES[metric.name]
-        return True
-
-    p = _plan(metric, pipeline, raw, build)
+    p = _plan(metric, pipeline, raw, _focal_plan)
     if not p.kernel:
         image, sat = pipeline.process(raw)
         return float(metric.evaluate(image)), sat
@@ -284,7 +287,7 @@ def shack_hartmann(sh, raw: np.ndarray, pipeline) -> tuple[dict[str, np.ndarray]
     if p is not None and p.kernel:
         if p.ref_of is not sh.reference or p.j2_of is not sh.j2_reference:
             sh._raw_plan = None  # new references
-    p = _plan(sh, pipeline, raw, lambda plan: _sh_plan(sh, plan))
+    p = _plan(sh, pipeline, raw, _sh_plan)
     if not p.kernel:
         image, sat = pipeline.process(raw)
         return sh.measure(image), sat
@@ -293,6 +296,22 @@ def shack_hartmann(sh, raw: np.ndarray, pipeline) -> tuple[dict[str, np.ndarray]
         p.valid, p.refs, p.buffer,
     )  # fmt: skip
     return p.out, count * p.scale
+
+
+def _pdi_plan(image_map, plan: Plan) -> bool:
+    """Complete a PDI plan: the block size, the aperture mask and weights, the buffers
+    (False when the ROI is not the map's ``P x P``)."""
+    n_pix = image_map.pupil.n_pix
+    if plan.window[2:] != (n_pix, n_pix):
+        return False
+    plan.n = int(image_map.regions.grid[0])
+    plan.sweep = sk.block_sweep(n_pix // plan.n)
+    plan.mask, plan.weights = sk.block_map(image_map.regions.matrix, n_pix)
+    if plan.background is not None:
+        plan.background = plan.background.reshape(-1)
+    plan.lanes = np.zeros(n_pix)
+    plan.out = np.zeros(image_map.size)
+    return True
 
 
 def pdi(image_map, raw: np.ndarray, pipeline) -> tuple[np.ndarray, float]:
@@ -315,21 +334,7 @@ def pdi(image_map, raw: np.ndarray, pipeline) -> tuple[np.ndarray, float]:
         The fraction ``pipeline.process`` reports.
     """
     raw = np.asarray(raw)
-
-    def build(plan: Plan) -> bool:
-        n_pix = image_map.pupil.n_pix
-        if plan.window[2:] != (n_pix, n_pix):
-            return False
-        plan.n = int(image_map.regions.grid[0])
-        plan.sweep = sk.block_sweep(n_pix // plan.n)
-        plan.mask, plan.weights = sk.block_map(image_map.regions.matrix, n_pix)
-        if plan.background is not None:
-            plan.background = plan.background.reshape(-1)
-        plan.lanes = np.zeros(n_pix)
-        plan.out = np.zeros(image_map.size)
-        return True
-
-    p = _plan(image_map, pipeline, raw, build)
+    p = _plan(image_map, pipeline, raw, _pdi_plan)
     if not p.kernel:
         image, sat = pipeline.process(raw)
         return image_map.intensities(image), sat
