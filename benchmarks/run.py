@@ -18,10 +18,10 @@ Workloads (P = 128, D = 0.8 m, one Kolmogorov screen with D/r0 = 6, seed 1):
 * DSPGD-PDI / DSPGD-SH: the paper's decoupled loops (``dspgd.methods``), N = 8, 16, 32.
 * SH-32: one diffractive Shack-Hartmann reading, 32 x 32 lenslets, centroids included.
 * FFT floor: the two 256 x 256 complex64 FFTs of one SPGD iteration alone, with the fastest
-  FFT here (scipy.fft and pyfftw, 1 or 2 threads, the best kept). SPGD-128 at B = 1 is
-  reported against the fastest one-thread floor, and the batched rate against the two-core
-  floor rate (two cores, each at the one-thread floor: ``2 / floor`` realization-iterations
-  per second).
+  FFT here (scipy.fft and pyfftw, 1 or 2 threads, the best kept). dspgd's SPGD-128 is
+  also timed interleaved with the fastest one-thread floor alone (no peer between them):
+  at B = 1 against that floor, and at B = 50 as a fraction of the two-core floor rate (two
+  cores, each at the one-thread floor: ``2 / floor`` realization-iterations per second).
 * bench frame: the software overhead per frame of a bench loop on replay frames (SPGD and
   DSPGD2-SH, benchmarks/bench_realtime.py), the compiled kernels against the numpy path.
 
@@ -112,6 +112,46 @@ def fft_floor(rounds: int) -> dict[str, float]:
             a[:] = 1
             fns[f"pyfftw {w} thread(s)"] = plan
     return _interleaved(fns, 20, rounds, 5)
+
+
+def one_thread_floor_fn():
+    """The fastest one-thread floor transform of :func:`fft_floor` as a callable."""
+    x = np.ones((2, 256, 256), np.complex64)
+    try:
+        import pyfftw
+    except ImportError:
+        return lambda: scipy.fft.fft2(x, workers=1)
+    a = pyfftw.empty_aligned((2, 256, 256), np.complex64)
+    b = pyfftw.empty_aligned((2, 256, 256), np.complex64)
+    plan = pyfftw.FFTW(a, b, axes=(-2, -1), threads=1, flags=("FFTW_MEASURE",))
+    a[:] = 1
+    return plan
+
+
+def floor_rounds(screens, ns, rounds: int) -> list[dict]:
+    """dspgd's SPGD-128 against the one-thread FFT floor, interleaved round by round with
+    nothing else: the peers' rounds leave their BLAS threads spinning on the cores, which
+    slowed the next dspgd chunk by 40-80 % (docs/benchmarks.md), while the floor of
+    :func:`fft_floor` is timed alone; so the ratio to the floor is taken here, both in the
+    same conditions. B = 1 (``ms_per_iteration``) and B = ``len(screens)`` (realization
+    rate over the two-core floor rate ``2 / floor``)."""
+    plan = one_thread_floor_fn()
+
+    def floor() -> None:  # 20 transforms a chunk, as in fft_floor: the floor runs warm
+        for _ in range(20):
+            plan()
+
+    rows = []
+    for n in ns:
+        for b, chunk in ((1, 5), (len(screens), 1)):
+            loop = dspgd_impl.spgd(screens[:b], n, GAMMA, TAU, seed=0)
+            step = (
+                loop.step if chunk == 1 else (lambda s=loop.step, c=chunk: [s() for _ in range(c)])
+            )
+            t = _interleaved({"dspgd": step, "floor": floor}, 1, rounds, 2)
+            rows.append({"N": n, "B": b, "ms_per_iteration": t["dspgd"] / chunk * 1e3,
+                         "floor_ms": t["floor"] / 20 * 1e3})  # fmt: skip
+    return rows
 
 
 def _available(names: list[str]) -> list[str]:
@@ -283,21 +323,21 @@ def markdown(res: dict) -> str:
         f"FFT floor (two 256 x 256 complex64 FFTs, one SPGD iteration): {fl[best] * 1e3:.3f} ms "
         f"({best}); " + ", ".join(f"{k} {v * 1e3:.3f} ms" for k, v in fl.items()) + ".",
     ]
-    one = one_thread_floor(fl)
-    for r in res["spgd"]:
-        if r["implementation"] == "dspgd" and r["B"] == 1:
+    for r in res.get("floor_rounds", []):
+        ratio = r["ms_per_iteration"] / r["floor_ms"]
+        if r["B"] == 1:
             lines.append(
-                f"SPGD-128 N = {r['N']}, B = 1: dspgd {r['ms_per_iteration']:.3f} ms per "
-                f"iteration = {r['ms_per_iteration'] / (one * 1e3):.2f}x the one-thread FFT "
-                "floor."
+                f"SPGD-128 N = {r['N']}, B = 1, interleaved with the one-thread FFT floor "
+                f"alone: {r['ms_per_iteration']:.3f} ms per iteration = {ratio:.2f}x the floor "
+                f"({r['floor_ms']:.3f} ms)."
             )
-    for r in res["spgd"]:
-        if r["implementation"] == "dspgd" and r["B"] > 1:
-            rate = r["realization_iterations_per_s"]
+        else:
             lines.append(
-                f"SPGD-128 batched N = {r['N']}, B = {r['B']}: {rate:.0f} realization-iterations "
-                f"per s = {rate * one / 2:.0%} of the two-core FFT floor rate "
-                f"({2 / one:.0f} per s: two cores, each at the one-thread floor)."
+                f"SPGD-128 batched N = {r['N']}, B = {r['B']}, interleaved with the floor "
+                f"alone: {r['B'] / r['ms_per_iteration'] * 1e3:.0f} realization-iterations per "
+                f"s = {r['floor_ms'] / r['ms_per_iteration'] * r['B'] / 2:.0%} of the "
+                f"two-core floor rate ({2e3 / r['floor_ms']:.0f} per s: two cores, each at "
+                "the one-thread floor)."
             )
     for r in res.get("bench_frames", []):
         us = r["us_per_frame"]
@@ -346,6 +386,8 @@ def main(argv: list[str] | None = None) -> None:
     res["dspgd_loops"] = dspgd_loops(
         screens, [(m, n) for m in ("dspgd2-pdi", "dspgd2-sh") for n in ns], max(2, rounds // 2), 2
     )
+    print("SPGD-128 against the FFT floor ...", flush=True)
+    res["floor_rounds"] = floor_rounds(screens, ns, rounds)
     print("SH-32 ...", flush=True)
     res["sh"] = sh_workload(screens[0], names, rounds)
     print("bench frames ...", flush=True)
@@ -393,20 +435,16 @@ def ratios(res: dict) -> dict[str, float]:
             out[f"SH-32 vs {r['implementation']}"] = r["dspgd_speedup"]
     for r in res.get("bench_frames", []):
         out[f"bench frame {r['method']} N={r['N']}: numpy / compiled"] = r["speedup"]
-    one = one_thread_floor(res["fft_floor"])
-    for r in res["spgd"]:
-        if r["implementation"] == "dspgd" and r["B"] == 1:
-            out[f"one-thread FFT floor / SPGD-128 N={r['N']}"] = one * 1e3 / r["ms_per_iteration"]
-        elif r["implementation"] == "dspgd":
-            rate = r["realization_iterations_per_s"]
-            out[f"SPGD-128 batched N={r['N']} / two-core FFT floor rate"] = rate * one / 2
+    for r in res.get("floor_rounds", []):
+        if r["B"] == 1:
+            out[f"one-thread FFT floor / SPGD-128 N={r['N']}"] = (
+                r["floor_ms"] / r["ms_per_iteration"]
+            )
+        else:
+            out[f"SPGD-128 batched N={r['N']} / two-core FFT floor rate"] = (
+                r["floor_ms"] / r["ms_per_iteration"] * r["B"] / 2
+            )
     return out
-
-
-def one_thread_floor(floors: dict[str, float]) -> float:
-    """The fastest one-thread FFT floor of a run (s per SPGD iteration; any if none is)."""
-    one = [v for k, v in floors.items() if k.endswith(" 1 thread(s)")]
-    return min(one or floors.values())
 
 
 def check(new: dict[str, float], base: dict[str, float]) -> list[str]:
