@@ -101,31 +101,43 @@ def fft_floor(rounds: int) -> dict[str, float]:
     x = np.ones((2, 256, 256), np.complex64)
     fns = {f"scipy.fft {w} thread(s)": (lambda w=w: scipy.fft.fft2(x, workers=w)) for w in (1, 2)}
     try:
-        import pyfftw
+        import pyfftw  # noqa: F401 - only whether it is installed
     except ImportError:
         print("pyfftw not installed: FFT floor from scipy.fft only")
     else:
         for w in (1, 2):
-            a = pyfftw.empty_aligned((2, 256, 256), np.complex64)
-            b = pyfftw.empty_aligned((2, 256, 256), np.complex64)
-            plan = pyfftw.FFTW(a, b, axes=(-2, -1), threads=w, flags=("FFTW_MEASURE",))
-            a[:] = 1
-            fns[f"pyfftw {w} thread(s)"] = plan
+            fns[f"pyfftw {w} thread(s)"] = fastest_fftw_plan(w)
     return _interleaved(fns, 20, rounds, 5)
 
 
+def fastest_fftw_plan(threads: int, tries: int = 4):
+    """The fastest of ``tries`` FFTW_MEASURE plans of the floor's transform, each planned
+    afresh (wisdom forgotten): on a shared machine one measurement often settles on a plan
+    1.5x slower than the best (0.40 against 0.61-0.69 ms on one thread, 2026-12-21)."""
+    import pyfftw
+
+    best, best_t = None, np.inf
+    for _ in range(tries):
+        pyfftw.forget_wisdom()
+        a = pyfftw.empty_aligned((2, 256, 256), np.complex64)
+        b = pyfftw.empty_aligned((2, 256, 256), np.complex64)
+        plan = pyfftw.FFTW(a, b, axes=(-2, -1), threads=threads, flags=("FFTW_MEASURE",))
+        a[:] = 1
+        t = min(_interleaved({"plan": plan}, 20, 3, 5)["plan"] for _ in range(2))
+        if t < best_t:
+            best, best_t = plan, t
+    pyfftw.forget_wisdom()
+    return best
+
+
 def one_thread_floor_fn():
-    """The fastest one-thread floor transform of :func:`fft_floor` as a callable."""
-    x = np.ones((2, 256, 256), np.complex64)
+    """The fastest one-thread floor transform (:func:`fastest_fftw_plan`) as a callable."""
     try:
-        import pyfftw
+        import pyfftw  # noqa: F401
     except ImportError:
+        x = np.ones((2, 256, 256), np.complex64)
         return lambda: scipy.fft.fft2(x, workers=1)
-    a = pyfftw.empty_aligned((2, 256, 256), np.complex64)
-    b = pyfftw.empty_aligned((2, 256, 256), np.complex64)
-    plan = pyfftw.FFTW(a, b, axes=(-2, -1), threads=1, flags=("FFTW_MEASURE",))
-    a[:] = 1
-    return plan
+    return fastest_fftw_plan(1)
 
 
 def floor_rounds(screens, ns, rounds: int) -> list[dict]:
