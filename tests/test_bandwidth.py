@@ -46,8 +46,10 @@ def test_builtin_plan_and_quick():
     assert any(math.isclose(d, DELTA_UNIT) for d in deltas)
     assert {"spgd", "dspgd2-pdi", "dspgd4", "wfc"} <= set(s["methods"])
     assert s["latencies"] == [0, 1, 2]
-    # the overhead default is docs/bench.md's measured value per frame at N = 8
-    assert s["overhead_us"]["spgd"] == 284.0 and s["overhead_us"]["dspgd4"] == 1141.0
+    # the overhead default is docs/bench.md's measured value per frame at N = 8 (replay
+    # devices, the compiled path)
+    assert s["overhead_us"]["spgd"] == 21.4 and s["overhead_us"]["dspgd4"] == 42.4
+    assert s["overhead_us"]["wfc"] == 41.8 and s["overhead_us"]["modal-sensorless"] == 21.4
     quick = load_plan(quick=True)
     assert quick.quick and len(quick.tasks()) < len(full.tasks()) / 20
     assert quick.setup.n_pix == 64 and full.setup.n_pix == 128
