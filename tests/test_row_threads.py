@@ -95,3 +95,40 @@ def test_a_serial_section_keeps_its_thread_to_one_worker(monkeypatch):
             assert default_workers() == 1 and in_serial_section()
         assert default_workers() == 1
     assert default_workers() == 2 and not in_serial_section()
+
+
+def test_single_thread_blas_counts_uses_from_several_threads():
+    """Threads entering and leaving the BLAS context at once (the Shack-Hartmann's products
+    in the plant's realization blocks) keep one count: BLAS is single-threaded while any
+    use is open and back to its own thread count after the last."""
+    import threading
+
+    from threadpoolctl import threadpool_info
+
+    import dspgd.backend as backend
+    from dspgd.backend import single_thread_blas
+
+    def blas_threads() -> list[int]:
+        return [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"]
+
+    before = blas_threads()
+    errors = []
+
+    def work() -> None:
+        try:
+            for _ in range(300):
+                with single_thread_blas():
+                    if any(n != 1 for n in blas_threads()[:1]):
+                        errors.append("BLAS not single-threaded inside")
+        except Exception as exc:  # noqa: BLE001 - reported below
+            errors.append(repr(exc))
+
+    with single_thread_blas():
+        threads = [threading.Thread(target=work) for _ in range(4)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=120)
+    assert not errors, errors[:3]
+    assert backend._BLAS_DEPTH[0] == 0
+    assert blas_threads() == before

@@ -449,6 +449,8 @@ def thread_pool():
 
 _BLAS: list | None = None
 _BLAS_DEPTH = [0]
+_BLAS_SAVED: list = []  # the thread counts to restore when the outermost use ends
+_BLAS_LOCK = threading.Lock()
 
 
 def _blas_controllers() -> list:
@@ -469,20 +471,23 @@ class single_thread_blas:  # noqa: N801 - used as a context manager, like contex
     The small stacked products of the mirror and the matrix Fourier transforms are bound by
     memory, not arithmetic; OpenBLAS's threads add nothing there and, when other processes
     load the cores, their spin-waiting makes such a product up to ~100x slower. Nested uses
-    set the threads once."""
+    set the threads once; uses on several threads at once (a plant's realization blocks)
+    share one count under a lock, and the outermost exit restores the threads."""
 
     def __enter__(self) -> single_thread_blas:
-        if _BLAS_DEPTH[0] == 0:
-            self._saved = [(c, c.num_threads) for c in _blas_controllers()]
-            for c, n in self._saved:
-                if n != 1:
-                    c.set_num_threads(1)
-        _BLAS_DEPTH[0] += 1
+        with _BLAS_LOCK:  # the realization blocks of a plant enter it from several threads
+            if _BLAS_DEPTH[0] == 0:
+                _BLAS_SAVED[:] = [(c, c.num_threads) for c in _blas_controllers()]
+                for c, n in _BLAS_SAVED:
+                    if n != 1:
+                        c.set_num_threads(1)
+            _BLAS_DEPTH[0] += 1
         return self
 
     def __exit__(self, *exc) -> None:
-        _BLAS_DEPTH[0] -= 1
-        if _BLAS_DEPTH[0] == 0:
-            for c, n in self._saved:
-                if n != 1:
-                    c.set_num_threads(n)
+        with _BLAS_LOCK:
+            _BLAS_DEPTH[0] -= 1
+            if _BLAS_DEPTH[0] == 0:
+                for c, n in _BLAS_SAVED:
+                    if n != 1:
+                        c.set_num_threads(n)
