@@ -78,3 +78,18 @@ def test_default_keeps_the_reconstructor():
     assert dspgd.control.WFC(0.5, 0.1).min_mode_gain == 0.0
     with pytest.raises(ValueError, match="min_mode_gain"):
         dspgd.control.WFC(0.5, 0.1, min_mode_gain=1.0)
+
+
+def test_the_filter_treats_each_realization_of_a_batch_alone():
+    """The batch is filtered at once: each realization's ``F R`` is the one it gets alone,
+    and the kept modes' projector is idempotent (``F F = F``)."""
+    rng = np.random.default_rng(4)
+    r = rng.standard_normal((3, 12, 30))
+    d = 0.3 * rng.standard_normal((3, 30, 12))
+    both = filter_weak_modes(r, d, 0.5)
+    for b in range(3):
+        alone = filter_weak_modes(r[b : b + 1], d[b : b + 1], 0.5)[0]
+        np.testing.assert_allclose(both[b], alone, rtol=1e-12, atol=1e-12)
+        w = np.linalg.eigvals(r[b] @ d[b]).real
+        wf = np.sort(np.linalg.eigvals(both[b] @ d[b]).real)
+        np.testing.assert_allclose(wf, np.sort(np.where(w >= 0.5, w, 0.0)), atol=1e-8)

@@ -93,9 +93,7 @@ def jit(function: Callable[..., Any]) -> Callable[..., Any]:
     callable
         The compiled dispatcher, or ``function`` itself when the numpy kernels are in use.
     """
-    if not ENABLED:
-        return function
-    return _NUMBA.njit(cache=True, nogil=True, error_model="numpy")(function)
+    return _compiled(function)
 
 
 def jit_inline(function: Callable[..., Any]) -> Callable[..., Any]:
@@ -112,9 +110,7 @@ def jit_inline(function: Callable[..., Any]) -> Callable[..., Any]:
     callable
         The compiled dispatcher, or ``function`` itself when the numpy kernels are in use.
     """
-    if not ENABLED:
-        return function
-    return _NUMBA.njit(cache=True, nogil=True, error_model="numpy", inline="always")(function)
+    return _compiled(function, inline="always")
 
 
 def jit_sums(function: Callable[..., Any]) -> Callable[..., Any]:
@@ -134,11 +130,15 @@ def jit_sums(function: Callable[..., Any]) -> Callable[..., Any]:
     callable
         The compiled dispatcher, or ``function`` itself when the numpy kernels are in use.
     """
+    return _compiled(function, fastmath=set(SUM_FLAGS))
+
+
+def _compiled(function: Callable[..., Any], **flags: Any) -> Callable[..., Any]:
+    """``function`` compiled with the flags every kernel has (on-disk cache, no GIL, numpy's
+    error model) and ``flags``; ``function`` itself when the numpy kernels are in use."""
     if not ENABLED:
         return function
-    return _NUMBA.njit(cache=True, nogil=True, error_model="numpy", fastmath=set(SUM_FLAGS))(
-        function
-    )
+    return _NUMBA.njit(cache=True, nogil=True, error_model="numpy", **flags)(function)
 
 
 def pick(compiled: Callable[..., Any], reference: Callable[..., Any]) -> Callable[..., Any]:

@@ -30,6 +30,7 @@ BLAS threads are set here too (:class:`single_thread_blas`).
 
 from __future__ import annotations
 
+import functools
 import os
 import threading
 
@@ -99,7 +100,7 @@ def in_serial_section() -> bool:
 def default_workers() -> int:
     """Threads per FFT call: 1 inside a :class:`serial_section`, else ``DSPGD_FFT_WORKERS`` if
     set, else the number of usable cores."""
-    if getattr(_SERIAL, "depth", 0):
+    if in_serial_section():
         return 1
     env = os.environ.get("DSPGD_FFT_WORKERS")
     if env:
@@ -107,18 +108,37 @@ def default_workers() -> int:
     return _usable_cores()
 
 
-_CORES: list[int] = []  # [pid, usable cores] of this process, once found
+def call_workers(workers: int | None) -> int:
+    """Threads one FFT call may use: 1 inside a :class:`serial_section` whatever was asked,
+    else ``workers``, or :func:`default_workers` when it is None.
+
+    Parameters
+    ----------
+    workers : int or None
+        The threads the caller asks for.
+
+    Returns
+    -------
+    int
+        The threads to use.
+    """
+    if in_serial_section():
+        return 1
+    return default_workers() if workers is None else workers
 
 
+@functools.cache
 def _usable_cores() -> int:
-    """The cores this process may run on (found once per process: a hot path asks often)."""
-    if not _CORES or _CORES[0] != os.getpid():
-        try:
-            n = len(os.sched_getaffinity(0))
-        except AttributeError:  # pragma: no cover - non-Linux
-            n = os.cpu_count() or 1
-        _CORES[:] = [os.getpid(), max(1, n)]
-    return _CORES[1]
+    """The cores this process may run on (found once per process, a hot path asks often;
+    a forked child finds them again)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - non-Linux
+        return max(1, os.cpu_count() or 1)
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_usable_cores.cache_clear)
 
 
 def fftw_threads() -> int:
@@ -135,18 +155,13 @@ def fftw_threads() -> int:
 # --- FFT library choice ---------------------------------------------------------------------
 
 
-_PYFFTW: list[bool] = []  # the answer of _pyfftw_available, once found
-
-
-def _pyfftw_available() -> bool:
-    if not _PYFFTW:
-        try:
-            import pyfftw  # noqa: F401
-        except ImportError:
-            _PYFFTW.append(False)
-        else:
-            _PYFFTW.append(True)
-    return _PYFFTW[0]
+@functools.cache
+def _pyfftw_available() -> bool:  # found once: fft_backend() asks at every call
+    try:
+        import pyfftw  # noqa: F401
+    except ImportError:
+        return False
+    return True
 
 
 def fft_backend() -> str:

@@ -145,13 +145,10 @@ def filter_weak_modes(
     numpy.ndarray, shape (B, n, 2S)
         ``F R``.
     """
-    out = np.empty_like(reconstructor)
-    for b in range(reconstructor.shape[0]):
-        w, x = np.linalg.eig(reconstructor[b] @ interaction[b])
-        keep = w.real >= min_gain
-        f = (x[:, keep] @ np.linalg.inv(x)[keep]).real  # (n, n), the oblique projector
-        out[b] = f @ reconstructor[b]
-    return out
+    w, x = np.linalg.eig(reconstructor @ interaction)  # the whole batch at once
+    keep = w.real >= min_gain  # (B, n)
+    f = ((x * keep[:, None, :]) @ np.linalg.inv(x)).real  # (B, n, n), the oblique projectors
+    return f @ reconstructor
 
 
 class WFC(Controller):

@@ -25,7 +25,7 @@ import numpy as np
 import scipy.fft
 
 import dspgd.backend as _be
-from dspgd.backend import default_workers, fft_backend
+from dspgd.backend import call_workers, fft_backend
 from dspgd.optics._kernels import field_into
 
 xp = _be.xp
@@ -131,7 +131,7 @@ def fft2_padded(
     field = xp.asarray(field)
     if name == "pyfftw" and _fftw_usable(field, size):
         return _fftw_padded(field, size, workers)
-    w = default_workers() if workers is None or _be.in_serial_section() else workers
+    w = call_workers(workers)
     src = field.reshape((-1,) + field.shape[-2:])
     if src.shape[0] <= CHUNK_IMAGES:
         return _scipy_padded(field, size, w)
@@ -176,7 +176,7 @@ def _fftw_blocks(n: int, p: int, q: int, body, workers: int | None) -> None:
     (docs/benchmarks.md)."""
     size = fftw_block(q)
     blocks = range(0, n, size)
-    w = default_workers() if workers is None or _be.in_serial_section() else workers
+    w = call_workers(workers)
     w = max(1, min(w, len(blocks) // MIN_BLOCKS_PER_THREAD))
 
     def run(share) -> None:
@@ -457,7 +457,7 @@ def ifft2_cropped(f: np.ndarray, p: int, workers: int | None = None) -> np.ndarr
     numpy.ndarray, shape (..., p, p), complex
         The cropped inverse transforms.
     """
-    w = default_workers() if workers is None or _be.in_serial_section() else workers
+    w = call_workers(workers)
     u = _be.ifft(f, axis=-2, workers=w, overwrite_x=True)[..., :p, :]  # (..., p, Q)
     return _be.ifft(u, axis=-1, workers=w, overwrite_x=True)[..., :p]
 
