@@ -106,3 +106,61 @@ def test_a_100_iteration_trajectory_is_the_numpy_paths_bit_for_bit():
         runs[kernels] = res.stdout.split()
     assert runs["numba"][0] == "numba" and runs["numpy"][0] == "numpy"
     assert runs["numba"][1:] == runs["numpy"][1:]
+
+
+def _misordered_pairs(rng, n):
+    """Pairs ``(z, w)`` of complex64 values, ``w`` a few ulp from ``z``, with ``|z| < |w|``
+    and float32 ``re^2 + im^2`` of ``z`` above that of ``w`` but numpy's ``abs`` of ``z``
+    below that of ``w`` (numpy's complex64 ``abs`` is within a few ulp, not correctly
+    rounded): an element whose square is not the largest holds numpy's maximum."""
+    z = (rng.standard_normal(400_000) + 1j * rng.standard_normal(400_000)).astype(np.complex64)
+    step = rng.integers(-3, 4, (2, z.size)).astype(np.float32)
+    w = (z.real + step[0] * np.spacing(z.real)) + 1j * (z.imag + step[1] * np.spacing(z.imag))
+    w = w.astype(np.complex64)
+    square = lambda v: v.real * v.real + v.imag * v.imag  # noqa: E731  (float32, as compiled)
+    bad = (square(z) > square(w)) & (np.abs(z) < np.abs(w))
+    idx = np.flatnonzero(bad)[:n]
+    assert idx.size == n
+    return z[idx], w[idx]
+
+
+@pytest.mark.parametrize("transposed", [False, True])
+def test_abs_peak_is_numpys_maximum_bit_for_bit(transposed):
+    from dspgd.optics._kernels import _abs_peak_compiled, abs_peak_numpy
+
+    rng = np.random.default_rng(3)
+    spectra = []
+    for shape in ((256, 256), (37, 53)):
+        s = (rng.standard_normal((6, *shape)) + 1j * rng.standard_normal((6, *shape))).astype(
+            np.complex64
+        )
+        z, w = _misordered_pairs(rng, 4)
+        top = np.abs(s).max()
+        for i in range(4):  # a near-tie above the rest, where numpy's abs reverses the order
+            scale = np.float32(2.0 ** np.ceil(np.log2(2 * top / abs(z[i]))))  # exact
+            s[i, 1, 2], s[i, -3, -5] = z[i] * scale, w[i] * scale
+        s[4, :, :] = s[4, 0, 0]  # a flat spectrum: more candidates than slots
+        s[5] *= np.float32(1e-25)  # squares below float32's normal range
+        spectra.append(s)
+    spectra.append(np.zeros((2, 16, 16), np.complex64))
+    huge = np.full((1, 8, 8), 3e20 + 1e20j, np.complex64)  # |F|^2 overflows float32
+    special = np.ones((3, 8, 8), np.complex64)
+    special[0, 2, 2], special[1, 3, 3], special[2, 4, 4] = np.nan, np.inf, -np.inf * 1j
+    spectra += [huge, special]
+    for s in spectra:
+        s = np.ascontiguousarray(s.transpose(0, 2, 1)).transpose(0, 2, 1) if transposed else s
+        got, want = _abs_peak_compiled(s), abs_peak_numpy(s)
+        assert got.dtype == want.dtype == np.float32
+        np.testing.assert_array_equal(got.view(np.uint32), want.view(np.uint32))
+
+
+def test_the_abs_peak_candidates_are_needed():
+    """The near-ties of the bit-for-bit test are real: numpy's maximum of ``|F|`` is not the
+    ``abs`` of the element with the largest float32 ``|F|^2`` (so taking that one element
+    alone, without the margin, would give other bits)."""
+    rng = np.random.default_rng(3)
+    z, w = _misordered_pairs(rng, 4)
+    for a, b in zip(z, w, strict=True):
+        pair = np.array([a, b])
+        square = pair.real * pair.real + pair.imag * pair.imag
+        assert np.abs(pair)[np.argmax(square)] != np.abs(pair).max()

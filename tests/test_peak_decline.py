@@ -35,8 +35,9 @@ def _hcipy_screen(seed: int) -> np.ndarray:
 
 def _run(min_mode_gain: float):
     system = dspgd.System().with_(n_pix=N_PIX, diameter=DIAMETER, n_actuators=8)
-    plant, controller = dspgd.build("wfc", dspgd.StaticAberration(_hcipy_screen(SEED)), system)
-    controller.min_mode_gain = min_mode_gain
+    plant, controller = dspgd.build(  # the filter as a gain of the method, as in a config
+        "wfc", dspgd.StaticAberration(_hcipy_screen(SEED)), system, min_mode_gain=min_mode_gain
+    )
     history = dspgd.run_loop(plant, controller, iterations=ITERATIONS, seed=0)
     return history.strehl[0], controller
 
@@ -76,6 +77,14 @@ def test_the_filtered_modes_get_no_gain_and_the_others_keep_theirs(runs):
 
 def test_default_keeps_the_reconstructor():
     assert dspgd.control.WFC(0.5, 0.1).min_mode_gain == 0.0
+    screen = dspgd.StaticAberration(np.zeros((1, N_PIX, N_PIX), np.float32))
+    system = dspgd.System().with_(n_pix=N_PIX, diameter=DIAMETER, n_actuators=8)
+    _, controller = dspgd.build("wfc", screen, system)
+    assert (controller.min_mode_gain, controller.leak) == (0.0, 0.0)
+    for reconstructor in ("map", "tsvd"):  # the gains reach the controller on both
+        s = system.with_({"wfc.reconstructor": reconstructor})
+        _, controller = dspgd.build("wfc", screen, s, min_mode_gain=0.5, leak=0.02)
+        assert (controller.min_mode_gain, controller.leak) == (0.5, 0.02)
     with pytest.raises(ValueError, match="min_mode_gain"):
         dspgd.control.WFC(0.5, 0.1, min_mode_gain=1.0)
 

@@ -49,6 +49,8 @@ def test_wfc_rcond_has_one_default():
         ("[gains.spgd]\ngamma = 1e30\n", "gains.spgd.gamma = 1e+30", "must be <= 1e+06"),
         ("[gains.spgd]\ntau = 4.0\n", "gains.spgd.tau = 4.0", "must be <= 3.14159"),
         ("[gains.wfc]\nrcond = 1.0\n", "gains.wfc.rcond = 1.0", "must be < 1"),
+        ("[gains.wfc]\nleak = 1.0\n", "gains.wfc.leak = 1.0", "must be < 1"),
+        ("[gains.wfc]\nmin_mode_gain = -0.1\n", "gains.wfc.min_mode_gain = -0.1", "must be >= 0"),
         ("[[configuration]]\nlabel = \"a\"\nset = { \"gains.wfc.gain\" = 3.0 }\n",
          "configuration[0] ('a'): gains.wfc.gain = 3.0", "must be < 2"),
     ],

@@ -13,6 +13,12 @@ The method's reconstructor is ``wfc.reconstructor`` (``[wfc]`` section):
   experiment's screens use, so the prior is never built from the screens it corrects.
 * ``"tsvd"``: the truncated-SVD inverse with threshold ``gains.wfc.rcond`` (what the paper
   experiments used before; docs/methods.md).
+
+Against what a static, noise-free loop can accumulate (modes the sensor barely sees, e.g.
+waffle on a Fried geometry), two gains of the loop, both off by default:
+``gains.wfc.min_mode_gain`` removes from the reconstructor the modes of ``R D`` with a gain
+below it, and ``gains.wfc.leak`` makes the integrator leaky
+(:class:`~dspgd.control.WFC`).
 """
 
 from __future__ import annotations
@@ -50,8 +56,9 @@ _PRIORS: dict[tuple, tuple[np.ndarray, float]] = {}
 
 
 def _controller(plant, system, g) -> WFC:
+    loop = {"leak": g["leak"], "min_mode_gain": g["min_mode_gain"]}
     if system.wfc.reconstructor == "tsvd":
-        return WFC(g["gain"], g["poke"], rcond=g["rcond"])
+        return WFC(g["gain"], g["poke"], rcond=g["rcond"], **loop)
     if not hasattr(plant, "slopes_sensor") or not hasattr(plant, "mirror"):
         raise ValueError(
             'wfc.reconstructor="map": the Kolmogorov prior needs the simulated mirror and '
@@ -64,8 +71,9 @@ def _controller(plant, system, g) -> WFC:
         _PRIORS[key] = kolmogorov_prior(plant, system)
     cov, sigma2 = _PRIORS[key]
     return WFC(
-        g["gain"], g["poke"], reconstructor="map", command_covariance=cov, noise_variance=sigma2
-    )
+        g["gain"], g["poke"], reconstructor="map", command_covariance=cov,
+        noise_variance=sigma2, **loop,
+    )  # fmt: skip
 
 
 SPECS = (
@@ -87,6 +95,24 @@ SPECS = (
                 exclusive_min=False,
                 exclusive_max=True,
                 help='reconstructor SVD threshold (relative; wfc.reconstructor = "tsvd")',
+            ),
+            GainSpec(
+                "leak",
+                0.0,
+                0.0,
+                1.0,
+                exclusive_min=False,
+                exclusive_max=True,
+                help="integrator leak: u <- u - gain R s - leak u (0: the plain integrator)",
+            ),
+            GainSpec(
+                "min_mode_gain",
+                0.0,
+                0.0,
+                1.0,
+                exclusive_min=False,
+                exclusive_max=True,
+                help="remove from R the modes of R D with a gain below this (0: keep R)",
             ),
         ),  # fmt: skip
         plant=_plant,

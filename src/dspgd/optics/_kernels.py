@@ -4,6 +4,9 @@
   FFT input buffer from the cosines and sines (numpy's, so the same bits), with the
   products of :func:`~dspgd.optics.fourier.pupil_field` (``A`` in its own precision, the
   product rounded to float32): one interleaved pass instead of two strided ones.
+* :func:`abs_peak` -- the maximum of ``|F|`` over each spectrum, numpy's value
+  (``np.abs(F).max()``) bit for bit: one compiled pass finds the few elements within
+  ``2^-16`` of the largest ``|F|^2``, and numpy's ``abs`` is taken of those alone.
 * :func:`device_pattern_into` -- radian commands checked (finite), clipped into the range,
   converted to device units (``offset + gain * u``) and clipped into the device range: what a
   bench does to a command vector before the mirror gets it, with the numpy expressions'
@@ -57,6 +60,108 @@ def field_into(
 
 
 _FIELD_INTO = pick(_field_into_compiled, _field_into_numpy)
+
+
+#: Candidate elements kept per spectrum by :func:`abs_peak` (more: numpy's pass instead).
+PEAK_CANDIDATES = 8
+#: Relative margin below the largest float32 ``re^2 + im^2`` within which an element is a
+#: candidate for numpy's maximum of ``|F|``: numpy's ``abs`` of complex64 is within ~3 ulp
+#: (2e-7 relative) of the modulus, and float32 ``re^2 + im^2`` within 2.4e-7 of the square,
+#: so an element further below than ``2^-16`` (1.5e-5) cannot hold numpy's maximum.
+PEAK_MARGIN = 2.0**-16
+# |F|^2 range (float32) in which the squares lose nothing that matters to the margin; a
+# spectrum whose largest square is outside it (tiny, huge, inf, NaN) goes to numpy's pass
+_PEAK_LOW, _PEAK_HIGH = 2.0**-100, 2.0**100
+
+
+@jit
+def _peak_candidates(spectra, candidates, counts):
+    k, a, b = spectra.shape
+    c = candidates.shape[1]
+    row = np.empty(b, np.float32)
+    bits = row.view(np.int32)  # the order of non-negative floats is their bits' order
+    row_max = np.empty(a, np.int32)
+    peak = np.empty(1, np.int32)
+    peak_value = peak.view(np.float32)
+    for i in range(k):
+        m = np.int32(0)
+        for y in range(a):
+            for x in range(b):
+                v = spectra[i, y, x]
+                row[x] = v.real * v.real + v.imag * v.imag
+            r = np.int32(0)
+            for x in range(b):
+                t = bits[x] & np.int32(0x7FFFFFFF)  # a NaN's bits lie above inf's
+                r = t if t > r else r
+            row_max[y] = r
+            m = r if r > m else m
+        peak[0] = m
+        top = np.float64(peak_value[0])
+        if not (_PEAK_LOW <= top <= _PEAK_HIGH):  # also NaN
+            counts[i] = -1
+            continue
+        threshold = np.float32(top * (1.0 - PEAK_MARGIN))
+        peak_value[0] = threshold
+        floor = peak[0]
+        n = 0
+        for y in range(a):
+            if row_max[y] < floor:
+                continue
+            for x in range(b):
+                v = spectra[i, y, x]
+                if v.real * v.real + v.imag * v.imag >= threshold:
+                    if n < c:
+                        candidates[i, n] = v
+                    n += 1
+        counts[i] = n if n <= c else -1
+
+
+def abs_peak_numpy(spectra: np.ndarray) -> np.ndarray:
+    """``np.abs(spectra).max(axis=(-2, -1))``: the reference of :func:`abs_peak`."""
+    return np.abs(spectra).max(axis=(-2, -1))
+
+
+def _abs_peak_compiled(spectra: np.ndarray) -> np.ndarray:
+    flat = spectra if spectra.flags.c_contiguous else np.swapaxes(spectra, -1, -2)
+    if not flat.flags.c_contiguous or flat.dtype != np.complex64:
+        return abs_peak_numpy(spectra)
+    k = flat.shape[0]
+    candidates = np.zeros((k, PEAK_CANDIDATES), np.complex64)
+    counts = np.empty(k, np.int64)
+    _peak_candidates(flat, candidates, counts)
+    out = np.abs(candidates).max(axis=1)  # numpy's |F| of the candidates; 0 in empty slots
+    if counts.min() < 0:
+        for i in np.flatnonzero(counts < 0):
+            out[i] = np.abs(flat[i]).max()
+    return out
+
+
+def abs_peak(spectra: np.ndarray) -> np.ndarray:
+    """The largest ``|F|`` of each spectrum: ``np.abs(spectra).max(axis=(-2, -1))``, bit
+    for bit.
+
+    The compiled pass forms float32 ``re^2 + im^2`` row by row (the maximum through the
+    floats' bits, so that it vectorises), then gathers the elements within
+    :data:`PEAK_MARGIN` of the largest; numpy's ``abs`` of those gives the maximum, the
+    same element-wise ``abs`` as over the whole spectrum. A spectrum whose largest square
+    is outside ``[2^-100, 2^100]`` (or NaN), or with more than :data:`PEAK_CANDIDATES`
+    candidates (a flat spectrum), is reduced by numpy's pass.
+
+    Parameters
+    ----------
+    spectra : numpy.ndarray, shape (k, Q, Q), complex64
+        Spectra, C-contiguous or a transposed view of a C-contiguous buffer (any other
+        layout or dtype: numpy's pass).
+
+    Returns
+    -------
+    numpy.ndarray, shape (k,), float32
+        The maximum of ``|F|`` of each spectrum.
+    """
+    return _ABS_PEAK(spectra)
+
+
+_ABS_PEAK = pick(_abs_peak_compiled, abs_peak_numpy)
 
 
 @jit

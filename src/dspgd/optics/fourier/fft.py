@@ -26,7 +26,7 @@ import scipy.fft
 
 import dspgd.backend as _be
 from dspgd.backend import call_workers, fft_backend
-from dspgd.optics._kernels import field_into
+from dspgd.optics._kernels import abs_peak, field_into
 
 xp = _be.xp
 
@@ -412,7 +412,7 @@ def _abs_max(f: np.ndarray) -> np.ndarray:
 def _fftw_peaks(
     n: int, p: int, q: int, fill, backend: str | None, workers: int | None = None
 ) -> np.ndarray | None:
-    return _fftw_map(n, p, q, fill, _abs_max, backend, np.float64, workers)
+    return _fftw_map(n, p, q, fill, abs_peak, backend, np.float64, workers)
 
 
 def _fftw_map(
