@@ -26,8 +26,9 @@ Workloads (P = 128, D = 0.8 m, one Kolmogorov screen with D/r0 = 6, seed 1):
   DSPGD2-SH, benchmarks/bench_realtime.py), the compiled kernels against the numpy path.
 
 Timing: after a warm-up, ``rounds`` rounds; in each round every implementation of a workload
-runs one chunk in turn (interleaved), and the median over rounds of the time per iteration
-is reported, with the ratio of dspgd's rate to each peer's. Checks: every implementation
+runs one chunk in turn (interleaved), each after one untimed call of its own, and the median
+over rounds of the time per iteration is reported, with the ratio of dspgd's rate to each
+peer's. Checks: every implementation
 starts from the same screen (initial Strehl reported; within 50 % of dspgd's; OOPAO samples
 its PSF half a pixel off, see peers/oopao_impl.py) and its Strehl rises over the run.
 """
@@ -66,13 +67,19 @@ GAMMA, TAU = 64.0, 0.1
 
 
 def _interleaved(impls: dict, chunk: int, rounds: int, warmup: int) -> dict[str, float]:
-    """Median seconds per call of each ``fn`` in ``impls``, interleaved over rounds."""
+    """Median seconds per call of each ``fn`` in ``impls``, interleaved over rounds.
+
+    Each timed chunk follows one untimed call of the same ``fn``: the first call after
+    another implementation's chunk (or after any pause) runs cold, 20-25 % slower at B = 1
+    (docs/benchmarks.md), whichever implementation it is, and the chunk measures the
+    steady state that a long run of that implementation has."""
     for fn in impls.values():
         for _ in range(warmup):
             fn()
     times: dict[str, list[float]] = {k: [] for k in impls}
     for _ in range(rounds):
         for k, fn in impls.items():
+            fn()  # the lead call, untimed
             t0 = time.perf_counter()
             for _ in range(chunk):
                 fn()
