@@ -164,3 +164,25 @@ def test_the_abs_peak_candidates_are_needed():
         pair = np.array([a, b])
         square = pair.real * pair.real + pair.imag * pair.imag
         assert np.abs(pair)[np.argmax(square)] != np.abs(pair).max()
+
+
+@pytest.mark.parametrize("shape", [(1, 3, 3, 128, 128), (3, 3, 3, 128, 512), (2, 2, 3, 7, 13)])
+def test_subharmonic_sum_is_the_numpy_expression_bit_for_bit(shape):
+    from dspgd.optics._kernels import _subharmonic_sum_compiled, _subharmonic_sum_numpy
+
+    rng = np.random.default_rng(4)
+    b, levels, k, nv, nu = shape
+    gr, gi = 50 * rng.standard_normal((2, b, levels, k, nv))
+    exr, exi = rng.standard_normal((2, levels, k, nu))
+    gr[0, 0, 0, 1] = np.nan  # propagates to its row, as in numpy
+    exi[-1, -1, 2] = np.inf
+    got, want = np.full((b, nv, nu), 7.0), np.full((b, nv, nu), 7.0)
+    _subharmonic_sum_compiled(gr, gi, exr, exi, got)
+    _subharmonic_sum_numpy(gr, gi, exr, exi, want)
+    finite = np.isfinite(want)
+    np.testing.assert_array_equal(np.isfinite(got), finite)
+    np.testing.assert_array_equal(got[finite].view(np.uint64), want[finite].view(np.uint64))
+    assert np.isnan(want[0, 1]).all()
+    # against the sum written out term by term in float64
+    exact = np.einsum("blkv,lku->bvu", gr, exr) - np.einsum("blkv,lku->bvu", gi, exi)
+    np.testing.assert_allclose(got[finite], exact[finite], rtol=1e-9, atol=1e-9)

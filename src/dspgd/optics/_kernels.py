@@ -7,6 +7,10 @@
 * :func:`abs_peak` -- the maximum of ``|F|`` over each spectrum, numpy's value
   (``np.abs(F).max()``) bit for bit: one compiled pass finds the few elements within
   ``2^-16`` of the largest ``|F|^2``, and numpy's ``abs`` is taken of those alone.
+* :func:`subharmonic_sum_into` -- the subharmonics of a phase screen on a grid,
+  ``sum Re(g exp(2 pi i fx u))`` over the levels and frequencies, accumulated per pixel in
+  the numpy reference's order (one multiply, then one add or subtract, per term), so the
+  same bits, in one pass instead of eighteen.
 * :func:`device_pattern_into` -- radian commands checked (finite), clipped into the range,
   converted to device units (``offset + gain * u``) and clipped into the device range: what a
   bench does to a command vector before the mirror gets it, with the numpy expressions'
@@ -162,6 +166,58 @@ def abs_peak(spectra: np.ndarray) -> np.ndarray:
 
 
 _ABS_PEAK = pick(_abs_peak_compiled, abs_peak_numpy)
+
+
+@jit
+def _subharmonic_sum_compiled(gr, gi, exr, exi, out):
+    nb, levels, nk, nv = gr.shape
+    nu = exr.shape[2]
+    for b in range(nb):
+        for y in range(nv):
+            row = out[b, y]
+            for x in range(nu):
+                row[x] = 0.0
+            for lev in range(levels):
+                for kx in range(nk):
+                    a = gr[b, lev, kx, y]
+                    c = gi[b, lev, kx, y]
+                    er = exr[lev, kx]
+                    ei = exi[lev, kx]
+                    for x in range(nu):
+                        row[x] = row[x] + a * er[x]
+                    for x in range(nu):
+                        row[x] = row[x] - c * ei[x]
+
+
+def _subharmonic_sum_numpy(gr, gi, exr, exi, out):
+    out[...] = 0.0
+    for lev in range(gr.shape[1]):
+        for kx in range(gr.shape[2]):
+            out += gr[:, lev, kx, :, None] * exr[lev, kx]
+            out -= gi[:, lev, kx, :, None] * exi[lev, kx]
+
+
+def subharmonic_sum_into(
+    gr: np.ndarray, gi: np.ndarray, exr: np.ndarray, exi: np.ndarray, out: np.ndarray
+) -> None:
+    """``out[b, v, u] = sum over (level, kx) of gr[b, level, kx, v] exr[level, kx, u] -
+    gi[b, level, kx, v] exi[level, kx, u]``, term after term from 0 (levels outer, ``kx``
+    inner; each product rounded, then added or subtracted): the bits of the numpy
+    expression ``out += gr[..., None] * exr; out -= gi[..., None] * exi`` on both paths.
+
+    Parameters
+    ----------
+    gr, gi : numpy.ndarray, shape (B, L, K, V), float64
+        Real and imaginary parts of the coefficients summed over ``ky`` on the rows.
+    exr, exi : numpy.ndarray, shape (L, K, U), float64
+        Real and imaginary parts of ``exp(2 pi i fx u)`` on the columns.
+    out : numpy.ndarray, shape (B, V, U), float64
+        Overwritten with the sum.
+    """
+    _SUBHARMONIC_SUM(gr, gi, exr, exi, out)
+
+
+_SUBHARMONIC_SUM = pick(_subharmonic_sum_compiled, _subharmonic_sum_numpy)
 
 
 @jit

@@ -11,6 +11,7 @@ import numpy as np
 
 from dspgd._validation import check_int
 from dspgd.backend import fftfreq
+from dspgd.optics._kernels import subharmonic_sum_into
 from dspgd.optics.fourier import irfft2, rfft2
 from dspgd.optics.pupil import Pupil
 from dspgd.optics.turbulence.spectra import _as_rng, _check_screen_args, phase_psd
@@ -170,12 +171,10 @@ def _eval_subharmonics(
     g = coef[:, :, 0, :, None] * ey[None, :, 0, None, :]
     g = g + coef[:, :, 1, :, None] * ey[None, :, 1, None, :]
     g = g + coef[:, :, 2, :, None] * ey[None, :, 2, None, :]
-    gr, gi, exr, exi = g.real, g.imag, ex.real, ex.imag
-    out = np.zeros((coef.shape[0], v.size, u.size))
-    for lev in range(spacing.size):
-        for kx in range(3):
-            out += gr[:, lev, kx, :, None] * exr[lev, kx]
-            out -= gi[:, lev, kx, :, None] * exi[lev, kx]
+    gr, gi = np.ascontiguousarray(g.real), np.ascontiguousarray(g.imag)
+    exr, exi = np.ascontiguousarray(ex.real), np.ascontiguousarray(ex.imag)
+    out = np.empty((coef.shape[0], v.size, u.size))
+    subharmonic_sum_into(gr, gi, exr, exi, out)  # one pass, the numpy terms' order and bits
     return out
 
 
