@@ -118,11 +118,14 @@ def _same(a, b):
             np.testing.assert_array_equal(u, v)
 
 
-def test_a_sub_environment_is_the_same_alone_and_in_any_batch():
-    """AR(1) turbulence, metric and command noise, a target that ends episodes at different
-    steps: sub-environment 1 sees the same numbers in a batch of 3, beside id 7, and alone."""
-    kw = dict(method="dspgd2-pdi", kind="ar1", noise=NoiseModel(metric=0.05, command=0.02),
-              steps=4, target=0.2, observe_local=True)  # fmt: skip
+@pytest.mark.parametrize("turbulence", [{"kind": "ar1"}, {"frozen_flow": True}])
+def test_a_sub_environment_is_the_same_alone_and_in_any_batch(turbulence):
+    """AR(1) or frozen-flow turbulence (whose rows, restarted at different frames, are at
+    different shifts: integer and sub-pixel in one batch), metric and command noise, a
+    target that ends episodes at different steps: sub-environment 1 sees the same numbers
+    in a batch of 3, beside id 7, and alone."""
+    kw = dict(method="dspgd2-pdi", noise=NoiseModel(metric=0.05, command=0.02),
+              steps=4, target=0.2, observe_local=True, **turbulence)  # fmt: skip
     steps = 10
     big, info = _run(dg.SensorlessVectorEnv(3, **kw), [0, 1, 2], steps)
     pair, _ = _run(dg.SensorlessVectorEnv(2, env_ids=[7, 1], **kw), [7, 1], steps)

@@ -173,9 +173,9 @@ def test_subharmonic_sum_is_the_numpy_expression_bit_for_bit(shape):
     rng = np.random.default_rng(4)
     b, levels, k, nv, nu = shape
     gr, gi = 50 * rng.standard_normal((2, b, levels, k, nv))
-    exr, exi = rng.standard_normal((2, levels, k, nu))
+    exr, exi = rng.standard_normal((2, b, levels, k, nu))
     gr[0, 0, 0, 1] = np.nan  # propagates to its row, as in numpy
-    exi[-1, -1, 2] = np.inf
+    exi[:, -1, -1, 2] = np.inf
     got, want = np.full((b, nv, nu), 7.0), np.full((b, nv, nu), 7.0)
     _subharmonic_sum_compiled(gr, gi, exr, exi, got)
     _subharmonic_sum_numpy(gr, gi, exr, exi, want)
@@ -184,5 +184,25 @@ def test_subharmonic_sum_is_the_numpy_expression_bit_for_bit(shape):
     np.testing.assert_array_equal(got[finite].view(np.uint64), want[finite].view(np.uint64))
     assert np.isnan(want[0, 1]).all()
     # against the sum written out term by term in float64
-    exact = np.einsum("blkv,lku->bvu", gr, exr) - np.einsum("blkv,lku->bvu", gi, exi)
+    exact = np.einsum("blkv,blku->bvu", gr, exr) - np.einsum("blkv,blku->bvu", gi, exi)
     np.testing.assert_allclose(got[finite], exact[finite], rtol=1e-9, atol=1e-9)
+    # one set of columns for every realization: the same as that set repeated
+    one = np.empty_like(got)
+    _subharmonic_sum_compiled(gr, gi, exr[:1], exi[:1], one)
+    _subharmonic_sum_compiled(gr, gi, np.repeat(exr[:1], b, 0), np.repeat(exi[:1], b, 0), got)
+    np.testing.assert_array_equal(one, got)
+
+
+def test_window_columns_are_the_strip_columns_modulo_its_length():
+    from dspgd.optics._kernels import _window_columns_compiled, _window_columns_numpy
+
+    rng = np.random.default_rng(5)
+    strips = rng.standard_normal((3, 4, 11)).astype(np.float32)
+    rows = np.array([2, 0, 2, 1])
+    starts = np.array([0, 9, -3, 25])  # no wrap, a wrap, negative, several lengths on
+    got, want = np.empty((4, 4, 5), np.float32), np.empty((4, 4, 5), np.float32)
+    _window_columns_compiled(strips, rows, starts, got)
+    _window_columns_numpy(strips, rows, starts, want)
+    np.testing.assert_array_equal(got, want)
+    for r, (b, s) in enumerate(zip(rows, starts, strict=True)):  # written out
+        np.testing.assert_array_equal(got[r], strips[b][:, [(s + x) % 11 for x in range(5)]])

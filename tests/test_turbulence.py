@@ -504,3 +504,33 @@ def test_frozen_flow_window_statistics():
 def test_bad_input_names_the_argument(call, exc, name):
     with pytest.raises(exc, match=name):
         call(Pupil(16, 0.8))
+
+
+@pytest.mark.parametrize("direction", [0, 90, 180, 270])
+@pytest.mark.parametrize("subharmonics", [True, False])
+def test_frozen_flow_rows_at_their_own_frames_are_each_alone(direction, subharmonics):
+    """``phase_rows``: each realization at a frame of its own (integer and sub-pixel shifts
+    in one batch) is ``phase(frame)`` of that realization, bit for bit; ``replace_rows``
+    gives a row another flow's realization, the other rows untouched."""
+    pupil = Pupil(32, 0.8)
+    kw = dict(wind_speed=3.3, frame_rate=1000.0, direction_deg=direction,
+              subharmonics=subharmonics)  # fmt: skip
+    ff = FrozenFlow(pupil, 6.0, batch=4, seed=BatchRNG(2, [0, 1, 2, 3]), **kw)
+    frames = np.array([0, 7, 3, 40])  # 0, 0.924, 0.396 and 5.28 px at 0.132 px per frame
+    assert (frames * ff.pixels_per_frame % 1 == 0).any()
+    assert (frames * ff.pixels_per_frame % 1 != 0).any()
+    rows = ff.phase_rows(frames)
+    assert rows.dtype == np.float32 and rows.shape == (4, 32, 32)
+    for b, k in enumerate(frames):
+        np.testing.assert_array_equal(rows[b].view(np.uint32), ff.phase(int(k))[b].view(np.uint32))
+    some = ff.phase_rows(frames[[3, 1]], np.array([3, 1]))
+    np.testing.assert_array_equal(some, rows[[3, 1]])
+    other = FrozenFlow(pupil, 6.0, batch=2, seed=BatchRNG(2, [10, 11]), **kw)
+    ff.replace_rows(np.array([2, 0]), other)
+    after = ff.phase_rows(frames)
+    np.testing.assert_array_equal(after[[2, 0]], other.phase_rows(frames[[2, 0]]))
+    np.testing.assert_array_equal(after[[1, 3]], rows[[1, 3]])
+    with pytest.raises(ValueError, match="replace_rows"):
+        ff.replace_rows(np.array([1]), FrozenFlow(pupil, 5.0, batch=1, **kw))
+    with pytest.raises(ValueError, match="frames"):
+        ff.phase_rows(frames[:2])

@@ -84,7 +84,7 @@ class EpisodeAberration:
         self._start = np.zeros(self.batch, dtype=np.int64)
         p = system.n_pix
         self._static = np.zeros((self.batch, p, p), np.float32)
-        self._flows: list[FrozenFlow | None] = [None] * self.batch
+        self._flow: FrozenFlow | None = None  # every row's realization, one batch
         if self.kind == "ar1":
             a = aberration
             self._model = ZernikeAR1(
@@ -142,13 +142,16 @@ class EpisodeAberration:
             self._static[rows] = static_screens(self._config(), self.system, reals)
         elif self.kind == "frozen-flow":
             a, s = self.params, self.system
-            for b, r in zip(rows, reals, strict=True):
-                self._flows[b] = FrozenFlow(
-                    s.pupil, a.d_over_r0, a.wind_speed, s.frame_rate,
-                    direction_deg=self.episode.flow_direction, batch=1,
-                    seed=BatchRNG(self.seed, [r], stream=Stream.SCREENS),
-                    outer_scale=a.outer_scale if a.kind == "von-karman" else None,
-                )  # fmt: skip
+            flow = FrozenFlow(  # the rows' realizations drawn together (batch-invariant)
+                s.pupil, a.d_over_r0, a.wind_speed, s.frame_rate,
+                direction_deg=self.episode.flow_direction, batch=len(rows),
+                seed=BatchRNG(self.seed, reals, stream=Stream.SCREENS),
+                outer_scale=a.outer_scale if a.kind == "von-karman" else None,
+            )  # fmt: skip
+            if self._flow is None or len(rows) == self.batch:
+                self._flow = flow
+            else:
+                self._flow.replace_rows(np.asarray(rows), flow)
         else:
             if len(rows) == self.batch:
                 self._rng = BatchRNG(self.seed, reals, stream=Stream.AR1)
@@ -176,7 +179,7 @@ class EpisodeAberration:
         if self.kind == "static":
             return self._static[rows]
         if self.kind == "frozen-flow":
-            return np.concatenate([self._flows[b].phase(0) for b in rows])
+            return self._flow.phase_rows(np.zeros(len(rows), np.int64), np.asarray(rows))
         return self._basis.phase(self._initial[rows])
 
     def _advance(self) -> None:
@@ -200,10 +203,8 @@ class EpisodeAberration:
         k = len(frames)
         if self.kind == "static":
             return np.broadcast_to(self._static[:, None], (self.batch, k) + self._static.shape[1:])
-        if self.kind == "frozen-flow":
-            rows = zip(self._flows, self._start, strict=True)
-            per_row = [np.stack([f.phase(int(t - s))[0] for t in frames]) for f, s in rows]
-            return np.stack(per_row)
+        if self.kind == "frozen-flow":  # every row at its own frame, in one pass per frame
+            return np.stack([self._flow.phase_rows(t - self._start) for t in frames], axis=1)
         out = []
         for t in frames:
             if t < self._at:

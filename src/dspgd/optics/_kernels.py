@@ -11,6 +11,9 @@
   ``sum Re(g exp(2 pi i fx u))`` over the levels and frequencies, accumulated per pixel in
   the numpy reference's order (one multiply, then one add or subtract, per term), so the
   same bits, in one pass instead of eighteen.
+* :func:`window_columns_into` -- a window of ``P`` consecutive columns (modulo the strip's
+  length) of each realization's strip, each realization from a column of its own: the
+  frozen-flow frame of realizations at different frames, copied in one pass.
 * :func:`device_pattern_into` -- radian commands checked (finite), clipped into the range,
   converted to device units (``offset + gain * u``) and clipped into the device range: what a
   bench does to a command vector before the mirror gets it, with the numpy expressions'
@@ -171,8 +174,9 @@ _ABS_PEAK = pick(_abs_peak_compiled, abs_peak_numpy)
 @jit
 def _subharmonic_sum_compiled(gr, gi, exr, exi, out):
     nb, levels, nk, nv = gr.shape
-    nu = exr.shape[2]
+    nu = exr.shape[3]
     for b in range(nb):
+        bx = b if exr.shape[0] > 1 else 0
         for y in range(nv):
             row = out[b, y]
             for x in range(nu):
@@ -181,8 +185,8 @@ def _subharmonic_sum_compiled(gr, gi, exr, exi, out):
                 for kx in range(nk):
                     a = gr[b, lev, kx, y]
                     c = gi[b, lev, kx, y]
-                    er = exr[lev, kx]
-                    ei = exi[lev, kx]
+                    er = exr[bx, lev, kx]
+                    ei = exi[bx, lev, kx]
                     for x in range(nu):
                         row[x] = row[x] + a * er[x]
                     for x in range(nu):
@@ -193,24 +197,25 @@ def _subharmonic_sum_numpy(gr, gi, exr, exi, out):
     out[...] = 0.0
     for lev in range(gr.shape[1]):
         for kx in range(gr.shape[2]):
-            out += gr[:, lev, kx, :, None] * exr[lev, kx]
-            out -= gi[:, lev, kx, :, None] * exi[lev, kx]
+            out += gr[:, lev, kx, :, None] * exr[:, lev, kx, None, :]
+            out -= gi[:, lev, kx, :, None] * exi[:, lev, kx, None, :]
 
 
 def subharmonic_sum_into(
     gr: np.ndarray, gi: np.ndarray, exr: np.ndarray, exi: np.ndarray, out: np.ndarray
 ) -> None:
-    """``out[b, v, u] = sum over (level, kx) of gr[b, level, kx, v] exr[level, kx, u] -
-    gi[b, level, kx, v] exi[level, kx, u]``, term after term from 0 (levels outer, ``kx``
-    inner; each product rounded, then added or subtracted): the bits of the numpy
+    """``out[b, v, u] = sum over (level, kx) of gr[b, level, kx, v] exr[b, level, kx, u] -
+    gi[b, level, kx, v] exi[b, level, kx, u]``, term after term from 0 (levels outer,
+    ``kx`` inner; each product rounded, then added or subtracted): the bits of the numpy
     expression ``out += gr[..., None] * exr; out -= gi[..., None] * exi`` on both paths.
 
     Parameters
     ----------
     gr, gi : numpy.ndarray, shape (B, L, K, V), float64
         Real and imaginary parts of the coefficients summed over ``ky`` on the rows.
-    exr, exi : numpy.ndarray, shape (L, K, U), float64
-        Real and imaginary parts of ``exp(2 pi i fx u)`` on the columns.
+    exr, exi : numpy.ndarray, shape (B, L, K, U) or (1, L, K, U), float64
+        Real and imaginary parts of ``exp(2 pi i fx u)`` on the columns of each realization
+        (one set for all with a first axis of 1).
     out : numpy.ndarray, shape (B, V, U), float64
         Overwritten with the sum.
     """
@@ -218,6 +223,52 @@ def subharmonic_sum_into(
 
 
 _SUBHARMONIC_SUM = pick(_subharmonic_sum_compiled, _subharmonic_sum_numpy)
+
+
+@jit
+def _window_columns_compiled(strips, rows, starts, out):
+    n, p, w = out.shape
+    length = strips.shape[2]
+    for r in range(n):
+        src = strips[rows[r]]
+        start = starts[r] % length
+        first = min(w, length - start)  # the columns before the strip wraps around
+        for y in range(p):
+            line = src[y]
+            dst = out[r, y]
+            for x in range(first):
+                dst[x] = line[start + x]
+            for x in range(first, w):
+                dst[x] = line[start + x - length]
+
+
+def _window_columns_numpy(strips, rows, starts, out):
+    w = out.shape[2]
+    index = (starts[:, None] + np.arange(w)) % strips.shape[2]
+    out[...] = np.take_along_axis(strips[rows], index[:, None, :], axis=-1)
+
+
+def window_columns_into(
+    strips: np.ndarray, rows: np.ndarray, starts: np.ndarray, out: np.ndarray
+) -> None:
+    """``out[r, y, x] = strips[rows[r], y, (starts[r] + x) % L]``: a copy, the same values on
+    both paths.
+
+    Parameters
+    ----------
+    strips : numpy.ndarray, shape (B, P, L)
+        The strips (any real dtype; ``out``'s dtype is kept).
+    rows : numpy.ndarray, shape (R,), int64
+        The strip of each output row.
+    starts : numpy.ndarray, shape (R,), int64
+        The first column of each window (any integer: taken modulo ``L``).
+    out : numpy.ndarray, shape (R, P, W)
+        Overwritten with the windows.
+    """
+    _WINDOW_COLUMNS(strips, rows, starts, out)
+
+
+_WINDOW_COLUMNS = pick(_window_columns_compiled, _window_columns_numpy)
 
 
 @jit

@@ -9,6 +9,7 @@ from fractions import Fraction
 import numpy as np
 
 from dspgd._validation import check_int, check_real
+from dspgd.optics._kernels import window_columns_into
 from dspgd.optics.fourier import irfft, rfft
 from dspgd.optics.pupil import Pupil
 from dspgd.optics.turbulence.kolmogorov import (
@@ -176,20 +177,53 @@ class FrozenFlow:
             aperture if ``remove_piston``.
         """
         frame = check_int("frame", frame)
-        s = frame * self._pixels_per_frame
-        n = math.floor(s)
-        frac = float(s - n)
+        return self.phase_rows(np.full(self.batch, frame, dtype=np.int64))
+
+    def phase_rows(self, frames: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
+        """Phase over the pupil of each realization at a frame of its own.
+
+        Row ``b`` is ``phase(frames[b])[b]``, bit for bit, all rows in one pass (the
+        realizations of a batch whose episodes started at different frames).
+
+        Parameters
+        ----------
+        frames : numpy.ndarray, shape (R,), int
+            Frame index of each row.
+        rows : numpy.ndarray, shape (R,), int, optional
+            The realizations (default all ``B``, in order).
+
+        Returns
+        -------
+        numpy.ndarray, shape (R, P, P), float32
+            Phase in rad over the full square; piston removed over the aperture if
+            ``remove_piston``.
+        """
+        rows = np.arange(self.batch) if rows is None else np.asarray(rows, dtype=np.int64)
+        frames = np.asarray(frames, dtype=np.int64).reshape(-1)
+        if frames.shape != rows.shape:
+            raise ValueError(f"frames: {frames.shape[0]} values for {rows.shape[0]} rows")
+        shifts = [int(f) * self._pixels_per_frame for f in frames]  # exact, per row
+        whole = np.array([math.floor(v) for v in shifts], dtype=np.int64)
+        frac = np.array([float(v - n) for v, n in zip(shifts, whole, strict=True)])
         p, L = self.pupil.n_pix, self.length_pixels
         cols = np.arange(p)
-        if frac == 0.0:
-            periodic = self._periodic
-        else:
-            ramp = np.exp(-2j * np.pi * self._freq * frac).astype(np.complex64)
-            periodic = irfft(self._spectrum * ramp, n=L, axis=-1)
-        out = np.take(periodic, (L - p - n + cols) % L, axis=-1).astype(np.float32)
+        start = L - p - whole  # each row's first column (modulo L)
+        out = np.empty((rows.size, p, p), np.float32)
+        moved = np.flatnonzero(frac != 0.0)  # sub-pixel shifts: a Fourier shift each
+        still = np.flatnonzero(frac == 0.0)  # integer shifts: the strip's own columns
+        for part, strips, index in (
+            (still, self._periodic, rows[still]),
+            (moved, self._shifted(rows[moved], frac[moved]), np.arange(moved.size)),
+        ):
+            if part.size == rows.size:  # every row: straight into the output
+                window_columns_into(strips, index, start, out)
+            elif part.size:
+                window = np.empty((part.size, p, p), np.float32)
+                window_columns_into(strips, index, start[part], window)
+                out[part] = window
         if self._sub is not None:
-            u = (L - p - n + cols).astype(np.float64) - frac
-            out += _eval_subharmonics(self._sub, self._table, u, self._rows)
+            u = (start[:, None] + cols).astype(np.float64) - frac[:, None]
+            out += _eval_subharmonics(self._sub[rows], self._table, u, self._rows)
         if self.remove_piston:
             _remove_low_orders(out, self.pupil, 1)
         if self.direction_deg == 90:
@@ -199,3 +233,41 @@ class FrozenFlow:
         elif self.direction_deg == 270:
             out = np.swapaxes(out, -1, -2)[..., ::-1, :]
         return np.ascontiguousarray(out)
+
+    def _shifted(self, rows: np.ndarray, frac: np.ndarray) -> np.ndarray | None:
+        """The FFT part of realizations ``rows`` shifted by ``frac`` pixels (Fourier
+        shifts): ``(R, P, L)`` float32, None for no rows."""
+        if not rows.size:
+            return None
+        ramp = np.exp(-2j * np.pi * self._freq * frac[:, None]).astype(np.complex64)
+        every = rows.size == self.batch and (rows == np.arange(self.batch)).all()
+        spectrum = self._spectrum if every else self._spectrum[rows]
+        return irfft(spectrum * ramp[:, None], n=self.length_pixels, axis=-1)
+
+    def replace_rows(self, rows: np.ndarray, other: FrozenFlow) -> None:
+        """Realizations ``rows`` become those of ``other`` (its ``len(rows)`` rows, in order):
+        a sub-environment's new episode, the other rows untouched.
+
+        Parameters
+        ----------
+        rows : numpy.ndarray, shape (R,), int
+            The rows replaced.
+        other : FrozenFlow
+            ``R`` realizations on the same grid, screen length, wind and frame rate.
+        """
+        rows = np.asarray(rows, dtype=np.int64)
+        same = (
+            other.pupil == self.pupil and other.length_pixels == self.length_pixels
+            and other._pixels_per_frame == self._pixels_per_frame
+            and other.direction_deg == self.direction_deg
+            and (other._sub is None) == (self._sub is None)
+            and other.remove_piston == self.remove_piston
+            and other.d_over_r0 == self.d_over_r0 and other.outer_scale == self.outer_scale
+        )  # fmt: skip
+        if not same or other.batch != rows.size:
+            raise ValueError("replace_rows: another grid, flow, or number of rows")
+        self._periodic[rows] = other._periodic
+        self._spectrum[rows] = other._spectrum
+        self._screen[rows] = other._screen
+        if self._sub is not None:
+            self._sub[rows] = other._sub

@@ -159,13 +159,15 @@ def _eval_subharmonics(
 ) -> np.ndarray:
     """``sum Re(c exp(2 pi i (fx u + fy v)))`` over the subharmonics, on the grid ``v``
     (rows) x ``u`` (columns), both in pixels; ``coef`` shape ``(B, L, 3, 3)`` (``[ky, kx]``),
-    ``table = (spacing (L,) in cycles/pixel, amplitudes)``. Returns ``(B, len(v), len(u))``
-    float64 (the low orders can reach ~100 rad of piston and tilt over a wide grid).
-    Separable (the 3 x 3 grid of a level has 3 distinct fx and fy), elementwise in a fixed
-    order (no BLAS), so every row of the batch gets the same operations whatever ``B``."""
+    ``table = (spacing (L,) in cycles/pixel, amplitudes)``; ``u`` ``(nu,)``, or ``(B, nu)``
+    for columns of each realization. Returns ``(B, len(v), nu)`` float64 (the low orders can
+    reach ~100 rad of piston and tilt over a wide grid). Separable (the 3 x 3 grid of a level
+    has 3 distinct fx and fy), elementwise in a fixed order (no BLAS), so every row of the
+    batch gets the same operations whatever ``B``."""
     spacing = table[0]
     k = np.array([-1.0, 0.0, 1.0])
-    ex = np.exp(2j * np.pi * (spacing[:, None, None] * k[None, :, None]) * u)  # (L, 3kx, nu)
+    uu = np.atleast_2d(u)[:, None, None, :]  # (1 or B, 1, 1, nu)
+    ex = np.exp(2j * np.pi * (spacing[:, None, None] * k[None, :, None]) * uu)  # (., L, 3, nu)
     ey = np.exp(2j * np.pi * (spacing[:, None, None] * k[None, :, None]) * v)  # (L, 3ky, nv)
     # g[b, l, kx, v] = sum_ky coef[b, l, ky, kx] ey[l, ky, v]
     g = coef[:, :, 0, :, None] * ey[None, :, 0, None, :]
@@ -173,7 +175,7 @@ def _eval_subharmonics(
     g = g + coef[:, :, 2, :, None] * ey[None, :, 2, None, :]
     gr, gi = np.ascontiguousarray(g.real), np.ascontiguousarray(g.imag)
     exr, exi = np.ascontiguousarray(ex.real), np.ascontiguousarray(ex.imag)
-    out = np.empty((coef.shape[0], v.size, u.size))
+    out = np.empty((coef.shape[0], v.size, uu.shape[-1]))
     subharmonic_sum_into(gr, gi, exr, exi, out)  # one pass, the numpy terms' order and bits
     return out
 
