@@ -206,3 +206,17 @@ def test_window_columns_are_the_strip_columns_modulo_its_length():
     np.testing.assert_array_equal(got, want)
     for r, (b, s) in enumerate(zip(rows, starts, strict=True)):  # written out
         np.testing.assert_array_equal(got[r], strips[b][:, [(s + x) % 11 for x in range(5)]])
+
+
+def test_subtract_modes_is_the_numpy_expression_bit_for_bit():
+    from dspgd.optics._kernels import _subtract_modes_compiled, _subtract_modes_numpy
+
+    rng = np.random.default_rng(6)
+    screens = (30 * rng.standard_normal((4, 16, 24))).astype(np.float32)
+    c = 10 * rng.standard_normal((4, 3))
+    modes = rng.standard_normal((3, 16, 24))
+    a, b = screens.copy(), screens.copy()
+    _subtract_modes_compiled(a, c, modes)
+    _subtract_modes_numpy(b, c, modes)
+    np.testing.assert_array_equal(a.view(np.uint32), b.view(np.uint32))
+    np.testing.assert_allclose(a, screens - np.einsum("bk,kyx->byx", c, modes), atol=1e-4)

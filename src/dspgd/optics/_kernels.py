@@ -14,6 +14,8 @@
 * :func:`window_columns_into` -- a window of ``P`` consecutive columns (modulo the strip's
   length) of each realization's strip, each realization from a column of its own: the
   frozen-flow frame of realizations at different frames, copied in one pass.
+* :func:`subtract_modes_into` -- ``screens -= float32(c_k * mode_k)`` for every mode ``k`` in
+  turn, the numpy expression's roundings in its order, in one pass.
 * :func:`device_pattern_into` -- radian commands checked (finite), clipped into the range,
   converted to device units (``offset + gain * u``) and clipped into the device range: what a
   bench does to a command vector before the mirror gets it, with the numpy expressions'
@@ -269,6 +271,45 @@ def window_columns_into(
 
 
 _WINDOW_COLUMNS = pick(_window_columns_compiled, _window_columns_numpy)
+
+
+@jit
+def _subtract_modes_compiled(screens, coefficients, modes):
+    nb, p, q = screens.shape
+    nk = modes.shape[0]
+    for b in range(nb):
+        for k in range(nk):
+            c = coefficients[b, k]
+            for y in range(p):
+                row = screens[b, y]
+                mode = modes[k, y]
+                for x in range(q):
+                    row[x] = row[x] - np.float32(c * mode[x])
+
+
+def _subtract_modes_numpy(screens, coefficients, modes):
+    for k in range(modes.shape[0]):
+        screens -= (coefficients[:, k, None, None] * modes[k]).astype(np.float32)
+
+
+def subtract_modes_into(screens: np.ndarray, coefficients: np.ndarray, modes: np.ndarray) -> None:
+    """``screens -= (coefficients[:, k, None, None] * modes[k]).astype(float32)`` for
+    ``k = 0, 1, ...`` in turn, in place: the product in float64, rounded to float32, then
+    subtracted in float32, as numpy does (the same bits on both paths).
+
+    Parameters
+    ----------
+    screens : numpy.ndarray, shape (B, P, Q), float32
+        Modified in place.
+    coefficients : numpy.ndarray, shape (B, K), float64
+        The coefficient of each mode in each screen.
+    modes : numpy.ndarray, shape (K, P, Q), float64
+        The modes on the grid.
+    """
+    _SUBTRACT_MODES(screens, coefficients, modes)
+
+
+_SUBTRACT_MODES = pick(_subtract_modes_compiled, _subtract_modes_numpy)
 
 
 @jit

@@ -11,7 +11,7 @@ import numpy as np
 
 from dspgd._validation import check_int
 from dspgd.backend import fftfreq
-from dspgd.optics._kernels import subharmonic_sum_into
+from dspgd.optics._kernels import subharmonic_sum_into, subtract_modes_into
 from dspgd.optics.fourier import irfft2, rfft2
 from dspgd.optics.pupil import Pupil
 from dspgd.optics.turbulence.spectra import _as_rng, _check_screen_args, phase_psd
@@ -198,9 +198,14 @@ def _remove_low_orders(screens: np.ndarray, pupil: Pupil, n_modes: int) -> np.nd
     over the whole square, in place on the float32 ``screens`` ``(B, P, P)``."""
     projector, full = _low_order_fit(pupil, n_modes)
     v = screens[:, pupil.mask].astype(np.float64)
+    c = np.empty((screens.shape[0], n_modes))
     for k in range(n_modes):
-        c = (v * projector[k]).sum(axis=-1)  # row-wise reduction, independent of B
-        screens -= (c[:, None, None] * full[k]).astype(np.float32)
+        c[:, k] = (v * projector[k]).sum(axis=-1)  # row-wise reduction, independent of B
+    if screens.flags.c_contiguous and screens.dtype == np.float32:
+        subtract_modes_into(screens, c, full[:n_modes])  # the numpy roundings, one pass
+    else:
+        for k in range(n_modes):
+            screens -= (c[:, k, None, None] * full[k]).astype(np.float32)
     return screens
 
 
