@@ -1,4 +1,4 @@
-"""Compiled optics kernels: one pass each, into the caller's buffers, no allocation.
+"""Compiled optics kernels: one pass each, into the caller's buffers.
 
 * :func:`field_into` -- the complex field ``A cos(phi) + i A sin(phi)`` written into an
   FFT input buffer from the cosines and sines (numpy's, so the same bits), with the
@@ -6,7 +6,8 @@
   product rounded to float32): one interleaved pass instead of two strided ones.
 * :func:`abs_peak` -- the maximum of ``|F|`` over each spectrum, numpy's value
   (``np.abs(F).max()``) bit for bit: one compiled pass finds the few elements within
-  ``2^-16`` of the largest ``|F|^2``, and numpy's ``abs`` is taken of those alone.
+  ``2^-16`` of the largest ``|F|^2``, and numpy's ``abs`` is taken of those alone (the one
+  kernel here that allocates: a few small arrays per call).
 * :func:`subharmonic_sum_into` -- the subharmonics of a phase screen on a grid,
   ``sum Re(g exp(2 pi i fx u))`` over the levels and frequencies, accumulated per pixel in
   the numpy reference's order (one multiply, then one add or subtract, per term), so the
