@@ -6,8 +6,8 @@ frames per realization: the mirror phase of the two command vectors, the residua
 (aberration + mirror), the complex field, the pruned 256 x 256 FFT and the maximum of
 ``|F|^2``. Each stage is timed alone (median of repeated calls), the whole
 ``controller.step(plant)`` too; "rest" is what the whole step costs beyond the stages (the
-controller's own arithmetic, random draws, Python). Uses only functions that exist before
-and after the Fourier seam of issue #10, so the same script profiles both trees.
+controller's own arithmetic, random draws, Python). Uses only long-standing functions of
+``dspgd.optics.fourier``, so the same script profiles an older tree too.
 """
 
 from __future__ import annotations

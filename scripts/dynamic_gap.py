@@ -1,4 +1,4 @@
-"""What holds DSPGD2-PDI back at 1 m/s in Fig. 13 (issue #12, item 5).
+"""What holds DSPGD2-PDI back at 1 m/s in Fig. 13.
 
 Run: ``python scripts/dynamic_gap.py [--realizations 10] [--iterations 100]``.
 
