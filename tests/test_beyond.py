@@ -1,4 +1,4 @@
-"""The ``beyond`` experiment (issue #12 item 3) and the instantaneous fitting limit (item 5).
+"""The ``beyond`` experiment and the instantaneous fitting limit.
 
 * ``fitting_limit_now`` of an AR(1) run against an independent computation: numpy's
   ``lstsq`` of the current screen onto the mirror's influence functions, the residual's

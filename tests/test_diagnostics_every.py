@@ -1,4 +1,4 @@
-"""``[diagnostics] every = k`` (issue #13): the honest diagnostics every k iterations leave
+"""``[diagnostics] every = k``: the honest diagnostics every k iterations leave
 what the controller sees bit-identical and equal those of k = 1 where they are evaluated;
 the peak resident memory recorded per point."""
 

@@ -1,5 +1,5 @@
 """The loop's divergence flag reaches the results: NetCDF, the Zarr store, the REPORT, the
-command's warning and `dspgd show` (issue #12 item 7, #15: never silently averaged in)."""
+command's warning and `dspgd show` (never silently averaged in)."""
 
 from __future__ import annotations
 

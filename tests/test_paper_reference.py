@@ -1,10 +1,10 @@
 """Every paper experiment, reduced (3 screens, 30 iterations), against the stored reference
-made before the middle-layer redesign (issue #10; ``scripts/make_paper_reference.py``).
+(``scripts/make_paper_reference.py``).
 
 The rule: the true Strehl (peak and on-axis), the fitting limit and the correlation
 coefficients eta and eta_step (dimensionless, in [-1, 1]) within ``1e-6`` absolute, every
 other recorded quantity within ``1e-6`` relative (the metric a controller saw, the residual
-RMS) and the frame counts exact. eta is absolute since session 10 (issue #13): its modes
+RMS) and the frame counts exact. eta is absolute: its modes
 are now one float64 product of the commands instead of the float32 projection of a float32
 mirror phase, which moves eta by up to 1.0e-7 (fig10); a relative bound on a correlation
 that crosses zero would fail on such rounding (2.9e-5 relative there). Where the arithmetic

@@ -37,7 +37,7 @@ def test_every_paper_method_has_one_spec():
 
 
 def test_wfc_rcond_has_one_default():
-    # issue #10: 1e-3 in methods.py, 1e-2 in wfc.py; now the spec reads WFC's own default
+    # one default: the spec reads WFC's own (the two places once said 1e-3 and 1e-2)
     assert get_method("wfc").gain("rcond").default == 1e-3
     assert inspect.signature(WFC).parameters["rcond"].default == 1e-3
 

@@ -1,4 +1,4 @@
-"""Nothing silently wrong (issue #15, engine side): verified parts and chunks (fault
+"""Nothing silently wrong (engine side): verified parts and chunks (fault
 injection), names that cannot leave the output folder, locks against a second writer (two
 real processes), resume keys, pool workers that die with their parent, broken pipes, a port
 that does not speak Dask, and one line with exit status 2 for every input error."""
