@@ -149,9 +149,9 @@ def one_thread_floor_fn():
 
 def floor_rounds(screens, ns, rounds: int) -> list[dict]:
     """dspgd's SPGD-128 against the one-thread FFT floor, interleaved round by round with
-    nothing else: a dspgd chunk that follows a peer's runs 40-80 % slower than one that
-    follows its own (docs/benchmarks.md), while the floor of :func:`fft_floor` is timed
-    alone; so the ratio to the floor is taken here, both in the same conditions. B = 1
+    nothing else (no peer's chunk between them, whose memory traffic the lead call of
+    :func:`_interleaved` absorbs only in part), so that the ratio to the floor is taken in
+    the same conditions for both. B = 1
     (``ms_per_iteration``) and B = ``len(screens)`` (realization rate over the two-core
     floor rate ``2 / floor``)."""
     plan = one_thread_floor_fn()

@@ -279,6 +279,30 @@ def test_shack_hartmann_of_raw_frames_with_a_roi_background_and_saturation(thres
         np.testing.assert_allclose(got[key], expect[key], rtol=0, atol=1e-6 * scale)
 
 
+def test_new_references_reach_the_kernel_plan():
+    """A calibration replaces ``sh.reference`` and ``sh.j2_reference`` (new arrays): the next
+    raw frame is measured against them, as the numpy path measures it."""
+    from dspgd.bench import raw_frames
+
+    rng = np.random.default_rng(10)
+    n, size = 4, 8
+    grid = LensletGrid(n, size, (0, 0), (size, size), np.ones(n * n, bool))
+    pipe = ImagePipeline(None, None, None)
+    raw = (rng.random((n * size, n * size)) * 900 + 100).astype(np.uint16)
+    sh = ShackHartmannImage(grid, 0.1)
+    first = {k: v.copy() for k, v in raw_frames.shack_hartmann(sh, raw, pipe)[0].items()}
+    shift = (rng.random((2, n * n)) * 0.3).astype(np.float32)
+    sh.reference = sh.reference + shift
+    sh.j2_reference = np.full(n * n, 0.25, np.float32)
+    got = raw_frames.shack_hartmann(sh, raw, pipe)[0]
+    expect = sh.measure(raw.astype(np.float32))
+    for key in ("centroids", "sr", "j2"):
+        scale = np.abs(expect[key]).max()
+        np.testing.assert_allclose(got[key], expect[key], rtol=0, atol=1e-6 * scale)
+    np.testing.assert_allclose(got["centroids"], first["centroids"] - shift, atol=1e-6)
+    np.testing.assert_allclose(got["j2"], first["j2"] * 4, rtol=1e-6)
+
+
 def test_a_non_finite_pixel_makes_its_cell_nan_and_only_it():
     rng = np.random.default_rng(9)
     n, size = 4, 8

@@ -139,6 +139,11 @@ def test_abs_peak_is_numpys_maximum_bit_for_bit(transposed):
         for i in range(4):  # a near-tie above the rest, where numpy's abs reverses the order
             scale = np.float32(2.0 ** np.ceil(np.log2(2 * top / abs(z[i]))))  # exact
             s[i, 1, 2], s[i, -3, -5] = z[i] * scale, w[i] * scale
+        # the near-ties are at the top: the abs of the largest float32 square alone (the
+        # kernel without its margin) is not numpy's maximum there
+        square = (s.real * s.real + s.imag * s.imag).reshape(6, -1)
+        alone = np.abs(s.reshape(6, -1)[np.arange(6), square.argmax(axis=1)])
+        assert (alone[:4] != abs_peak_numpy(s)[:4]).all()
         s[4, :, :] = s[4, 0, 0]  # a flat spectrum: more candidates than slots
         s[5] *= np.float32(1e-25)  # squares below float32's normal range
         spectra.append(s)
@@ -152,18 +157,6 @@ def test_abs_peak_is_numpys_maximum_bit_for_bit(transposed):
         got, want = _abs_peak_compiled(s), abs_peak_numpy(s)
         assert got.dtype == want.dtype == np.float32
         np.testing.assert_array_equal(got.view(np.uint32), want.view(np.uint32))
-
-
-def test_the_abs_peak_candidates_are_needed():
-    """The near-ties of the bit-for-bit test are real: numpy's maximum of ``|F|`` is not the
-    ``abs`` of the element with the largest float32 ``|F|^2`` (so taking that one element
-    alone, without the margin, would give other bits)."""
-    rng = np.random.default_rng(3)
-    z, w = _misordered_pairs(rng, 4)
-    for a, b in zip(z, w, strict=True):
-        pair = np.array([a, b])
-        square = pair.real * pair.real + pair.imag * pair.imag
-        assert np.abs(pair)[np.argmax(square)] != np.abs(pair).max()
 
 
 @pytest.mark.parametrize("shape", [(1, 3, 3, 128, 128), (3, 3, 3, 128, 512), (2, 2, 3, 7, 13)])

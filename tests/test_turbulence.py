@@ -534,3 +534,23 @@ def test_frozen_flow_rows_at_their_own_frames_are_each_alone(direction, subharmo
         ff.replace_rows(np.array([1]), FrozenFlow(pupil, 5.0, batch=1, **kw))
     with pytest.raises(ValueError, match="frames"):
         ff.phase_rows(frames[:2])
+
+
+def test_frozen_flow_rows_against_an_independent_fourier_shift():
+    """Each row of ``phase_rows`` (integer and sub-pixel shifts in one batch) against the
+    strip shifted by numpy.fft in float64: ``S(i, L - P + j - s_k)``, the class's definition."""
+    pupil = Pupil(32, 0.8)
+    ff = FrozenFlow(pupil, 6.0, wind_speed=3.3, frame_rate=1000.0, batch=3,
+                    seed=BatchRNG(4, [0, 1, 2]), subharmonics=False,
+                    remove_piston=False)  # fmt: skip
+    frames = np.array([0, 25, 7])  # 0, 3.3 and 0.924 px at 0.132 px per frame
+    rows = ff.phase_rows(frames)
+    strip = ff.screen.astype(np.float64)  # (B, P, L), periodic along x
+    p, length = 32, ff.length_pixels
+    freq = np.fft.rfftfreq(length)
+    for b, k in enumerate(frames):
+        s = k * 3.3 / (1000.0 * pupil.pixel_scale)
+        n, frac = int(np.floor(s)), s - np.floor(s)
+        shifted = np.fft.irfft(np.fft.rfft(strip[b]) * np.exp(-2j * np.pi * freq * frac), n=length)
+        want = shifted[:, (length - p - n + np.arange(p)) % length]
+        np.testing.assert_allclose(rows[b], want, rtol=0, atol=2e-5 * np.abs(want).max())

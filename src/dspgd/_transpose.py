@@ -20,12 +20,12 @@ TILE = 8
 @jit
 def _transpose_compiled(src, dst):
     k, p, q = src.shape
-    pt, qt = p - p % 8, q - q % 8
+    pt, qt = p - p % TILE, q - q % TILE
     for b in range(k):
-        for x0 in range(0, pt, 8):
-            for y0 in range(0, qt, 8):
-                for i in range(8):
-                    for j in range(8):
+        for x0 in range(0, pt, TILE):
+            for y0 in range(0, qt, TILE):
+                for i in range(TILE):
+                    for j in range(TILE):
                         dst[b, y0 + j, x0 + i] = src[b, x0 + i, y0 + j]
         for x in range(pt, p):  # the edges that do not fill a tile
             for y in range(q):

@@ -122,9 +122,7 @@ def call_workers(workers: int | None) -> int:
     int
         The threads to use.
     """
-    if in_serial_section():
-        return 1
-    return default_workers() if workers is None else workers
+    return default_workers() if workers is None or in_serial_section() else workers
 
 
 @functools.cache

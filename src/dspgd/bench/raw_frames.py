@@ -143,11 +143,12 @@ class Plan:
         ``1 / (h * w)`` where the level is used, else 0: the saturated fraction per pixel.
     """
 
-    def __init__(self, pipeline, raw: np.ndarray) -> None:
+    def __init__(self, pipeline, raw: np.ndarray, inputs: tuple = ()) -> None:
         self.shape, self.dtype = raw.shape, raw.dtype
         self.roi, self.saturation = pipeline.roi, pipeline.saturation
         self.pipeline = pipeline
         self.background_of = pipeline.background
+        self.inputs = inputs
         #: Whether the frames go through the kernels (else the numpy path).
         self.kernel = compiled(raw)
         if not self.kernel:
@@ -161,8 +162,9 @@ class Plan:
         # a ROI that leaves the frame: the numpy path (it clips the ROI)
         self.kernel = y0 >= 0 and x0 >= 0 and y0 + h <= raw.shape[0] and x0 + w <= raw.shape[1]
 
-    def holds(self, pipeline, raw: np.ndarray) -> bool:
-        """Whether the plan is still the one for ``raw`` through ``pipeline``."""
+    def holds(self, pipeline, raw: np.ndarray, inputs: tuple = ()) -> bool:
+        """Whether the plan is still the one for ``raw`` through ``pipeline``, with the
+        metric's own ``inputs`` (the same objects it was built from)."""
         return (
             pipeline is self.pipeline
             and pipeline.background is self.background_of
@@ -170,16 +172,18 @@ class Plan:
             and raw.dtype == self.dtype
             and pipeline.roi == self.roi
             and pipeline.saturation == self.saturation
+            and len(inputs) == len(self.inputs)
+            and all(a is b for a, b in zip(inputs, self.inputs, strict=True))
         )
 
 
-def _plan(owner, pipeline, raw: np.ndarray, build) -> Plan:
+def _plan(owner, pipeline, raw: np.ndarray, build, inputs: tuple = ()) -> Plan:
     """``owner``'s plan for ``raw``: the kept one while it holds, else a new one that
     ``build(owner, plan)`` completes (it returns False where the frames take the numpy
-    path)."""
+    path). ``inputs``: the owner's arrays the plan copies (a new object, a new plan)."""
     plan = getattr(owner, "_raw_plan", None)
-    if plan is None or not plan.holds(pipeline, raw):
-        plan = Plan(pipeline, raw)
+    if plan is None or not plan.holds(pipeline, raw, inputs):
+        plan = Plan(pipeline, raw, inputs)
         plan.kernel = plan.kernel and build(owner, plan)
         owner._raw_plan = plan
     return plan
@@ -253,7 +257,7 @@ def _sh_plan(sh, plan: Plan) -> bool:
     refs[:2] = np.asarray(sh.reference, np.float64).reshape(2, s)
     if sh.j2_reference is not None:
         refs[2] = np.asarray(sh.j2_reference, np.float64)
-    plan.refs, plan.ref_of, plan.j2_of = refs, sh.reference, sh.j2_reference
+    plan.refs = refs
     plan.valid = np.ascontiguousarray(sh.valid_indices, np.int64)
     plan.lanes = np.zeros((sk.SH_LANES, span))
     plan.work = np.zeros((6, n * n))
@@ -283,11 +287,7 @@ def shack_hartmann(sh, raw: np.ndarray, pipeline) -> tuple[dict[str, np.ndarray]
         The fraction ``pipeline.process`` reports.
     """
     raw = np.asarray(raw)
-    p = getattr(sh, "_raw_plan", None)
-    if p is not None and p.kernel:
-        if p.ref_of is not sh.reference or p.j2_of is not sh.j2_reference:
-            sh._raw_plan = None  # new references
-    p = _plan(sh, pipeline, raw, _sh_plan)
+    p = _plan(sh, pipeline, raw, _sh_plan, (sh.reference, sh.j2_reference))
     if not p.kernel:
         image, sat = pipeline.process(raw)
         return sh.measure(image), sat

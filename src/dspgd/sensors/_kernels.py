@@ -34,7 +34,7 @@ import functools
 
 import numpy as np
 
-from dspgd._jit import jit, jit_sums
+from dspgd._jit import jit, jit_inline, jit_sums
 
 #: Metric codes of :func:`focal_metric`.
 FOCAL_CODES = {"mean_square_radius": 1, "sharpness": 2, "power_in_bucket": 3, "strehl": 4}
@@ -192,6 +192,16 @@ def spot_metrics_into(work, valid, refs, out):
         out[3, k] = out[3, k] / refs[2, k]
 
 
+@jit_inline
+def _less_background(raw_value, bg, at):
+    """``float32(raw_value) - bg[at]`` in float32, as ``raw.astype(float32) - bg``; the
+    value itself without a background (``bg`` None)."""
+    v = np.float32(raw_value)
+    if bg is not None:
+        v = v - bg[np.uint64(at)]
+    return v
+
+
 @functools.cache
 def cell_sweep(size: int):
     """The per-cell sums of ``n x n`` lenslet cells of ``size`` pixels, compiled for that
@@ -238,9 +248,7 @@ def cell_sweep(size: int):
                 for x in range(span):
                     m = np.float32(-np.inf)
                     for yy in range(size):
-                        v = np.float32(flat[np.uint64(ro + yy * ww + x)])
-                        if bg is not None:
-                            v = v - bg[np.uint64(bo + yy * w + x)]
+                        v = _less_background(flat[np.uint64(ro + yy * ww + x)], bg, bo + yy * w + x)
                         m = v if v > m else m  # a select: it vectorises; NaN stays out
                     pk[x] = m
                 for c in range(n):
@@ -261,10 +269,7 @@ def cell_sweep(size: int):
                 for yy in range(size):
                     rv = flat[np.uint64(ro + yy * ww + x)]
                     count += rv >= level
-                    v = np.float32(rv)
-                    if bg is not None:
-                        v = v - bg[np.uint64(bo + yy * w + x)]
-                    p = np.float64(v)
+                    p = np.float64(_less_background(rv, bg, bo + yy * w + x))
                     a1 += p
                     a2 += p * p
                     q = p if p >= k else 0.0
@@ -370,9 +375,7 @@ def block_sweep(block: int):
                 for yy in range(block):
                     rv = flat[np.uint64(ro + yy * ww + x)]
                     count += rv >= level
-                    v = np.float32(rv)
-                    if bg is not None:
-                        v = v - bg[np.uint64(mo + yy * side + x)]
+                    v = _less_background(rv, bg, mo + yy * side + x)
                     a += np.float64(v) * mask[np.uint64(mo + yy * side + x)]
                 lanes[x] = a
             for c in range(n):

@@ -267,7 +267,7 @@ def padded_peak_intensity(
         peak = xp.empty(stack.shape[0])
         for start in range(0, stack.shape[0], CHUNK_IMAGES):
             f = fft2_padded(stack[start : start + CHUNK_IMAGES], size, workers, "scipy")
-            peak[start : start + CHUNK_IMAGES] = _abs_max(f)
+            peak[start : start + CHUNK_IMAGES] = abs_peak(f)
     return xp.square(peak).reshape(lead)
 
 
@@ -337,7 +337,7 @@ def padded_peak_from_phase(
         for start in range(0, stack.shape[0], CHUNK_IMAGES):
             field = pupil_field(stack[start : start + CHUNK_IMAGES], amplitude)
             f = fft2_padded(field, size, workers, "scipy")
-            peak[start : start + CHUNK_IMAGES] = _abs_max(f)
+            peak[start : start + CHUNK_IMAGES] = abs_peak(f)
     return xp.square(peak).reshape(lead)
 
 
@@ -402,11 +402,6 @@ def _copy_fill(stack: np.ndarray):
         rows[:, :, : stack.shape[-1]] = stack[start : start + k]
 
     return fill
-
-
-def _abs_max(f: np.ndarray) -> np.ndarray:
-    # over both axes, not a reshape: an FFTW spectrum is a transposed view (no copy)
-    return xp.abs(f).max(axis=(-2, -1))
 
 
 def _fftw_peaks(

@@ -202,9 +202,13 @@ class FrozenFlow:
         frames = np.asarray(frames, dtype=np.int64).reshape(-1)
         if frames.shape != rows.shape:
             raise ValueError(f"frames: {frames.shape[0]} values for {rows.shape[0]} rows")
-        shifts = [int(f) * self._pixels_per_frame for f in frames]  # exact, per row
+        # the exact shift of each distinct frame (rational arithmetic: once per frame, not
+        # per row; a batch of episodes shares a few)
+        distinct, which = np.unique(frames, return_inverse=True)
+        shifts = [int(f) * self._pixels_per_frame for f in distinct]
         whole = np.array([math.floor(v) for v in shifts], dtype=np.int64)
-        frac = np.array([float(v - n) for v, n in zip(shifts, whole, strict=True)])
+        frac = np.array([float(v - math.floor(v)) for v in shifts])
+        whole, frac = whole[which], frac[which]
         p, L = self.pupil.n_pix, self.length_pixels
         cols = np.arange(p)
         start = L - p - whole  # each row's first column (modulo L)

@@ -201,11 +201,7 @@ def _remove_low_orders(screens: np.ndarray, pupil: Pupil, n_modes: int) -> np.nd
     c = np.empty((screens.shape[0], n_modes))
     for k in range(n_modes):
         c[:, k] = (v * projector[k]).sum(axis=-1)  # row-wise reduction, independent of B
-    if screens.flags.c_contiguous and screens.dtype == np.float32:
-        subtract_modes_into(screens, c, full[:n_modes])  # the numpy roundings, one pass
-    else:
-        for k in range(n_modes):
-            screens -= (c[:, k, None, None] * full[k]).astype(np.float32)
+    subtract_modes_into(screens, c, full[:n_modes])  # numpy's roundings, in one pass
     return screens
 
 
