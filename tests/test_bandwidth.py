@@ -106,6 +106,60 @@ def test_verdict_rule():
     assert verdict_text(40.0, 25.0, 60.0, True).startswith("not measurable")
 
 
+def _curve(method, deltas, ratio, boot):
+    return {"turbulence": "frozen-1", "method": method, "latency": 0,
+            "deltas": list(deltas), "ratio": list(ratio), "_boot": boot}  # fmt: skip
+
+
+def test_half_ceiling_is_the_bandwidth_whatever_the_ceiling():
+    """The correction bandwidth is where the ratio falls to half of its value at the
+    smallest delta: the same for a curve scaled by any ceiling, log-linear between grid
+    values, inf when the curve never falls to half, one crossing per bootstrap replicate."""
+    from dspgd.paper.bandwidth import CEILING_FRACTION, half_ceiling
+
+    assert CEILING_FRACTION == 0.5
+    d = np.array([1e-5, 1e-4, 1e-3, 1e-2, 1e-1])
+    shape = np.array([1.0, 0.98, 0.7, 0.35, 0.1])  # half between 1e-3 and 1e-2
+    expected = math.exp(math.log(1e-3) + (0.7 - 0.5) / (0.7 - 0.35) * math.log(10))
+    for ceiling in (0.95, 0.45, 0.1):
+        boot = np.stack([ceiling * shape, ceiling * shape**2], axis=1)  # (n_k, n_boot)
+        got = half_ceiling(d, ceiling * shape, boot)
+        assert got["delta_star"] == pytest.approx(expected, rel=1e-12)
+        assert got["ceiling"] == pytest.approx(ceiling) and got["censored"] is None
+        # the second replicate, shape^2 (0.9604 and 0.49 at 1e-4 and 1e-3), halves earlier
+        x = (0.9604 - 0.5) / (0.9604 - 0.49)
+        assert got["_boot"][1] == pytest.approx(math.exp(math.log(1e-4) + x * math.log(10)))
+    flat = half_ceiling(d, np.full(5, 0.4), np.full((5, 2), 0.4))
+    assert flat["delta_star"] == math.inf and flat["censored"] == "high"
+
+
+def test_verdict_compares_bandwidths_where_the_limit_cannot():
+    """A DSPGD curve whose ceiling (0.45 of the fitting limit) is below the 50 % level has
+    no rate for that level ("not measurable"), while its bandwidth against a WFC curve of
+    the same shape 40 times wider in delta gives the ratio 40: consistent with the paper;
+    10 times wider gives 10: smaller than the paper's."""
+    from dspgd.paper.bandwidth import verdict
+    from dspgd.paper.bandwidth.analysis import _needed
+
+    plan = load_plan()
+    d = DELTA_UNIT * 2.0 ** np.arange(-7, 8)
+
+    def shape(x):
+        return 1 / (1 + (x / 1e-3) ** 2)  # half at 1 mm
+
+    for wider, word in ((40.0, "consistent"), (10.0, "smaller")):
+        boot = np.stack([shape(d * f) for f in np.linspace(0.9, 1.1, 21)], axis=1)
+        boot_w = np.stack([shape(d / wider * f) for f in np.linspace(0.9, 1.1, 21)], axis=1)
+        ours = _curve("dspgd2-pdi", d, 0.45 * shape(d), 0.45 * boot)
+        theirs = _curve("wfc", d, 0.95 * shape(d / wider), 0.95 * boot_w)
+        rows = verdict(plan, _needed(plan, [ours, theirs]), [ours, theirs])
+        ceiling = next(r for r in rows if r["basis"] == "ceiling")
+        assert ceiling["ratio"] == pytest.approx(wider, rel=0.02)
+        assert word in ceiling["verdict"], ceiling
+        half = next(r for r in rows if r["basis"] == "limit" and r["level"] == 0.5)
+        assert half["verdict"].startswith("not measurable")
+
+
 def test_integrator_theory():
     """|1 / (1 + g z^-1 / (1 - z^-1))|^2 = 1 at cos(2 pi nu) = 1 - g / 2 (d = 1)."""
     for g in (0.2, 0.5, 1.0):

@@ -25,11 +25,13 @@ report), ``BANDWIDTH.md`` and ``bandwidth.png``.
 from __future__ import annotations
 
 from dspgd.paper.bandwidth.analysis import (
+    CEILING_FRACTION,
     PAPER_BAND,
     PAPER_RATIO,
     SETTLE_TOLERANCE,
     analyse,
     crossing,
+    half_ceiling,
     rate_needed,
     verdict,
     verdict_text,
@@ -61,6 +63,7 @@ from dspgd.paper.bandwidth.store import BandwidthStudy, read_point, run_task
 REPORT = "BANDWIDTH.md"
 
 __all__ = [
+    "CEILING_FRACTION",
     "DELTA_UNIT",
     "PAPER_BAND",
     "PAPER_RATIO",
@@ -79,6 +82,7 @@ __all__ = [
     "crossing",
     "crossing_0db",
     "delta_grid",
+    "half_ceiling",
     "integrator_crossing",
     "integrator_rejection",
     "load_plan",

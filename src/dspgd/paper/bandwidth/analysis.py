@@ -15,6 +15,9 @@ Definitions (docs/bandwidth.md):
 * the **rate needed** at wind ``V`` with overhead ``o`` per frame is ``1 / (delta* / V - o)``
   frames per second, unreachable (inf) when ``delta* / V <= o`` (the overhead alone lets
   the turbulence move ``delta*``); with ``o = 0`` it is ``V / delta*`` ("ideal");
+* the **correction bandwidth** ``delta½`` of a curve is where its ratio falls to half of
+  its value at the smallest ``delta`` (its static ceiling): the verdict compares these,
+  and also the ``delta*`` of each level;
 * intervals: percentile bootstrap over screens (the same resampled screens at every
   ``delta`` and, for the verdict, for both methods), lower and upper 2.5 % order statistics.
 """
@@ -38,6 +41,11 @@ SETTLE_TOLERANCE = 0.03
 #: (a factor 2 either side) that the verdict calls consistent with it.
 PAPER_RATIO = 40.0
 PAPER_BAND = (20.0, 80.0)
+
+#: The fraction of a method's static ceiling (its ratio at the smallest displacement per
+#: frame) that defines its correction bandwidth: half the Strehl ratio, the temporal error
+#: adding ln 2 rad^2 to the residual of either method.
+CEILING_FRACTION = 0.5
 
 
 def crossing(deltas: np.ndarray, ratio: np.ndarray, level: float) -> float:
@@ -197,26 +205,77 @@ def best_beyond(plan: Plan, fig13: dict) -> str | None:
     return max(rows, key=lambda r: r["ratio"])["method"] if rows else None
 
 
-def verdict(plan: Plan, needed: list[dict]) -> list[dict]:
-    """Per turbulence and level: the rate DSPGD2 needs over the rate the WFC needs (ideal,
-    latency 0: ``delta*_WFC / delta*_DSPGD``, the same at every wind speed), its interval and
-    the verdict on the paper's ratio of about :data:`PAPER_RATIO`."""
+def half_ceiling(deltas: np.ndarray, ratio: np.ndarray, boot: np.ndarray) -> dict:
+    """The correction bandwidth of one curve as a displacement per frame: where the ratio
+    falls to :data:`CEILING_FRACTION` of its value at the smallest ``delta`` (the method's
+    static ceiling), with the same crossing for every bootstrap replicate.
+
+    Parameters
+    ----------
+    deltas : numpy.ndarray, shape (n_k,)
+        Displacements per frame (m), increasing.
+    ratio : numpy.ndarray, shape (n_k,)
+        The curve's ratio at each ``delta``.
+    boot : numpy.ndarray, shape (n_k, n_boot)
+        The ratio of each bootstrap replicate (the same resampled screens at every delta).
+
+    Returns
+    -------
+    dict
+        ``delta_star`` (m; inf when the curve never falls that far), ``ceiling`` (the ratio
+        at the smallest delta), ``censored`` ("high" or None) and ``_boot`` (shape
+        (n_boot,)).
+    """
+    d, r, rb = np.asarray(deltas), np.asarray(ratio, dtype=float), np.asarray(boot)
+    star = crossing(d, r / r[0], CEILING_FRACTION) if r[0] > 0 else math.nan
+    with np.errstate(divide="ignore", invalid="ignore"):
+        stars = np.array([crossing(d, rb[:, b] / rb[0, b], CEILING_FRACTION)
+                          for b in range(rb.shape[1])])  # fmt: skip
+    return {"delta_star": star, "ceiling": float(r[0]), "_boot": stars,
+            "censored": "high" if math.isinf(star) else None}  # fmt: skip
+
+
+def _ratio_row(turbulence: str, basis: str, level: float, method: str,
+               dspgd: dict, wfc: dict) -> dict:  # fmt: skip
+    """One verdict row: ``delta*_WFC / delta*_DSPGD`` with its bootstrap interval."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        boot = wfc["_boot"] / dspgd["_boot"]
+        value = wfc["delta_star"] / dspgd["delta_star"] if dspgd["delta_star"] else math.inf
+    lo, hi = interval(boot)
+    censored = bool(dspgd["censored"] == "low" or wfc["censored"] == "low"
+                    or (dspgd["censored"] and wfc["censored"]))  # fmt: skip
+    text = verdict_text(value, lo, hi, censored)
+    return {"turbulence": turbulence, "basis": basis, "level": level, "method": method,
+            "ratio": value, "interval": [lo, hi], "verdict": text}  # fmt: skip
+
+
+def verdict(plan: Plan, needed: list[dict], curves: list[dict] | None = None) -> list[dict]:
+    """The rate DSPGD2 needs over the rate the WFC needs (ideal, latency 0:
+    ``delta*_WFC / delta*_DSPGD``, the same at every wind speed), its interval and the
+    verdict on the paper's ratio of about :data:`PAPER_RATIO`.
+
+    Two bases per turbulence (docs/bandwidth.md): ``"ceiling"``, each method's correction
+    bandwidth (the ratio falls to :data:`CEILING_FRACTION` of its own static ceiling:
+    the temporal error then adds the same ln 2 rad^2 to either method's residual), the
+    verdict proper; and ``"limit"``, each level of the fitting limit, which also compares
+    the ceilings (a method whose ceiling is below a level never holds it)."""
     dspgd = next((m for m in ("dspgd2-pdi", "dspgd4", "dspgd2-sh") if m in plan.methods()), None)
     out = []
     if dspgd is None or "wfc" not in plan.methods():
         return out
+    by_curve = {(c["turbulence"], c["method"], c["latency"]): c for c in curves or []}
+    for turbulence in sorted({c["turbulence"] for c in curves or []}, key=str):
+        ours, theirs = by_curve.get((turbulence, dspgd, 0)), by_curve.get((turbulence, "wfc", 0))
+        if ours is None or theirs is None:
+            continue
+        d, w = (half_ceiling(c["deltas"], c["ratio"], c["_boot"]) for c in (ours, theirs))
+        out.append(_ratio_row(turbulence, "ceiling", CEILING_FRACTION, dspgd, d, w))
     by = {(n["turbulence"], n["method"], n["latency"], n["level"]): n for n in needed}
     for (turbulence, method, latency, level), n in sorted(by.items(), key=str):
         if method != dspgd or latency != 0 or (turbulence, "wfc", 0, level) not in by:
             continue
         w = by[(turbulence, "wfc", 0, level)]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            boot = w["_boot"] / n["_boot"]
-            value = w["delta_star"] / n["delta_star"] if n["delta_star"] else math.inf
-        lo, hi = interval(boot)
-        text = verdict_text(value, lo, hi, bool(n["censored"] or w["censored"]))
-        out.append({"turbulence": turbulence, "level": level, "method": dspgd,
-                    "ratio": value, "interval": [lo, hi], "verdict": text})  # fmt: skip
+        out.append(_ratio_row(turbulence, "limit", level, dspgd, n, w))
     return out
 
 
@@ -282,7 +341,7 @@ def analyse(plan: Plan, out: Path) -> dict:
         "realizations": plan.realizations,
         "iterations": {m: plan.iterations(m) for m in plan.methods()},
         "fig13": fig13, "best_beyond": best_beyond(plan, fig13),
-        "verdict": verdict(plan, needed),
+        "verdict": verdict(plan, needed, curves),
         "rejection": rejection_table(plan, curves),
         "curves": [{k: v for k, v in c.items() if not k.startswith("_")} for c in curves],
         "needed": [{k: v for k, v in n.items() if not k.startswith("_")} for n in needed],

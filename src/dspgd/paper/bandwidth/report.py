@@ -164,20 +164,29 @@ def _grid_text(results: dict) -> list[str]:
     return out
 
 
+def _basis(v: dict) -> str:
+    if v.get("basis") == "ceiling":
+        return f"{100 * v['level']:.0f} % of its own ceiling"
+    return f"{100 * v['level']:.0f} % of the fitting limit"
+
+
 def _verdict_text(results: dict) -> list[str]:
     out = [
         '## Verdict: the paper\'s "1k/40 Hz" (§5.2)',
         "",
-        "Rate DSPGD needs over the rate the WFC needs, for the same level, latency 0, no "
-        "overhead (the same at every wind speed); consistent when the 95 % interval meets "
-        "[20, 80], a factor 2 around 40.",
+        "Rate DSPGD needs over the rate the WFC needs, latency 0, no overhead (the same at "
+        "every wind speed); consistent when the 95 % interval meets [20, 80], a factor 2 "
+        "around 40. The verdict proper compares bandwidths: where each method's Strehl "
+        "ratio falls to half of its own static ceiling (its ratio at the smallest "
+        "displacement per frame). The rows on the fitting limit also compare the ceilings: "
+        "a method that never reaches a level there has no rate for it.",
         "",
-        "| turbulence | level | method | ratio | 95 % interval | verdict |",
+        "| turbulence | basis | method | ratio | 95 % interval | verdict |",
         "|---|---|---|---|---|---|",
     ]
     for v in results["verdict"]:
         lo, hi = v["interval"]
-        out.append(f"| {v['turbulence']} | {100 * v['level']:.0f} % | {_label(v['method'])} | "
+        out.append(f"| {v['turbulence']} | {_basis(v)} | {_label(v['method'])} | "
                    f"{v['ratio']:.3g} | [{lo:.3g}, {hi:.3g}] | {v['verdict']} |")  # fmt: skip
     return out + [""]
 

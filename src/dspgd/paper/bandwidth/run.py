@@ -88,7 +88,8 @@ def run_study(
 def log_lines(results: dict) -> list[str]:
     """One line per verdict and the best method beyond the paper, for the console."""
     lines = [
-        f"{v['turbulence']} {100 * v['level']:.0f} %: {v['method']} needs "
+        f"{v['turbulence']} {100 * v['level']:.0f} % of "
+        f"{'its ceiling' if v.get('basis') == 'ceiling' else 'the limit'}: {v['method']} needs "
         f"{v['ratio']:.3g} x the WFC's rate: {v['verdict']}"
         for v in results["verdict"]
     ]
