@@ -138,7 +138,7 @@ def test_verdict_compares_bandwidths_where_the_limit_cannot():
     no rate for that level ("not measurable"), while its bandwidth against a WFC curve of
     the same shape 40 times wider in delta gives the ratio 40: consistent with the paper;
     10 times wider gives 10: smaller than the paper's."""
-    from dspgd.paper.bandwidth import verdict
+    from dspgd.paper.bandwidth import bandwidths, verdict
     from dspgd.paper.bandwidth.analysis import _needed
 
     plan = load_plan()
@@ -158,6 +158,13 @@ def test_verdict_compares_bandwidths_where_the_limit_cannot():
         assert word in ceiling["verdict"], ceiling
         half = next(r for r in rows if r["basis"] == "limit" and r["level"] == 0.5)
         assert half["verdict"].startswith("not measurable")
+        # the per-method table: delta½ of each curve, 1 / delta½ frames/s per m/s of wind
+        b_ours, b_theirs = bandwidths([ours, theirs])
+        assert b_ours["ceiling"] == pytest.approx(0.45 * shape(d[0]))
+        assert b_theirs["delta_half"] / b_ours["delta_half"] == pytest.approx(ceiling["ratio"])
+        assert b_ours["rate_per_wind"] == pytest.approx(1 / b_ours["delta_half"])
+        lo, hi = b_ours["delta_interval"]
+        assert lo <= b_ours["delta_half"] <= hi
 
 
 def test_integrator_theory():
@@ -257,6 +264,9 @@ def test_dspgd_run_copy_and_resume(tmp_path, capsys):
     assert doc["best_beyond"] == "adam-spgd"
     wfc = next(c for c in doc["curves"] if c["method"] == "wfc")
     assert all(0 < r <= 1.05 for r in wfc["ratio"])
+    half = next(h for h in doc["bandwidths"] if h["method"] == "wfc")
+    assert half["ceiling"] == pytest.approx(wfc["ratio"][0])
+    assert "## Correction bandwidth: half of each method's own ceiling" in text
     capsys.readouterr()
     assert main(args) == 0
     seen = capsys.readouterr()

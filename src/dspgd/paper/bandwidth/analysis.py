@@ -249,6 +249,25 @@ def _ratio_row(turbulence: str, basis: str, level: float, method: str,
             "ratio": value, "interval": [lo, hi], "verdict": text}  # fmt: skip
 
 
+def bandwidths(curves: list[dict]) -> list[dict]:
+    """The correction bandwidth of every curve (:func:`half_ceiling`): per turbulence,
+    method and latency, ``delta½`` (m per frame) with its bootstrap interval, the ceiling,
+    and ``rate_per_wind``, the frames per second needed per m/s of wind to keep half of the
+    ceiling (``1 / delta½``, no overhead; the rate at wind ``V`` is ``V`` times it)."""
+    out = []
+    for c in curves:
+        h = half_ceiling(c["deltas"], c["ratio"], c["_boot"])
+        star = h["delta_star"]
+        out.append({
+            "turbulence": c["turbulence"], "method": c["method"], "latency": c["latency"],
+            "ceiling": h["ceiling"], "delta_half": star, "censored": h["censored"],
+            "delta_interval": list(interval(h["_boot"])), "bounds": [c["deltas"][0],
+                                                                     c["deltas"][-1]],
+            "rate_per_wind": 1.0 / star if star > 0 else math.nan, "_boot": h["_boot"],
+        })  # fmt: skip
+    return out
+
+
 def verdict(plan: Plan, needed: list[dict], curves: list[dict] | None = None) -> list[dict]:
     """The rate DSPGD2 needs over the rate the WFC needs (ideal, latency 0:
     ``delta*_WFC / delta*_DSPGD``, the same at every wind speed), its interval and the
@@ -263,12 +282,13 @@ def verdict(plan: Plan, needed: list[dict], curves: list[dict] | None = None) ->
     out = []
     if dspgd is None or "wfc" not in plan.methods():
         return out
-    by_curve = {(c["turbulence"], c["method"], c["latency"]): c for c in curves or []}
-    for turbulence in sorted({c["turbulence"] for c in curves or []}, key=str):
-        ours, theirs = by_curve.get((turbulence, dspgd, 0)), by_curve.get((turbulence, "wfc", 0))
+    half = {(h["turbulence"], h["method"], h["latency"]): h for h in bandwidths(curves or [])}
+    for turbulence in sorted({h[0] for h in half}, key=str):
+        ours, theirs = half.get((turbulence, dspgd, 0)), half.get((turbulence, "wfc", 0))
         if ours is None or theirs is None:
             continue
-        d, w = (half_ceiling(c["deltas"], c["ratio"], c["_boot"]) for c in (ours, theirs))
+        d, w = ({"delta_star": h["delta_half"], "censored": h["censored"], "_boot": h["_boot"]}
+                for h in (ours, theirs))  # fmt: skip
         out.append(_ratio_row(turbulence, "ceiling", CEILING_FRACTION, dspgd, d, w))
     by = {(n["turbulence"], n["method"], n["latency"], n["level"]): n for n in needed}
     for (turbulence, method, latency, level), n in sorted(by.items(), key=str):
@@ -342,6 +362,8 @@ def analyse(plan: Plan, out: Path) -> dict:
         "iterations": {m: plan.iterations(m) for m in plan.methods()},
         "fig13": fig13, "best_beyond": best_beyond(plan, fig13),
         "verdict": verdict(plan, needed, curves),
+        "bandwidths": [{k: v for k, v in h.items() if not k.startswith("_")}
+                       for h in bandwidths(curves)],
         "rejection": rejection_table(plan, curves),
         "curves": [{k: v for k, v in c.items() if not k.startswith("_")} for c in curves],
         "needed": [{k: v for k, v in n.items() if not k.startswith("_")} for n in needed],

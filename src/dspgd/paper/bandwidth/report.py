@@ -97,7 +97,7 @@ def report_text(results: dict) -> str:
                 out += _needed_table(results, turbulence, level, latency) + [""]
         out += _strehl_table(results, turbulence, 0)
     out += _fig13_text(results) + _grid_text(results)
-    out += _verdict_text(results) + _rejection_text(results)
+    out += _bandwidth_text(results) + _verdict_text(results) + _rejection_text(results)
     c = results["cost"]
     out += [
         "## Cost",
@@ -162,6 +162,46 @@ def _grid_text(results: dict) -> list[str]:
             out.append(f"| {v:g} m/s | " + " | ".join(cells) + " |")
         out.append("")
     return out
+
+
+def _bandwidth_text(results: dict) -> list[str]:
+    rows = results.get("bandwidths", [])
+    if not rows:
+        return []
+    lats = results["latencies"]
+    out = [
+        "## Correction bandwidth: half of each method's own ceiling",
+        "",
+        "delta½: the displacement per frame (mm) at which the method's ratio to the fitting "
+        "limit falls to half of its value at the slowest turbulence simulated (its ceiling, "
+        "in brackets), with its 95 % interval; the frames per second it needs to keep that "
+        "half are V / delta½ at wind V (the figure given: per m/s, no overhead). `>`: "
+        "above half of the ceiling at every displacement simulated.",
+        "",
+        "| turbulence | method | " + " | ".join(f"latency {k}" for k in lats) + " |",
+        "|---|---|" + "---|" * len(lats),
+    ]
+    shown = list(results["methods"]) + ([results["best_beyond"]] if results["best_beyond"] else [])
+    by = {(h["turbulence"], h["method"], h["latency"]): h for h in rows}
+    for turbulence in sorted({h["turbulence"] for h in rows}):
+        for method in shown:
+            cells = []
+            for k in lats:
+                h = by.get((turbulence, method, k))
+                if h is None:
+                    cells.append("")
+                elif h["censored"] == "high":
+                    cells.append(f"> {1e3 * h['bounds'][1]:.3g} mm (ceiling {h['ceiling']:.2f})")
+                elif math.isnan(h["delta_half"]):
+                    cells.append("n/a")
+                else:
+                    lo, hi = h["delta_interval"]
+                    cells.append(f"{1e3 * h['delta_half']:.3g} mm [{1e3 * lo:.3g}, {1e3 * hi:.3g}]"
+                                 f" (ceiling {h['ceiling']:.2f}): "
+                                 f"{_k(h['rate_per_wind'])} frames/s per m/s")  # fmt: skip
+            if any(cells):
+                out.append(f"| {turbulence} | {_label(method)} | " + " | ".join(cells) + " |")
+    return out + [""]
 
 
 def _basis(v: dict) -> str:
