@@ -112,8 +112,8 @@ def _curve(method, deltas, ratio, boot):
 
 
 def test_half_ceiling_is_the_bandwidth_whatever_the_ceiling():
-    """The correction bandwidth is where the ratio falls to half of its value at the
-    smallest delta: the same for a curve scaled by any ceiling, log-linear between grid
+    """The correction bandwidth is where the ratio, past its peak, falls to half of its
+    largest value: the same for a curve scaled by any ceiling, log-linear between grid
     values, inf when the curve never falls to half, one crossing per bootstrap replicate."""
     from dspgd.paper.bandwidth import CEILING_FRACTION, half_ceiling
 
@@ -131,6 +131,12 @@ def test_half_ceiling_is_the_bandwidth_whatever_the_ceiling():
         assert got["_boot"][1] == pytest.approx(math.exp(math.log(1e-4) + x * math.log(10)))
     flat = half_ceiling(d, np.full(5, 0.4), np.full((5, 2), 0.4))
     assert flat["delta_star"] == math.inf and flat["censored"] == "high"
+    # a curve that peaks after the slowest turbulence: the ceiling is its peak, and the
+    # crossing is read after it (0.8 -> 0.4 is half of the peak 0.8, at 1e-2 exactly)
+    rising = np.array([0.6, 0.8, 0.7, 0.4, 0.1])
+    got = half_ceiling(d, rising, np.stack([rising, rising], axis=1))
+    assert got["ceiling"] == 0.8 and got["delta_star"] == pytest.approx(1e-2, rel=1e-12)
+    assert np.isnan(half_ceiling(d, np.full(5, np.nan), np.full((5, 1), np.nan))["delta_star"])
 
 
 def test_verdict_compares_bandwidths_where_the_limit_cannot():
@@ -265,7 +271,7 @@ def test_dspgd_run_copy_and_resume(tmp_path, capsys):
     wfc = next(c for c in doc["curves"] if c["method"] == "wfc")
     assert all(0 < r <= 1.05 for r in wfc["ratio"])
     half = next(h for h in doc["bandwidths"] if h["method"] == "wfc")
-    assert half["ceiling"] == pytest.approx(wfc["ratio"][0])
+    assert half["ceiling"] == pytest.approx(max(wfc["ratio"]))
     assert "## Correction bandwidth: half of each method's own ceiling" in text
     capsys.readouterr()
     assert main(args) == 0

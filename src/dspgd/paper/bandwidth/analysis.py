@@ -15,9 +15,9 @@ Definitions (docs/bandwidth.md):
 * the **rate needed** at wind ``V`` with overhead ``o`` per frame is ``1 / (delta* / V - o)``
   frames per second, unreachable (inf) when ``delta* / V <= o`` (the overhead alone lets
   the turbulence move ``delta*``); with ``o = 0`` it is ``V / delta*`` ("ideal");
-* the **correction bandwidth** ``delta½`` of a curve is where its ratio falls to half of
-  its value at the smallest ``delta`` (its static ceiling): the verdict compares these,
-  and also the ``delta*`` of each level;
+* the **correction bandwidth** ``delta½`` of a curve is where its ratio, past its peak,
+  falls to half of its largest value (its ceiling): the verdict compares these, and also
+  the ``delta*`` of each level;
 * intervals: percentile bootstrap over screens (the same resampled screens at every
   ``delta`` and, for the verdict, for both methods), lower and upper 2.5 % order statistics.
 """
@@ -42,9 +42,9 @@ SETTLE_TOLERANCE = 0.03
 PAPER_RATIO = 40.0
 PAPER_BAND = (20.0, 80.0)
 
-#: The fraction of a method's static ceiling (its ratio at the smallest displacement per
-#: frame) that defines its correction bandwidth: half the Strehl ratio, the temporal error
-#: adding ln 2 rad^2 to the residual of either method.
+#: The fraction of a method's ceiling (its largest ratio over the displacements per frame)
+#: that defines its correction bandwidth: half the Strehl ratio, the temporal error adding
+#: ln 2 rad^2 to the residual of either method.
 CEILING_FRACTION = 0.5
 
 
@@ -205,10 +205,22 @@ def best_beyond(plan: Plan, fig13: dict) -> str | None:
     return max(rows, key=lambda r: r["ratio"])["method"] if rows else None
 
 
+def _half_of_peak(deltas: np.ndarray, ratio: np.ndarray) -> tuple[float, float]:
+    """``(delta½, ceiling)`` of one curve: the ceiling is its largest ratio, and ``delta½``
+    where the ratio, after that peak, first falls to :data:`CEILING_FRACTION` of it (inf:
+    never; NaN for a curve with NaN or no positive ratio)."""
+    if np.isnan(ratio).any() or not np.nanmax(ratio) > 0:
+        return math.nan, float(np.nanmax(ratio)) if np.isfinite(ratio).any() else math.nan
+    j = int(np.argmax(ratio))
+    peak = float(ratio[j])
+    return crossing(deltas[j:], ratio[j:] / peak, CEILING_FRACTION), peak
+
+
 def half_ceiling(deltas: np.ndarray, ratio: np.ndarray, boot: np.ndarray) -> dict:
-    """The correction bandwidth of one curve as a displacement per frame: where the ratio
-    falls to :data:`CEILING_FRACTION` of its value at the smallest ``delta`` (the method's
-    static ceiling), with the same crossing for every bootstrap replicate.
+    """The correction bandwidth of one curve as a displacement per frame: where the ratio,
+    past its peak, falls to :data:`CEILING_FRACTION` of its largest value (the method's
+    ceiling: for most methods its ratio at the slowest turbulence), with the same reading
+    for every bootstrap replicate.
 
     Parameters
     ----------
@@ -222,16 +234,13 @@ def half_ceiling(deltas: np.ndarray, ratio: np.ndarray, boot: np.ndarray) -> dic
     Returns
     -------
     dict
-        ``delta_star`` (m; inf when the curve never falls that far), ``ceiling`` (the ratio
-        at the smallest delta), ``censored`` ("high" or None) and ``_boot`` (shape
-        (n_boot,)).
+        ``delta_star`` (m; inf when the curve never falls that far), ``ceiling`` (the
+        largest ratio), ``censored`` ("high" or None) and ``_boot`` (shape (n_boot,)).
     """
-    d, r, rb = np.asarray(deltas), np.asarray(ratio, dtype=float), np.asarray(boot)
-    star = crossing(d, r / r[0], CEILING_FRACTION) if r[0] > 0 else math.nan
-    with np.errstate(divide="ignore", invalid="ignore"):
-        stars = np.array([crossing(d, rb[:, b] / rb[0, b], CEILING_FRACTION)
-                          for b in range(rb.shape[1])])  # fmt: skip
-    return {"delta_star": star, "ceiling": float(r[0]), "_boot": stars,
+    d, r, rb = np.asarray(deltas), np.asarray(ratio, dtype=float), np.asarray(boot, dtype=float)
+    star, ceiling = _half_of_peak(d, r)
+    stars = np.array([_half_of_peak(d, rb[:, b])[0] for b in range(rb.shape[1])])
+    return {"delta_star": star, "ceiling": ceiling, "_boot": stars,
             "censored": "high" if math.isinf(star) else None}  # fmt: skip
 
 
@@ -274,7 +283,7 @@ def verdict(plan: Plan, needed: list[dict], curves: list[dict] | None = None) ->
     verdict on the paper's ratio of about :data:`PAPER_RATIO`.
 
     Two bases per turbulence (docs/bandwidth.md): ``"ceiling"``, each method's correction
-    bandwidth (the ratio falls to :data:`CEILING_FRACTION` of its own static ceiling:
+    bandwidth (the ratio falls to :data:`CEILING_FRACTION` of its own ceiling:
     the temporal error then adds the same ln 2 rad^2 to either method's residual), the
     verdict proper; and ``"limit"``, each level of the fitting limit, which also compares
     the ceilings (a method whose ceiling is below a level never holds it)."""

@@ -173,8 +173,8 @@ def _bandwidth_text(results: dict) -> list[str]:
         "## Correction bandwidth: half of each method's own ceiling",
         "",
         "delta½: the displacement per frame (mm) at which the method's ratio to the fitting "
-        "limit falls to half of its value at the slowest turbulence simulated (its ceiling, "
-        "in brackets), with its 95 % interval; the frames per second it needs to keep that "
+        "limit, past its peak, falls to half of its largest value (its ceiling, in "
+        "brackets), with its 95 % interval; the frames per second it needs to keep that "
         "half are V / delta½ at wind V (the figure given: per m/s, no overhead). `>`: "
         "above half of the ceiling at every displacement simulated.",
         "",
@@ -217,8 +217,8 @@ def _verdict_text(results: dict) -> list[str]:
         "Rate DSPGD needs over the rate the WFC needs, latency 0, no overhead (the same at "
         "every wind speed); consistent when the 95 % interval meets [20, 80], a factor 2 "
         "around 40. The verdict proper compares bandwidths: where each method's Strehl "
-        "ratio falls to half of its own static ceiling (its ratio at the smallest "
-        "displacement per frame). The rows on the fitting limit also compare the ceilings: "
+        "ratio, past its peak, falls to half of its own ceiling (its largest ratio over the "
+        "displacements per frame). The rows on the fitting limit also compare the ceilings: "
         "a method that never reaches a level there has no rate for it.",
         "",
         "| turbulence | basis | method | ratio | 95 % interval | verdict |",
