@@ -277,3 +277,16 @@ def test_dspgd_run_copy_and_resume(tmp_path, capsys):
     assert main(args) == 0
     seen = capsys.readouterr()
     assert "6 of 6 tasks done earlier, 0 to run" in seen.out + seen.err
+
+
+def test_psd_of_two_samples_is_nan_without_a_warning():
+    """A steady-state window of 2 samples (``--iterations 4``) has a zero Hann window: its
+    PSD is NaN, and no RuntimeWarning reaches the user."""
+    import warnings
+
+    from dspgd.paper.bandwidth import psd
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        nu, power = psd(np.array([[0.0, 1.0], [1.0, 3.0]]))
+    assert nu.tolist() == [0.5] and np.isnan(power).all()

@@ -34,7 +34,8 @@ def psd(series: np.ndarray, window: bool = True) -> tuple[np.ndarray, np.ndarray
     t = x.shape[-1]
     x = x - x.mean(axis=-1, keepdims=True)
     w = np.hanning(t) if window else np.ones(t)
-    spec = np.abs(np.fft.rfft(x * w, axis=-1)) ** 2 / np.sum(w**2)
+    with np.errstate(divide="ignore", invalid="ignore"):  # T <= 2: a zero Hann window, NaN
+        spec = np.abs(np.fft.rfft(x * w, axis=-1)) ** 2 / np.sum(w**2)
     power = 2 * spec.reshape(-1, spec.shape[-1]).mean(axis=0)
     k = np.arange(1, t // 2 + 1)
     return k / t, power[1 : t // 2 + 1]
