@@ -158,7 +158,7 @@ def test_verdict_compares_bandwidths_where_the_limit_cannot():
         boot_w = np.stack([shape(d / wider * f) for f in np.linspace(0.9, 1.1, 21)], axis=1)
         ours = _curve("dspgd2-pdi", d, 0.45 * shape(d), 0.45 * boot)
         theirs = _curve("wfc", d, 0.95 * shape(d / wider), 0.95 * boot_w)
-        rows = verdict(plan, _needed(plan, [ours, theirs]), [ours, theirs])
+        rows = verdict(plan, _needed(plan, [ours, theirs]), bandwidths([ours, theirs]))
         ceiling = next(r for r in rows if r["basis"] == "ceiling")
         assert ceiling["ratio"] == pytest.approx(wider, rel=0.02)
         assert word in ceiling["verdict"], ceiling

@@ -209,10 +209,11 @@ def _half_of_peak(deltas: np.ndarray, ratio: np.ndarray) -> tuple[float, float]:
     """``(delta½, ceiling)`` of one curve: the ceiling is its largest ratio, and ``delta½``
     where the ratio, after that peak, first falls to :data:`CEILING_FRACTION` of it (inf:
     never; NaN for a curve with NaN or no positive ratio)."""
-    if np.isnan(ratio).any() or not np.nanmax(ratio) > 0:
-        return math.nan, float(np.nanmax(ratio)) if np.isfinite(ratio).any() else math.nan
+    known = ratio[~np.isnan(ratio)]
+    peak = float(known.max()) if known.size else math.nan
+    if known.size < ratio.size or not peak > 0:
+        return math.nan, peak
     j = int(np.argmax(ratio))
-    peak = float(ratio[j])
     return crossing(deltas[j:], ratio[j:] / peak, CEILING_FRACTION), peak
 
 
@@ -277,7 +278,7 @@ def bandwidths(curves: list[dict]) -> list[dict]:
     return out
 
 
-def verdict(plan: Plan, needed: list[dict], curves: list[dict] | None = None) -> list[dict]:
+def verdict(plan: Plan, needed: list[dict], bands: list[dict] | None = None) -> list[dict]:
     """The rate DSPGD2 needs over the rate the WFC needs (ideal, latency 0:
     ``delta*_WFC / delta*_DSPGD``, the same at every wind speed), its interval and the
     verdict on the paper's ratio of about :data:`PAPER_RATIO`.
@@ -286,12 +287,15 @@ def verdict(plan: Plan, needed: list[dict], curves: list[dict] | None = None) ->
     bandwidth (the ratio falls to :data:`CEILING_FRACTION` of its own ceiling:
     the temporal error then adds the same ln 2 rad^2 to either method's residual), the
     verdict proper; and ``"limit"``, each level of the fitting limit, which also compares
-    the ceilings (a method whose ceiling is below a level never holds it)."""
+    the ceilings (a method whose ceiling is below a level never holds it).
+
+    ``needed`` are the rates needed per level and ``bands`` the correction bandwidths of
+    :func:`bandwidths` (with their bootstrap replicates)."""
     dspgd = next((m for m in ("dspgd2-pdi", "dspgd4", "dspgd2-sh") if m in plan.methods()), None)
     out = []
     if dspgd is None or "wfc" not in plan.methods():
         return out
-    half = {(h["turbulence"], h["method"], h["latency"]): h for h in bandwidths(curves or [])}
+    half = {(h["turbulence"], h["method"], h["latency"]): h for h in bands or []}
     for turbulence in sorted({h[0] for h in half}, key=str):
         ours, theirs = half.get((turbulence, dspgd, 0)), half.get((turbulence, "wfc", 0))
         if ours is None or theirs is None:
@@ -361,6 +365,7 @@ def analyse(plan: Plan, out: Path) -> dict:
         c["grid"] = grid(plan, c)
     needed = _needed(plan, curves)
     fig13 = _fig13(plan, curves)
+    bands = bandwidths(curves)
     results = {
         "name": plan.name, "quick": plan.quick,
         "levels": plan.settings["levels"], "wind_speeds": plan.settings["wind_speeds"],
@@ -370,9 +375,8 @@ def analyse(plan: Plan, out: Path) -> dict:
         "realizations": plan.realizations,
         "iterations": {m: plan.iterations(m) for m in plan.methods()},
         "fig13": fig13, "best_beyond": best_beyond(plan, fig13),
-        "verdict": verdict(plan, needed, curves),
-        "bandwidths": [{k: v for k, v in h.items() if not k.startswith("_")}
-                       for h in bandwidths(curves)],
+        "verdict": verdict(plan, needed, bands),
+        "bandwidths": [{k: v for k, v in h.items() if not k.startswith("_")} for h in bands],
         "rejection": rejection_table(plan, curves),
         "curves": [{k: v for k, v in c.items() if not k.startswith("_")} for c in curves],
         "needed": [{k: v for k, v in n.items() if not k.startswith("_")} for n in needed],

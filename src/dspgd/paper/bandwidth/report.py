@@ -38,11 +38,16 @@ def _label(method: str) -> str:
     return get_method(method).label
 
 
+def _shown(results: dict) -> list[str]:
+    """The methods a table shows: the study's own and the best beyond the paper."""
+    return list(results["methods"]) + ([results["best_beyond"]] if results["best_beyond"] else [])
+
+
 def _needed_table(results: dict, turbulence: str, level: float, latency: int) -> list[str]:
     winds = results["wind_speeds"]
     head = "| method | delta* (mm/frame) | " + " | ".join(f"{v:g} m/s" for v in winds) + " |"
     lines = [head, "|" + "---|" * (len(winds) + 2)]
-    shown = list(results["methods"]) + ([results["best_beyond"]] if results["best_beyond"] else [])
+    shown = _shown(results)
     for n in results["needed"]:
         if (n["turbulence"], n["level"], n["latency"]) != (turbulence, level, latency):
             continue
@@ -181,10 +186,9 @@ def _bandwidth_text(results: dict) -> list[str]:
         "| turbulence | method | " + " | ".join(f"latency {k}" for k in lats) + " |",
         "|---|---|" + "---|" * len(lats),
     ]
-    shown = list(results["methods"]) + ([results["best_beyond"]] if results["best_beyond"] else [])
     by = {(h["turbulence"], h["method"], h["latency"]): h for h in rows}
     for turbulence in sorted({h["turbulence"] for h in rows}):
-        for method in shown:
+        for method in _shown(results):
             cells = []
             for k in lats:
                 h = by.get((turbulence, method, k))
@@ -204,8 +208,10 @@ def _bandwidth_text(results: dict) -> list[str]:
     return out + [""]
 
 
-def _basis(v: dict) -> str:
-    if v.get("basis") == "ceiling":
+def basis_text(v: dict) -> str:
+    """What a verdict row compares: ``"50 % of its own ceiling"`` or ``"... of the fitting
+    limit"``."""
+    if v["basis"] == "ceiling":
         return f"{100 * v['level']:.0f} % of its own ceiling"
     return f"{100 * v['level']:.0f} % of the fitting limit"
 
@@ -226,7 +232,7 @@ def _verdict_text(results: dict) -> list[str]:
     ]
     for v in results["verdict"]:
         lo, hi = v["interval"]
-        out.append(f"| {v['turbulence']} | {_basis(v)} | {_label(v['method'])} | "
+        out.append(f"| {v['turbulence']} | {basis_text(v)} | {_label(v['method'])} | "
                    f"{v['ratio']:.3g} | [{lo:.3g}, {hi:.3g}] | {v['verdict']} |")  # fmt: skip
     return out + [""]
 

@@ -15,7 +15,7 @@ from dspgd.files import write_text
 from dspgd.paper.bandwidth.analysis import analyse
 from dspgd.paper.bandwidth.plan import Plan
 from dspgd.paper.bandwidth.plot import plot
-from dspgd.paper.bandwidth.report import write_report
+from dspgd.paper.bandwidth.report import basis_text, write_report
 from dspgd.paper.bandwidth.store import BandwidthStudy
 from dspgd.study.engine import run_study as run_engine
 from dspgd.study.integrity import check_writable_folder
@@ -88,8 +88,7 @@ def run_study(
 def log_lines(results: dict) -> list[str]:
     """One line per verdict and the best method beyond the paper, for the console."""
     lines = [
-        f"{v['turbulence']} {100 * v['level']:.0f} % of "
-        f"{'its ceiling' if v.get('basis') == 'ceiling' else 'the limit'}: {v['method']} needs "
+        f"{v['turbulence']} {basis_text(v)}: {v['method']} needs "
         f"{v['ratio']:.3g} x the WFC's rate: {v['verdict']}"
         for v in results["verdict"]
     ]
