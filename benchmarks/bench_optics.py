@@ -1,8 +1,9 @@
 """Time the optics core at P = 128 for B = 1 and B = 50 realizations.
 
 Run: ``python benchmarks/bench_optics.py`` (writes benchmarks/results/optics.json).
-Measures the mirror phase (N = 8, 16, 32), a batch of PSFs with 2x padding, a diffractive
-Shack-Hartmann reading with 32 x 32 lenslets, a PDI reading with 32 x 32 regions, and the
+Measures the mirror phase (N = 8, 16, 32), a batch of PSFs with 2x padding, the pupil field
+and the on-axis Strehl ratio (no FFT), a diffractive Shack-Hartmann reading with 32 x 32
+lenslets, a PDI reading with 32 x 32 regions, and the
 floor: one 256 x 256 complex64 FFT per realization with scipy.fft.
 """
 
@@ -14,7 +15,7 @@ from _timing import median_time, write_results
 
 from dspgd.optics.deformable_mirror import DeformableMirror
 from dspgd.optics.far_field import FarField, get_metric
-from dspgd.optics.fourier import default_workers
+from dspgd.optics.fourier import default_workers, pupil_field
 from dspgd.optics.pupil import Pupil
 from dspgd.optics.turbulence import zernike_screens
 from dspgd.sensors.point_diffraction import PointDiffractionInterferometer
@@ -47,6 +48,8 @@ def main() -> None:
             "FFT floor 256^2 c64": lambda f=field: scipy.fft.fft2(f, workers=w),
             "PSF 2x padding": lambda ph=ph: ff.psf(ph),
             "Strehl (metric path: PSF + max)": lambda ph=ph: strehl.evaluate(ff, ph),
+            "pupil field A exp(i phi)": lambda ph=ph: pupil_field(ph, ff.amplitude),
+            "on-axis Strehl (no FFT)": lambda ph=ph: ff.on_axis_strehl(ph),
             "Shack-Hartmann 32x32 diffractive": lambda ph=ph: sh.measure(ph),
             "PDI 32x32 regions": lambda ph=ph: pdi.measure(ph),
         }

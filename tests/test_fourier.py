@@ -126,6 +126,47 @@ def test_fused_peak_from_phase_equals_the_peak_of_the_field_bit_for_bit(name):
     np.testing.assert_allclose(fused, ref.max(axis=(-2, -1)), rtol=1e-6)
 
 
+def _strided_field(phase, amplitude):
+    # the field as two strided writes and a complex product (the reference arithmetic)
+    ph = np.asarray(phase, dtype=np.float32)
+    field = np.empty(np.broadcast_shapes(ph.shape, np.shape(amplitude)), dtype=np.complex64)
+    np.cos(ph, out=field.real)
+    np.sin(ph, out=field.imag)
+    field *= amplitude
+    return field
+
+
+@pytest.mark.parametrize(
+    ("phase_shape", "amp_shape", "dtype"),
+    [
+        ((3, 32, 32), (32, 32), np.float32),  # a stack of pupils
+        ((2, 5, 8, 8), (5, 8, 8), np.float64),  # lenslet blocks, amplitude per block
+        ((4, 700), (700,), np.float32),  # aperture pixels
+        ((1, 700), (1, 700), np.float64),
+        ((3, 8, 8), (8,), np.float32),  # amplitude along the last axis only
+        ((3, 8, 8), (), np.float32),  # a scalar (the strided path)
+        ((3, 8, 8), (3, 1, 8), np.float32),  # a broadcast amplitude (the strided path)
+    ],
+)
+def test_pupil_field_is_the_field_of_the_strided_products(phase_shape, amp_shape, dtype):
+    rng = np.random.default_rng(11)
+    phase = (3 * rng.normal(size=phase_shape)).astype(np.float32)
+    phase.flat[:4] = [0.0, -0.0, 1e30, -7.5]
+    amp = np.asarray(rng.uniform(0.0, 2.0, amp_shape), dtype=dtype)
+    if amp.ndim:
+        amp.flat[:3] = 0.0  # pixels outside the aperture
+    field = fourier.pupil_field(phase, amp)
+    ref = _strided_field(phase, amp)
+    assert field.dtype == np.complex64 and field.shape == ref.shape
+    np.testing.assert_array_equal(field, ref)  # the same values ...
+    parts, ref_parts = field.view(np.float32), ref.view(np.float32)
+    nonzero = ref_parts != 0
+    # ... bit for bit, up to the sign of an exact zero (0 * A against A * 0 - s * 0)
+    bits, ref_bits = parts.view(np.uint32), ref_parts.view(np.uint32)
+    np.testing.assert_array_equal(bits[nonzero], ref_bits[nonzero])
+    np.testing.assert_allclose(field, amp * np.exp(1j * phase.astype(np.float64)), atol=1e-6)
+
+
 @pytest.mark.parametrize("name", _backends())
 def test_intensity_argmax_is_the_brightest_focal_pixel(name):
     rng = np.random.default_rng(5)

@@ -301,7 +301,7 @@ class BatchCore:
         info = {
             "strehl": strehl,
             "metric": metric,
-            "realization": np.array(self.realizations(), dtype=np.int64),
+            "realization": self.env_ids + self.episodes * EPISODE_STRIDE,  # episode_realization
             "step": self.steps.copy(),
             "frame": np.full(b, self._clock(), dtype=np.int64),
         }

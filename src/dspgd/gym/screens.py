@@ -23,6 +23,7 @@ from dspgd.config.build import AberrationParameters, static_screens
 from dspgd.gym.parameters import EpisodeParameters
 from dspgd.methods import System
 from dspgd.optics.turbulence import FrozenFlow, ZernikeAR1
+from dspgd.plant.aberrations import repeated_frames
 from dspgd.random import BatchRNG, Stream, realization_seed
 
 #: Sub-environment ids are below this; episode ``e`` of sub-environment ``i`` is
@@ -202,7 +203,7 @@ class EpisodeAberration:
         frames = np.atleast_1d(np.asarray(frames, dtype=np.int64))
         k = len(frames)
         if self.kind == "static":
-            return np.broadcast_to(self._static[:, None], (self.batch, k) + self._static.shape[1:])
+            return repeated_frames(self._static, k)
         if self.kind == "frozen-flow":  # every row at its own frame, in one pass per frame
             return np.stack([self._flow.phase_rows(t - self._start) for t in frames], axis=1)
         out = []

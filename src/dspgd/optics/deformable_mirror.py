@@ -207,7 +207,9 @@ class DeformableMirror:
         numpy.ndarray, shape (..., P, P), float32
             Mirror phase in rad.
         """
-        c, _ = self.clip(commands)
+        c = np.asarray(commands, dtype=np.float32)
+        if self.stroke is not None:  # clip's values, without counting the clipped
+            c = np.clip(c, -self.stroke, self.stroke)
         return self._linear_phase(c)
 
     def _linear_phase(self, c: np.ndarray) -> np.ndarray:

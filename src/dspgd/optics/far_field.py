@@ -91,6 +91,7 @@ class FarField:
         self._amp_scaled = (self.amplitude / self._amp_sum).astype(np.float32)
         # its sum: 1 up to the float32 rounding of A / sum(A) (removed from the on-axis value)
         self._amp_scaled_sum = float(self._amp_scaled.sum(dtype=np.float64))
+        self._amp_valid: np.ndarray | None = None  # A on the aperture pixels (on-axis sums)
         self._sharpness_dl: float | None = None
         self._dl_psf: np.ndarray | None = None
 
@@ -176,8 +177,12 @@ class FarField:
         numpy.ndarray, shape (...), float64
             On-axis intensity over its diffraction-limited value.
         """
-        amp = self.amplitude if amplitude is None else amplitude
-        a = self.pupil.aperture_values(np.broadcast_to(amp, np.shape(phase)[-2:]))
+        if amplitude is None:
+            if self._amp_valid is None:
+                self._amp_valid = self.pupil.aperture_values(self.amplitude)
+            a = self._amp_valid
+        else:
+            a = self.pupil.aperture_values(np.broadcast_to(amplitude, np.shape(phase)[-2:]))
         v = self.pupil.aperture_values(phase)
         total = pupil_field(v, a).sum(axis=-1, dtype=np.complex128)
         return (total.real**2 + total.imag**2) / self._amp_sum**2

@@ -108,8 +108,30 @@ class StaticAberration:
         numpy.ndarray, shape (B, K, P, P), float32
             Phase in rad (a read-only broadcast view) of every realization at every frame.
         """
-        k = len(np.atleast_1d(frames))
-        return np.broadcast_to(self._phase[:, None], (self.batch, k) + self._phase.shape[1:])
+        return repeated_frames(self._phase, len(np.atleast_1d(frames)))
+
+
+def repeated_frames(phase: np.ndarray, k: int) -> np.ndarray:
+    """``phase`` ``(B, P, P)`` at ``k`` frames: a read-only view ``(B, k, P, P)``.
+
+    Parameters
+    ----------
+    phase : numpy.ndarray, shape (B, P, P)
+        The frozen phase.
+    k : int
+        Frames ``K``.
+
+    Returns
+    -------
+    numpy.ndarray, shape (B, K, P, P)
+        A view of ``phase`` (no copy; one frame: a plain view, without ``broadcast_to``'s
+        cost).
+    """
+    if k != 1:
+        return np.broadcast_to(phase[:, None], (phase.shape[0], k) + phase.shape[1:])
+    view = phase[:, None]
+    view.flags.writeable = False
+    return view
 
 
 class ModalProcess:

@@ -75,6 +75,11 @@ MIN_BLOCKS_PER_THREAD = 8
 def pupil_field(phase: np.ndarray, amplitude: np.ndarray) -> np.ndarray:
     """Complex field ``A exp(i phase)``.
 
+    Each part is numpy's float32 cosine (or sine) times ``A``, rounded to float32. A real
+    float amplitude over the trailing axes of ``phase`` (a pupil ``(P, P)``, lenslet blocks,
+    aperture pixels) goes by one interleaved pass (:func:`~dspgd.optics._kernels.field_into`);
+    any other (a scalar, a mask, a broadcast) by the complex product: the same values.
+
     Parameters
     ----------
     phase : numpy.ndarray, shape (..., P, P)
@@ -89,10 +94,32 @@ def pupil_field(phase: np.ndarray, amplitude: np.ndarray) -> np.ndarray:
     """
     ph = xp.asarray(phase, dtype=np.float32)
     field = xp.empty(xp.broadcast_shapes(ph.shape, xp.shape(amplitude)), dtype=np.complex64)
+    amp = _trailing_amplitude(amplitude, ph.shape)
+    if amp is not None and field.shape == ph.shape and ph.size:
+        # cos and sin into contiguous temporaries (numpy's SIMD loops: the values of the
+        # strided writes below), then A cos + i A sin in one interleaved pass
+        flat = ph.reshape(-1, 1, amp.shape[-1])
+        c, s = xp.cos(flat), xp.sin(flat)
+        field_into(c, s, amp, field.reshape(flat.shape))
+        return field
     xp.cos(ph, out=field.real)
     xp.sin(ph, out=field.imag)
     field *= amplitude
     return field
+
+
+def _trailing_amplitude(amplitude, shape: tuple[int, ...]) -> np.ndarray | None:
+    """A real float amplitude that spans the trailing axes of ``shape`` (leading axes of
+    length 1 dropped), as ``(1, m)``; None for any other (scalars, masks, broadcasts)."""
+    if not isinstance(amplitude, np.ndarray) or amplitude.dtype not in (np.float32, np.float64):
+        return None
+    lead = 0
+    while lead < amplitude.ndim and amplitude.shape[lead] == 1:
+        lead += 1
+    a = amplitude.reshape(amplitude.shape[lead:])
+    if a.ndim == 0 or a.ndim > len(shape) or shape[len(shape) - a.ndim :] != a.shape:
+        return None
+    return np.ascontiguousarray(a).reshape(1, -1)
 
 
 # --- FFTs -----------------------------------------------------------------------------------
