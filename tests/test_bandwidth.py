@@ -290,3 +290,21 @@ def test_psd_of_two_samples_is_nan_without_a_warning():
         warnings.simplefilter("error")
         nu, power = psd(np.array([[0.0, 1.0], [1.0, 3.0]]))
     assert nu.tolist() == [0.5] and np.isnan(power).all()
+
+
+def test_a_point_does_not_depend_on_the_blas_threads():
+    """A point runs its BLAS on one thread, whatever the process allows: the WFC on the
+    Fig. 13 bench (128 x 128 pupil, 78 AR(1) modes) gives other bits with two threads, where
+    a threaded product of its least-squares solve rounds differently."""
+    from threadpoolctl import threadpool_limits
+
+    from dspgd.paper.bandwidth import Setup, run_point
+
+    setup = Setup(n_pix=128, channels=32, wfc_channels=8, modes=(2, 3, 4, 7))
+    runs = []
+    for threads in (1, 2):
+        with threadpool_limits(limits=threads, user_api="blas"):
+            runs.append(run_point(setup, "ar1-physical", "wfc", 2e-3, 0, {}, 6, 3, range(2)))
+    assert runs[0].keys() == runs[1].keys()
+    for key in runs[0]:
+        np.testing.assert_array_equal(runs[0][key], runs[1][key], err_msg=key)

@@ -23,6 +23,7 @@ import numpy as np
 
 from dspgd.methods import System, get_method
 from dspgd.methods.system import MirrorParameters, SensorParameters
+from dspgd.optics.fourier import single_thread_blas
 from dspgd.optics.pupil import Pupil
 from dspgd.optics.turbulence import FrozenFlow, ZernikeAR1
 from dspgd.plant.aberrations import ModalProcess
@@ -210,9 +211,20 @@ def run_point(
         ``setup.modes``, rad), ``frames`` ``(W,)`` (the frame each sample is at) and
         ``frames_per_iteration`` (one value: the method's readouts plus the latency).
     """
+    # BLAS on one thread for the whole point, as every study's task: the results do not
+    # depend on the machine's cores (a threaded least-squares solve rounds differently), and
+    # the processes of -j do not oversubscribe the cores with spinning BLAS threads
+    with single_thread_blas():
+        return _run_point(
+            setup, turbulence, method, delta, latency, gains, iterations, steady_from,
+            list(realizations),
+        )  # fmt: skip
+
+
+def _run_point(setup, turbulence, method, delta, latency, gains, iterations, steady_from,
+               realizations) -> dict[str, np.ndarray]:  # fmt: skip
     spec = get_method(method)
     system = setup.system(method)
-    realizations = list(realizations)
     source = aberration(setup, turbulence, delta, realizations)
     plant = spec.plant(source, system, setup.seed, realizations)
     plant.latency = latency
