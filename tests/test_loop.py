@@ -152,3 +152,28 @@ def test_real_plant_huge_gain_flagged_default_healthy(screens):
     plant, ctl = build("spgd", StaticAberration(screens), System())
     sane = run_loop(plant, ctl, 15, seed=2)
     assert not sane.diverged.any()
+
+
+def test_run_loop_does_not_depend_on_the_blas_threads():
+    """run_loop (with the controller's calibration), build and the matrices built once (mode
+    fits, the AR(1) covariance factor) run their BLAS on one thread: the WFC with its MAP
+    reconstructor on the AR(1) process of 77 Zernike modes (P = 128) gives other bits with
+    two BLAS threads otherwise (the reconstructor's solve and the incident phase's products
+    round differently)."""
+    from threadpoolctl import threadpool_limits
+
+    from dspgd.methods import System, build
+    from dspgd.optics.turbulence import ZernikeAR1
+    from dspgd.plant.aberrations import ModalProcess
+
+    system = System()
+    histories = []
+    for threads in (1, 2):
+        with threadpool_limits(limits=threads, user_api="blas"):
+            model = ZernikeAR1(2.0, form="physical")
+            src = ModalProcess(model, model.basis(system.pupil), 1, [0, 1])
+            plant, ctl = build("wfc", src, system, seed=1, realizations=[0, 1])
+            histories.append(run_loop(plant, ctl, 6, seed=1))
+    for key in ("strehl", "strehl_on_axis", "metric", "residual_rms", "final_commands"):
+        a, b = (getattr(h, key) for h in histories)
+        np.testing.assert_array_equal(a, b, err_msg=key)

@@ -483,17 +483,23 @@ class single_thread_blas:  # noqa: N801 - used as a context manager, like contex
 
     The small stacked products of the mirror and the matrix Fourier transforms are bound by
     memory, not arithmetic; OpenBLAS's threads add nothing there and, when other processes
-    load the cores, their spin-waiting makes such a product up to ~100x slower. Nested uses
-    set the threads once; uses on several threads at once (a plant's realization blocks)
-    share one count under a lock, and the outermost exit restores the threads."""
+    load the cores, their spin-waiting makes such a product up to ~100x slower. A threaded
+    product also rounds differently, so the package's entry points (``run_loop``, ``build``,
+    every study's point, the matrices built once) run inside one, and their numbers do not
+    depend on the machine's cores. Every entry sets one thread; uses on several threads at
+    once (a plant's realization blocks) share one count under a lock, and the outermost exit
+    restores the threads."""
 
     def __enter__(self) -> single_thread_blas:
         with _BLAS_LOCK:  # the realization blocks of a plant enter it from several threads
             if _BLAS_DEPTH[0] == 0:
                 _BLAS_SAVED[:] = [(c, c.num_threads) for c in _blas_controllers()]
-                for c, n in _BLAS_SAVED:
-                    if n != 1:
-                        c.set_num_threads(1)
+            # every entry sets one thread (not only the outermost): a use that stays open on
+            # another thread (a baseline policy's controller) must not leave a count that
+            # was changed meanwhile
+            for c, _ in _BLAS_SAVED:
+                if c.num_threads != 1:
+                    c.set_num_threads(1)
             _BLAS_DEPTH[0] += 1
         return self
 

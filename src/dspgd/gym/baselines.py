@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from dspgd.backend import single_thread_blas
 from dspgd.control.base import Controller, StepInfo
 from dspgd.plant.protocol import Reading
 from dspgd.random import BatchRNG, Stream
@@ -138,12 +139,15 @@ class MethodPolicy:
 
     def _work(self, stand_in: _StandIn, rng: BatchRNG) -> None:
         try:
-            self.controller.start(stand_in, rng)
-            while True:
-                with np.errstate(over="ignore", invalid="ignore"):
-                    info: StepInfo = self.controller.step(stand_in)
-                self.metrics.append(np.asarray(info.metric, dtype=np.float64).copy())
-                self.iterates.append(self.controller.commands)
+            # BLAS on one thread while the controller runs, as in run_loop (the same bits
+            # whatever the machine's cores)
+            with single_thread_blas():
+                self.controller.start(stand_in, rng)
+                while True:
+                    with np.errstate(over="ignore", invalid="ignore"):
+                        info: StepInfo = self.controller.step(stand_in)
+                    self.metrics.append(np.asarray(info.metric, dtype=np.float64).copy())
+                    self.iterates.append(self.controller.commands)
         except _Stopped:
             return
         except BaseException as exc:  # noqa: BLE001 - handed to the main thread

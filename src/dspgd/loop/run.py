@@ -8,6 +8,7 @@ from collections.abc import Callable
 import numpy as np
 
 from dspgd._validation import NonFiniteReadingError, check_bytes, check_int, check_real
+from dspgd.backend import single_thread_blas
 from dspgd.loop.faults import LoopInterrupted, NonFiniteReading, _HeldRows
 from dspgd.loop.history import DiagnosticsParameters, History, diagnosed_iterations
 from dspgd.parameters import default_of
@@ -276,6 +277,9 @@ def run_loop(
 ) -> History:
     """Run ``controller`` on ``plant`` for ``iterations`` iterations.
 
+    BLAS runs on one thread for the whole run (the callback included), so the numbers do not
+    depend on the machine's cores; FFTs keep their workers.
+
     Parameters
     ----------
     plant : Plant
@@ -336,8 +340,17 @@ def run_loop(
     need = (TRACE_ARRAYS * 8 * int(plant.batch) + 17) * (iterations + 1)
     check_bytes("iterations", iterations, need, f"the history of {plant.batch} realization(s)")
     diagnosed_iterations(iterations, diagnostics_every)  # checks k before anything runs
-    loop = _Loop(plant, controller, seed, iterations, peak_strehl, window, drop,
-                 diagnostics_every)  # fmt: skip
+    # BLAS on one thread for the whole run (the controller's start, a calibration, included),
+    # as every study's point: the bits do not depend on the machine's cores (a threaded
+    # product rounds differently)
+    with single_thread_blas():
+        loop = _Loop(plant, controller, seed, iterations, peak_strehl, window, drop,
+                     diagnostics_every)  # fmt: skip
+        return _iterate(loop, iterations, callback)
+
+
+def _iterate(loop: _Loop, iterations: int, callback) -> History:
+    """:func:`run_loop`'s iterations of ``loop``, its History (faults: its exceptions)."""
     state = loop.begin()
     done = 0
     try:

@@ -36,6 +36,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from dspgd.backend import single_thread_blas
 from dspgd.control.base import Controller
 from dspgd.methods import (
     accelerated,
@@ -194,7 +195,8 @@ def build_plant(
     """
     spec = get_method(method)
     _check(method, system)
-    return spec.plant(aberration, system, seed, realizations)
+    with single_thread_blas():  # the matrices built here do not depend on the cores
+        return spec.plant(aberration, system, seed, realizations)
 
 
 def build_controller(
@@ -219,7 +221,9 @@ def build_controller(
         The controller, not yet started.
     """
     spec = get_method(method)
-    return spec.controller(plant, system, spec.check_gains(gains))
+    checked = spec.check_gains(gains)
+    with single_thread_blas():  # the matrices built here do not depend on the cores
+        return spec.controller(plant, system, checked)
 
 
 def build(
@@ -260,7 +264,10 @@ def build(
     spec = get_method(method)
     checked = spec.check_gains(gains)
     plant = build_plant(method, aberration, system, seed=seed, realizations=realizations)
-    return plant, spec.controller(plant, system, checked)
+    # BLAS on one thread, as in run_loop: the matrices built here (fits, reconstructors) do
+    # not depend on the machine's cores
+    with single_thread_blas():
+        return plant, spec.controller(plant, system, checked)
 
 
 def fitting_limit(

@@ -25,6 +25,7 @@ import numpy as np
 
 from dspgd._linalg import rowwise_matmul
 from dspgd._validation import check_finite, check_int, check_real, check_shape, finite_outside
+from dspgd.backend import single_thread_blas
 from dspgd.geometry import MIN_PIXELS_PER_PITCH, group_matrix, max_actuators
 from dspgd.optics.modes import MIRROR_RCOND, ModeBasis, influence_basis, on_mirror
 from dspgd.optics.pupil import Pupil
@@ -272,8 +273,9 @@ class DeformableMirror:
         if self.n_commands <= PINV_MAX_COMMANDS:  # pinv of H, cached by the basis
             return self.influence_basis.fitting_matrix(rcond)
         if rcond not in self._fitting:
-            q = self._normal_factor(rcond)
-            self._fitting[rcond] = q @ (q.T @ self.influence_matrix.T)
+            with single_thread_blas():  # built once, the same bits whatever the cores
+                q = self._normal_factor(rcond)
+                self._fitting[rcond] = q @ (q.T @ self.influence_matrix.T)
         return self._fitting[rcond]
 
     def _normal_matrix(self) -> np.ndarray:
@@ -299,7 +301,8 @@ class DeformableMirror:
         vectors of ``H`` over their squared singular values, from the eigenvectors of
         ``H^T H`` whose eigenvalues are at least ``rcond^2`` times the largest (cached)."""
         if rcond not in self._normal:
-            lam, v = np.linalg.eigh(self._normal_matrix())
+            with single_thread_blas():  # built once, the same bits whatever the cores
+                lam, v = np.linalg.eigh(self._normal_matrix())
             keep = lam >= (rcond**2) * lam[-1]
             self._normal[rcond] = v[:, keep] / np.sqrt(lam[keep])
         return self._normal[rcond]

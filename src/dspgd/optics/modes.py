@@ -27,6 +27,7 @@ import numpy as np
 
 from dspgd._linalg import rowwise_matmul
 from dspgd._validation import check_real
+from dspgd.backend import single_thread_blas
 from dspgd.optics.pupil import Pupil
 
 #: Default relative singular-value cut-off of the mirror bases (the corner actuators outside
@@ -160,10 +161,11 @@ class ModeBasis:
         if rcond is not None:
             rcond = check_real("rcond", rcond, minimum=0.0, maximum=1.0)
         if rcond not in self._fitting:
-            if rcond is None:
-                self._fitting[rcond] = np.linalg.pinv(self.matrix)
-            else:
-                self._fitting[rcond] = np.linalg.pinv(self.matrix, rcond=rcond)
+            with single_thread_blas():  # built once, the same bits whatever the cores
+                if rcond is None:
+                    self._fitting[rcond] = np.linalg.pinv(self.matrix)
+                else:
+                    self._fitting[rcond] = np.linalg.pinv(self.matrix, rcond=rcond)
         return self._fitting[rcond]
 
     def phase(self, coefficients: np.ndarray) -> np.ndarray:
@@ -301,7 +303,8 @@ def mirror_modes(mirror: Mirror, rcond: float = MIRROR_RCOND) -> ModeBasis:
         ``r`` modes (the kept singular values), with their ``commands`` ``(n_commands, r)``.
     """
     rcond = check_real("rcond", rcond, minimum=0.0, maximum=1.0)
-    u, s, vt = np.linalg.svd(mirror.influence_matrix, full_matrices=False)
+    with single_thread_blas():  # the same bits whatever the cores
+        u, s, vt = np.linalg.svd(mirror.influence_matrix, full_matrices=False)
     keep = s >= rcond * s[0]
     scale = np.sqrt(mirror.pupil.n_valid)
     commands = vt[keep].T * (scale / s[keep])

@@ -10,6 +10,7 @@ import numpy as np
 
 from dspgd._linalg import rowwise_matmul
 from dspgd._validation import check_choice, check_int, check_real
+from dspgd.backend import single_thread_blas
 from dspgd.optics.pupil import Pupil
 from dspgd.optics.turbulence.spectra import _as_rng
 from dspgd.optics.zernike import ZernikeBasis, noll_covariance, radial_orders
@@ -27,7 +28,8 @@ def _cholesky(cov: np.ndarray, name: str) -> np.ndarray:
     scale = float(np.trace(cov)) / cov.shape[0]
     for jitter in (0.0, 1e-14, 1e-12, 1e-10):
         try:
-            return np.linalg.cholesky(cov + jitter * scale * np.eye(cov.shape[0]))
+            with single_thread_blas():  # the same bits whatever the cores
+                return np.linalg.cholesky(cov + jitter * scale * np.eye(cov.shape[0]))
         except np.linalg.LinAlgError:
             continue
     smallest = np.linalg.eigvalsh(cov)[0]
