@@ -221,8 +221,18 @@ def run_point(
         )  # fmt: skip
 
 
-def _run_point(setup, turbulence, method, delta, latency, gains, iterations, steady_from,
-               realizations) -> dict[str, np.ndarray]:  # fmt: skip
+def _run_point(
+    setup: Setup,
+    turbulence: str,
+    method: str,
+    delta: float,
+    latency: int,
+    gains: dict,
+    iterations: int,
+    steady_from: int,
+    realizations: list[int],
+) -> dict[str, np.ndarray]:
+    """:func:`run_point`'s body, on whatever BLAS threads the caller has."""
     spec = get_method(method)
     system = setup.system(method)
     source = aberration(setup, turbulence, delta, realizations)
