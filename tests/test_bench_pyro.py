@@ -359,10 +359,16 @@ def test_killing_the_server_mid_run_then_resume(tmp_path):
         server.stop()
 
 
-def test_sigint_aborts_to_flat_with_the_last_logged_commands(pdi_server, tmp_path):
-    """Ctrl-C on ``dspgd bench run``: the loop stops at the end of the iteration in flight,
-    one line says so, the mirror goes flat on the server, the last logged commands are saved
-    as the last good ones, every finished iteration is in the log, exit status 130."""
+@pytest.mark.parametrize(
+    ("sig", "status"), [(signal.SIGINT, 130), pytest.param(signal.SIGTERM, 143)]
+)
+def test_stop_signal_aborts_to_flat_with_the_last_logged_commands(
+    pdi_server, tmp_path, sig, status
+):
+    """Ctrl-C (or a ``kill``: SIGTERM) on ``dspgd bench run``: the loop stops at the end of
+    the iteration in flight, one line says so, the mirror goes flat on the server, the last
+    logged commands are saved as the last good ones, every finished iteration is in the
+    log, exit status 128 + the signal."""
     import netCDF4
 
     path = tmp_path / "bench.toml"
@@ -385,7 +391,7 @@ def test_sigint_aborts_to_flat_with_the_last_logged_commands(pdi_server, tmp_pat
                 break
         assert client.poll() is None and seen[-1].startswith("iteration 30/"), seen
         assert np.any(pdi_server.truth("commands") != 0)  # the loop is moving the mirror
-        client.send_signal(signal.SIGINT)
+        client.send_signal(sig)
         t_sig = time.monotonic()
         stdout, stderr = client.communicate(timeout=30)
         t_exit = time.monotonic() - t_sig
@@ -393,12 +399,12 @@ def test_sigint_aborts_to_flat_with_the_last_logged_commands(pdi_server, tmp_pat
         if client.poll() is None:
             client.kill()
             client.wait(timeout=10)
-    print(f"SIGINT: client exited after {t_exit:.2f} s")
-    assert client.returncode == 130, stdout + stderr
+    print(f"{sig.name}: client exited after {t_exit:.2f} s")
+    assert client.returncode == status, stdout + stderr
     assert t_exit < 10, t_exit
     lines = [x for x in (stdout + stderr).splitlines() if "stopped" in x]
     assert len(lines) == 1, stdout + stderr
-    assert "interrupted (SIGINT)" in lines[0] and "mirror flat" in lines[0], lines
+    assert f"interrupted ({sig.name})" in lines[0] and "mirror flat" in lines[0], lines
     assert "Traceback" not in stderr, stderr
     assert np.all(pdi_server.truth("commands") == 0)  # flat on the server
     with netCDF4.Dataset(out / "run.nc") as ds:
@@ -472,3 +478,34 @@ def test_dspgd4_on_the_shack_hartmann_bench_raises_true_strehl_above_0p9(sh_benc
     server, path = sh_bench
     s0, s1 = _closed_loop(server, path, "dspgd4", 100, tmp_path / "out")
     assert 0.15 < s0 < 0.35 and s1 > 0.9, (s0, s1)
+
+
+def test_a_calibration_stopped_midway_leaves_the_mirror_flat(pdi_server, tmp_path, monkeypatch):
+    """A fault during the pokes (here the reading after the first poke raises) sends the
+    mirror to flat before the error reaches the caller, and nothing is saved; SIGTERM and
+    SIGHUP raise as Ctrl-C does while a calibration runs, and their handlers come back."""
+    from dspgd.bench import calibration, run
+    from dspgd.bench.config import load_bench
+
+    path = tmp_path / "bench.toml"
+    path.write_text(bench_toml(pdi_server, "dspgd2-pdi", 64, "pdi"))
+    cfg = load_bench(path)
+    seen = {}
+
+    def failing(plant, local, poke, threshold, meta):
+        u = np.zeros(plant.n_commands)
+        u[10] = poke
+        plant.apply(u)
+        seen["poked"] = bool(np.any(pdi_server.truth("commands") != 0))
+        seen["sigterm"] = signal.getsignal(signal.SIGTERM)
+        raise RuntimeError("camera fault")
+
+    before = signal.getsignal(signal.SIGTERM)
+    monkeypatch.setattr(calibration, "measure", failing)
+    with pytest.raises(RuntimeError, match="camera fault"):
+        run.calibrate(cfg)
+    assert seen["poked"]  # the mirror had moved
+    assert seen["sigterm"] is signal.default_int_handler
+    assert np.all(pdi_server.truth("commands") == 0)  # flat on the server
+    assert not (tmp_path / "calibration.npz").exists()
+    assert signal.getsignal(signal.SIGTERM) == before

@@ -244,6 +244,11 @@ def _plant(cfg: BenchConfig, mirror, camera, wfs, dry_run, local, calibration) -
     )
 
 
+#: The signals that stop a bench run at the end of the iteration in flight, mirror flat
+#: (Ctrl-C; a ``kill``, a batch system's time limit or a service stop; a closed terminal).
+STOP_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")
+
+
 def calibrate(cfg: BenchConfig) -> Calibration:
     """Register the sensor (grid, pokes) and save the calibration to ``[calibration] file``.
 
@@ -263,6 +268,7 @@ def calibrate(cfg: BenchConfig) -> Calibration:
         raise ConfigError(f"{cfg.path}: [wfs] kind = 'none': nothing to calibrate")
     check_motion(cfg, ("[calibration] poke", cfg.calibration.poke))
     bench = open_bench(cfg, local="raw")
+    stop = _SignalsInterrupt()
     try:
         plant = bench.plant
         plant.flat()
@@ -286,8 +292,34 @@ def calibrate(cfg: BenchConfig) -> Calibration:
             }
         cal.save(c.file)
         return cal
+    except BaseException:  # any fault or stop signal during the pokes: flat, then raise
+        try:
+            bench.plant.flat()
+        except Exception:  # noqa: BLE001 - a lost mirror; the first error is the one to show
+            pass
+        raise
     finally:
+        stop()
         bench.close()
+
+
+class _SignalsInterrupt:
+    """SIGTERM and SIGHUP raise ``KeyboardInterrupt`` at once, as SIGINT does, so that a
+    calibration stopped by either leaves the mirror flat (Python's default for them ends the
+    process with the mirror at the last poke). Calling the object restores the handlers."""
+
+    def __init__(self) -> None:
+        self.previous: dict[signal.Signals, object] = {}
+        if threading.current_thread() is threading.main_thread():
+            for name in STOP_SIGNALS[1:]:
+                sig = getattr(signal, name, None)
+                if sig is not None:  # SIGHUP does not exist on Windows
+                    self.previous[sig] = signal.signal(sig, signal.default_int_handler)
+
+    def __call__(self) -> None:
+        for sig, previous in self.previous.items():
+            signal.signal(sig, signal.SIG_DFL if previous is None else previous)
+        self.previous = {}
 
 
 def flat(cfg: BenchConfig) -> None:
@@ -429,7 +461,7 @@ class _Loop:
         """Iterations ``done .. total - 1``; returns the exit status and the last good
         commands (finite, logged)."""
         plant, status = self.bench.plant, 0
-        restore = _DeferSigint()
+        restore = _DeferSignals()
         try:
             rng = BatchRNG(self.seed, [done], stream=Stream.CONTROLLER)
             self.controller.start(plant, rng, initial=initial)
@@ -441,8 +473,8 @@ class _Loop:
                 plant.apply(last_good)  # leave the correction on the mirror
             self.summary(total - done)
         except KeyboardInterrupt:
-            _abort(plant, "interrupted (SIGINT)", self.echo, out)
-            status = 130
+            _abort(plant, f"interrupted ({restore.name})", self.echo, out)
+            status = restore.status
         except DeviceLost as exc:
             status = _abort(plant, str(exc), self.echo, out, lost=exc.device)
         except Exception as exc:  # noqa: BLE001 - any fault: flat and stop
@@ -485,34 +517,54 @@ class _Loop:
         )
 
 
-class _DeferSigint:
-    """SIGINT sets a flag that :meth:`check` turns into ``KeyboardInterrupt`` between iterations.
+class _DeferSignals:
+    """A stop signal (:data:`STOP_SIGNALS`) sets a flag that :meth:`check` turns into
+    ``KeyboardInterrupt`` between iterations.
 
     A ``KeyboardInterrupt`` raised inside a Pyro call would leave that proxy with an unread
     reply (the flat command then fails on a sequence error) and could cut a log record or the
-    last good commands apart. An iteration takes milliseconds (a silent device at most
-    ``frame_timeout``), so the loop still stops at once. A second SIGINT interrupts at once.
-    Calling the object restores the previous handler."""
+    last good commands apart; a SIGTERM or SIGHUP left to Python's default would end the
+    process with the mirror where it was. An iteration takes milliseconds (a silent device
+    at most ``frame_timeout``), so the loop still stops at once. A second stop signal
+    interrupts at once. Calling the object restores the previous handlers."""
 
     def __init__(self) -> None:
-        self.flag = False
+        self.caught: signal.Signals | None = None
+        self.previous: dict[signal.Signals, object] = {}
         self.installed = threading.current_thread() is threading.main_thread()
         if self.installed:
-            self.previous = signal.signal(signal.SIGINT, self._handle)
-            if self.previous is None:  # set outside Python: Ctrl-C as usual afterwards
-                self.previous = signal.default_int_handler
+            for name in STOP_SIGNALS:
+                sig = getattr(signal, name, None)
+                if sig is not None:  # SIGHUP does not exist on Windows
+                    self.previous[sig] = signal.signal(sig, self._handle)
 
     def _handle(self, signum, frame) -> None:
-        self.flag = True
-        signal.signal(signal.SIGINT, self.previous)
+        if self.caught is not None:  # the second one: at once
+            raise KeyboardInterrupt
+        self.caught = signal.Signals(signum)
 
     def check(self) -> None:
-        if self.flag:
+        if self.caught is not None:
             raise KeyboardInterrupt
+
+    @property
+    def status(self) -> int:
+        """int: the exit status of the stop, ``128 + signal`` (130 for SIGINT)."""
+        return 128 + int(self.caught if self.caught is not None else signal.SIGINT)
+
+    @property
+    def name(self) -> str:
+        """str: the stop signal's name (``SIGINT`` for a ``KeyboardInterrupt`` raised
+        otherwise)."""
+        return "SIGINT" if self.caught is None else self.caught.name
 
     def __call__(self) -> None:
         if self.installed:
-            signal.signal(signal.SIGINT, self.previous)
+            for sig, previous in self.previous.items():
+                if previous is None:  # set outside Python: the usual behaviour afterwards
+                    usual = signal.SIGINT == sig
+                    previous = signal.default_int_handler if usual else signal.SIG_DFL
+                signal.signal(sig, previous)
             self.installed = False
 
 

@@ -2,7 +2,7 @@
 
 Exit status: 0 done; 1 a fault during the run (the mirror went to flat, the last good
 commands were saved); 2 a bad config or unreachable device, found before anything moved;
-130 interrupted.
+130 interrupted (SIGINT; 143 SIGTERM, 129 SIGHUP: the mirror went to flat).
 """
 
 from __future__ import annotations
