@@ -134,3 +134,19 @@ def test_method_policy_restarts_with_the_vector_envs_episodes():
     with pytest.raises(ValueError, match="restart together"):
         for _ in range(50):
             obs, *_ = ended.step(policy(obs))
+
+
+def test_an_open_policy_holds_no_blas_setting():
+    """Between actions (the controller waiting for the environment) a policy holds no BLAS
+    thread setting, so one left open does not keep the process's BLAS on one thread."""
+    import dspgd.backend as backend
+
+    env = dg.SensorlessVectorEnv(2, "spgd", env_ids=[0, 1], reset_frame=False, steps=1000)
+    obs, _ = env.reset(seed=SEED)
+    policy = dg.MethodPolicy("spgd", env, seed=LOOP_SEED)
+    policy.reset()
+    for _ in range(5):
+        obs, *_ = env.step(policy(obs))
+        assert backend._BLAS_DEPTH[0] == 0
+    policy.close()
+    assert backend._BLAS_DEPTH[0] == 0

@@ -111,6 +111,7 @@ class MethodPolicy:
         self.metrics: list[np.ndarray] = []
         self.iterates: list[np.ndarray] = []
         self._thread: threading.Thread | None = None
+        self._blas = single_thread_blas()
 
     def _controller(self, method: str, env, gains: dict) -> Controller:
         plant = self.core.driver.plant
@@ -139,9 +140,9 @@ class MethodPolicy:
 
     def _work(self, stand_in: _StandIn, rng: BatchRNG) -> None:
         try:
-            # BLAS on one thread while the controller runs, as in run_loop (the same bits
-            # whatever the machine's cores)
-            with single_thread_blas():
+            # BLAS on one thread while the controller computes, as in run_loop (the same bits
+            # whatever the machine's cores); released while it waits for the environment
+            with self._blas:
                 self.controller.start(stand_in, rng)
                 while True:
                     with np.errstate(over="ignore", invalid="ignore"):
@@ -154,9 +155,15 @@ class MethodPolicy:
             self._to_main.put(("error", exc))
 
     def _exchange(self, commands: np.ndarray) -> Reading:
-        """Worker side: send one frame's commands, wait for its reading."""
-        self._to_main.put(("frame", commands.copy()))
-        item = self._to_worker.get()
+        """Worker side: send one frame's commands, wait for its reading (BLAS released
+        meanwhile: a policy left open holds no thread setting)."""
+        sent = commands.copy()
+        self._blas.__exit__(None, None, None)
+        try:
+            self._to_main.put(("frame", sent))
+            item = self._to_worker.get()
+        finally:
+            self._blas.__enter__()
         if item is None:
             raise _Stopped
         return item
