@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> None:
 
         def point(m=method, its=its, gains=gains):
             # the point's body without its one-thread BLAS context
-            simulate._run_point(plan.setup, args.turbulence, m, 2e-3, 0, gains, its,
+            simulate.run_point.__wrapped__(plan.setup, args.turbulence, m, 2e-3, 0, gains, its,
                                 its // 2, list(range(8)))  # fmt: skip
 
         point()  # warm: plans, compiled kernels, calibrations' caches

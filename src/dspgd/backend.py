@@ -30,6 +30,7 @@ BLAS threads are set here too (:class:`single_thread_blas`).
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import threading
@@ -478,8 +479,9 @@ def _blas_controllers() -> list:
     return _BLAS
 
 
-class single_thread_blas:  # noqa: N801 - used as a context manager, like contextlib's
-    """Context manager: BLAS runs on one thread inside (no-op without ``threadpoolctl``).
+class single_thread_blas(contextlib.ContextDecorator):  # noqa: N801 - a context manager
+    """Context manager (or decorator): BLAS runs on one thread inside (no-op without
+    ``threadpoolctl``).
 
     The small stacked products of the mirror and the matrix Fourier transforms are bound by
     memory, not arithmetic; OpenBLAS's threads add nothing there and, when other processes

@@ -167,6 +167,11 @@ def aberration(
     return FrozenLayers(flows)
 
 
+# BLAS on one thread for the whole point, as every study's task: the results do not depend on
+# the machine's cores (a threaded product rounds differently), and the processes of -j do not
+# oversubscribe the cores with spinning BLAS threads (``run_point.__wrapped__``: the point on
+# the caller's threads, for benchmarks/bench_bandwidth_blas.py)
+@single_thread_blas()
 def run_point(
     setup: Setup,
     turbulence: str,
@@ -211,28 +216,7 @@ def run_point(
         ``setup.modes``, rad), ``frames`` ``(W,)`` (the frame each sample is at) and
         ``frames_per_iteration`` (one value: the method's readouts plus the latency).
     """
-    # BLAS on one thread for the whole point, as every study's task: the results do not
-    # depend on the machine's cores (a threaded least-squares solve rounds differently), and
-    # the processes of -j do not oversubscribe the cores with spinning BLAS threads
-    with single_thread_blas():
-        return _run_point(
-            setup, turbulence, method, delta, latency, gains, iterations, steady_from,
-            list(realizations),
-        )  # fmt: skip
-
-
-def _run_point(
-    setup: Setup,
-    turbulence: str,
-    method: str,
-    delta: float,
-    latency: int,
-    gains: dict,
-    iterations: int,
-    steady_from: int,
-    realizations: list[int],
-) -> dict[str, np.ndarray]:
-    """:func:`run_point`'s body, on whatever BLAS threads the caller has."""
+    realizations = list(realizations)
     spec = get_method(method)
     system = setup.system(method)
     source = aberration(setup, turbulence, delta, realizations)
