@@ -309,17 +309,29 @@ class _SignalsInterrupt:
     process with the mirror at the last poke). Calling the object restores the handlers."""
 
     def __init__(self) -> None:
-        self.previous: dict[signal.Signals, object] = {}
-        if threading.current_thread() is threading.main_thread():
-            for name in STOP_SIGNALS[1:]:
-                sig = getattr(signal, name, None)
-                if sig is not None:  # SIGHUP does not exist on Windows
-                    self.previous[sig] = signal.signal(sig, signal.default_int_handler)
+        self.previous = _install(STOP_SIGNALS[1:], signal.default_int_handler)
 
     def __call__(self) -> None:
-        for sig, previous in self.previous.items():
-            signal.signal(sig, signal.SIG_DFL if previous is None else previous)
+        _restore(self.previous)
         self.previous = {}
+
+
+def _install(names, handler) -> dict:
+    """``handler`` for the signals ``names`` that exist here (no SIGHUP on Windows), from the
+    main thread only (elsewhere nothing); returns the previous handlers, by signal."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    sigs = [getattr(signal, n) for n in names if hasattr(signal, n)]
+    return {sig: signal.signal(sig, handler) for sig in sigs}
+
+
+def _restore(previous: dict) -> None:
+    """Put back the handlers :func:`_install` replaced (one set outside Python, None: the
+    usual behaviour, Ctrl-C's ``KeyboardInterrupt`` for SIGINT, the default for the others)."""
+    for sig, handler in previous.items():
+        if handler is None:
+            handler = signal.default_int_handler if sig == signal.SIGINT else signal.SIG_DFL
+        signal.signal(sig, handler)
 
 
 def flat(cfg: BenchConfig) -> None:
@@ -530,13 +542,7 @@ class _DeferSignals:
 
     def __init__(self) -> None:
         self.caught: signal.Signals | None = None
-        self.previous: dict[signal.Signals, object] = {}
-        self.installed = threading.current_thread() is threading.main_thread()
-        if self.installed:
-            for name in STOP_SIGNALS:
-                sig = getattr(signal, name, None)
-                if sig is not None:  # SIGHUP does not exist on Windows
-                    self.previous[sig] = signal.signal(sig, self._handle)
+        self.previous = _install(STOP_SIGNALS, self._handle)
 
     def _handle(self, signum, frame) -> None:
         if self.caught is not None:  # the second one: at once
@@ -559,13 +565,8 @@ class _DeferSignals:
         return "SIGINT" if self.caught is None else self.caught.name
 
     def __call__(self) -> None:
-        if self.installed:
-            for sig, previous in self.previous.items():
-                if previous is None:  # set outside Python: the usual behaviour afterwards
-                    usual = signal.SIGINT == sig
-                    previous = signal.default_int_handler if usual else signal.SIG_DFL
-                signal.signal(sig, previous)
-            self.installed = False
+        _restore(self.previous)
+        self.previous = {}
 
 
 def _abort(plant: BenchPlant, why: str, echo, out: Path, lost: str | None = None) -> int:
